@@ -1,0 +1,37 @@
+"""Frame conversion between MAVLink (earth NED, body FRD) and the paper's frames.
+
+The paper (Kara-Mohamed 2017) uses an earth frame with z up and a body frame
+with z up. This project fixes the paper's frames as **earth NWU** (x north,
+y west, z up) and **body FLU** (x forward, y left, z up): each is the MAVLink
+frame rotated by pi about its x axis, so the conversion is the same involution
+both ways:
+
+* positions and velocities: ``(x, y, z) -> (x, -y, -z)``
+* Euler angles (ZYX, roll phi, pitch theta, yaw psi): ``(phi, theta, psi) ->
+  (phi, -theta, -psi)``
+* body rates: ``(p, q, r) -> (p, -q, -r)``
+
+Units pass through unchanged (m, m/s, rad, rad/s).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_FLIP = np.array([1.0, -1.0, -1.0])
+
+
+def flip_axes(vec: np.ndarray) -> np.ndarray:
+    """Convert a 3-vector (or an ``(n, 3)`` array) between NED/FRD and NWU/FLU.
+
+    The map is its own inverse, so one function serves both directions for
+    positions, velocities, Euler angles (roll, pitch, yaw) and body rates.
+    """
+    arr = np.asarray(vec, dtype=float)
+    if arr.shape[-1] != 3:
+        raise ValueError(f"frame conversion needs 3-vectors, got shape {arr.shape}")
+    return arr * _FLIP
+
+
+ned_to_paper = flip_axes
+paper_to_ned = flip_axes

@@ -1,0 +1,29 @@
+"""NED/FRD <-> paper (NWU/FLU) conversion."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from mavlink_defs.frames import flip_axes, ned_to_paper, paper_to_ned
+
+
+def test_involution_and_values() -> None:
+    v = np.array([1.0, 2.0, 3.0])
+    assert np.allclose(ned_to_paper(v), [1.0, -2.0, -3.0])
+    assert np.allclose(paper_to_ned(ned_to_paper(v)), v)
+
+
+def test_euler_flip_is_the_rotation_conjugated_by_the_frame_change() -> None:
+    rng = np.random.default_rng(1)
+    T = np.diag([1.0, -1.0, -1.0])
+    for _ in range(20):
+        phi, theta, psi = rng.uniform(-1.2, 1.2, 3)
+        R_ned = Rotation.from_euler("ZYX", [psi, theta, phi]).as_matrix()
+        p, t, y = flip_axes([phi, theta, psi])
+        R_paper = Rotation.from_euler("ZYX", [y, t, p]).as_matrix()
+        assert np.allclose(T @ R_ned @ T, R_paper)
+
+
+def test_wrong_shape_is_rejected() -> None:
+    with pytest.raises(ValueError, match="3-vectors"):
+        flip_axes([1.0, 2.0])
