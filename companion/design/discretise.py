@@ -1,0 +1,129 @@
+"""Discretise a continuous controller at the loop rate (pure: no I/O, no clocks).
+
+Method: Tustin (bilinear) with frequency prewarping,
+
+    s = a (z - 1) / (z + 1),   a = w_p / tan(w_p T / 2)   (a = 2 / T without prewarp),
+
+in the balanced state-space form (``Q = (a I - A)^-1``)::
+
+    Ad = Q (a I + A)     Bd = sqrt(2a) Q B
+    Cd = sqrt(2a) C Q    Dd = D + C Q B
+
+whose transfer function is exactly ``H(a (z - 1)/(z + 1))``. Tustin maps the
+left half plane onto the unit disc (a stable controller stays stable), keeps
+the DC gain, and with prewarping is exact at ``w_p``. The default ``w_p`` is a
+tenth of the Nyquist frequency, the top of the band in which the discrete loop
+is required to match the continuous one.
+
+:class:`DiscreteStateSpace` runs the result as one state-space update per step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import control
+import numpy as np
+
+
+def default_prewarp(dt: float) -> float:
+    """A tenth of the Nyquist frequency, rad/s."""
+    return 0.1 * math.pi / dt
+
+
+@dataclass
+class DiscreteStateSpace:
+    """``x[k+1] = A x[k] + B u[k]``, ``y[k] = C x[k] + D u[k]``, sample time ``dt`` s.
+
+    Attributes:
+        A, B, C, D: discrete matrices.
+        dt: sample time, s.
+        x: current state (mutable; :meth:`reset` zeroes it).
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    dt: float
+
+    def __post_init__(self) -> None:
+        self.A = np.ascontiguousarray(self.A, dtype=float)
+        self.B = np.ascontiguousarray(self.B, dtype=float)
+        self.C = np.ascontiguousarray(self.C, dtype=float)
+        self.D = np.ascontiguousarray(self.D, dtype=float)
+        n = self.A.shape[0]
+        if self.A.shape != (n, n) or self.B.shape[0] != n or self.C.shape[1] != n:
+            raise ValueError(f"inconsistent discrete matrices: A {self.A.shape}, B {self.B.shape}, C {self.C.shape}")
+        if self.D.shape != (self.C.shape[0], self.B.shape[1]):
+            raise ValueError(f"D has shape {self.D.shape}, expected {(self.C.shape[0], self.B.shape[1])}")
+        self.x = np.zeros(n)
+
+    @property
+    def ninputs(self) -> int:
+        return self.B.shape[1]
+
+    @property
+    def noutputs(self) -> int:
+        return self.C.shape[0]
+
+    def reset(self) -> None:
+        """Zero the state."""
+        self.x[:] = 0.0
+
+    def output(self, u: np.ndarray) -> np.ndarray:
+        """``y[k] = C x[k] + D u[k]`` without advancing the state."""
+        return self.C @ self.x + self.D @ u
+
+    def advance(self, u: np.ndarray, correction: np.ndarray | None = None) -> None:
+        """``x[k+1] = A x[k] + B u[k] (+ correction)``."""
+        x = self.A @ self.x + self.B @ u
+        if correction is not None:
+            x += correction
+        self.x = x
+
+    def step(self, u: np.ndarray) -> np.ndarray:
+        """One update: returns ``y[k]`` and advances the state."""
+        y = self.output(u)
+        self.advance(u)
+        return y
+
+    def to_statespace(self) -> control.StateSpace:
+        """The same system as a python-control discrete ``StateSpace``."""
+        return control.ss(self.A, self.B, self.C, self.D, self.dt)
+
+
+def discretise(sys: control.StateSpace, dt: float, prewarp_rad_s: float | None = None) -> DiscreteStateSpace:
+    """Tustin discretisation of continuous ``sys`` at sample time ``dt`` s.
+
+    Args:
+        sys: continuous python-control ``StateSpace`` (proper).
+        dt: sample time, s (> 0).
+        prewarp_rad_s: prewarping frequency, rad/s, below Nyquist; ``None`` uses
+            :func:`default_prewarp`; ``0`` means plain Tustin (``a = 2 / dt``).
+
+    Raises:
+        ValueError: non-positive ``dt``, discrete input system, prewarp at or
+            above Nyquist, or non-finite matrices.
+    """
+    if not (dt > 0 and math.isfinite(dt)):
+        raise ValueError(f"sample time must be positive and finite, got {dt}")
+    if sys.dt not in (0, None):
+        raise ValueError("discretise needs a continuous-time system")
+    A, B, C, D = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
+    for name, m in zip("ABCD", (A, B, C, D)):
+        if not np.all(np.isfinite(m)):
+            raise ValueError(f"system matrix {name} has non-finite entries")
+    if prewarp_rad_s is None:
+        prewarp_rad_s = default_prewarp(dt)
+    nyquist = math.pi / dt
+    if prewarp_rad_s < 0 or prewarp_rad_s >= nyquist:
+        raise ValueError(f"prewarp frequency {prewarp_rad_s} rad/s must be in [0, Nyquist = {nyquist:.1f})")
+    a = 2.0 / dt if prewarp_rad_s == 0 else prewarp_rad_s / math.tan(prewarp_rad_s * dt / 2.0)
+    n = A.shape[0]
+    if n == 0:
+        return DiscreteStateSpace(np.zeros((0, 0)), np.zeros((0, B.shape[1])), np.zeros((C.shape[0], 0)), D, dt)
+    Q = np.linalg.inv(a * np.eye(n) - A)
+    k = math.sqrt(2.0 * a)
+    return DiscreteStateSpace(Q @ (a * np.eye(n) + A), k * Q @ B, k * C @ Q, D + C @ Q @ B, dt)

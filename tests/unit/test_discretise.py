@@ -1,0 +1,90 @@
+"""Tustin-with-prewarping discretisation of continuous controllers."""
+
+from __future__ import annotations
+
+import math
+
+import control
+import numpy as np
+import pytest
+
+from companion.design.discretise import DiscreteStateSpace, default_prewarp, discretise
+
+DT = 1 / 250
+
+
+def _random_stable(rng, n, m, p):
+    sys = control.rss(n, p, m, strictly_proper=False)
+    return sys
+
+
+def _freqresp(sys, w):
+    return np.array([np.asarray(sys(1j * wi if sys.dt == 0 else np.exp(1j * wi * sys.dt))) for wi in w])
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_matches_python_control_bilinear_with_prewarp(seed):
+    np.random.seed(seed)
+    sys = _random_stable(None, 5, 2, 3)
+    wp = 30.0
+    mine = discretise(sys, DT, prewarp_rad_s=wp).to_statespace()
+    ref = control.sample_system(sys, DT, method="bilinear", prewarp_frequency=wp)
+    w = np.logspace(-2, math.log10(0.9 * math.pi / DT), 60)
+    np.testing.assert_allclose(_freqresp(mine, w), _freqresp(ref, w), rtol=1e-8, atol=1e-10)
+
+
+def test_exact_at_the_prewarp_frequency_and_at_dc():
+    np.random.seed(7)
+    sys = control.rss(4, 2, 2)
+    wp = 50.0
+    d = discretise(sys, DT, prewarp_rad_s=wp).to_statespace()
+    for w in (1e-9, wp):
+        np.testing.assert_allclose(_freqresp(d, [w])[0], _freqresp(sys, [w])[0], rtol=1e-7, atol=1e-9)
+
+
+def test_one_update_per_step_reproduces_the_discrete_simulation():
+    np.random.seed(3)
+    sys = control.rss(3, 2, 2)
+    d = discretise(sys, DT)
+    u = np.random.default_rng(0).normal(size=(50, 2))
+    ys = np.array([d.step(uk) for uk in u])
+    _, y_ref = control.forced_response(d.to_statespace(), T=np.arange(50) * DT, U=u.T)
+    np.testing.assert_allclose(ys, y_ref.T, atol=1e-10)
+
+
+def test_closed_loop_discrete_agrees_with_continuous_within_0p1_db_to_a_tenth_of_nyquist():
+    """Illustration-like loop: P = 1/s^2 with a lead controller (continuous stable loop)."""
+    P = control.ss(control.tf([1], [1, 0, 0]))
+    C = control.ss(control.tf([10.5 * 4, 10.5 * 4 * 0.6], [1, 8]))  # lead, crossover ~ 5 rad/s
+    T_c = control.feedback(P * C, 1)
+    assert np.all(np.real(T_c.poles()) < 0)
+    Cd = discretise(C, DT).to_statespace()
+    Pd = control.sample_system(P, DT, method="zoh")
+    T_d = control.feedback(Pd * Cd, 1)
+    w = np.logspace(-1, math.log10(0.1 * math.pi / DT), 80)
+    db_c = 20 * np.log10(np.abs(_freqresp(T_c, w)).ravel())
+    db_d = 20 * np.log10(np.abs(_freqresp(T_d, w)).ravel())
+    assert np.max(np.abs(db_c - db_d)) < 0.1
+
+
+def test_default_prewarp_is_a_tenth_of_nyquist():
+    assert default_prewarp(DT) == pytest.approx(0.1 * math.pi * 250)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [({"dt": 0.0}, "positive"), ({"dt": -1.0}, "positive"), ({"dt": DT, "prewarp_rad_s": 1000.0}, "Nyquist")],
+)
+def test_bad_arguments(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        discretise(control.ss(-1, 1, 1, 0), **kwargs)
+
+
+def test_discrete_input_refused():
+    with pytest.raises(ValueError, match="continuous"):
+        discretise(control.ss(0.5, 1, 1, 0, DT), DT)
+
+
+def test_inconsistent_matrices_refused():
+    with pytest.raises(ValueError, match="D has shape"):
+        DiscreteStateSpace(np.eye(2), np.ones((2, 1)), np.ones((1, 2)), np.zeros((2, 2)), DT)
