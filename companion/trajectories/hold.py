@@ -1,0 +1,31 @@
+"""Hold a constant reference (hover in place, or keep the trainer level)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.trajectories.template import Step
+
+
+@dataclass(frozen=True)
+class Hold:
+    """Constant reference ``values`` (m, rad) on ``channels``."""
+
+    values: tuple[float, ...]
+    channels: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        if len(self.values) != len(self.channels):
+            raise ValueError(f"hold has {len(self.values)} values for {len(self.channels)} channels")
+        if not np.all(np.isfinite(self.values)):
+            raise ValueError("hold values must be finite")
+
+    def reference(self, t: float) -> np.ndarray:
+        """The held values."""
+        return np.array(self.values, dtype=float)
+
+    def steps(self, duration: float) -> list[Step]:
+        """None."""
+        return []
