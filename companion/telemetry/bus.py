@@ -1,0 +1,268 @@
+"""The companion's telemetry publisher: never blocks, never raises.
+
+``publish()`` runs on the control loop's thread and only decimates, stamps
+(sequence number, wall time) and appends to a bounded in-memory queue. A
+background thread drains the queue, encodes (:mod:`schema`) and puts to
+Zenoh with reliable transport and congestion control BLOCK, so a slow
+subscriber back-pressures only that thread; when the queue is full messages
+are dropped (oldest first by default), counted, and show downstream as
+sequence gaps. The loop's timing is the same with no subscriber, a fast one,
+or one that stalls.
+
+Usage (see ``docs/CONTRACTS.md``)::
+
+    bus = TelemetryBus(vehicle_id="trirotor-1", config=TelemetryConfig())
+    bus.publish("state", t, attitude=[...], rates=[...], ...)
+    bus.serve_design(summary)
+    bus.close()
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+from companion.telemetry import schema
+from companion.telemetry.config import TelemetryConfig, open_session
+
+log = logging.getLogger(__name__)
+
+_UNKNOWN = object()
+
+
+@dataclass
+class BusStats:
+    """Counters of one bus (messages).
+
+    Attributes:
+        enqueued: accepted by publish() after decimation.
+        decimated: skipped by publish() because of the topic's rate.
+        dropped: removed from a full queue (each leaves a sequence gap).
+        sent: put to Zenoh by the publisher thread.
+        errors: publish() calls or encodings that failed (logged once per topic).
+        seq: next sequence number per topic.
+    """
+
+    enqueued: int
+    decimated: int
+    dropped: int
+    sent: int
+    errors: int
+    seq: dict[str, int]
+
+
+class NullTelemetry:
+    """Same API as :class:`TelemetryBus`, publishes nothing (telemetry off)."""
+
+    session: zenoh.Session | None = None
+    vehicle_id: str = ""
+
+    def publish(self, topic: str, plant_time_s: float, /, **fields: Any) -> None:
+        """Do nothing."""
+
+    def serve_design(self, summary: dict[str, Any]) -> None:
+        """Do nothing."""
+
+    def stats(self) -> BusStats:
+        """All-zero counters."""
+        return BusStats(0, 0, 0, 0, 0, {})
+
+    def close(self) -> None:
+        """Do nothing."""
+
+    def __enter__(self) -> "NullTelemetry":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class TelemetryBus:
+    """Publishes one vehicle's telemetry on ``ffb/<vehicle_id>/<topic>``.
+
+    Args:
+        vehicle_id: the vehicle's key segment (no ``/ * $ ? # @`` or spaces).
+        config: rates, queue bound, overflow policy, Zenoh network.
+        session: an open Zenoh session to use instead of opening one from
+            ``config`` (the bus does not close a session it did not open).
+    """
+
+    def __init__(
+        self,
+        vehicle_id: str,
+        config: TelemetryConfig | None = None,
+        *,
+        session: zenoh.Session | None = None,
+    ) -> None:
+        self.vehicle_id = schema.validate_vehicle_id(vehicle_id)
+        self.config = config or TelemetryConfig()
+        self._own_session = session is None
+        self.session: zenoh.Session | None = session if session is not None else open_session(self.config)
+        self._period: dict[str, float | None] = {}
+        for name in schema.TOPICS:
+            rate = self.config.rate_hz(name)
+            self._period[name] = None if rate is None else 1.0 / rate
+        self._last_t: dict[str, float] = {name: -math.inf for name in schema.TOPICS}
+        self._seq: dict[str, int] = {name: 0 for name in schema.TOPICS}
+        self._queue: collections.deque[tuple[str, int, float, float, dict[str, Any]]] = collections.deque()
+        self._maxlen = self.config.queue_size
+        self._drop_oldest = self.config.overflow == "drop_oldest"
+        self._wake = threading.Event()
+        self._closing = False
+        self._closed = False
+        self._enqueued = self._decimated = self._dropped = self._sent = self._errors = 0
+        self._warned: set[str] = set()
+        self._design: bytes | None = None
+        self._queryable: Any = None
+        reliable = self.config.reliable
+        self._publishers = {
+            name: self.session.declare_publisher(
+                schema.key(self.vehicle_id, name),
+                encoding=zenoh.Encoding(schema.ENCODING),
+                congestion_control=zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP,
+                reliability=zenoh.Reliability.RELIABLE if reliable else zenoh.Reliability.BEST_EFFORT,
+            )
+            for name in schema.TOPICS
+        }
+        self._thread = threading.Thread(target=self._run, name=f"telemetry-{vehicle_id}", daemon=True)
+        self._thread.start()
+
+    # ------------------------------------------------------------ loop side
+
+    def publish(self, topic: str, plant_time_s: float, /, **fields: Any) -> None:
+        """Queue one message of ``topic`` at plant time ``plant_time_s`` (s).
+
+        ``fields`` are the topic's fields (:data:`schema.TOPICS`); numpy arrays
+        and scalars are converted to lists/numbers here, so the caller may
+        reuse its buffers. Never blocks, never raises: unknown topics and bad
+        values are counted and logged once.
+        """
+        try:
+            if self._closing:
+                return
+            period = self._period.get(topic, _UNKNOWN)
+            if period is _UNKNOWN:
+                self._fail(topic, f"unknown telemetry topic {topic!r}; known: {sorted(schema.TOPICS)}")
+                return
+            t = float(plant_time_s)
+            if period is not None:
+                last = self._last_t[topic]
+                # t < last: a new run restarted plant time, publish at once.
+                if last <= t < last + period - 1e-9:
+                    self._decimated += 1
+                    return
+            self._last_t[topic] = t
+            for k, v in fields.items():
+                if hasattr(v, "tolist"):
+                    fields[k] = v.tolist()
+            seq = self._seq[topic]
+            self._seq[topic] = seq + 1
+            q = self._queue
+            if len(q) >= self._maxlen:
+                self._dropped += 1
+                if not self._drop_oldest:
+                    return
+                try:
+                    q.popleft()
+                except IndexError:  # the publisher thread emptied it meanwhile
+                    pass
+            q.append((topic, seq, t, time.time(), fields))
+            self._enqueued += 1
+            if not self._wake.is_set():
+                self._wake.set()
+        except Exception as exc:  # never raise into the control loop
+            self._fail(topic, f"publish({topic!r}) failed: {exc!r}")
+
+    def _fail(self, topic: str, message: str) -> None:
+        self._errors += 1
+        if topic not in self._warned:
+            self._warned.add(topic)
+            log.warning("telemetry %s: %s (further errors on this topic counted, not logged)", self.vehicle_id, message)
+
+    # ------------------------------------------------------ publisher thread
+
+    def _run(self) -> None:
+        q = self._queue
+        while True:
+            self._wake.wait(0.2)
+            self._wake.clear()
+            while q:
+                try:
+                    topic, seq, t, wall, fields = q.popleft()
+                except IndexError:
+                    break
+                try:
+                    data = schema.encode(schema.make_payload(seq, t, wall, fields))
+                    self._publishers[topic].put(data)
+                    self._sent += 1
+                except Exception as exc:
+                    self._fail(topic, f"encoding or sending seq {seq} failed: {exc!r}")
+            if self._closing and not q:
+                return
+
+    # -------------------------------------------------------------- design
+
+    def serve_design(self, summary: dict[str, Any]) -> None:
+        """Answer queries on ``ffb/<vehicle_id>/design`` with ``summary`` (JSON).
+
+        Call again to replace the summary. Keys used by the tools are listed in
+        :data:`schema.DESIGN_SUMMARY_KEYS`.
+        """
+        try:
+            self._design = schema.encode_design(summary)
+            if self._queryable is None and self.session is not None:
+                design_key = schema.key(self.vehicle_id, schema.DESIGN_TOPIC)
+                self._queryable = self.session.declare_queryable(design_key, self._answer)
+        except Exception as exc:
+            self._fail(schema.DESIGN_TOPIC, f"serve_design failed: {exc!r}")
+
+    def _answer(self, query: zenoh.Query) -> None:
+        if self._design is not None:
+            query.reply(
+                schema.key(self.vehicle_id, schema.DESIGN_TOPIC),
+                self._design,
+                encoding=zenoh.Encoding.APPLICATION_JSON,
+            )
+
+    # --------------------------------------------------------------- admin
+
+    def stats(self) -> BusStats:
+        """Current counters."""
+        return BusStats(self._enqueued, self._decimated, self._dropped, self._sent, self._errors, dict(self._seq))
+
+    def close(self, timeout_s: float = 2.0) -> None:
+        """Send what is queued (for at most ``timeout_s``), then undeclare and close."""
+        if self._closed:
+            return
+        self._closing = True
+        self._wake.set()
+        self._thread.join(timeout_s)
+        if self._thread.is_alive():
+            log.warning("telemetry %s: publisher thread still busy after %.1f s; closing anyway", self.vehicle_id, timeout_s)
+        self._closed = True
+        for ent in (*self._publishers.values(), self._queryable):
+            if ent is not None:
+                try:
+                    ent.undeclare()
+                except Exception:  # already gone with the session
+                    pass
+        if self._own_session and self.session is not None:
+            self.session.close()
+        st = self.stats()
+        log.info(
+            "telemetry %s closed: %d sent, %d dropped, %d decimated, %d errors",
+            self.vehicle_id, st.sent, st.dropped, st.decimated, st.errors,
+        )
+
+    def __enter__(self) -> "TelemetryBus":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,397 @@
+"""MCAP recorder of telemetry, and a truncation-tolerant reader.
+
+Every message on ``ffb/<vehicle>/<topic>`` becomes an MCAP message on channel
+topic ``ffb/<vehicle>/<topic>``, message encoding ``json`` with a
+``jsonschema`` schema per topic (generated from :mod:`schema`), which is what
+Foxglove opens. ``log_time`` is the receive wall time, ``publish_time`` the
+payload's ``wall`` time, ``sequence`` the payload's ``seq`` (all ns / counts).
+Design summaries (queried on ``ffb/<vehicle>/design``) are messages on
+channel ``ffb/<vehicle>/design``.
+
+The file is chunked (``chunk_size`` bytes, lz4) and every chunk is flushed to
+the OS as soon as it is complete, so a recorder killed mid-run leaves a file
+readable up to its last complete chunk (:func:`read_mcap` reads such files).
+
+In-process use (``ffb demo --record RUN.mcap``)::
+
+    rec = Recorder("RUN.mcap", session=bus.session)   # or config=TelemetryConfig(...)
+    rec.start()
+    ...                                                # run the loop
+    summary = rec.stop()                               # RecordSummary
+    print(summary.report())
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator
+
+import zenoh
+from mcap.exceptions import McapError
+from mcap.records import Channel, Message, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from companion.telemetry import schema
+from companion.telemetry.config import TelemetryConfig, open_session
+from companion.telemetry.gaps import GapTracker
+
+log = logging.getLogger(__name__)
+
+DEFAULT_CHUNK_SIZE = 128 * 1024  # bytes of uncompressed messages per chunk
+_DESIGN_SCHEMA = {"title": "ffb.design", "type": "object", "description": "design summary (schema.DESIGN_SUMMARY_KEYS)"}
+
+
+class _FlushEveryWrite:
+    """File wrapper that hands every write to the OS at once.
+
+    The MCAP writer writes only whole chunks (and the header/summary), so this
+    makes each completed chunk durable against the recorder being killed. (Not
+    an ``io.RawIOBase``: the writer would wrap that in a buffer again.)
+    """
+
+    def __init__(self, path: Path) -> None:
+        self._f = open(path, "wb")  # noqa: SIM115 - closed in close()
+
+    def write(self, data: Any) -> int:
+        n = self._f.write(data)
+        self._f.flush()
+        return n
+
+    def tell(self) -> int:
+        return self._f.tell()
+
+    def flush(self) -> None:
+        self._f.flush()
+
+    def close(self) -> None:
+        if not self._f.closed:
+            self._f.close()
+
+
+@dataclass
+class RecordSummary:
+    """What a recording holds.
+
+    Attributes:
+        path: the MCAP file.
+        gaps: counts and exact sequence gaps per (vehicle, topic).
+        designs: design summary per vehicle (those that answered).
+        invalid: messages that could not be decoded or broke the schema.
+        duration_s: wall time recorded, s.
+    """
+
+    path: Path
+    gaps: GapTracker
+    designs: dict[str, dict[str, Any]] = field(default_factory=dict)
+    invalid: int = 0
+    duration_s: float = 0.0
+
+    def counts(self) -> dict[tuple[str, str], int]:
+        """Messages per (vehicle, topic)."""
+        return {k: t.count for k, t in self.gaps.tracks.items()}
+
+    def report(self) -> str:
+        """Human-readable per-topic counts and gaps."""
+        head = f"recorded {self.gaps.total} messages in {self.duration_s:.1f} s to {self.path}"
+        tail = f"\n{self.invalid} invalid messages" if self.invalid else ""
+        designs = f"\ndesign summaries: {', '.join(sorted(self.designs)) or 'none'}"
+        return f"{head}\n{self.gaps.report()}{designs}{tail}"
+
+
+class McapTelemetryWriter:
+    """Writes decoded telemetry payloads to a chunked MCAP file (thread-safe)."""
+
+    def __init__(self, path: str | Path, chunk_size: int = DEFAULT_CHUNK_SIZE) -> None:
+        self.path = Path(path)
+        self._stream = _FlushEveryWrite(self.path)
+        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.LZ4)
+        self._writer.start(profile="", library="ffb-telemetry")
+        self._schema_ids: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._lock = threading.Lock()
+        self._closed = False
+
+    def _channel(self, key_expr: str, topic: str) -> int:
+        ch = self._channels.get(key_expr)
+        if ch is None:
+            sid = self._schema_ids.get(topic)
+            if sid is None:
+                body = schema.json_schema(topic) if topic in schema.TOPICS else _DESIGN_SCHEMA
+                name = schema.schema_name(topic) if topic in schema.TOPICS else "ffb.design"
+                sid = self._writer.register_schema(name, "jsonschema", json.dumps(body).encode())
+                self._schema_ids[topic] = sid
+            ch = self._writer.register_channel(
+                key_expr, "json", sid, metadata={"zenoh_encoding": schema.ENCODING, "schema_version": str(schema.SCHEMA_VERSION)}
+            )
+            self._channels[key_expr] = ch
+        return ch
+
+    def write(self, key_expr: str, topic: str, payload: dict[str, Any], log_time_ns: int) -> None:
+        """Append one decoded payload (``topic`` may be ``"design"``)."""
+        data = schema.to_json_bytes(payload)
+        wall = payload.get("wall")
+        publish_ns = int(wall * 1e9) if isinstance(wall, (int, float)) else log_time_ns
+        seq = payload.get("seq", 0)
+        with self._lock:
+            if self._closed:
+                return
+            ch = self._channel(key_expr, topic)
+            self._writer.add_message(ch, log_time_ns, data, publish_ns, sequence=seq if isinstance(seq, int) else 0)
+
+    def close(self) -> None:
+        """Finish the file (summary, index, footer)."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._writer.finish()
+            self._stream.close()
+
+
+class Recorder:
+    """Subscribes to telemetry and writes every message to MCAP.
+
+    Args:
+        path: output ``.mcap`` file (overwritten).
+        config: Zenoh network to join (ignored when ``session`` is given).
+        session: an open Zenoh session to subscribe on (e.g. ``bus.session``
+            for in-process recording); not closed by the recorder.
+        vehicle: record only this vehicle id (default: all).
+        chunk_size: MCAP chunk size, bytes.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        config: TelemetryConfig | None = None,
+        *,
+        session: zenoh.Session | None = None,
+        vehicle: str | None = None,
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+    ) -> None:
+        self.path = Path(path)
+        self.vehicle = None if vehicle is None else schema.validate_vehicle_id(vehicle)
+        self._config = config or TelemetryConfig()
+        self._given_session = session
+        self._session: zenoh.Session | None = None
+        self._chunk_size = chunk_size
+        self._writer: McapTelemetryWriter | None = None
+        self._sub: Any = None
+        self._gaps = GapTracker()
+        self._designs: dict[str, dict[str, Any]] = {}
+        self._asked: set[str] = set()
+        self._invalid = 0
+        self._lock = threading.Lock()
+        self._t0 = 0.0
+        self._summary: RecordSummary | None = None
+
+    # ------------------------------------------------------------------ run
+
+    def start(self) -> "Recorder":
+        """Open the file, subscribe, and ask every vehicle for its design."""
+        self._writer = McapTelemetryWriter(self.path, self._chunk_size)
+        self._session = self._given_session if self._given_session is not None else open_session(self._config)
+        self._sub = self._session.declare_subscriber(schema.subscription_key(self.vehicle), self._on_sample)
+        self._t0 = time.time()
+        self._query_design(self.vehicle)
+        return self
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        now_ns = time.time_ns()
+        key_expr = str(sample.key_expr)
+        try:
+            vid, topic = schema.parse_key(key_expr)
+            payload = schema.decode(sample.payload.to_bytes())
+            seq = payload["seq"]
+            if topic not in schema.TOPICS or not isinstance(seq, int):
+                raise ValueError(f"unexpected topic or seq on {key_expr}")
+        except (ValueError, KeyError) as exc:
+            with self._lock:
+                self._invalid += 1
+            log.debug("recorder: skipping %s: %s", key_expr, exc)
+            return
+        with self._lock:
+            self._gaps.add(vid, topic, seq)
+            new_vehicle = vid not in self._asked
+        writer = self._writer
+        if writer is not None:
+            writer.write(key_expr, topic, payload, now_ns)
+        if new_vehicle:
+            self._query_design(vid)
+
+    def _query_design(self, vehicle: str | None) -> None:
+        """Ask asynchronously; replies are written as they come."""
+        if self._session is None:
+            return
+        if vehicle is not None:
+            with self._lock:
+                self._asked.add(vehicle)
+        try:
+            self._session.get(schema.subscription_key(vehicle, schema.DESIGN_TOPIC), self._on_design_reply, timeout=2.0)
+        except Exception as exc:  # a closing session
+            log.debug("recorder: design query failed: %s", exc)
+
+    def _on_design_reply(self, reply: zenoh.Reply) -> None:
+        sample = reply.ok
+        if sample is None:
+            return
+        try:
+            key_expr = str(sample.key_expr)
+            vid, _ = schema.parse_key(key_expr)
+            summary = schema.decode_design(sample.payload.to_bytes())
+        except ValueError as exc:
+            log.warning("recorder: bad design reply: %s", exc)
+            return
+        with self._lock:
+            self._asked.add(vid)
+            if vid in self._designs:
+                return
+            self._designs[vid] = summary
+        writer = self._writer
+        if writer is not None:
+            writer.write(key_expr, schema.DESIGN_TOPIC, summary, time.time_ns())
+
+    def stop(self, design_wait_s: float = 1.0) -> RecordSummary:
+        """Ask vehicles without a design once more, stop, finish the file."""
+        if self._summary is not None:
+            return self._summary
+        with self._lock:
+            missing = [v for v in self._gaps.vehicles() if v not in self._designs]
+        if missing and self._session is not None:
+            for vid in missing:
+                self._query_design(vid)
+            deadline = time.monotonic() + design_wait_s
+            while time.monotonic() < deadline:
+                with self._lock:
+                    if all(v in self._designs for v in missing):
+                        break
+                time.sleep(0.02)
+        if self._sub is not None:
+            self._sub.undeclare()
+            self._sub = None
+        if self._given_session is None and self._session is not None:
+            self._session.close()
+        self._session = None
+        if self._writer is not None:
+            self._writer.close()
+        with self._lock:
+            self._summary = RecordSummary(
+                self.path, self._gaps, dict(self._designs), self._invalid, time.time() - self._t0
+            )
+        return self._summary
+
+    def snapshot(self) -> RecordSummary:
+        """Counts so far (the recording goes on)."""
+        with self._lock:
+            return RecordSummary(self.path, self._gaps, dict(self._designs), self._invalid, time.time() - self._t0)
+
+    def __enter__(self) -> "Recorder":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+# ------------------------------------------------------------------ reading
+
+
+@dataclass
+class McapMessage:
+    """One message read back: channel topic, vehicle, telemetry topic, payload, times (ns)."""
+
+    key_expr: str
+    vehicle: str
+    topic: str
+    payload: dict[str, Any]
+    log_time_ns: int
+    schema_name: str
+
+
+@dataclass
+class Recording:
+    """A whole recording read back (:func:`read_mcap`).
+
+    Attributes:
+        messages: every complete message, in file order.
+        designs: design summary per vehicle.
+        gaps: counts and gaps recomputed from the file.
+        schemas: schema name -> JSON Schema.
+        truncated: the file ended without a footer (recorder killed): what is
+            listed is everything up to the last complete chunk.
+    """
+
+    messages: list[McapMessage]
+    designs: dict[str, dict[str, Any]]
+    gaps: GapTracker
+    schemas: dict[str, dict[str, Any]]
+    truncated: bool
+
+    def of(self, vehicle: str, topic: str) -> list[dict[str, Any]]:
+        """Payloads of one vehicle's topic, in order."""
+        return [m.payload for m in self.messages if m.vehicle == vehicle and m.topic == topic]
+
+    def vehicles(self) -> list[str]:
+        """Vehicle ids in the recording, sorted."""
+        return sorted({m.vehicle for m in self.messages} | set(self.designs))
+
+
+def iter_mcap(path: str | Path) -> Iterator[tuple[str, Any]]:
+    """Yield ``("schema"|"channel"|"message"|"truncated", record)`` in file order.
+
+    A file cut short (no footer, partial last chunk) ends with one
+    ``("truncated", error)`` item instead of raising.
+    """
+    with open(path, "rb") as f:
+        reader = StreamReader(f, skip_magic=False)
+        try:
+            for rec in reader.records:
+                if isinstance(rec, Schema):
+                    yield "schema", rec
+                elif isinstance(rec, Channel):
+                    yield "channel", rec
+                elif isinstance(rec, Message):
+                    yield "message", rec
+        except (McapError, EOFError, ValueError, OSError, RuntimeError) as exc:
+            yield "truncated", exc
+
+
+def read_mcap(path: str | Path) -> Recording:
+    """Read a telemetry MCAP file (complete or cut short) back into memory."""
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    messages: list[McapMessage] = []
+    designs: dict[str, dict[str, Any]] = {}
+    gaps = GapTracker()
+    truncated = False
+    for kind, rec in iter_mcap(path):
+        if kind == "schema":
+            schemas[rec.id] = rec
+        elif kind == "channel":
+            channels[rec.id] = rec
+        elif kind == "truncated":
+            truncated = True
+            log.warning("%s ends early (%s); read up to the last complete chunk", path, rec)
+        else:
+            ch = channels[rec.channel_id]
+            vid, topic = schema.parse_key(ch.topic)
+            payload = json.loads(rec.data)
+            if topic == schema.DESIGN_TOPIC:
+                designs[vid] = payload
+                continue
+            sch = schemas.get(ch.schema_id)
+            messages.append(McapMessage(ch.topic, vid, topic, payload, rec.log_time, sch.name if sch else ""))
+            if isinstance(payload.get("seq"), int):
+                gaps.add(vid, topic, payload["seq"])
+    return Recording(
+        messages,
+        designs,
+        gaps,
+        {s.name: json.loads(s.data) for s in schemas.values() if s.data},
+        truncated,
+    )
