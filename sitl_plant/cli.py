@@ -1,0 +1,184 @@
+"""``ffb-sitl``: run the SITL plant (tri-rotor or quadrotor trainer) over MAVLink.
+
+Nothing is printed on stdout; log lines go to stderr. Exits 0 on SIGINT,
+SIGTERM and at ``--duration``; 2 on bad options; 1 when the link cannot be opened.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+
+from sitl_plant.plant import PlantConfig
+from sitl_plant.server import PlantServer, ServerConfig
+from sitl_plant.uncertainty import DisturbanceSpec, SensorNoiseSpec, parse_uncertainty
+from sitl_plant.vehicles import VEHICLES, vehicle_spec
+
+_EPILOG = """\
+protocol (MAVLink 2, dialect ffb; docs/CONTRACTS.md, docs/sitl_plant.md):
+  The plant (system 1, component 1) binds CONNECTION and waits for the
+  companion's first packet (default system 1, component 191, e.g. its
+  HEARTBEAT); from then on it sends only to that address. Plant time starts
+  at that packet. Every control period it sends one state frame:
+    ATTITUDE            roll, pitch, yaw and body rates (NED/FRD), time_boot_ms
+    LOCAL_POSITION_NED  position and velocity (NED; zeros for the trainer)
+    FFB_ACTUATOR_STATE  time_usec = plant time (us) of the frame; values =
+                        tri-rotor motor speeds (rad/s) and servo angles (rad),
+                        trainer applied voltages (V); flags
+  plus HEARTBEAT (MAV_TYPE_TRICOPTER / MAV_TYPE_QUADROTOR) and
+  FFB_PLANT_STATUS (counters) at 1 Hz, STATUSTEXT on events and bad input.
+  Commands: HIL_ACTUATOR_CONTROLS or SET_ACTUATOR_CONTROL_TARGET (group 0,
+  target system 1), time_usec echoing the FFB_ACTUATOR_STATE answered.
+  Normalisation: tri-rotor controls[0..2] = motor-speed setpoint / 10^4 RPM
+  (1047.2 rad/s) in [0, 1], controls[3..5] = servo angle / (pi/2) in [-1, 1];
+  trainer controls[0..3] = rotor voltage / 24 V in [-1, 1]. Out-of-range
+  entries are clamped, non-finite ones rejected (both counted and reported).
+  --lockstep: frame t_k, wait for the command stamped t_k (frame re-sent every
+  0.5 s), apply it for one period, frame t_k+1; bit-identical for equal options.
+  Real time: newest command held (zero-order hold); after --command-timeout-ms
+  without one the actuator failsafe engages (tri-rotor: hover-trim setpoints
+  for --failsafe-hold s, then motor cut; trainer: 0 V).
+frames: --initial-position and --initial-attitude are in the paper's frames
+  (earth NWU: x north, y west, z up; angles ZYX roll, pitch, yaw), not NED."""
+
+
+def _triple(text: str, what: str) -> tuple[float, float, float]:
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{what} must be three comma-separated numbers, got {text!r}") from None
+    if len(vals) != 3 or not all(map(math.isfinite, vals)):
+        raise argparse.ArgumentTypeError(f"{what} must be three finite comma-separated numbers, got {text!r}")
+    return vals  # type: ignore[return-value]
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def _nonneg_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``ffb-sitl`` argument parser."""
+    p = argparse.ArgumentParser(
+        prog="ffb-sitl",
+        description="SITL plant: the nonlinear tri-rotor or the hinged quadrotor trainer, "
+                    "speaking MAVLink over UDP in real time or in lockstep.",
+        epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--vehicle", choices=VEHICLES, default="trirotor", help="vehicle model (default trirotor)")
+    p.add_argument("--mavlink", metavar="CONNECTION", default="udpin:127.0.0.1:14560",
+                   help="pymavlink connection string the plant opens (default udpin:127.0.0.1:14560)")
+    p.add_argument("--lockstep", action="store_true", help="lockstep with the companion instead of real time")
+    p.add_argument("--control-rate-hz", type=_positive_int, default=250, metavar="N",
+                   help="state frames per second of plant time (default 250; must divide 10^6)")
+    p.add_argument("--physics-rate-hz", type=_positive_int, default=1000, metavar="N",
+                   help="RK4 rate, a multiple of the control rate (default 1000)")
+    p.add_argument("--uncertainty", default="none", metavar="paper|none|a,b|NUM/DEN",
+                   help="multiplicative input uncertainty Delta^2 on every input: the paper's sample, none, "
+                        "Delta = 1 + a/(s+b), or explicit Delta^2 coefficients like 1,3.504,3.07/1,1.1919,0.9206 "
+                        "(default none)")
+    p.add_argument("--disturbance", choices=("paper", "none"), default="none",
+                   help="input disturbance: paper = tri-rotor +-10%% of each input's trim-relative range, "
+                        "trainer +-1 V, piecewise constant (default none)")
+    p.add_argument("--disturbance-hold", type=_nonneg_float, default=1.0, metavar="S",
+                   help="seconds of plant time each disturbance value is held (default 1)")
+    p.add_argument("--sensor-noise", default="none", metavar="none|A,R,P,V",
+                   help="std devs on the published attitude (rad), rates (rad/s), position (m), velocity (m/s)")
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="seed of every random stream (default 0)")
+    p.add_argument("--initial-position", metavar="X,Y,Z", type=lambda t: _triple(t, "--initial-position"),
+                   help="tri-rotor start in the paper's earth NWU frame, z up, m (default 0,0,1: hovering in trim)")
+    p.add_argument("--initial-attitude", metavar="R,P,Y", type=lambda t: _triple(t, "--initial-attitude"),
+                   default=(0.0, 0.0, 0.0), help="initial roll, pitch, yaw in rad, paper frame (default 0,0,0)")
+    p.add_argument("--duration", type=_nonneg_float, metavar="S", help="stop after S seconds of plant time")
+    p.add_argument("--command-timeout-ms", type=_nonneg_float, default=100.0, metavar="MS",
+                   help="real time: command timeout before the actuator failsafe (default 100)")
+    p.add_argument("--failsafe-hold", type=_nonneg_float, default=1.0, metavar="S",
+                   help="tri-rotor failsafe: seconds of hover-trim setpoints before motor cut (default 1)")
+    p.add_argument("--companion-system", type=int, default=1, metavar="ID", help="accepted command source system")
+    p.add_argument("--companion-component", type=int, default=191, metavar="ID",
+                   help="accepted command source component (default 191, MAV_COMP_ID_ONBOARD_COMPUTER)")
+    p.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"),
+                   help="stderr log level (default WARNING)")
+    return p
+
+
+def configs_from_args(args: argparse.Namespace) -> tuple[PlantConfig, ServerConfig]:
+    """Turn parsed options into the two config dataclasses (ValueError on bad combinations)."""
+    spec = vehicle_spec(args.vehicle)
+    disturbance = None
+    if args.disturbance == "paper":
+        disturbance = DisturbanceSpec(spec.paper_disturbance, hold_s=args.disturbance_hold)
+    noise = SensorNoiseSpec()
+    if args.sensor_noise.strip().lower() != "none":
+        try:
+            sig = [float(v) for v in args.sensor_noise.split(",")]
+        except ValueError:
+            raise ValueError(f"--sensor-noise must be none or four numbers A,R,P,V, got {args.sensor_noise!r}") from None
+        if len(sig) != 4:
+            raise ValueError(f"--sensor-noise needs four numbers A,R,P,V, got {args.sensor_noise!r}")
+        noise = SensorNoiseSpec(*sig)
+    plant = PlantConfig(
+        vehicle=args.vehicle, physics_rate_hz=args.physics_rate_hz,
+        uncertainty=parse_uncertainty(args.uncertainty, args.vehicle), disturbance=disturbance, noise=noise,
+        seed=args.seed, initial_position=args.initial_position, initial_attitude=args.initial_attitude,
+        failsafe_hold_s=args.failsafe_hold)
+    spec.initial_state(plant.initial_position, plant.initial_attitude)  # validate early
+    timeout = args.command_timeout_ms / 1e3
+    if timeout <= 0:
+        raise ValueError("--command-timeout-ms must be > 0")
+    server = ServerConfig(
+        connection=args.mavlink, lockstep=args.lockstep, control_rate_hz=args.control_rate_hz,
+        duration_s=args.duration, command_timeout_s=timeout,
+        companion_system=args.companion_system, companion_component=args.companion_component)
+    return plant, server
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``ffb-sitl`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=getattr(logging, args.log_level), stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        plant_cfg, server_cfg = configs_from_args(args)
+    except ValueError as exc:
+        parser.error(str(exc))
+    stop = threading.Event()
+
+    def _stop(signum: int, _frame: object) -> None:
+        logging.getLogger("sitl_plant").info("signal %d: stopping", signum)
+        stop.set()
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    try:
+        server = PlantServer(plant_cfg, server_cfg, stop=stop)
+    except ValueError as exc:
+        parser.error(str(exc))
+    except OSError as exc:
+        print(f"ffb-sitl: cannot open {server_cfg.connection}: {exc}", file=sys.stderr)
+        return 1
+    return server.run()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,209 @@
+"""The tilt-rotor tri-rotor: 18-state nonlinear model (METHOD.md section 5).
+
+Frames: earth NWU (x north, y west, z up), body FLU; Euler angles ZYX,
+``R_b^e = Rz(psi) Ry(theta) Rx(phi)``. State order (SI units)::
+
+    x = (v (3, body, m/s), w (3, body rates, rad/s), eta = (phi, theta, psi) (rad),
+         lambda = (x, y, z) (earth NWU, m),
+         x_a = (w_m1, w_m2, w_m3 (motor speeds, rad/s), a_1, a_2, a_3 (servo tilts, rad)))
+
+Input ``u`` = the six actuator *setpoints* actually applied (after uncertainty,
+disturbance and saturation): ``(w_sp1..3 rad/s, a_sp1..3 rad)``.
+
+Equations (docs/CONTRACTS.md: the paper's model with an explicit arm length)::
+
+    v'      = g_b(eta) - w x v + (kf / M) H_f rho
+    w'      = I^-1 (tau - w x I w),   tau = (l kf H_t - kt H_f) rho
+    eta'    = Psi(eta) w
+    lambda' = R_b^e(eta) v
+    w_mi'   = c_m w_mi + k_m w_spi,   a_i' = c_s a_i + k_s a_spi
+    rho     = (w_m1^2 sin a1, w_m2^2 sin a2, w_m3^2 sin a3,
+               w_m1^2 cos a1, w_m2^2 cos a2, w_m3^2 cos a3)
+
+Gravity is the standard body-frame direction ``g_b = R^T (0, 0, -g) =
+g (sin th, -sin ph cos th, -cos ph cos th)``. The paper prints
+``(sin th, -sin th cos th, -cos ph cos th)`` (METHOD.md section 5); its middle
+entry does not come from any rotation of the gravity vector (at ``ph != 0,
+th = 0`` it would give no lateral component although the body is rolled), so
+it is taken as a typo, and the companion's linearisation and feedback
+linearisation use the same standard form.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from sitl_plant.dynamics.integrate import evaluate_numpy
+from sitl_plant.dynamics.kinematics import body_to_earth, euler_rates
+
+N_STATES = 18
+N_INPUTS = 6
+#: Index slices into the state vector.
+V, W, ETA, POS, MOTORS, SERVOS = (
+    slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15), slice(15, 18),
+)
+#: 10^4 RPM in rad/s: the motor-speed setpoint limit and normalisation scale.
+MOTOR_SPEED_MAX = 1e4 * 2.0 * math.pi / 60.0
+#: Servo-angle setpoint limit and normalisation scale (rad).
+SERVO_ANGLE_MAX = math.pi / 2.0
+
+_S32 = math.sqrt(3.0) / 2.0
+
+
+@dataclass(frozen=True)
+class TrirotorParams:
+    """Nominal tri-rotor parameters (docs/CONTRACTS.md), SI units.
+
+    Attributes:
+        mass: total mass M (kg).
+        inertia: principal moments (Ixx, Iyy, Izz) in body FLU (kg m^2).
+        arm: arm length l (m); motor 1 at +x, motors 2, 3 at 120 and 240 deg.
+        kf: thrust per squared motor speed (N/(rad/s)^2).
+        kt: drag torque per squared motor speed (N m/(rad/s)^2).
+        g: gravity (m/s^2).
+        c_m, k_m: motor model ``w' = c_m w + k_m w_sp`` (1/s).
+        c_s, k_s: servo model ``a' = c_s a + k_s a_sp`` (1/s).
+        motor_speed_max: motor-speed setpoint upper limit (rad/s); lower limit 0.
+        servo_angle_max: servo-angle setpoint limit, symmetric (rad).
+    """
+
+    mass: float = 1.5
+    inertia: tuple[float, float, float] = (0.02, 0.02, 0.035)
+    arm: float = 0.25
+    kf: float = 1.8e-5
+    kt: float = 2.88e-7
+    g: float = 9.81
+    c_m: float = -20.0
+    k_m: float = 20.0
+    c_s: float = -50.0
+    k_s: float = 50.0
+    motor_speed_max: float = MOTOR_SPEED_MAX
+    servo_angle_max: float = SERVO_ANGLE_MAX
+
+    def __post_init__(self) -> None:
+        positive = {"mass": self.mass, "arm": self.arm, "kf": self.kf, "g": self.g,
+                    "motor_speed_max": self.motor_speed_max, "servo_angle_max": self.servo_angle_max}
+        for name, value in positive.items():
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"TrirotorParams.{name} must be finite and > 0, got {value!r}")
+        if len(self.inertia) != 3 or not all(math.isfinite(i) and i > 0 for i in self.inertia):
+            raise ValueError(f"TrirotorParams.inertia must be three finite moments > 0, got {self.inertia!r}")
+        if not (self.c_m < 0 and self.c_s < 0):
+            raise ValueError(f"actuator poles c_m, c_s must be negative, got {self.c_m}, {self.c_s}")
+        if not (math.isfinite(self.kt) and self.kt >= 0):
+            raise ValueError(f"TrirotorParams.kt must be finite and >= 0, got {self.kt!r}")
+
+    @property
+    def input_min(self) -> tuple[float, ...]:
+        """Lower setpoint limits (rad/s x3, rad x3)."""
+        return (0.0,) * 3 + (-self.servo_angle_max,) * 3
+
+    @property
+    def input_max(self) -> tuple[float, ...]:
+        """Upper setpoint limits (rad/s x3, rad x3)."""
+        return (self.motor_speed_max,) * 3 + (self.servo_angle_max,) * 3
+
+
+@dataclass(frozen=True)
+class HoverTrim:
+    """Hover equilibrium at zero attitude: all servos at ``alpha``, all motors at ``omega``."""
+
+    alpha: float  # rad
+    omega: float  # rad/s
+
+    @property
+    def setpoints(self) -> tuple[float, ...]:
+        """The six actuator setpoints holding this trim (unit-DC-gain actuators)."""
+        return (self.omega,) * 3 + (self.alpha,) * 3
+
+
+def hover_trim(p: TrirotorParams) -> HoverTrim:
+    """Hover trim: ``tan(alpha) = kt / (l kf)`` cancels the drag yaw torque and
+    ``3 kf omega^2 cos(alpha) = M g`` carries the weight (docs/CONTRACTS.md)."""
+    alpha = math.atan2(p.kt, p.arm * p.kf)
+    omega = math.sqrt(p.mass * p.g / (3.0 * p.kf * math.cos(alpha)))
+    return HoverTrim(alpha=alpha, omega=omega)
+
+
+def make_rhs(p: TrirotorParams) -> Callable[[Sequence[float], Sequence[float]], list[float]]:
+    """Return the fast right-hand side ``f(x, u) -> xdot`` on lists of floats.
+
+    The parameters are bound once as closure constants (the hot path of the
+    plant calls this four times per RK4 step).
+    """
+    g = p.g
+    kf_m = p.kf / p.mass
+    lkf = p.arm * p.kf
+    kt = p.kt
+    ix, iy, iz = p.inertia
+    c_m, k_m, c_s, k_s = p.c_m, p.k_m, p.c_s, p.k_s
+    sin, cos = math.sin, math.cos
+
+    def rhs(x: Sequence[float], u: Sequence[float]) -> list[float]:
+        (vx, vy, vz, wx, wy, wz, ph, th, ps, _px, _py, _pz,
+         m1, m2, m3, a1, a2, a3) = x
+        q1, q2, q3 = m1 * m1, m2 * m2, m3 * m3
+        h1, h2, h3 = q1 * sin(a1), q2 * sin(a2), q3 * sin(a3)  # rho[0:3]
+        c1, c2, c3 = q1 * cos(a1), q2 * cos(a2), q3 * cos(a3)  # rho[3:6]
+        # H_f rho and H_t rho
+        fx = _S32 * (h3 - h2)
+        fy = h1 - 0.5 * (h2 + h3)
+        fz = c1 + c2 + c3
+        tx = lkf * (_S32 * (c2 - c3)) - kt * fx
+        ty = lkf * (0.5 * (c2 + c3) - c1) - kt * fy
+        tz = lkf * (h1 + h2 + h3) - kt * fz
+        sph, cph = sin(ph), cos(ph)
+        sth, cth = sin(th), cos(th)
+        sps, cps = sin(ps), cos(ps)
+        # v' = g_b - w x v + (kf/M) F
+        dvx = g * sth - (wy * vz - wz * vy) + kf_m * fx
+        dvy = -g * sph * cth - (wz * vx - wx * vz) + kf_m * fy
+        dvz = -g * cph * cth - (wx * vy - wy * vx) + kf_m * fz
+        # w' = I^-1 (tau - w x I w)
+        dwx = (tx - (iz - iy) * wy * wz) / ix
+        dwy = (ty - (ix - iz) * wz * wx) / iy
+        dwz = (tz - (iy - ix) * wx * wy) / iz
+        # eta' = Psi(eta) w (ZYX)
+        dph, dth, dps = euler_rates(sph, cph, sth, cth, wx, wy, wz)
+        dpx, dpy, dpz = body_to_earth(sph, cph, sth, cth, sps, cps, vx, vy, vz)
+        return [dvx, dvy, dvz, dwx, dwy, dwz, dph, dth, dps, dpx, dpy, dpz,
+                c_m * m1 + k_m * u[0], c_m * m2 + k_m * u[1], c_m * m3 + k_m * u[2],
+                c_s * a1 + k_s * u[3], c_s * a2 + k_s * u[4], c_s * a3 + k_s * u[5]]
+
+    return rhs
+
+
+def rhs(x: np.ndarray, u: np.ndarray, params: TrirotorParams = TrirotorParams()) -> np.ndarray:
+    """``xdot = f(x, u, params)`` on numpy arrays (analysis and tests; slow path)."""
+    return evaluate_numpy(make_rhs(params), x, u, N_STATES, N_INPUTS, "tri-rotor")
+
+
+def initial_state(
+    p: TrirotorParams,
+    position: Sequence[float] = (0.0, 0.0, 1.0),
+    attitude: Sequence[float] = (0.0, 0.0, 0.0),
+) -> list[float]:
+    """Hover-trim state at ``position`` (earth NWU, m) and ``attitude`` (phi, theta,
+    psi, rad): zero velocity and rates, actuators at their trim values."""
+    pos = [float(c) for c in position]
+    att = [float(c) for c in attitude]
+    if len(pos) != 3 or len(att) != 3 or not all(map(math.isfinite, pos + att)):
+        raise ValueError(f"initial position and attitude need 3 finite numbers each, got {position!r}, {attitude!r}")
+    if pos[2] < 0.0:
+        raise ValueError(f"initial z (NWU, up) must be >= 0 (ground plane at z = 0), got {pos[2]}")
+    if abs(att[1]) >= 0.5 * math.pi - 1e-3:
+        raise ValueError(f"initial pitch must be inside +-pi/2 (Euler singularity), got {att[1]}")
+    trim = hover_trim(p)
+    return [0.0] * 6 + att + pos + [trim.omega] * 3 + [trim.alpha] * 3
+
+
+def earth_velocity(x: Sequence[float]) -> tuple[float, float, float]:
+    """Earth-frame (NWU) velocity ``R_b^e v`` (m/s) of a tri-rotor state."""
+    ph, th, ps = x[6], x[7], x[8]
+    return body_to_earth(math.sin(ph), math.cos(ph), math.sin(th), math.cos(th),
+                          math.sin(ps), math.cos(ps), x[0], x[1], x[2])
+

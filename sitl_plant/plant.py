@@ -1,0 +1,159 @@
+"""The simulated vehicle with its model error: one object, no I/O, no clock.
+
+:class:`Plant` advances one physics step at a time with a held actuator
+command (physical units, already within limits), through
+
+    command -> Delta^2 on the trim-relative part -> + disturbance -> saturation
+            -> RK4 of the vehicle model -> ground plane / divergence check
+
+and publishes its state in the paper's frames (optionally with sensor noise).
+Plant time is an integer count of physics steps, so time stamps are exact.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+from sitl_plant.dynamics.integrate import rk4_step
+from sitl_plant.uncertainty import (
+    DisturbanceSpec,
+    InputDisturbance,
+    InputFilter,
+    SensorNoise,
+    SensorNoiseSpec,
+    UncertaintySpec,
+    rng_streams,
+)
+from sitl_plant.vehicles import VehicleSpec, clamp, is_finite, vehicle_spec
+
+_log = logging.getLogger(__name__)
+#: |cos(theta)| below this counts as the Euler singularity (state frozen, reported).
+_COS_THETA_MIN = 1e-6
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Everything that defines a simulated vehicle and its model error.
+
+    Attributes:
+        vehicle: 'trirotor' or 'quadrotor'.
+        physics_rate_hz: RK4 rate (Hz).
+        uncertainty: ``Delta^2`` on every input, or None for the nominal plant.
+        disturbance: input disturbance, or None.
+        noise: sensor noise on the published state.
+        seed: seed of every random stream (disturbance, noise).
+        initial_position: tri-rotor start (earth NWU, m); None = (0, 0, 1).
+        initial_attitude: (phi, theta, psi) at start (rad, paper frame).
+        failsafe_hold_s: tri-rotor failsafe: seconds of hover-trim setpoints before motor cut.
+    """
+
+    vehicle: str = "trirotor"
+    physics_rate_hz: int = 1000
+    uncertainty: UncertaintySpec | None = None
+    disturbance: DisturbanceSpec | None = None
+    noise: SensorNoiseSpec = field(default_factory=SensorNoiseSpec)
+    seed: int = 0
+    initial_position: tuple[float, float, float] | None = None
+    initial_attitude: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    failsafe_hold_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        vehicle_spec(self.vehicle)  # validates the name
+        if not (isinstance(self.physics_rate_hz, int) and self.physics_rate_hz > 0):
+            raise ValueError(f"physics_rate_hz must be a positive integer (Hz), got {self.physics_rate_hz!r}")
+        if not (math.isfinite(self.failsafe_hold_s) and self.failsafe_hold_s >= 0):
+            raise ValueError(f"failsafe_hold_s must be >= 0 s, got {self.failsafe_hold_s!r}")
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
+
+
+class Plant:
+    """The simulated vehicle. Call :meth:`step` once per physics step."""
+
+    def __init__(self, config: PlantConfig) -> None:
+        self.config = config
+        self.spec: VehicleSpec = vehicle_spec(config.vehicle)
+        self.dt = 1.0 / config.physics_rate_hz
+        self.x: list[float] = self.spec.initial_state(config.initial_position, config.initial_attitude)
+        self.steps = 0
+        self.u_applied: list[float] = list(self.spec.u_trim)
+        self.saturated = False  # the last step's applied input hit a limit
+        self.crash_reason: str | None = None
+        dist_rng, noise_rng = rng_streams(config.seed, 2)
+        n = self.spec.n_inputs
+        self._filter = InputFilter(config.uncertainty, n, self.dt) if config.uncertainty else None
+        self._disturbance = None
+        if config.disturbance is not None:
+            if len(config.disturbance.amplitude) != n:
+                raise ValueError(f"disturbance needs {n} amplitudes for {config.vehicle}, got {len(config.disturbance.amplitude)}")
+            self._disturbance = InputDisturbance(config.disturbance, dist_rng, self.dt)
+        self._noise = SensorNoise(config.noise, noise_rng) if config.noise.enabled else None
+        self._rhs = self.spec.rhs
+        self._trim = self.spec.u_trim
+        self._lo, self._hi = self.spec.u_min, self.spec.u_max
+
+    @property
+    def time_s(self) -> float:
+        """Plant time (s)."""
+        return self.steps * self.dt
+
+    @property
+    def crashed(self) -> bool:
+        """True once the vehicle hit the ground or the integration diverged (state frozen)."""
+        return self.crash_reason is not None
+
+    def applied_input(self, u_cmd: Sequence[float]) -> list[float]:
+        """The input the model sees this step for command ``u_cmd`` (physical units):
+        uncertainty on the trim-relative part, plus disturbance, then saturation.
+        Advances the filter and disturbance state (call once per step)."""
+        u = list(u_cmd)
+        trim = self._trim
+        if self._filter is not None:
+            u = [t + y for t, y in zip(trim, self._filter.step([a - t for a, t in zip(u, trim)]))]
+        if self._disturbance is not None:
+            u = [a + d for a, d in zip(u, self._disturbance.at_step(self.steps))]
+        u, self.saturated = clamp(u, self._lo, self._hi)
+        return u
+
+    def step(self, u_cmd: Sequence[float]) -> None:
+        """Advance one physics step (``dt`` s) holding command ``u_cmd`` (physical units)."""
+        u = self.applied_input(u_cmd)
+        self.u_applied = u
+        self.steps += 1
+        if self.crash_reason is not None:
+            return
+        x_new = rk4_step(self._rhs, self.x, u, self.dt)
+        if not is_finite(x_new) or abs(math.cos(x_new[7 if self.spec.has_ground else 1])) < _COS_THETA_MIN:
+            self.crash_reason = "diverged (non-finite state or pitch at +-90 deg)"
+            self._freeze(self.x)
+        elif self.spec.has_ground and x_new[11] < 0.0:
+            self.crash_reason = f"hit the ground at {self.time_s:.3f} s (vertical speed {self._vz(self.x):.2f} m/s)"
+            x_new[11] = 0.0
+            self._freeze(x_new)
+        else:
+            self.x = x_new
+            return
+        _log.warning("plant %s: %s; state frozen", self.spec.name, self.crash_reason)
+
+    def _freeze(self, x: list[float]) -> None:
+        """Stop the motion: keep pose and actuators, zero velocities and rates."""
+        x = list(x)
+        rates = slice(0, 6) if self.spec.has_ground else slice(3, 6)
+        x[rates] = [0.0] * (rates.stop - rates.start)
+        self.x = x
+
+    def _vz(self, x: Sequence[float]) -> float:
+        return self.spec.outputs(x)[11]
+
+    def observe(self) -> list[float]:
+        """Published state (paper frames): attitude (rad), body rates (rad/s),
+        position and velocity (earth NWU, m, m/s); with sensor noise if configured."""
+        y = self.spec.outputs(self.x)
+        return self._noise.apply(y) if self._noise is not None else y
+
+    def actuator_values(self) -> list[float]:
+        """Actuator state for FFB_ACTUATOR_STATE (rad/s, rad, or applied V)."""
+        return self.spec.actuator_values(self.x, self.u_applied)

@@ -1,0 +1,176 @@
+"""The plant's side of the wire protocol, as pure functions (no sockets, no clock).
+
+Receive path: :func:`receive` turns one datagram (bytes) into a list of
+:class:`Command` (a validated, clamped actuator command), :class:`PeerMessage`
+(any other message from the companion: it tells the plant where the companion
+is) or :class:`Rejected` (with the counter it belongs to and a reason). It
+depends only on its arguments, so it can be fuzzed directly; MAVLink signing
+would be checked here as well.
+
+Send path: :func:`state_frame` builds the three messages of a state frame
+(ATTITUDE, LOCAL_POSITION_NED, FFB_ACTUATOR_STATE) from the paper-frame state,
+converting to NED/FRD once, here, with :func:`mavlink_defs.frames.flip_axes`.
+See docs/CONTRACTS.md for the protocol.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from types import ModuleType
+from typing import Any, Union
+
+from mavlink_defs import load_dialect
+from mavlink_defs.frames import flip_axes
+
+#: Rejection counters (FFB_PLANT_STATUS fields) plus "ignored" (not counted on the wire).
+MALFORMED, REJECTED, IGNORED = "malformed", "rejected", "ignored"
+COMMAND_MESSAGES = ("HIL_ACTUATOR_CONTROLS", "SET_ACTUATOR_CONTROL_TARGET")
+
+
+@dataclass(frozen=True)
+class RxPolicy:
+    """What the plant accepts.
+
+    Attributes:
+        norm_min, norm_max: normalised limits per used control channel.
+        lockstep: lockstep mode (a command must echo the awaited state's stamp).
+        companion_system, companion_component: the only accepted command source.
+        plant_system: the plant's system id (SET_ACTUATOR_CONTROL_TARGET.target_system).
+    """
+
+    norm_min: tuple[float, ...]
+    norm_max: tuple[float, ...]
+    lockstep: bool = False
+    companion_system: int = 1
+    companion_component: int = 191
+    plant_system: int = 1
+
+
+@dataclass(frozen=True)
+class StampWindow:
+    """Time stamps (plant time, us) a command may carry right now.
+
+    Lockstep: exactly ``awaited``. Real time: between ``last_accepted`` (the
+    newest command already applied; equal is allowed) and ``newest`` (the
+    newest state frame published).
+    """
+
+    awaited: int | None
+    newest: int
+    last_accepted: int = -1
+
+
+@dataclass(frozen=True)
+class Command:
+    """A validated actuator command: normalised controls within limits."""
+
+    time_usec: int
+    controls: tuple[float, ...]
+    clamped: bool
+    source: str  # message name
+
+
+@dataclass(frozen=True)
+class PeerMessage:
+    """A well-formed non-command message from the companion (e.g. its HEARTBEAT)."""
+
+    name: str
+
+
+@dataclass(frozen=True)
+class Rejected:
+    """Something the plant did not apply: ``counter`` is MALFORMED, REJECTED or IGNORED."""
+
+    counter: str
+    reason: str
+
+
+RxEvent = Union[Command, PeerMessage, Rejected]
+
+
+def decode_datagram(data: bytes, dialect: ModuleType | None = None) -> list[Any]:
+    """Parse one datagram into MAVLink messages and :class:`Rejected` (malformed) entries.
+
+    A fresh parser per datagram: a truncated packet cannot swallow the next
+    datagram's bytes. Unknown message ids and bad CRCs come back as rejections.
+    """
+    d = dialect or load_dialect()
+    parser = d.MAVLink(None, 0, 0)
+    parser.robust_parsing = True
+    out: list[Any] = []
+    try:
+        msgs = parser.parse_buffer(bytes(data)) or []
+    except Exception as exc:  # the parser must never take the plant down
+        return [Rejected(MALFORMED, f"parser error: {exc}")]
+    for m in msgs:
+        if m.get_type() == "BAD_DATA":
+            out.append(Rejected(MALFORMED, f"bad MAVLink data: {getattr(m, 'reason', '?')}"))
+        else:
+            out.append(m)
+    if parser.buf_len() > 0:
+        out.append(Rejected(MALFORMED, f"truncated packet ({parser.buf_len()} trailing bytes)"))
+    return out
+
+
+def validate_message(msg: Any, policy: RxPolicy, window: StampWindow) -> RxEvent:
+    """Classify one parsed message: a :class:`Command`, a :class:`PeerMessage` or a :class:`Rejected`."""
+    name = msg.get_type()
+    from_companion = (msg.get_srcSystem(), msg.get_srcComponent()) == (
+        policy.companion_system, policy.companion_component)
+    if name not in COMMAND_MESSAGES:
+        if from_companion:
+            return PeerMessage(name)
+        return Rejected(IGNORED, f"{name} from {msg.get_srcSystem()}/{msg.get_srcComponent()} (not the companion)")
+    if not from_companion:
+        return Rejected(REJECTED, f"{name} from {msg.get_srcSystem()}/{msg.get_srcComponent()}, "
+                                  f"expected {policy.companion_system}/{policy.companion_component}")
+    if name == "SET_ACTUATOR_CONTROL_TARGET":
+        if msg.group_mlx != 0:
+            return Rejected(REJECTED, f"{name} group {msg.group_mlx}, only group 0 is used")
+        if msg.target_system != policy.plant_system:
+            return Rejected(REJECTED, f"{name} for system {msg.target_system}, plant is {policy.plant_system}")
+    controls = list(msg.controls)
+    n = len(policy.norm_min)
+    if not all(map(math.isfinite, controls)):
+        return Rejected(REJECTED, f"{name} has non-finite controls {controls[:n]}")
+    stamp = int(msg.time_usec)
+    if window.awaited is not None:
+        if stamp != window.awaited:
+            return Rejected(REJECTED, f"{name} time_usec {stamp} does not answer the state at {window.awaited}")
+    elif stamp > window.newest or stamp < window.last_accepted:
+        return Rejected(REJECTED, f"{name} time_usec {stamp} outside [{window.last_accepted}, {window.newest}]")
+    used = controls[:n]
+    clamped = [min(max(v, lo), hi) for v, lo, hi in zip(used, policy.norm_min, policy.norm_max)]
+    return Command(stamp, tuple(clamped), clamped != used, name)
+
+
+def receive(data: bytes, policy: RxPolicy, window: StampWindow, dialect: ModuleType | None = None) -> list[RxEvent]:
+    """The whole receive path for one datagram: bytes in, classified events out."""
+    return [m if isinstance(m, Rejected) else validate_message(m, policy, window)
+            for m in decode_datagram(data, dialect)]
+
+
+def state_frame(
+    dialect: ModuleType,
+    time_usec: int,
+    y: Sequence[float],
+    actuators: Sequence[float],
+    vehicle: int,
+    flags: int,
+) -> list[Any]:
+    """The three messages of one state frame, in order (docs/CONTRACTS.md).
+
+    ``y`` is the plant's published 12-vector in paper frames (attitude, body
+    rates, position NWU, velocity NWU); it is converted to NED/FRD here.
+    ``actuators`` (at most 8) go to FFB_ACTUATOR_STATE.values.
+    """
+    att, rates, pos, vel = (flip_axes(y[i:i + 3]).tolist() for i in (0, 3, 6, 9))
+    ms = (time_usec // 1000) & 0xFFFFFFFF  # uint32 on the wire
+    values = list(actuators) + [0.0] * (8 - len(actuators))
+    return [
+        dialect.MAVLink_attitude_message(ms, *att, *rates),
+        dialect.MAVLink_local_position_ned_message(ms, *pos, *vel),
+        dialect.MAVLink_ffb_actuator_state_message(time_usec, values, vehicle, len(actuators), flags),
+    ]

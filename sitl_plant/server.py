@@ -1,0 +1,475 @@
+"""The plant's MAVLink server: real-time and lockstep loops around :class:`Plant`.
+
+I/O lives here and only here: the socket (through :class:`Link`), the
+monotonic clock, STATUSTEXT and log lines. Decoding and validation of what
+arrives is the pure :func:`sitl_plant.protocol.receive`; the vehicle is the
+pure :class:`sitl_plant.plant.Plant`. Protocol: docs/CONTRACTS.md and
+docs/sitl_plant.md.
+
+* Both modes wait for the companion's first packet (from the configured
+  system/component) before plant time starts; state frames go only to that
+  companion's address.
+* Lockstep: frame ``t_k`` out, wait for the command stamped ``t_k`` (re-send the
+  frame every ``resend_s`` wall seconds meanwhile), apply it for one control
+  period, frame ``t_{k+1}`` out. No clock involved, so runs are bit-identical.
+* Real time: plant time follows the monotonic clock from the first packet on;
+  a deadline scheduler (``t0 + k T``, never ``now + T``) integrates each
+  control period, each physics sub-step using the newest command that had
+  arrived by its start (zero-order hold), and publishes the frame. Without a
+  valid command for ``command_timeout_s`` the actuator failsafe engages
+  (:func:`sitl_plant.vehicles.failsafe_setpoints`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import select
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from mavlink_defs import connect, load_dialect
+from sitl_plant.plant import Plant, PlantConfig
+from sitl_plant.protocol import (
+    IGNORED,
+    MALFORMED,
+    REJECTED,
+    Command,
+    Rejected,
+    RxPolicy,
+    StampWindow,
+    receive,
+    state_frame,
+)
+from sitl_plant.vehicles import failsafe_setpoints
+
+_log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ServerConfig:
+    """How the plant talks and keeps time.
+
+    Attributes:
+        connection: pymavlink connection string the plant opens (udpin binds).
+        lockstep: lockstep (True) or real time (False).
+        control_rate_hz: state frames per second of plant time (Hz).
+        duration_s: stop after this much plant time (s); None = run until stopped.
+        command_timeout_s: real time: seconds without a valid command before the failsafe.
+        resend_s: lockstep: wall seconds between re-sends of an unanswered frame.
+        companion_system, companion_component: the only accepted command source.
+        plant_system, plant_component: the plant's own MAVLink ids.
+        statustext_per_s: at most this many STATUSTEXT/log reports of bad input per wall second.
+        max_lag_s: real time: when the loop falls this far behind the clock, it
+            re-anchors the schedule instead of racing to catch up.
+    """
+
+    connection: str = "udpin:127.0.0.1:14560"
+    lockstep: bool = False
+    control_rate_hz: int = 250
+    duration_s: float | None = None
+    command_timeout_s: float = 0.1
+    resend_s: float = 0.5
+    companion_system: int = 1
+    companion_component: int = 191
+    plant_system: int = 1
+    plant_component: int = 1
+    statustext_per_s: float = 5.0
+    max_lag_s: float = 0.25
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.control_rate_hz, int) and self.control_rate_hz > 0):
+            raise ValueError(f"control_rate_hz must be a positive integer (Hz), got {self.control_rate_hz!r}")
+        if self.duration_s is not None and not (math.isfinite(self.duration_s) and self.duration_s >= 0):
+            raise ValueError(f"duration_s must be >= 0 s, got {self.duration_s!r}")
+        for name in ("command_timeout_s", "resend_s", "statustext_per_s", "max_lag_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be > 0, got {value!r}")
+        for name in ("companion_system", "companion_component", "plant_system", "plant_component"):
+            value = getattr(self, name)
+            if not (0 <= value <= 255):
+                raise ValueError(f"{name} must be within 0..255, got {value!r}")
+
+
+@dataclass
+class Counters:
+    """The FFB_PLANT_STATUS counters, plus local-only ones."""
+
+    accepted: int = 0
+    rejected: int = 0
+    clamped: int = 0
+    malformed: int = 0
+    failsafe_entries: int = 0
+    ignored: int = 0  # well-formed messages from others: logged, not on the wire
+    deadline_misses: int = 0  # real time: frames published more than a period late
+    frames: int = 0
+
+    def snapshot(self) -> tuple[int, ...]:
+        return (self.accepted, self.rejected, self.clamped, self.malformed, self.failsafe_entries)
+
+
+class Link:
+    """A MAVLink connection that talks to exactly one peer (the companion).
+
+    For ``udpin`` connections the plant reads and writes the bound socket
+    itself, so packets from strangers cannot redirect its output (pymavlink's
+    udpin would send to every address it has heard from).
+    """
+
+    def __init__(self, connection: str, system: int, component: int) -> None:
+        self.conn = connect(connection, system, component)
+        self.mav = self.conn.mav
+        self.mav.file = self  # mav.send(msg) -> self.write(bytes)
+        self._udp_server = bool(getattr(self.conn, "udp_server", False))
+        self._sock = getattr(self.conn, "port", None)
+        self.peer: Any = None
+        self.tx_messages = 0
+
+    @property
+    def ready(self) -> bool:
+        """Whether the plant knows where to send (udpin: once the companion was heard)."""
+        return self.peer is not None or not self._udp_server
+
+    def fileno(self) -> int:
+        """File descriptor to wait on with select."""
+        if self._sock is not None and hasattr(self._sock, "fileno"):
+            return self._sock.fileno()
+        return self.conn.fd
+
+    def recv(self) -> tuple[bytes, Any] | None:
+        """One datagram (or chunk) and its source address, or None when nothing is waiting."""
+        try:
+            if self._udp_server:
+                data, addr = self._sock.recvfrom(65535)
+                return data, addr
+            data = self.conn.recv()
+        except (BlockingIOError, InterruptedError):
+            return None
+        except OSError as exc:  # e.g. ECONNREFUSED after the peer went away
+            _log.debug("receive error ignored: %s", exc)
+            return None
+        return (bytes(data), None) if data else None
+
+    def write(self, buf: bytes) -> None:
+        """Send bytes to the peer (before the peer is known, nothing is sent on udpin)."""
+        if self._udp_server:
+            if self.peer is not None:
+                try:
+                    self._sock.sendto(buf, self.peer)
+                except OSError as exc:
+                    _log.debug("send error ignored: %s", exc)
+        else:
+            self.conn.write(buf)
+
+    def send(self, msg: Any) -> None:
+        """Pack and send one message with the plant's ids."""
+        self.mav.send(msg)
+        self.tx_messages += 1
+
+    def local_address(self) -> Any:
+        """The bound address (useful with port 0)."""
+        return self._sock.getsockname() if self._sock is not None and hasattr(self._sock, "getsockname") else None
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+class PlantServer:
+    """Runs one plant over one link until ``stop`` is set or ``duration_s`` is reached.
+
+    ``on_frame(time_usec, y, actuators)``, if given, sees every published state
+    frame (paper frames) after it is sent: tests and tools use it to record runs.
+    """
+
+    def __init__(
+        self,
+        plant_config: PlantConfig,
+        server_config: ServerConfig,
+        stop: threading.Event | None = None,
+        on_frame: Callable[[int, Sequence[float], Sequence[float]], None] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if plant_config.physics_rate_hz % server_config.control_rate_hz:
+            raise ValueError(
+                f"physics rate {plant_config.physics_rate_hz} Hz must be a multiple of the control rate "
+                f"{server_config.control_rate_hz} Hz")
+        if 1_000_000 % server_config.control_rate_hz:
+            raise ValueError(f"control rate {server_config.control_rate_hz} Hz must divide 1 MHz "
+                             "(integer microsecond periods keep time stamps exact)")
+        self.pc, self.sc = plant_config, server_config
+        self.plant = Plant(plant_config)
+        self.spec = self.plant.spec
+        self.dialect = load_dialect()
+        self.stop = stop or threading.Event()
+        self.on_frame = on_frame
+        self.clock = clock
+        self.counters = Counters()
+        self.substeps = plant_config.physics_rate_hz // server_config.control_rate_hz
+        self.period_us = 1_000_000 // server_config.control_rate_hz
+        self.policy = RxPolicy(
+            norm_min=self.spec.norm_min, norm_max=self.spec.norm_max, lockstep=server_config.lockstep,
+            companion_system=server_config.companion_system,
+            companion_component=server_config.companion_component, plant_system=server_config.plant_system)
+        self.vehicle_enum = (self.dialect.FFB_VEHICLE_TRIROTOR if self.spec.name == "trirotor"
+                             else self.dialect.FFB_VEHICLE_QUADROTOR_TRAINER)
+        self.mav_type = (self.dialect.MAV_TYPE_TRICOPTER if self.spec.name == "trirotor"
+                         else self.dialect.MAV_TYPE_QUADROTOR)
+        self.link = Link(server_config.connection, server_config.plant_system, server_config.plant_component)
+        self.k = 0  # control step index: plant time t_k = k * period
+        self.failsafe = False
+        self.saturated = False  # a clamp happened in the last control period
+        self._crash_reported = False
+        self._last_accepted_us = -1
+        self._next_heartbeat = 0.0
+        self._next_status = 0.0
+        self._sent_counters: tuple[int, ...] = ()
+        self._report_tokens = server_config.statustext_per_s
+        self._report_time = clock()
+        self._suppressed = 0
+
+    # ---- small pieces -------------------------------------------------------------
+
+    @property
+    def t_us(self) -> int:
+        """Plant time of the current frame (us)."""
+        return self.k * self.period_us
+
+    def _flags(self) -> int:
+        d = self.dialect
+        return ((d.FFB_PLANT_FLAGS_LOCKSTEP if self.sc.lockstep else 0)
+                | (d.FFB_PLANT_FLAGS_ACTUATOR_FAILSAFE if self.failsafe else 0)
+                | (d.FFB_PLANT_FLAGS_CRASHED if self.plant.crashed else 0)
+                | (d.FFB_PLANT_FLAGS_SATURATED if self.saturated else 0))
+
+    def to_physical(self, controls: Sequence[float]) -> list[float]:
+        """Normalised controls to physical setpoints (rad/s, rad or V)."""
+        return [c * s for c, s in zip(controls, self.spec.scale)]
+
+    def publish_frame(self) -> None:
+        """Send ATTITUDE, LOCAL_POSITION_NED, FFB_ACTUATOR_STATE for the current time."""
+        y = self.plant.observe()
+        act = self.plant.actuator_values()
+        for msg in state_frame(self.dialect, self.t_us, y, act, self.vehicle_enum, self._flags()):
+            self.link.send(msg)
+        self.counters.frames += 1
+        self.saturated = False  # the flag covers one control period
+        if self.plant.crashed and not self._crash_reported:
+            self._crash_reported = True
+            self.statustext(self.dialect.MAV_SEVERITY_CRITICAL, f"plant crashed: {self.plant.crash_reason}")
+        if self.on_frame is not None:
+            self.on_frame(self.t_us, y, act)
+
+    def statustext(self, severity: int, text: str) -> None:
+        """STATUSTEXT to the companion (truncated to 50 chars) and a log line (full text)."""
+        level = logging.INFO if severity >= self.dialect.MAV_SEVERITY_INFO else logging.WARNING
+        _log.log(level, "%s", text)
+        self.link.send(self.dialect.MAVLink_statustext_message(severity, text[:50].encode(), 0, 0))
+
+    def report_bad_input(self, text: str) -> None:
+        """Rate-limited STATUSTEXT and log line about rejected or malformed input."""
+        now = self.clock()
+        rate = self.sc.statustext_per_s
+        self._report_tokens = min(rate, self._report_tokens + (now - self._report_time) * rate)
+        self._report_time = now
+        if self._report_tokens < 1.0:
+            self._suppressed += 1
+            return
+        self._report_tokens -= 1.0
+        if self._suppressed:
+            text = f"{text} (+{self._suppressed} more)"
+            self._suppressed = 0
+        self.statustext(self.dialect.MAV_SEVERITY_WARNING, text)
+
+    def housekeeping(self, force_status: bool = False) -> None:
+        """HEARTBEAT and FFB_PLANT_STATUS at 1 Hz wall time; status also when counters
+        changed in lockstep (``force_status``)."""
+        now = self.clock()
+        d = self.dialect
+        if now >= self._next_heartbeat and self.link.ready:
+            self._next_heartbeat = now + 1.0
+            status = (d.MAV_STATE_EMERGENCY if self.plant.crashed
+                      else d.MAV_STATE_CRITICAL if self.failsafe else d.MAV_STATE_ACTIVE)
+            self.link.send(d.MAVLink_heartbeat_message(
+                self.mav_type, d.MAV_AUTOPILOT_GENERIC, d.MAV_MODE_FLAG_HIL_ENABLED, 0, status, 3))
+        snap = self.counters.snapshot()
+        if now >= self._next_status or (force_status and snap != self._sent_counters):
+            self._next_status = now + 1.0
+            self._sent_counters = snap
+            c = self.counters
+            self.link.send(d.MAVLink_ffb_plant_status_message(
+                self.t_us, c.accepted, c.rejected, c.clamped, c.malformed, c.failsafe_entries, self._flags()))
+
+    def poll(self, timeout: float) -> list[Command]:
+        """Wait up to ``timeout`` s for input; return the valid commands among it.
+
+        Every datagram goes through :func:`receive`; rejections are counted and
+        reported, messages from the companion fix its address.
+        """
+        commands: list[Command] = []
+        try:
+            ready, _, _ = select.select([self.link.fileno()], [], [], max(0.0, timeout))
+        except InterruptedError:  # pragma: no cover - PEP 475 retries select
+            return commands
+        if not ready:
+            return commands
+        for _ in range(64):  # drain, bounded so a flood cannot starve the loop
+            got = self.link.recv()
+            if got is None:
+                break
+            data, addr = got
+            window = StampWindow(awaited=self.t_us if self.sc.lockstep else None,
+                                 newest=self.t_us, last_accepted=self._last_accepted_us)
+            for event in receive(data, self.policy, window, self.dialect):
+                if isinstance(event, Rejected):
+                    self._count_rejection(event)
+                    continue
+                if addr is not None and self.link.peer != addr:
+                    _log.info("companion at %s", addr)
+                    self.link.peer = addr
+                if isinstance(event, Command):
+                    commands.append(event)
+                    self._last_accepted_us = event.time_usec
+                    self.counters.accepted += 1
+                    if event.clamped:
+                        self.counters.clamped += 1
+                        self.saturated = True
+                        self.report_bad_input(f"command clamped at {event.time_usec} us")
+            if commands and self.sc.lockstep:
+                break  # the awaited answer has arrived; later datagrams wait for the next poll
+        return commands
+
+    def _count_rejection(self, event: Rejected) -> None:
+        if event.counter == MALFORMED:
+            self.counters.malformed += 1
+        elif event.counter == REJECTED:
+            self.counters.rejected += 1
+        else:
+            assert event.counter == IGNORED
+            self.counters.ignored += 1
+            _log.debug("ignored: %s", event.reason)
+            return
+        self.report_bad_input(event.reason)
+
+    def _done(self) -> bool:
+        d = self.sc.duration_s
+        return self.stop.is_set() or (d is not None and self.t_us >= round(d * 1e6))
+
+    def wait_for_companion(self) -> bool:
+        """Block until the companion's first packet arrives; False if stopped first."""
+        _log.info("plant %s waiting for the companion (%d/%d) on %s", self.spec.name,
+                  self.sc.companion_system, self.sc.companion_component, self.sc.connection)
+        while not self.stop.is_set():
+            if self.link.ready:
+                return True
+            self.poll(0.1)
+        return False
+
+    # ---- the two loops ------------------------------------------------------------
+
+    def run(self) -> int:
+        """Serve until stopped or the duration is reached. Returns 0."""
+        try:
+            if not self.wait_for_companion():
+                return 0
+            if self.sc.lockstep:
+                self._run_lockstep()
+            else:
+                self._run_realtime()
+        finally:
+            c = self.counters
+            _log.info("plant stopped at t=%.3f s: %d frames, %d accepted, %d rejected, %d clamped, "
+                      "%d malformed, %d failsafe entries, %d deadline misses", self.t_us / 1e6, c.frames,
+                      c.accepted, c.rejected, c.clamped, c.malformed, c.failsafe_entries, c.deadline_misses)
+            self.link.close()
+        return 0
+
+    def _advance(self, u_phys: Sequence[float]) -> None:
+        plant = self.plant
+        sat = False
+        for _ in range(self.substeps):
+            plant.step(u_phys)
+            sat = sat or plant.saturated
+        self.saturated = self.saturated or sat
+
+    def _run_lockstep(self) -> None:
+        self.publish_frame()
+        self.housekeeping(force_status=True)
+        last_sent = self.clock()
+        while not self._done():
+            commands = self.poll(min(0.1, max(0.0, last_sent + self.sc.resend_s - self.clock())))
+            self.housekeeping()
+            if not commands:
+                if self.clock() >= last_sent + self.sc.resend_s:
+                    self.publish_frame()
+                    last_sent = self.clock()
+                continue
+            self._advance(self.to_physical(commands[-1].controls))
+            self.k += 1
+            self.publish_frame()
+            self.housekeeping(force_status=True)
+            last_sent = self.clock()
+
+    def _run_realtime(self) -> None:
+        period = self.period_us / 1e6
+        dt = self.plant.dt
+        n = self.substeps
+        timeout_steps = self.sc.command_timeout_s / dt
+        u_hold: list[float] = list(self.spec.u_trim)  # before the first command: trim (0 V trainer)
+        last_cmd_step = 0  # physics step of the newest valid command (timeout reference)
+        failsafe_since = 0
+        arrivals: deque[tuple[int, list[float]]] = deque()  # (physics step of arrival, setpoints)
+        t0 = self.clock()
+        self.publish_frame()
+        self.housekeeping()
+        while not self._done():
+            deadline = t0 + (self.k + 1) * period
+            while True:
+                now = self.clock()
+                if now >= deadline or self.stop.is_set():
+                    break
+                for cmd in self.poll(deadline - now):
+                    step = int((self.clock() - t0) / dt)
+                    arrivals.append((max(step, self.k * n), self.to_physical(cmd.controls)))
+                self.housekeeping()
+            for j in range(self.k * n, (self.k + 1) * n):
+                while arrivals and arrivals[0][0] <= j:  # newest command that had arrived by step j
+                    _, u_hold = arrivals.popleft()
+                    last_cmd_step = j
+                    if self.failsafe:
+                        self.failsafe = False
+                        self.statustext(self.dialect.MAV_SEVERITY_INFO, "actuator failsafe cleared")
+                if j - last_cmd_step > timeout_steps:
+                    if not self.failsafe:
+                        self.failsafe = True
+                        failsafe_since = j
+                        self.counters.failsafe_entries += 1
+                        self.statustext(self.dialect.MAV_SEVERITY_WARNING,
+                                        f"no command for {self.sc.command_timeout_s * 1e3:.0f} ms: actuator failsafe")
+                    u = failsafe_setpoints(self.spec, (j - failsafe_since) * dt, self.pc.failsafe_hold_s)
+                else:
+                    u = u_hold
+                self.plant.step(u)
+                self.saturated = self.saturated or self.plant.saturated
+            self.k += 1
+            lag = self.clock() - deadline
+            if lag > period:
+                self.counters.deadline_misses += 1
+            if lag > self.sc.max_lag_s:
+                _log.warning("real-time loop %.0f ms behind the clock: re-anchoring the schedule", lag * 1e3)
+                t0 = self.clock() - self.k * period
+            self.publish_frame()
+            self.housekeeping()
+
+
+def run_server(plant_config: PlantConfig, server_config: ServerConfig, stop: threading.Event | None = None,
+               on_frame: Callable[[int, Sequence[float], Sequence[float]], None] | None = None) -> int:
+    """Build a :class:`PlantServer` and run it; returns the exit code (0)."""
+    return PlantServer(plant_config, server_config, stop=stop, on_frame=on_frame).run()
+
+
+__all__ = ["Counters", "Link", "PlantServer", "ServerConfig", "run_server"]

@@ -1,0 +1,201 @@
+"""Model error the plant applies to itself: input uncertainty, input disturbances, sensor noise.
+
+* Multiplicative input uncertainty ``u_applied = u_trim + Delta^2(s) (u_cmd - u_trim)``,
+  each channel filtered separately (docs/CONTRACTS.md). ``Delta = 1 + a/(s + b)``
+  or explicit ``Delta^2`` coefficients; the paper's samples are the presets.
+  The continuous filter is discretised exactly (zero-order hold) at the physics
+  step; its output is held over each physics sub-step.
+* Input disturbances: piecewise-constant offsets, uniform in ``+-amplitude`` per
+  channel, redrawn every ``hold_s`` seconds of plant time from a seeded RNG.
+* Sensor noise: zero-mean Gaussian on the published state only (the true state
+  is never perturbed), from its own seeded RNG stream.
+
+All randomness comes from ``numpy.random.Generator`` streams spawned from one
+seed, and every draw is tied to plant time, so a run is reproducible.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import signal
+
+#: The paper's uncertainty samples, ``Delta^2`` as (num, den), descending powers of s.
+PAPER_DELTA2 = {
+    "trirotor": ((1.0, 3.504, 3.07), (1.0, 1.1919, 0.9206)),
+    # quadrotor: Delta = (s + 1.721)/(s + 0.9058), applied squared
+    "quadrotor": (tuple(np.polymul([1.0, 1.721], [1.0, 1.721])), tuple(np.polymul([1.0, 0.9058], [1.0, 0.9058]))),
+}
+
+
+@dataclass(frozen=True)
+class UncertaintySpec:
+    """Multiplicative input uncertainty ``Delta^2(s) = num(s)/den(s)`` (s in 1/s).
+
+    Coefficients in descending powers of ``s``; the filter must be proper with a
+    stable denominator.
+    """
+
+    num: tuple[float, ...]
+    den: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        num, den = np.asarray(self.num, float), np.asarray(self.den, float)
+        if num.size == 0 or den.size == 0 or not (np.all(np.isfinite(num)) and np.all(np.isfinite(den))):
+            raise ValueError(f"uncertainty coefficients must be finite and non-empty, got {self.num}/{self.den}")
+        if den[0] == 0.0:
+            raise ValueError(f"uncertainty denominator's leading coefficient is 0: {self.den}")
+        if num.size > den.size:
+            raise ValueError(f"uncertainty filter must be proper (deg num <= deg den), got {self.num}/{self.den}")
+        if den.size > 1 and np.any(np.roots(den).real >= 0.0):
+            raise ValueError(f"uncertainty filter must be stable, denominator roots {np.roots(den)}")
+
+    @classmethod
+    def from_ab(cls, a: float, b: float) -> UncertaintySpec:
+        """``Delta^2`` for ``Delta = 1 + a/(s + b) = (s + a + b)/(s + b)``; needs ``b > 0``, ``a + b > 0``."""
+        if not (math.isfinite(a) and math.isfinite(b) and b > 0.0 and a + b > 0.0):
+            raise ValueError(f"Delta = 1 + a/(s+b) needs finite a, b with b > 0 and a + b > 0, got a={a}, b={b}")
+        return cls(num=(1.0, 2.0 * (a + b), (a + b) ** 2), den=(1.0, 2.0 * b, b * b))
+
+    @classmethod
+    def paper(cls, vehicle: str) -> UncertaintySpec:
+        """The paper's sample for ``vehicle`` ('trirotor' or 'quadrotor')."""
+        try:
+            num, den = PAPER_DELTA2[vehicle]
+        except KeyError:
+            raise ValueError(f"no paper uncertainty preset for vehicle {vehicle!r}") from None
+        return cls(num=tuple(float(c) for c in num), den=tuple(float(c) for c in den))
+
+    @property
+    def dc_gain(self) -> float:
+        """``Delta^2(0)``."""
+        return float(self.num[-1] / self.den[-1])
+
+
+def parse_uncertainty(text: str, vehicle: str) -> UncertaintySpec | None:
+    """Parse ``paper``, ``none``, ``a,b`` or ``n0,n1,.../d0,d1,...`` (explicit ``Delta^2``)."""
+    t = text.strip().lower()
+    if t == "none":
+        return None
+    if t == "paper":
+        return UncertaintySpec.paper(vehicle)
+    try:
+        if "/" in t:
+            num_s, den_s = t.split("/", 1)
+            return UncertaintySpec(tuple(float(c) for c in num_s.split(",")), tuple(float(c) for c in den_s.split(",")))
+        parts = [float(c) for c in t.split(",")]
+    except ValueError:
+        raise ValueError(f"--uncertainty must be paper, none, a,b or num/den coefficients, got {text!r}") from None
+    if len(parts) != 2:
+        raise ValueError(f"--uncertainty a,b needs exactly two numbers, got {text!r}")
+    return UncertaintySpec.from_ab(parts[0], parts[1])
+
+
+class InputFilter:
+    """``Delta^2`` applied to each of ``channels`` inputs, discretised (ZOH) at step ``dt`` (s).
+
+    ``step(e)`` takes the trim-relative inputs over the coming step and returns
+    the filtered ones; plain Python floats (hot path).
+    """
+
+    def __init__(self, spec: UncertaintySpec, channels: int, dt: float) -> None:
+        if channels < 1 or not (dt > 0):
+            raise ValueError(f"InputFilter needs channels >= 1 and dt > 0, got {channels}, {dt}")
+        a, b, c, d = signal.tf2ss(np.asarray(spec.num, float), np.asarray(spec.den, float))
+        if a.size:
+            ad, bd, cd, dd, _ = signal.cont2discrete((a, b, c, d), dt, method="zoh")
+        else:
+            ad, bd, cd, dd = a, b, c, d
+        self._n = ad.shape[0]
+        self._a = ad.tolist()
+        self._b = bd[:, 0].tolist()
+        self._c = cd[0, :].tolist() if self._n else []
+        self._d = float(dd[0, 0])
+        self._x = [[0.0] * self._n for _ in range(channels)]
+
+    def step(self, e: Sequence[float]) -> list[float]:
+        """Filter one step: ``y = C x + D e``, then ``x <- A x + B e`` per channel."""
+        out = []
+        n, a, b, c, d = self._n, self._a, self._b, self._c, self._d
+        for xs, ei in zip(self._x, e):
+            out.append(sum(ci * xi for ci, xi in zip(c, xs)) + d * ei)
+            xs[:] = [sum(aij * xj for aij, xj in zip(a[i], xs)) + b[i] * ei for i in range(n)]
+        return out
+
+
+@dataclass(frozen=True)
+class DisturbanceSpec:
+    """Piecewise-constant input disturbance: each channel uniform in ``+-amplitude[i]``
+    (the channel's physical unit), redrawn every ``hold_s`` seconds of plant time."""
+
+    amplitude: tuple[float, ...]
+    hold_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not all(math.isfinite(a) and a >= 0 for a in self.amplitude):
+            raise ValueError(f"disturbance amplitudes must be finite and >= 0, got {self.amplitude}")
+        if not (math.isfinite(self.hold_s) and self.hold_s > 0):
+            raise ValueError(f"disturbance hold_s must be > 0 s, got {self.hold_s}")
+
+
+class InputDisturbance:
+    """Draws the disturbance of physics step ``k`` (step length ``dt`` s) deterministically."""
+
+    def __init__(self, spec: DisturbanceSpec, rng: np.random.Generator, dt: float) -> None:
+        self._amp = np.asarray(spec.amplitude, float)
+        self._steps_per_segment = max(1, round(spec.hold_s / dt))
+        self._rng = rng
+        self._segment = -1
+        self._value: list[float] = [0.0] * len(spec.amplitude)
+
+    def at_step(self, k: int) -> list[float]:
+        """Offsets for physics step ``k`` (steps are visited in increasing order)."""
+        seg = k // self._steps_per_segment
+        while self._segment < seg:
+            self._value = (self._rng.uniform(-1.0, 1.0, self._amp.size) * self._amp).tolist()
+            self._segment += 1
+        return self._value
+
+
+@dataclass(frozen=True)
+class SensorNoiseSpec:
+    """Standard deviations of the noise on the published state (paper frames)."""
+
+    attitude_rad: float = 0.0
+    rate_rad_s: float = 0.0
+    position_m: float = 0.0
+    velocity_m_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("attitude_rad", "rate_rad_s", "position_m", "velocity_m_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"sensor noise {name} must be finite and >= 0, got {value!r}")
+
+    @property
+    def enabled(self) -> bool:
+        """Whether any standard deviation is non-zero."""
+        return any((self.attitude_rad, self.rate_rad_s, self.position_m, self.velocity_m_s))
+
+
+class SensorNoise:
+    """Adds the noise of :class:`SensorNoiseSpec` to a published 12-vector
+    ``(attitude 3, rates 3, position 3, velocity 3)``."""
+
+    def __init__(self, spec: SensorNoiseSpec, rng: np.random.Generator) -> None:
+        self._sigma = np.repeat([spec.attitude_rad, spec.rate_rad_s, spec.position_m, spec.velocity_m_s], 3)
+        self._rng = rng
+
+    def apply(self, y: Sequence[float]) -> list[float]:
+        """``y + N(0, sigma^2)`` (one draw per call)."""
+        return (np.asarray(y, float) + self._rng.standard_normal(12) * self._sigma).tolist()
+
+
+def rng_streams(seed: int, count: int) -> list[np.random.Generator]:
+    """``count`` independent generators spawned from one integer ``seed``."""
+    if seed < 0:
+        raise ValueError(f"seed must be >= 0, got {seed}")
+    return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(count)]

@@ -1,0 +1,139 @@
+"""What the plant needs to know about each vehicle, beyond its equations.
+
+A :class:`VehicleSpec` joins a model of :mod:`sitl_plant.dynamics` with its
+actuator limits, trim, normalisation on the wire, the paper's disturbance
+preset, and how its state is published. Frames: paper (earth NWU, body FLU).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+from sitl_plant.dynamics import quadrotor, trirotor
+
+VEHICLES = ("trirotor", "quadrotor")
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    """Static description of one vehicle model (SI units, paper frames).
+
+    Attributes:
+        name: 'trirotor' or 'quadrotor'.
+        rhs: fast ``f(x, u) -> xdot`` on lists of floats.
+        n_states, n_inputs: sizes of ``x`` and ``u``.
+        u_min, u_max: physical actuator setpoint limits (rad/s, rad or V).
+        u_trim: the trim inputs that the uncertainty is relative to.
+        scale: wire normalisation, physical = normalised * scale.
+        norm_min, norm_max: the normalised range, ``u_min/scale`` .. ``u_max/scale``.
+        paper_disturbance: the paper's disturbance amplitude per channel (physical units).
+        has_ground: whether the ground plane z = 0 applies (free-flying vehicle).
+        input_names: actuator channel names with units.
+    """
+
+    name: str
+    rhs: Callable[[Sequence[float], Sequence[float]], list[float]]
+    n_states: int
+    n_inputs: int
+    u_min: tuple[float, ...]
+    u_max: tuple[float, ...]
+    u_trim: tuple[float, ...]
+    scale: tuple[float, ...]
+    paper_disturbance: tuple[float, ...]
+    has_ground: bool
+    input_names: tuple[str, ...]
+
+    @property
+    def norm_min(self) -> tuple[float, ...]:
+        """Lower limits of the normalised controls."""
+        return tuple(lo / s for lo, s in zip(self.u_min, self.scale))
+
+    @property
+    def norm_max(self) -> tuple[float, ...]:
+        """Upper limits of the normalised controls."""
+        return tuple(hi / s for hi, s in zip(self.u_max, self.scale))
+
+    def initial_state(self, position: Sequence[float] | None, attitude: Sequence[float]) -> list[float]:
+        """Initial state: tri-rotor hovering in trim at ``position`` (NWU, m, default
+        (0, 0, 1)); trainer at rest. ``attitude`` (phi, theta, psi) in rad."""
+        if self.name == "trirotor":
+            return trirotor.initial_state(trirotor.TrirotorParams(), position or (0.0, 0.0, 1.0), attitude)
+        if position is not None:
+            raise ValueError("the quadrotor trainer's pivot is fixed: --initial-position applies to the tri-rotor only")
+        return quadrotor.initial_state(attitude)
+
+    def outputs(self, x: Sequence[float]) -> list[float]:
+        """Published 12-vector in paper frames: attitude (rad), body rates (rad/s),
+        position (earth NWU, m), velocity (earth NWU, m/s). Trainer: position and
+        velocity are zero (fixed pivot)."""
+        if self.name == "trirotor":
+            return [*x[6:9], *x[3:6], *x[9:12], *trirotor.earth_velocity(x)]
+        return [*x[0:6], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+
+    def actuator_values(self, x: Sequence[float], u_applied: Sequence[float]) -> list[float]:
+        """FFB_ACTUATOR_STATE.values: tri-rotor actuator states (rad/s, rad);
+        trainer applied voltages after saturation (V)."""
+        if self.name == "trirotor":
+            return list(x[12:18])
+        return list(u_applied)
+
+
+def _trirotor_spec() -> VehicleSpec:
+    p = trirotor.TrirotorParams()
+    trim = trirotor.hover_trim(p)
+    scale = (p.motor_speed_max,) * 3 + (p.servo_angle_max,) * 3
+    # +-10 % of each input's trim-relative range (trim to the limit further away)
+    span = tuple(max(hi - t, t - lo) for lo, hi, t in zip(p.input_min, p.input_max, trim.setpoints))
+    return VehicleSpec(
+        name="trirotor", rhs=trirotor.make_rhs(p), n_states=trirotor.N_STATES, n_inputs=trirotor.N_INPUTS,
+        u_min=p.input_min, u_max=p.input_max, u_trim=trim.setpoints, scale=scale,
+        paper_disturbance=tuple(0.1 * s for s in span), has_ground=True,
+        input_names=("w_sp1 [rad/s]", "w_sp2 [rad/s]", "w_sp3 [rad/s]", "a_sp1 [rad]", "a_sp2 [rad]", "a_sp3 [rad]"),
+    )
+
+
+def _quadrotor_spec() -> VehicleSpec:
+    p = quadrotor.TrainerParams()
+    return VehicleSpec(
+        name="quadrotor", rhs=quadrotor.make_rhs(p), n_states=quadrotor.N_STATES, n_inputs=quadrotor.N_INPUTS,
+        u_min=p.input_min, u_max=p.input_max, u_trim=(0.0,) * 4, scale=(p.voltage_max,) * 4,
+        paper_disturbance=(1.0,) * 4, has_ground=False,
+        input_names=("V1 [V]", "V2 [V]", "V3 [V]", "V4 [V]"),
+    )
+
+
+def vehicle_spec(name: str) -> VehicleSpec:
+    """The :class:`VehicleSpec` of 'trirotor' or 'quadrotor'."""
+    if name == "trirotor":
+        return _trirotor_spec()
+    if name == "quadrotor":
+        return _quadrotor_spec()
+    raise ValueError(f"unknown vehicle {name!r}: choose one of {', '.join(VEHICLES)}")
+
+
+def failsafe_setpoints(spec: VehicleSpec, seconds_in_failsafe: float, hold_s: float) -> tuple[float, ...]:
+    """The actuator failsafe (physical setpoints) after ``seconds_in_failsafe`` without commands.
+
+    Tri-rotor: hover-trim setpoints for ``hold_s`` seconds (a short link glitch
+    is bridged without a jump), then motor cut (speed 0, servos 0): the vehicle
+    falls and the ground plane reports the crash, as a real ESC failsafe would.
+    Trainer: 0 V on every rotor at once (it is hinged; it just stops).
+    """
+    if spec.name == "trirotor":
+        if seconds_in_failsafe < hold_s:
+            return spec.u_trim
+        return (0.0,) * spec.n_inputs
+    return (0.0,) * spec.n_inputs
+
+
+def clamp(u: Sequence[float], lo: Sequence[float], hi: Sequence[float]) -> tuple[list[float], bool]:
+    """Clamp each entry to ``[lo, hi]``; returns the result and whether anything was clamped."""
+    out = [min(max(v, a), b) for v, a, b in zip(u, lo, hi)]
+    return out, any(o != v for o, v in zip(out, u))
+
+
+def is_finite(values: Sequence[float]) -> bool:
+    """True when every entry is finite (no NaN, no +-Inf)."""
+    return all(map(math.isfinite, values))
