@@ -105,8 +105,11 @@ def decode_datagram(data: bytes, dialect: ModuleType | None = None) -> list[Any]
     except Exception as exc:  # the parser must never take the plant down
         return [Rejected(MALFORMED, f"parser error: {exc}")]
     for m in msgs:
-        if m.get_type() == "BAD_DATA":
+        kind = m.get_type()
+        if kind == "BAD_DATA":
             out.append(Rejected(MALFORMED, f"bad MAVLink data: {getattr(m, 'reason', '?')}"))
+        elif kind.startswith("UNKNOWN_"):  # pymavlink's stand-in for an id outside the dialect
+            out.append(Rejected(MALFORMED, f"unknown message id {kind[8:]}"))
         else:
             out.append(m)
     if parser.buf_len() > 0:

@@ -1,0 +1,169 @@
+"""The plant around the dynamics: uncertainty filters, disturbances, noise, saturation, crash."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from sitl_plant.plant import Plant, PlantConfig
+from sitl_plant.uncertainty import (
+    DisturbanceSpec,
+    InputFilter,
+    SensorNoiseSpec,
+    UncertaintySpec,
+    parse_uncertainty,
+)
+from sitl_plant.vehicles import failsafe_setpoints, vehicle_spec
+
+
+def test_delta_from_a_b_has_expected_dc_gain_and_poles() -> None:
+    a, b = 0.4, 0.7
+    spec = UncertaintySpec.from_ab(a, b)
+    assert spec.dc_gain == pytest.approx(((a + b) / b) ** 2)
+    np.testing.assert_allclose(np.roots(spec.den), [-b, -b], atol=1e-6)
+    np.testing.assert_allclose(np.roots(spec.num), [-(a + b), -(a + b)], atol=1e-6)
+
+
+def test_paper_presets() -> None:
+    tri = UncertaintySpec.paper("trirotor")
+    assert tri.num == (1.0, 3.504, 3.07) and tri.den == (1.0, 1.1919, 0.9206)
+    assert tri.dc_gain == pytest.approx(3.07 / 0.9206)
+    quad = UncertaintySpec.paper("quadrotor")
+    assert quad.dc_gain == pytest.approx((1.721 / 0.9058) ** 2)
+    np.testing.assert_allclose(np.roots(quad.den), [-0.9058, -0.9058], atol=1e-6)
+    assert parse_uncertainty("0.4,0.7", "trirotor") == UncertaintySpec.from_ab(0.4, 0.7)
+    assert parse_uncertainty("none", "quadrotor") is None
+    assert parse_uncertainty("1,3.504,3.07/1,1.1919,0.9206", "quadrotor") == tri
+
+
+@pytest.mark.parametrize("text", ["abc", "1,2,3", "0.5,-0.5", "1,2/1,-1", "1,2,3/1,1", "nan,1"])
+def test_bad_uncertainty_is_a_clear_value_error(text: str) -> None:
+    with pytest.raises(ValueError, match="uncertainty|Delta"):
+        parse_uncertainty(text, "trirotor")
+
+
+def test_discrete_filter_matches_continuous_step_response() -> None:
+    spec = UncertaintySpec.paper("trirotor")
+    dt = 1e-3
+    filt = InputFilter(spec, channels=2, dt=dt)
+    out = np.array([filt.step([1.0, -2.0]) for _ in range(3000)])
+    t = np.arange(3000) * dt
+    _, y_ref = signal.step((list(spec.num), list(spec.den)), T=t)
+    np.testing.assert_allclose(out[:, 0], y_ref, atol=1e-6)  # ZOH is exact for a step
+    np.testing.assert_allclose(out[:, 1], -2 * y_ref, atol=2e-6)
+    assert out[0, 0] == pytest.approx(1.0)  # biproper: instantaneous gain 1
+    for _ in range(20000):  # 20 more seconds: settled at Delta^2(0)
+        last = filt.step([1.0, -2.0])
+    assert last[0] == pytest.approx(spec.dc_gain, rel=1e-4)
+    assert last[1] == pytest.approx(-2 * spec.dc_gain, rel=1e-4)
+
+
+def test_uncertainty_acts_on_trim_relative_input_only() -> None:
+    plant = Plant(PlantConfig(vehicle="trirotor", uncertainty=UncertaintySpec.paper("trirotor")))
+    trim = plant.spec.u_trim
+    for _ in range(50):
+        assert plant.applied_input(trim) == pytest.approx(list(trim))
+    plant = Plant(PlantConfig(vehicle="quadrotor", uncertainty=UncertaintySpec.paper("quadrotor")))
+    dv = 0.5
+    for _ in range(20000):  # 20 s: settled
+        u = plant.applied_input([dv, 0.0, -dv, 0.0])
+    assert u[0] == pytest.approx(dv * (1.721 / 0.9058) ** 2, rel=1e-3)
+    assert u[2] == pytest.approx(-dv * (1.721 / 0.9058) ** 2, rel=1e-3)
+
+
+def test_disturbance_bounded_piecewise_constant_and_seeded() -> None:
+    spec = vehicle_spec("quadrotor")
+    cfg = PlantConfig(vehicle="quadrotor", disturbance=DisturbanceSpec(spec.paper_disturbance, hold_s=0.5), seed=7)
+    seq = []
+    plant = Plant(cfg)
+    for _ in range(3000):
+        plant.step([0.0] * 4)
+        seq.append(plant.u_applied)
+    seq = np.array(seq)
+    assert np.all(np.abs(seq) <= 1.0) and np.max(np.abs(seq)) > 0.3
+    assert np.all(seq[0:500] == seq[0]) and np.any(seq[500] != seq[499])  # redrawn every 0.5 s
+    assert len(np.unique(seq[:, 0])) == 6
+    again = np.array([Plant(cfg).applied_input([0.0] * 4) for _ in range(1)])
+    np.testing.assert_array_equal(again[0], seq[0])
+    other = Plant(PlantConfig(vehicle="quadrotor", disturbance=cfg.disturbance, seed=8)).applied_input([0.0] * 4)
+    assert other != list(seq[0])
+
+
+def test_trirotor_paper_disturbance_is_ten_percent_of_trim_relative_range() -> None:
+    spec = vehicle_spec("trirotor")
+    w_max, w_trim = 1e4 * 2 * math.pi / 60, spec.u_trim[0]
+    a_trim = spec.u_trim[3]
+    np.testing.assert_allclose(spec.paper_disturbance[:3], 0.1 * max(w_max - w_trim, w_trim))
+    np.testing.assert_allclose(spec.paper_disturbance[3:], 0.1 * (math.pi / 2 + a_trim))
+
+
+def test_sensor_noise_only_on_published_state() -> None:
+    plant = Plant(PlantConfig(vehicle="quadrotor", noise=SensorNoiseSpec(attitude_rad=0.01), seed=3))
+    ys = np.array([plant.observe() for _ in range(4000)])
+    assert np.std(ys[:, 0]) == pytest.approx(0.01, rel=0.1)
+    np.testing.assert_array_equal(ys[:, 3:], 0.0)
+    assert plant.x == [0.0] * 6  # the true state is untouched
+
+
+def test_saturation_clamps_applied_input() -> None:
+    plant = Plant(PlantConfig(vehicle="trirotor"))
+    plant.step([5000.0, -10.0, 600.0, 3.0, -3.0, 0.1])
+    assert plant.saturated
+    assert plant.u_applied == [1e4 * 2 * math.pi / 60, 0.0, 600.0, math.pi / 2, -math.pi / 2, 0.1]
+    plant.step(list(plant.spec.u_trim))
+    assert not plant.saturated
+    q = Plant(PlantConfig(vehicle="quadrotor"))
+    q.step([30.0, -30.0, 1.0, 0.0])
+    assert q.actuator_values() == [24.0, -24.0, 1.0, 0.0]
+
+
+def test_motor_cut_crashes_on_the_ground_without_nan() -> None:
+    plant = Plant(PlantConfig(vehicle="trirotor", initial_position=(0.0, 0.0, 1.0)))
+    cut = failsafe_setpoints(plant.spec, 10.0, hold_s=1.0)
+    assert cut == (0.0,) * 6
+    for _ in range(3000):
+        plant.step(cut)
+        if plant.crashed:
+            break
+    assert plant.crashed and "ground" in plant.crash_reason
+    # free fall from 1 m takes at least sqrt(2/g) = 0.45 s (longer: the motors spin down)
+    assert plant.time_s > math.sqrt(2 / 9.81)
+    assert plant.x[11] == 0.0 and all(map(math.isfinite, plant.x))
+    frozen = list(plant.x)
+    for _ in range(10):
+        plant.step(plant.spec.u_trim)
+    assert plant.x == frozen
+
+
+def test_failsafe_holds_trim_then_cuts() -> None:
+    spec = vehicle_spec("trirotor")
+    assert failsafe_setpoints(spec, 0.5, hold_s=1.0) == spec.u_trim
+    assert failsafe_setpoints(spec, 1.5, hold_s=1.0) == (0.0,) * 6
+    assert failsafe_setpoints(vehicle_spec("quadrotor"), 0.0, hold_s=1.0) == (0.0,) * 4
+
+
+def test_non_finite_input_never_reaches_the_state() -> None:
+    plant = Plant(PlantConfig(vehicle="trirotor"))
+    before = list(plant.x)
+    plant.step([math.nan] * 6)
+    assert plant.crashed and "diverged" in plant.crash_reason
+    assert all(map(math.isfinite, plant.x)) and plant.x[9:12] == before[9:12]
+
+
+def test_hover_in_trim_stays_put() -> None:
+    plant = Plant(PlantConfig(vehicle="trirotor", initial_position=(1.0, 2.0, 3.0)))
+    for _ in range(2000):
+        plant.step(plant.spec.u_trim)
+    np.testing.assert_allclose(plant.observe()[6:9], [1.0, 2.0, 3.0], atol=1e-9)
+
+
+def test_bad_plant_config() -> None:
+    with pytest.raises(ValueError, match="vehicle"):
+        PlantConfig(vehicle="hexacopter")
+    with pytest.raises(ValueError, match="physics_rate_hz"):
+        PlantConfig(physics_rate_hz=0)
+    with pytest.raises(ValueError, match="pivot"):
+        Plant(PlantConfig(vehicle="quadrotor", initial_position=(0.0, 0.0, 1.0)))
