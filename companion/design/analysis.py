@@ -1,0 +1,64 @@
+"""Closed-loop figures of merit: H-infinity norms of T_ry and T_ru, bandwidth."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.design._ss import SS, freqresp
+from companion.design.ffb import FfFbController
+from companion.design.norms import hinf_norm_ss
+
+
+def db(value: float) -> float:
+    """``20 log10(value)``; ``inf`` stays ``inf``."""
+    return 20.0 * math.log10(value) if value > 0 and math.isfinite(value) else (math.inf if value > 0 else -math.inf)
+
+
+@dataclass(frozen=True)
+class LoopNorms:
+    """``20 log10 ||.||_inf`` (dB) of ``T_ry`` and ``T_ru`` with their peak frequencies (rad/s)."""
+
+    T_ry_db: float
+    T_ru_db: float
+    T_ry_peak_rad_s: float
+    T_ru_peak_rad_s: float
+
+
+def split_closed_loop(cl: SS, p: int) -> tuple[SS, SS]:
+    """``(T_ry, T_ru)`` rows of a closed loop ``r -> [y; u]`` with ``p`` outputs."""
+    return SS(cl.A, cl.B, cl.C[:p], cl.D[:p]), SS(cl.A, cl.B, cl.C[p:], cl.D[p:])
+
+
+def loop_norms(ctrl: FfFbController, coordinates: str) -> LoopNorms:
+    """H-infinity norms of the exact closed loop of ``ctrl`` in ``"shaped"`` or ``"physical"`` coordinates."""
+    T_ry, T_ru = split_closed_loop(ctrl.closed_loop_ss(coordinates), ctrl.noutputs)
+    ry, wy = hinf_norm_ss(T_ry)
+    ru, wu = hinf_norm_ss(T_ru)
+    return LoopNorms(db(ry), db(ru), wy, wu)
+
+
+def bandwidth(sys: SS, level_db: float = -3.0, w_max: float = 1e4) -> float:
+    """Lowest frequency (rad/s) where ``sigma_max(G(jw))`` falls below ``level_db`` dB (absolute).
+
+    Found by a log grid and bisection; ``inf`` if it never falls below up to ``w_max``.
+    """
+    level = 10.0 ** (level_db / 20.0)
+    grid = np.logspace(-4, math.log10(w_max), 400)
+    sig = np.array([np.linalg.norm(g, 2) for g in freqresp(sys, grid)])
+    below = np.nonzero(sig < level)[0]
+    if below.size == 0:
+        return math.inf
+    k = int(below[0])
+    if k == 0:
+        return float(grid[0])
+    lo, hi = grid[k - 1], grid[k]
+    for _ in range(60):
+        mid = math.sqrt(lo * hi)
+        if np.linalg.norm(freqresp(sys, np.array([mid]))[0], 2) < level:
+            hi = mid
+        else:
+            lo = mid
+    return float(math.sqrt(lo * hi))

@@ -1,0 +1,185 @@
+"""The combined feedforward/feedback (Ff/Fb) two-degree-of-freedom controller.
+
+Control law in shaped coordinates (negative feedback ``K`` from
+:func:`companion.design.loopshape`):
+
+    u_s = X r_s + K (Y r_s - y_s),   X = M_s F Fh,   Y = N_s F Fl
+
+With ``Fl = Fh = I`` the exact closed loop is ``[y_s; u_s] = [N_s; M_s] F r_s``
+(METHOD.md Eq. 4-7): ``K`` cancels. Feedback-only (the baseline) is ``X = 0``,
+``Y = I`` with the same ``K``.
+
+Reference coordinates. The user's reference ``r`` is in physical output units;
+the shaped reference is ``r_s = W2 r`` (the shaped output is ``W2 y``), so the
+physical loop is ``u = W1 [X + K Y, -K] [W2 r; W2 y]``.
+
+Choice of ``F`` (m x p constant, ``N_s(0) F = I``). Default: the Moore-Penrose
+right inverse ``F = N_s(0)^+``, the minimum-norm solution (least DC actuator
+effort for a given reference among all right inverses); for square plants the
+ordinary inverse. With ``r_s = W2 r`` the physical DC gain is
+``W2(0)^-1 N_s(0) F W2(0) = I``. For the paper's integrating plants ``M_s(0) = 0``
+and normalisation make ``N_s(0)`` unitary, so ``F = N_s(0)^-1`` is exactly the
+sign/phase correction the paper's filters provide; for other plants it also
+fixes the DC gain. When the paper's filters ``Fl``, ``Fh`` are given explicitly
+``F`` defaults to the identity for square plants (the paper's recipe).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import control as ct
+import numpy as np
+
+from companion.design._ss import SS, append, dcgain, scale_input, series, static, vstack
+from companion.design.interconnect import closed_loop, two_dof_controller_shared
+from companion.design.loopshaping import LoopShapingDesign
+from companion.design.validate import as_ss
+
+Mode = Literal["ffb", "fb"]
+
+
+@dataclass(frozen=True)
+class FfFbController:
+    """A two-degree-of-freedom controller built from a loop-shaping design.
+
+    Attributes:
+        design: the :class:`LoopShapingDesign` (``K``, weights, factors).
+        mode: ``"ffb"`` (``X = M_s F Fh``, ``Y = N_s F Fl``) or ``"fb"`` (``X = 0``, ``Y = I``).
+        F: the constant m x p reference map (identity-free for ``"fb"``).
+        Q: one realisation of ``[X; Y]`` (input: shaped reference ``r_s``).
+    """
+
+    design: LoopShapingDesign
+    mode: Mode
+    F: np.ndarray
+    Q: SS
+
+    @property
+    def ninputs(self) -> int:
+        return self.design.P.ninputs
+
+    @property
+    def noutputs(self) -> int:
+        return self.design.P.noutputs
+
+    @property
+    def X(self) -> ct.StateSpace:
+        m = self.ninputs
+        return SS(self.Q.A, self.Q.B, self.Q.C[:m], self.Q.D[:m]).to_statespace()
+
+    @property
+    def Y(self) -> ct.StateSpace:
+        m = self.ninputs
+        return SS(self.Q.A, self.Q.B, self.Q.C[m:], self.Q.D[m:]).to_statespace()
+
+    def controller_shaped_ss(self) -> SS:
+        """``u_s = C_s [r_s; y_s]``."""
+        return two_dof_controller_shared(self.design.K_ss, self.Q, self.ninputs)
+
+    def controller_physical_ss(self) -> SS:
+        """``u = W1 C_s [W2 r; W2 y]``: physical reference and output in, physical input out."""
+        d = self.design
+        return series(d.W1, series(self.controller_shaped_ss(), append(d.W2, d.W2)))
+
+    def controller_physical(self) -> ct.StateSpace:
+        """Continuous ``StateSpace``: inputs ``[r (p); y (p)]`` physical, output ``u`` (m) physical."""
+        return self.controller_physical_ss().to_statespace()
+
+    def closed_loop_ss(self, coordinates: Literal["shaped", "physical"] = "physical") -> SS:
+        """Exact closed loop (Eq. 9) ``r -> [y; u]`` in shaped or physical coordinates."""
+        d = self.design
+        if coordinates == "shaped":
+            return closed_loop(d.Ps, self.controller_shaped_ss())
+        if coordinates == "physical":
+            return closed_loop(d.P, self.controller_physical_ss())
+        raise ValueError(f"coordinates must be 'shaped' or 'physical', got {coordinates!r}")
+
+    def nominal_response_ss(self) -> SS:
+        """The designed response ``r -> y`` (physical units) of the nominal linear loop.
+
+        For Ff/Fb with a static ``W2`` this is ``W2^-1 N_s F Fl W2`` directly (its
+        minimal form); otherwise the ``y`` rows of the exact physical closed loop.
+        """
+        d, p = self.design, self.noutputs
+        if self.mode == "ffb" and d.W2.nstates == 0:
+            W2 = d.W2.D
+            Y = SS(self.Q.A, self.Q.B, self.Q.C[self.ninputs :], self.Q.D[self.ninputs :])
+            return series(static(np.linalg.inv(W2)), series(Y, static(W2)))
+        cl = self.closed_loop_ss("physical")
+        return SS(cl.A, cl.B, cl.C[:p], cl.D[:p])
+
+    def nominal_response(self) -> ct.StateSpace:
+        """Continuous ``StateSpace`` ``r -> y_nominal`` (p x p), physical units."""
+        return self.nominal_response_ss().to_statespace()
+
+
+def default_F(design: LoopShapingDesign) -> np.ndarray:
+    """``F = N_s(0)^+`` (minimum-norm right inverse); ValueError if ``N_s(0)`` lacks full row rank."""
+    N0 = dcgain(design.factors.N)
+    p = N0.shape[0]
+    sv = np.linalg.svd(N0, compute_uv=False)
+    if sv.size < p or sv[-1] <= 1e-9 * max(1.0, sv[0]):
+        raise ValueError(
+            "N_s(0) does not have full row rank (the shaped plant has a transmission zero at s = 0): "
+            "no constant F gives unit DC tracking gain"
+        )
+    return np.linalg.pinv(N0)
+
+
+def _as_filter(f: object, size: int, name: str) -> SS:
+    sys = as_ss(f, name)
+    if sys.ninputs == sys.noutputs == 1 and size > 1:
+        sys = append(*([sys] * size))
+    if sys.ninputs != size or sys.noutputs != size:
+        raise ValueError(f"{name} must be scalar or {size}x{size}, got {sys.noutputs}x{sys.ninputs}")
+    if sys.nstates and np.any(np.linalg.eigvals(sys.A).real >= 0):
+        raise ValueError(f"{name} is unstable")
+    return sys
+
+
+def ffb_controller(
+    design: LoopShapingDesign,
+    F: np.ndarray | None = None,
+    Fl: object = None,
+    Fh: object = None,
+    mode: Mode = "ffb",
+) -> FfFbController:
+    """Build the Ff/Fb controller (or, with ``mode="fb"``, feedback only) from ``design``.
+
+    Args:
+        design: result of :func:`companion.design.loopshape`.
+        F: constant m x p map with ``N_s(0) F = I``; default ``N_s(0)^+`` (or
+            identity for square plants when ``Fl``/``Fh`` are given).
+        Fl: low-pass phase compensator on the ``N_s`` path (scalar or p x p), e.g.
+            the paper's ``-1/(0.01 s + 1)``.
+        Fh: high-pass phase compensator on the ``M_s`` path, e.g. ``-s^2/(s^2 + 0.2 s + 0.01)``.
+        mode: ``"ffb"`` or ``"fb"`` (``X = 0``, ``Y = I``; ``F``, ``Fl``, ``Fh`` unused).
+
+    Raises:
+        ValueError: wrong dimensions of ``F``/``Fl``/``Fh``, ``N_s(0) F != I``,
+            unknown mode.
+    """
+    m, p = design.P.ninputs, design.P.noutputs
+    if mode == "fb":
+        Q = static(np.vstack([np.zeros((m, p)), np.eye(p)]))
+        return FfFbController(design=design, mode="fb", F=np.zeros((m, p)), Q=Q)
+    if mode != "ffb":
+        raise ValueError(f"mode must be 'ffb' or 'fb', got {mode!r}")
+    if F is None:
+        F = np.eye(m) if (Fl is not None or Fh is not None) and m == p else default_F(design)
+    F = np.atleast_2d(np.asarray(F, dtype=float))
+    if F.shape != (m, p):
+        raise ValueError(f"F must be {m}x{p}, got {F.shape[0]}x{F.shape[1]}")
+    factors = design.factors.factors  # [M_s; N_s], one realisation
+    if Fl is None and Fh is None:
+        Q = scale_input(factors, F)
+    else:
+        fl = _as_filter(1.0 if Fl is None else Fl, p, "Fl")
+        fh = _as_filter(1.0 if Fh is None else Fh, p, "Fh")
+        cf = design.factors
+        X = series(cf.M, series(static(F), fh))
+        Y = series(cf.N, series(static(F), fl))
+        Q = vstack(X, Y)
+    return FfFbController(design=design, mode="ffb", F=F, Q=Q)

@@ -1,0 +1,109 @@
+"""Right normalised coprime factorisation ``P = N M^-1`` with ``N~N + M~M = I``.
+
+Formulas: Zhou, Doyle & Glover, *Robust and Optimal Control* (1996), section
+13.8, for a general ``P = (A, B, C, D)``: with ``R = I + D'D``, the stabilising
+solution ``X >= 0`` of
+
+    (A - B R^-1 D'C)' X + X (A - B R^-1 D'C) - X B R^-1 B' X + C'(I + DD')^-1 C = 0
+
+and ``F = -R^-1 (B'X + D'C)``,
+
+    [M; N] = [A + BF | B R^-1/2 ; F | R^-1/2 ; C + DF | D R^-1/2].
+
+For ``D = 0`` this is METHOD.md's ``M = (A+BF, B, F, I)``, ``N = (A+BF, B, Cp, 0)``.
+The factors are unique up to a constant unitary matrix on the right; this one
+has ``M(inf) = R^-1/2`` symmetric positive definite.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import control as ct
+import numpy as np
+import scipy.linalg as sla
+
+from companion.design._ss import SS
+from companion.design.validate import as_ss, check_stabilisable_detectable
+
+
+@dataclass(frozen=True)
+class CoprimeFactors:
+    """Normalised right coprime factors sharing one realisation.
+
+    ``factors`` maps the input ``v`` to ``[u; y] = [M; N] v``; ``X`` is the
+    control Riccati solution and ``F`` the state feedback of the factorisation.
+    """
+
+    factors: SS
+    X: np.ndarray
+    F: np.ndarray
+    ninputs: int
+    noutputs: int
+
+    @property
+    def M(self) -> SS:
+        m = self.ninputs
+        f = self.factors
+        return SS(f.A, f.B, f.C[:m], f.D[:m])
+
+    @property
+    def N(self) -> SS:
+        m = self.ninputs
+        f = self.factors
+        return SS(f.A, f.B, f.C[m:], f.D[m:])
+
+
+def _inv_sqrt_spd(R: np.ndarray) -> np.ndarray:
+    w, V = np.linalg.eigh(R)
+    return (V / np.sqrt(w)) @ V.T
+
+
+def control_riccati(P: SS) -> np.ndarray:
+    """Stabilising solution ``X`` of the normalised control Riccati equation of ``P``."""
+    A, B, C, D = P
+    R = np.eye(B.shape[1]) + D.T @ D
+    return sla.solve_continuous_are(A, B, C.T @ C, R, s=C.T @ D)
+
+
+def filter_riccati(P: SS) -> np.ndarray:
+    """Stabilising solution ``Z`` of the normalised filter Riccati equation of ``P``."""
+    A, B, C, D = P
+    S = np.eye(C.shape[0]) + D @ D.T
+    return sla.solve_continuous_are(A.T, C.T, B @ B.T, S, s=B @ D.T)
+
+
+def coprime_factors(P: SS, name: str = "P") -> CoprimeFactors:
+    """Normalised right coprime factors of a realisation (see module docstring)."""
+    A, B, C, D = P
+    p, m = D.shape
+    check_stabilisable_detectable(P, name)
+    R = np.eye(m) + D.T @ D
+    Rh = _inv_sqrt_spd(R)
+    if P.nstates == 0:
+        X = np.zeros((0, 0))
+        F = np.zeros((m, 0))
+    else:
+        X = control_riccati(P)
+        F = -np.linalg.solve(R, B.T @ X + D.T @ C)
+    Af = A + B @ F
+    factors = SS(Af, B @ Rh, np.vstack([F, C + D @ F]), np.vstack([Rh, D @ Rh]))
+    return CoprimeFactors(factors=factors, X=X, F=F, ninputs=m, noutputs=p)
+
+
+def ncf(P: ct.StateSpace) -> tuple[ct.StateSpace, ct.StateSpace]:
+    """Right normalised coprime factors ``(N, M)`` of ``P``: ``P = N M^-1``, ``N~N + M~M = I``.
+
+    Args:
+        P: continuous-time plant, any size (square or not), ``D`` may be nonzero;
+            must be stabilisable and detectable.
+
+    Returns:
+        ``(N, M)`` as python-control ``StateSpace``; both stable, sharing the
+        state matrix ``A + B F``.
+
+    Raises:
+        ValueError: ``P`` not stabilisable or not detectable, non-finite, or discrete-time.
+    """
+    cf = coprime_factors(as_ss(P, "P"))
+    return cf.N.to_statespace(), cf.M.to_statespace()

@@ -1,0 +1,187 @@
+"""Exact H-infinity norm by Hamiltonian iteration (Bruinsma & Steinbuch, 1990).
+
+``||G||_inf = sup_w sigma_max(G(jw))`` for a stable continuous-time ``G``; an
+unstable (or marginally stable) realisation has norm ``inf`` (H-infinity, not
+L-infinity). The iteration is quadratically convergent: ``gamma`` is a
+singular value of ``G(jw)`` exactly when ``jw`` is an eigenvalue of the
+Hamiltonian below, so the imaginary eigenvalues bracket the frequency bands
+where ``sigma_max > gamma``, and their midpoints raise the lower bound.
+Discrete-time systems are mapped exactly to continuous time by the bilinear
+transform (which maps the unit circle onto the imaginary axis).
+"""
+
+from __future__ import annotations
+
+import math
+
+import control as ct
+import numpy as np
+import scipy.linalg as sla
+
+from companion.design._ss import SS, freqresp
+from companion.design.validate import as_ss
+
+
+def _sigma_max(sys: SS, w: float) -> float:
+    return float(np.linalg.norm(freqresp(sys, np.array([w]))[0], 2))
+
+
+def _is_stable(A: np.ndarray) -> bool:
+    if A.size == 0:
+        return True
+    lam = np.linalg.eigvals(A)
+    return bool(np.all(lam.real < -1e-12 * np.maximum(1.0, np.abs(lam))))
+
+
+def _imag_axis_frequencies(sys: SS, gamma: float) -> np.ndarray:
+    """Positive frequencies ``w`` where ``gamma`` is a singular value of ``G(jw)``."""
+    A, B, C, D = sys
+    m, p = B.shape[1], C.shape[0]
+    R = D.T @ D - gamma**2 * np.eye(m)
+    S = D @ D.T - gamma**2 * np.eye(p)
+    Ri = np.linalg.inv(R)
+    Si = np.linalg.inv(S)
+    H = np.block(
+        [
+            [A - B @ Ri @ D.T @ C, -gamma * B @ Ri @ B.T],
+            [gamma * C.T @ Si @ C, -A.T + C.T @ D @ Ri @ B.T],
+        ]
+    )
+    lam = np.linalg.eigvals(H)
+    # Loose on purpose: a spurious candidate costs one evaluation of sigma_max,
+    # a missed crossing would stop the iteration early. Rounding moves the
+    # eigenvalues of a stiff H off the axis by about eps ||H|| times their
+    # condition number.
+    tol = 1e-4 * np.abs(lam) + 1e-10 * float(np.linalg.norm(H, 1))
+    on_axis = lam[np.abs(lam.real) <= tol]
+    w = np.unique(np.round(np.abs(on_axis.imag), 12))
+    return w
+
+
+def hinf_norm_ss(sys: SS, rtol: float = 1e-10, max_iter: int = 60) -> tuple[float, float]:
+    """``(||G||_inf, peak frequency in rad/s)`` of a realisation; see :func:`hinf_norm`."""
+    sys = _balanced(sys)
+    A, B, C, D = sys
+    sd = float(np.linalg.norm(D, 2)) if D.size else 0.0
+    if sys.nstates == 0 or not np.any(B) or not np.any(C):
+        if sys.nstates and not _is_stable(A):
+            return math.inf, math.nan
+        return sd, math.inf
+    if not _is_stable(A):
+        return math.inf, math.nan
+    # Initial lower bound: D (w = inf), DC, every pole's natural and damped
+    # frequency, and a log grid over the poles' range, with the best local maxima
+    # refined. The Hamiltonian iteration below then raises it to the norm; this
+    # start makes it robust for stiff realisations, whose Hamiltonian eigenvalues
+    # near the origin lose accuracy.
+    poles = np.linalg.eigvals(A)
+    mags = np.abs(poles)
+    mags = mags[mags > 0]
+    lo = float(mags.min()) if mags.size else 1e-3
+    hi = float(mags.max()) if mags.size else 1e3
+    grid = np.logspace(math.log10(lo) - 2, math.log10(hi) + 1, 160)
+    candidates = np.concatenate([[0.0], mags, np.abs(poles.imag[poles.imag != 0]), grid])
+    values = np.array([_sigma_max(sys, float(w)) for w in candidates])
+    gamma_lb, w_peak = sd, math.inf
+    order = np.argsort(values)[::-1]
+    for k in order[:3]:
+        g_k, w_k = _polish(sys, float(values[k]), float(candidates[k]))
+        if g_k > gamma_lb:
+            gamma_lb, w_peak = g_k, w_k
+    if gamma_lb == 0.0:
+        return 0.0, 0.0
+    for _ in range(max_iter):
+        gamma = (1.0 + 2.0 * rtol) * gamma_lb
+        freqs = _imag_axis_frequencies(sys, gamma)
+        if freqs.size == 0:
+            break
+        # Bands where sigma_max > gamma lie between consecutive crossings. w = 0
+        # is always a band edge candidate: a crossing close to DC can appear as
+        # a real eigenvalue pair after rounding (the eigenvalues of a near-double
+        # root at 0 split by the square root of the perturbation).
+        edges = np.concatenate([[0.0], freqs[freqs > 0]])
+        if edges.size < 2:
+            break
+        mids = 0.5 * (edges[:-1] + edges[1:])
+        values = [_sigma_max(sys, float(w)) for w in mids]
+        k = int(np.argmax(values))
+        if values[k] <= gamma_lb * (1.0 + rtol):
+            break
+        gamma_lb, w_peak = values[k], float(mids[k])
+    return _polish(sys, gamma_lb, w_peak)
+
+
+def _balanced(sys: SS) -> SS:
+    """Diagonal similarity that balances ``A`` (same transfer function, better rounding)."""
+    if sys.nstates == 0:
+        return sys
+    _, (scale, _perm) = sla.matrix_balance(sys.A, permute=False, separate=True)
+    A = sys.A * (1.0 / scale)[:, None] * scale[None, :]
+    return SS(A, sys.B / scale[:, None], sys.C * scale[None, :], sys.D)
+
+
+def _polish(sys: SS, gamma: float, w_peak: float) -> tuple[float, float]:
+    """Golden-section refinement of an interior peak (only ever raises the lower bound)."""
+    if not math.isfinite(w_peak) or w_peak <= 0.0:
+        return gamma, w_peak
+    lo, hi = math.log(w_peak) - 0.05, math.log(w_peak) + 0.05
+    f = lambda x: _sigma_max(sys, math.exp(x))  # noqa: E731
+    g = (math.sqrt(5.0) - 1.0) / 2.0
+    a, b = hi - g * (hi - lo), lo + g * (hi - lo)
+    fa, fb = f(a), f(b)
+    for _ in range(60):
+        if fa > fb:
+            hi, b, fb = b, a, fa
+            a = hi - g * (hi - lo)
+            fa = f(a)
+        else:
+            lo, a, fa = a, b, fb
+            b = lo + g * (hi - lo)
+            fb = f(b)
+    best = max((fa, a), (fb, b))
+    if best[0] > gamma:
+        return best[0], math.exp(best[1])
+    return gamma, w_peak
+
+
+def hinf_norm(G: ct.StateSpace, rtol: float = 1e-10) -> tuple[float, float]:
+    """Exact H-infinity norm of ``G`` and the frequency where it is attained.
+
+    Args:
+        G: continuous- or discrete-time system (StateSpace or TransferFunction).
+        rtol: relative tolerance of the result (default 1e-10; the method is
+            exact up to floating point, not a frequency grid).
+
+    Returns:
+        ``(norm, peak_frequency)``: the norm (absolute gain, not dB) and the
+        frequency in rad/s (rad/s of the continuous-time equivalent for
+        discrete ``G``: the physical frequency, below Nyquist); ``(inf, nan)``
+        for an unstable ``G``; peak frequency ``inf`` where the supremum is
+        approached at infinite frequency.
+    """
+    if isinstance(G, (ct.StateSpace, ct.TransferFunction)) and G.dt not in (0, None):
+        return _hinf_norm_discrete(G, rtol)
+    return hinf_norm_ss(as_ss(G, "G"), rtol)
+
+
+def _hinf_norm_discrete(G: ct.LTI, rtol: float) -> tuple[float, float]:
+    sys = ct.ss(G)
+    dt = float(sys.dt) if sys.dt is not True else 1.0
+    A = np.asarray(sys.A, float)
+    n = A.shape[0]
+    if n and np.any(np.abs(np.linalg.eigvals(A)) >= 1.0 - 1e-12):
+        return math.inf, math.nan
+    if n == 0:
+        return float(np.linalg.norm(np.asarray(sys.D, float), 2)), math.inf
+    # Inverse bilinear map z = (1 + s)/(1 - s): continuous realisation with the same
+    # gain on the imaginary axis as G on the unit circle (nu = tan(w dt / 2)).
+    B, C, D = (np.asarray(x, float) for x in (sys.B, sys.C, sys.D))
+    I = np.eye(n)
+    inv = np.linalg.inv(I + A)
+    Ac = inv @ (A - I)
+    Bc = np.sqrt(2.0) * inv @ B
+    Cc = np.sqrt(2.0) * C @ inv
+    Dc = D - C @ inv @ B
+    value, nu = hinf_norm_ss(SS(Ac, Bc, Cc, Dc), rtol)
+    w = 2.0 / dt * math.atan(nu) if math.isfinite(nu) else math.pi / dt
+    return value, w

@@ -1,0 +1,82 @@
+"""Input checks of the design core: clear ValueErrors that name the problem."""
+
+from __future__ import annotations
+
+import control as ct
+import numpy as np
+
+from companion.design._ss import SS, from_statespace, static
+
+
+def as_ss(sys: object, name: str) -> SS:
+    """Check ``sys`` (StateSpace, TransferFunction, scalar or matrix) and return its matrices.
+
+    Raises:
+        ValueError: improper transfer function, discrete-time system, non-finite
+            entries, or an unsupported type; the message names ``name``.
+    """
+    if isinstance(sys, ct.TransferFunction):
+        num, den = sys.num, sys.den
+        for i, row in enumerate(num):
+            for j, coeffs in enumerate(row):
+                n_deg = len(np.trim_zeros(np.atleast_1d(coeffs), "f")) - 1
+                d_deg = len(np.trim_zeros(np.atleast_1d(den[i][j]), "f")) - 1
+                if n_deg > d_deg:
+                    raise ValueError(f"{name} is improper (numerator degree {n_deg} > denominator degree {d_deg})")
+        sys = ct.ss(sys)
+    if isinstance(sys, (int, float, np.ndarray, list)):
+        mat = np.atleast_2d(np.asarray(sys, dtype=float))
+        _check_finite(mat, name, "gain")
+        return static(mat)
+    if not isinstance(sys, ct.StateSpace):
+        raise ValueError(f"{name} must be a control.StateSpace, TransferFunction or constant matrix, got {type(sys).__name__}")
+    if sys.dt not in (0, None):
+        raise ValueError(f"{name} is discrete-time (dt={sys.dt}); the design works in continuous time")
+    mats = from_statespace(sys)
+    for label, mat in zip("ABCD", mats):
+        _check_finite(mat, name, label)
+    return mats
+
+
+def _check_finite(mat: np.ndarray, name: str, label: str) -> None:
+    if not np.all(np.isfinite(mat)):
+        raise ValueError(f"{name} has non-finite entries in its {label} matrix")
+
+
+def check_weight(weight: SS, name: str, size: int) -> None:
+    """A loop-shaping weight must be square of the given size and stable."""
+    if weight.noutputs != size or weight.ninputs != size:
+        raise ValueError(
+            f"{name} must be {size}x{size} to match the plant, got {weight.noutputs}x{weight.ninputs}"
+        )
+    if weight.nstates:
+        poles = np.linalg.eigvals(weight.A)
+        if np.any(poles.real >= 0):
+            raise ValueError(f"{name} is unstable (poles {np.round(poles[poles.real >= 0], 6)}); weights must be stable")
+
+
+def _uncontrollable_modes(A: np.ndarray, B: np.ndarray, tol: float) -> list[complex]:
+    """Eigenvalues of ``A`` in the closed right half plane that ``B`` cannot move (PBH test)."""
+    n = A.shape[0]
+    bad = []
+    scale = max(1.0, np.linalg.norm(A, 1), np.linalg.norm(B, 1))
+    for lam in np.linalg.eigvals(A):
+        if lam.real < -tol * max(1.0, abs(lam)):
+            continue
+        pbh = np.hstack([A - lam * np.eye(n), B])
+        sv = np.linalg.svd(pbh, compute_uv=False)
+        if sv[-1] <= 1e-9 * scale:
+            bad.append(complex(lam))
+    return bad
+
+
+def check_stabilisable_detectable(sys: SS, name: str, tol: float = 1e-9) -> None:
+    """Raise ValueError if ``sys`` has an unstabilisable or undetectable mode."""
+    if not sys.nstates:
+        return
+    bad = _uncontrollable_modes(sys.A, sys.B, tol)
+    if bad:
+        raise ValueError(f"{name} is not stabilisable: modes {np.round(bad, 6)} cannot be moved by the input")
+    bad = _uncontrollable_modes(sys.A.T, sys.C.T, tol)
+    if bad:
+        raise ValueError(f"{name} is not detectable: modes {np.round(bad, 6)} are invisible at the output")

@@ -1,0 +1,1 @@
+"""Human-facing output of the design core: tables and frequency-domain figures."""

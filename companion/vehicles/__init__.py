@@ -1,0 +1,1 @@
+"""The paper's vehicles: plants, weights, nominal parameters (plain data and pure models)."""
