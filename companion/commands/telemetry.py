@@ -1,9 +1,122 @@
-"""Placeholder: this subcommand group is being built (see the issue tracker)."""
+"""``ffb monitor``, ``ffb record`` and ``ffb plot``: the telemetry tools."""
 
 from __future__ import annotations
 
 import argparse
+import logging
+import signal
+import sys
+import threading
+from pathlib import Path
+
+from companion.telemetry import config as tconfig
+
+log = logging.getLogger(__name__)
 
 
 def register(sub: "argparse._SubParsersAction") -> None:
-    """Add nothing yet."""
+    """Add the ``monitor``, ``record`` and ``plot`` subcommands."""
+    p = sub.add_parser("monitor", help="live terminal view of every vehicle's telemetry")
+    p.add_argument("--vehicle", metavar="ID", default=None, help="show only this vehicle id")
+    p.add_argument("--duration", metavar="S", type=float, default=None, help="exit after S seconds")
+    p.add_argument("--once", action="store_true", help="gather for --duration (default 2 s), print one snapshot, exit")
+    p.add_argument("--refresh", metavar="S", type=float, default=0.5, help="redraw period, s (default 0.5)")
+    tconfig.add_arguments(p)
+    p.set_defaults(func=_monitor)
+
+    p = sub.add_parser("record", help="record every telemetry message to MCAP (Foxglove-openable)")
+    p.add_argument("--out", metavar="RUN.mcap", required=True, help="output MCAP file")
+    p.add_argument("--vehicle", metavar="ID", default=None, help="record only this vehicle id")
+    p.add_argument("--duration", metavar="S", type=float, default=None, help="stop after S seconds (default: Ctrl-C)")
+    tconfig.add_arguments(p)
+    p.set_defaults(func=_record)
+
+    p = sub.add_parser("plot", help="time-domain figures (as ffb demo --plots) from an MCAP recording")
+    p.add_argument("mcap", metavar="RUN.mcap", help="recording made by ffb record or ffb demo --record")
+    p.add_argument("--out", metavar="DIR", required=True, help="directory for the figures")
+    p.add_argument("--vehicle", metavar="ID", default=None, help="vehicle id (needed if the file holds several)")
+    p.set_defaults(func=_plot)
+
+
+def _positive(value: float | None, name: str) -> None:
+    if value is not None and not value > 0:
+        raise SystemExit(f"{name} must be > 0, got {value}")
+
+
+def _monitor(args: argparse.Namespace) -> int:
+    from companion.telemetry.monitor import run_monitor
+
+    _positive(args.duration, "--duration")
+    _positive(args.refresh, "--refresh")
+    run_monitor(
+        tconfig.from_args(args),
+        vehicle=args.vehicle,
+        duration_s=args.duration,
+        once=args.once,
+        refresh_s=args.refresh,
+    )
+    return 0
+
+
+def _record(args: argparse.Namespace) -> int:
+    from companion.telemetry.recorder import Recorder
+
+    _positive(args.duration, "--duration")
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: object) -> None:
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    rec = Recorder(args.out, tconfig.from_args(args), vehicle=args.vehicle)
+    rec.start()
+    print(f"recording ffb/{args.vehicle or '*'}/* to {args.out}" + (f" for {args.duration} s" if args.duration else " (Ctrl-C stops)"), flush=True)
+    try:
+        stop.wait(args.duration)
+    finally:
+        summary = rec.stop()
+        for s, h in old.items():
+            signal.signal(s, h)
+    print(summary.report(), flush=True)
+    return 0
+
+
+def _plot(args: argparse.Namespace) -> int:
+    from companion.telemetry.runlog_mcap import runlog_from_mcap
+
+    path = Path(args.mcap)
+    if not path.is_file():
+        print(f"ffb plot: no such file: {path}", file=sys.stderr)
+        return 2
+    try:
+        runlog = runlog_from_mcap(path, args.vehicle)
+    except ValueError as exc:
+        print(f"ffb plot: {exc}", file=sys.stderr)
+        return 2
+    try:
+        from companion.plotting import plot_runlog  # written with ffb demo --plots
+    except ImportError:
+        print("ffb plot: companion.plotting.plot_runlog is not available in this build", file=sys.stderr)
+        return 3
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = plot_runlog(runlog, out)
+    for f in files or []:
+        print(f)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run only the telemetry subcommands (``python -m companion.commands.telemetry record ...``)."""
+    parser = argparse.ArgumentParser(prog="ffb", description="ffb telemetry tools")
+    register(parser.add_subparsers(dest="command", metavar="COMMAND", required=True))
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -175,8 +175,6 @@ class TelemetryBus:
                     pass
             q.append((topic, seq, t, time.time(), fields))
             self._enqueued += 1
-            if not self._wake.is_set():
-                self._wake.set()
         except Exception as exc:  # never raise into the control loop
             self._fail(topic, f"publish({topic!r}) failed: {exc!r}")
 
@@ -189,10 +187,13 @@ class TelemetryBus:
     # ------------------------------------------------------ publisher thread
 
     def _run(self) -> None:
+        # Polls rather than being woken by publish(): waking this thread from
+        # the loop thread made the two contend for the GIL right inside the
+        # loop's publish burst (p99 of publish() doubled in the bench).
         q = self._queue
+        interval = self.config.flush_interval_s
         while True:
-            self._wake.wait(0.2)
-            self._wake.clear()
+            self._wake.wait(interval)
             while q:
                 try:
                     topic, seq, t, wall, fields = q.popleft()
@@ -242,7 +243,7 @@ class TelemetryBus:
         if self._closed:
             return
         self._closing = True
-        self._wake.set()
+        self._wake.set()  # only close() sets it: ends the poll wait at once
         self._thread.join(timeout_s)
         if self._thread.is_alive():
             log.warning("telemetry %s: publisher thread still busy after %.1f s; closing anyway", self.vehicle_id, timeout_s)

@@ -49,6 +49,9 @@ class TelemetryConfig:
         overflow: what a full queue does: ``"drop_oldest"`` (keep the newest,
             default) or ``"drop_newest"``; either way drops are counted and
             show as sequence gaps downstream.
+        flush_interval_s: the publisher thread drains the queue every this
+            many seconds (it polls; publish() never wakes it), s. Adds up to
+            this much latency.
         reliable: Zenoh reliable transport with congestion control BLOCK on
             the publisher thread (never the loop thread), so nothing is dropped
             in transit while subscribers keep up. False: best effort and DROP.
@@ -61,6 +64,7 @@ class TelemetryConfig:
     rates_hz: dict[str, float | None] = field(default_factory=dict)
     queue_size: int = 8192
     overflow: str = "drop_oldest"
+    flush_interval_s: float = 0.001
     reliable: bool = True
 
     def __post_init__(self) -> None:
@@ -68,6 +72,8 @@ class TelemetryConfig:
             raise ValueError(f"TelemetryConfig.queue_size must be >= 1, got {self.queue_size}")
         if self.overflow not in OVERFLOW_POLICIES:
             raise ValueError(f"TelemetryConfig.overflow must be one of {OVERFLOW_POLICIES}, got {self.overflow!r}")
+        if not 0 < self.flush_interval_s <= 1.0:
+            raise ValueError(f"TelemetryConfig.flush_interval_s must be in (0, 1] s, got {self.flush_interval_s}")
         for topic, rate in self.rates_hz.items():
             if topic not in schema.TOPICS:
                 raise ValueError(f"TelemetryConfig.rates_hz: unknown topic {topic!r}; known: {sorted(schema.TOPICS)}")

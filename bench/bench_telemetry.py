@@ -1,0 +1,259 @@
+"""Telemetry benchmarks: encoding, publish cost on the loop thread, latency, recorder throughput.
+
+Run: ``python bench/bench_telemetry.py [--quick]``. Loopback only
+(``tcp/127.0.0.1`` on free ports, multicast scouting off). Prints numbers;
+asserts nothing. Targets (issue 5): publish p99 < 50 us on the loop thread;
+the recorder keeps up with 20,000 messages/s.
+
+1. Encoding: JSON vs MessagePack vs CBOR, encode + decode time and size of a
+   ``state`` payload with realistic (full-precision) floats.
+2. Publish cost: a loop paced at 500 Hz (sleeping between steps like the real
+   loop) publishes state, reference, error, actuators and loop each step;
+   every ``publish()`` call is timed. Three cases: no subscriber, a recorder in
+   another process, a subscriber that sleeps 50 ms in its callback (stalled).
+3. End-to-end latency publish() -> subscriber callback (wall clock, same host)
+   from the recorder case.
+4. Recorder throughput: another process publishes ``state`` at a fixed rate
+   for a few seconds; the recorder (MCAP writer, this process) counts
+   messages, gaps and how long after the last publish it caught up.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import random
+import socket
+import sys
+import tempfile
+import time
+import timeit
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from companion.telemetry import schema  # noqa: E402
+from companion.telemetry.bus import TelemetryBus  # noqa: E402
+from companion.telemetry.config import TelemetryConfig, open_session  # noqa: E402
+from companion.telemetry.recorder import Recorder  # noqa: E402
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def state_fields(rng: random.Random) -> dict:
+    def v(n: int, scale: float) -> list[float]:
+        return [rng.uniform(-scale, scale) for _ in range(n)]
+
+    return dict(
+        attitude=v(3, 0.5), rates=v(3, 2.0), position=v(3, 10.0), velocity=v(3, 3.0),
+        actuator_state=[rng.uniform(400, 700) for _ in range(3)] + v(3, 0.3),
+    )
+
+
+def step_fields(k: int, rng: random.Random) -> dict[str, dict]:
+    ch = ["x", "y", "z", "roll", "pitch", "yaw"]
+    names = ["motor1", "motor2", "motor3", "servo1", "servo2", "servo3"]
+    return {
+        "state": state_fields(rng),
+        "reference": dict(channels=ch, r=[rng.random() for _ in ch]),
+        "error": dict(channels=ch, e=[rng.random() * 1e-3 for _ in ch], model_match=[rng.random() * 1e-4 for _ in ch]),
+        "actuators": dict(names=names, command=[rng.uniform(400, 700) for _ in names], normalized=[rng.random() for _ in names],
+                          saturated=[False] * 6, saturated_steps=0),
+        "loop": dict(steps=k, step_us=80.0 + rng.random(), period_us=2000.0 + rng.random(), jitter_us=rng.random() * 20,
+                     deadline_misses=0, rx_messages=3 * k, rx_rejected=0, tx_messages=k, failsafe=False),
+    }
+
+
+# ------------------------------------------------------------- 1. encoding
+
+
+def bench_encoding(n: int) -> None:
+    import cbor2
+    import msgpack
+
+    rng = random.Random(1)
+    payload = schema.make_payload(123456, 12.345678, time.time(), state_fields(rng))
+    codecs = {
+        "JSON (json, compact)": (lambda p: json.dumps(p, separators=(",", ":")).encode(), json.loads),
+        "MessagePack (msgpack)": (lambda p: msgpack.packb(p, use_bin_type=True), lambda b: msgpack.unpackb(b, raw=False)),
+        "CBOR (cbor2)": (cbor2.dumps, cbor2.loads),
+    }
+    print("\n1. Encoding of one state payload (encode / decode per message, size)")
+    for name, (enc, dec) in codecs.items():
+        data = enc(payload)
+        assert dec(data) == payload
+        te = min(timeit.repeat(lambda: enc(payload), number=n, repeat=3)) / n * 1e6
+        td = min(timeit.repeat(lambda: dec(data), number=n, repeat=3)) / n * 1e6
+        print(f"   {name:<24} encode {te:6.2f} us  decode {td:6.2f} us  total {te + td:6.2f} us  size {len(data):4d} B")
+
+
+# ------------------------------------------------- subscriber processes
+
+
+def _subscriber_proc(port: int, mode: str, ready: "mp.Event", stop: "mp.Event", out: "mp.Queue", path: str) -> None:
+    cfg = TelemetryConfig.loopback(port, listen=False)
+    lat: list[float] = []
+    if mode == "record":
+        rec = Recorder(path, cfg).start()
+        sess = open_session(cfg)
+        sub = sess.declare_subscriber(schema.subscription_key(None), lambda s: lat.append(time.time() - schema.decode(s.payload.to_bytes())["wall"]))
+        ready.set()
+        stop.wait()
+        summary = rec.stop()
+        sub.undeclare()
+        sess.close()
+        out.put({"latency": lat, "count": summary.gaps.total, "missing": summary.gaps.total_missing})
+    else:  # stalled: sleeps 50 ms in every callback
+        sess = open_session(cfg)
+        n = [0]
+
+        def slow(_s: object) -> None:
+            n[0] += 1
+            time.sleep(0.05)
+
+        sub = sess.declare_subscriber(schema.subscription_key(None), slow)
+        ready.set()
+        stop.wait()
+        sub.undeclare()
+        sess.close()
+        out.put({"latency": [], "count": n[0], "missing": -1})
+
+
+# --------------------------------------------------- 2./3. publish cost
+
+
+def paced_loop(bus: TelemetryBus, steps: int, rate_hz: float) -> list[float]:
+    """Run ``steps`` steps at ``rate_hz``, sleeping between them; publish() durations in s."""
+    rng = random.Random(2)
+    pre = [step_fields(k, rng) for k in range(min(steps, 500))]
+    durations = []
+    dt = 1.0 / rate_hz
+    t0 = time.perf_counter()
+    for k in range(steps):
+        fields = pre[k % len(pre)]
+        t = k * dt
+        for topic, f in fields.items():
+            a = time.perf_counter_ns()
+            bus.publish(topic, t, **dict(f))
+            durations.append((time.perf_counter_ns() - a) * 1e-9)
+        nxt = t0 + (k + 1) * dt
+        delay = nxt - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+    return durations
+
+
+def pct(xs: list[float], q: float) -> float:
+    return float(np.percentile(np.asarray(xs), q))
+
+
+def bench_publish(steps: int) -> None:
+    print(f"\n2. publish() cost on the loop thread: 500 Hz loop, 5 topics per step, {steps} steps")
+    ctx = mp.get_context("spawn")
+    for mode in ("none", "record", "stalled"):
+        port = free_port()
+        bus = TelemetryBus("bench-1", TelemetryConfig.loopback(port, listen=True))
+        proc = None
+        stop = ctx.Event()
+        out = ctx.Queue()
+        with tempfile.TemporaryDirectory() as tmp:
+            if mode != "none":
+                ready = ctx.Event()
+                proc = ctx.Process(target=_subscriber_proc, args=(port, mode, ready, stop, out, str(Path(tmp) / "b.mcap")))
+                proc.start()
+                ready.wait(20)
+                time.sleep(1.0)
+            d = paced_loop(bus, steps, 500.0)
+            time.sleep(0.5)
+            st = bus.stats()
+            res = None
+            if proc is not None:
+                stop.set()
+                res = out.get(timeout=30)
+                proc.join(10)
+            bus.close(timeout_s=1.0)
+        print(
+            f"   subscriber {mode:<8} p50 {pct(d, 50) * 1e6:6.2f} us  p99 {pct(d, 99) * 1e6:6.2f} us  "
+            f"p99.9 {pct(d, 99.9) * 1e6:7.2f} us  max {max(d) * 1e6:8.1f} us  "
+            f"(sent {st.sent}, dropped in queue {st.dropped}" + (f", subscriber got {res['count']})" if res else ")")
+        )
+        if mode == "record" and res and res["latency"]:
+            lat = res["latency"]
+            print(
+                f"\n3. End-to-end latency publish() -> subscriber (other process, loopback TCP): "
+                f"p50 {pct(lat, 50) * 1e3:.3f} ms  p99 {pct(lat, 99) * 1e3:.3f} ms  "
+                f"({len(lat)} messages; recorder got {res['count']}, missing {res['missing']})\n"
+            )
+
+
+# ------------------------------------------------- 4. recorder throughput
+
+
+def _publisher_proc(port: int, rate: float, seconds: float, go: "mp.Event", out: "mp.Queue") -> None:
+    bus = TelemetryBus("bench-rate", TelemetryConfig.loopback(port, listen=False, queue_size=1_000_000))
+    rng = random.Random(3)
+    pre = [state_fields(rng) for _ in range(200)]
+    go.wait(20)
+    time.sleep(1.0)
+    n = int(rate * seconds)
+    batch = max(1, int(rate / 1000))  # wake every ~1 ms
+    t0 = time.perf_counter()
+    k = 0
+    while k < n:
+        for _ in range(min(batch, n - k)):
+            bus.publish("state", k * 1e-3, **pre[k % 200])
+            k += 1
+        delay = t0 + k / rate - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+    t_pub = time.perf_counter() - t0
+    bus.close(timeout_s=30)
+    out.put({"n": n, "t_pub": t_pub, "dropped": bus.stats().dropped, "t_end": time.time()})
+
+
+def bench_recorder(rates: list[float], seconds: float) -> None:
+    print(f"4. Recorder throughput (state messages, publisher in another process, {seconds:.0f} s per rate)")
+    ctx = mp.get_context("spawn")
+    for rate in rates:
+        port = free_port()
+        with tempfile.TemporaryDirectory() as tmp:
+            rec = Recorder(Path(tmp) / "rate.mcap", TelemetryConfig.loopback(port, listen=True)).start()
+            go, out = ctx.Event(), ctx.Queue()
+            proc = ctx.Process(target=_publisher_proc, args=(port, rate, seconds, go, out))
+            proc.start()
+            go.set()
+            res = out.get(timeout=seconds + 120)
+            deadline = time.time() + 30
+            while rec.snapshot().gaps.total < res["n"] and time.time() < deadline:
+                time.sleep(0.01)
+            caught_up = time.time() - res["t_end"]
+            proc.join(10)
+            summary = rec.stop()
+            size = (Path(tmp) / "rate.mcap").stat().st_size
+        got = summary.gaps.total
+        achieved = res["n"] / res["t_pub"]
+        print(
+            f"   target {rate:8.0f}/s  published {achieved:8.0f}/s  recorded {got}/{res['n']}  "
+            f"missing {summary.gaps.total_missing}  bus drops {res['dropped']}  "
+            f"caught up {max(caught_up, 0.0):5.2f} s after the publisher closed  file {size / 1e6:.1f} MB"
+        )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="fewer iterations")
+    args = ap.parse_args()
+    bench_encoding(2000 if args.quick else 20000)
+    bench_publish(1000 if args.quick else 5000)
+    bench_recorder([5000, 10000, 20000, 30000], 2.0 if args.quick else 4.0)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,194 @@
+"""TelemetryBus without a network: a fake Zenoh session records what is put."""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import pytest
+
+from companion.telemetry import schema
+from companion.telemetry.bus import NullTelemetry, TelemetryBus
+from companion.telemetry.config import TelemetryConfig, peer_config_dict
+
+pytestmark = pytest.mark.timeout(30)
+
+
+class FakePublisher:
+    def __init__(self, session: "FakeSession", key: str, kwargs: dict[str, Any]) -> None:
+        self.session, self.key, self.kwargs = session, key, kwargs
+
+    def put(self, data: bytes) -> None:
+        self.session.gate.wait()
+        with self.session.lock:
+            self.session.puts.append((self.key, schema.decode(data)))
+
+    def undeclare(self) -> None:
+        pass
+
+
+class FakeSession:
+    def __init__(self) -> None:
+        self.puts: list[tuple[str, dict[str, Any]]] = []
+        self.lock = threading.Lock()
+        self.gate = threading.Event()
+        self.gate.set()
+        self.publishers: dict[str, FakePublisher] = {}
+
+    def declare_publisher(self, key: str, **kwargs: Any) -> FakePublisher:
+        p = self.publishers[key] = FakePublisher(self, key, kwargs)
+        return p
+
+    def of(self, topic: str) -> list[dict[str, Any]]:
+        with self.lock:
+            return [p for k, p in self.puts if k.endswith("/" + topic)]
+
+
+def loop_fields(k: int) -> dict[str, Any]:
+    return dict(steps=k, step_us=1.0, period_us=2000.0, jitter_us=0.0, deadline_misses=0,
+                rx_messages=k, rx_rejected=0, tx_messages=k, failsafe=False)
+
+
+def make_bus(session: FakeSession, **cfg: Any) -> TelemetryBus:
+    return TelemetryBus("tri-1", TelemetryConfig(**cfg), session=session)  # type: ignore[arg-type]
+
+
+def test_publishers_are_reliable_blocking_with_encoding() -> None:
+    import zenoh
+
+    s = FakeSession()
+    make_bus(s).close()
+    assert sorted(s.publishers) == sorted(f"ffb/tri-1/{t}" for t in schema.TOPICS)
+    kw = s.publishers["ffb/tri-1/state"].kwargs
+    assert str(kw["encoding"]) == schema.ENCODING
+    assert kw["congestion_control"] == zenoh.CongestionControl.BLOCK
+    assert kw["reliability"] == zenoh.Reliability.RELIABLE
+
+
+def test_decimation_in_plant_time() -> None:
+    s = FakeSession()
+    bus = make_bus(s)
+    dt = 1.0 / 500.0
+    for k in range(500):  # one second of plant time at 500 Hz
+        t = k * dt
+        bus.publish("state", t, attitude=[0.0] * 3, rates=[0.0] * 3, position=[0.0] * 3, velocity=[0.0] * 3, actuator_state=[])
+        bus.publish("loop", t, **loop_fields(k))
+    bus.close()
+    assert len(s.of("state")) == 500
+    loop_t = [p["t"] for p in s.of("loop")]
+    # 10 Hz: t = 0, 0.1, ..., 0.9 (every 50th step)
+    assert loop_t == pytest.approx([0.1 * i for i in range(10)], abs=1e-12)
+    assert [p["seq"] for p in s.of("loop")] == list(range(10))
+    st = bus.stats()
+    assert st.decimated == 490 and st.enqueued == 510 and st.sent == 510 and st.dropped == 0
+
+
+def test_rate_override_and_plant_time_restart() -> None:
+    s = FakeSession()
+    bus = make_bus(s, rates_hz={"state": 2.0, "loop": None})
+    for k in range(10):  # 0.0 .. 0.9 s at 10 Hz
+        bus.publish("state", k * 0.1, attitude=[], rates=[], position=[], velocity=[], actuator_state=[])
+        bus.publish("loop", k * 0.1, **loop_fields(k))
+    bus.publish("state", 0.0, attitude=[], rates=[], position=[], velocity=[], actuator_state=[])  # new run
+    bus.close()
+    assert [p["t"] for p in s.of("state")] == pytest.approx([0.0, 0.5, 0.0])
+    assert len(s.of("loop")) == 10
+
+
+def test_events_never_decimated() -> None:
+    s = FakeSession()
+    bus = make_bus(s, rates_hz={"events": 1.0})
+    for k in range(5):
+        bus.publish("events", 1.0, kind="saturation", detail="motor3", count=k + 1)
+    bus.close()
+    assert [p["count"] for p in s.of("events")] == [1, 2, 3, 4, 5]
+
+
+def test_numpy_fields_are_copied_at_publish() -> None:
+    s = FakeSession()
+    s.gate.clear()  # hold the publisher thread so the buffer is mutated before encoding
+    bus = make_bus(s)
+    buf = np.array([1.0, 2.0, 3.0])
+    bus.publish("reference", 0.0, channels=["roll", "pitch", "yaw"], r=buf)
+    buf[:] = -7.0
+    s.gate.set()
+    bus.close()
+    (p,) = s.of("reference")
+    assert p["r"] == [1.0, 2.0, 3.0]
+    assert schema.validate("reference", p) == []
+
+
+def test_never_raises_and_counts_errors() -> None:
+    s = FakeSession()
+    bus = make_bus(s)
+    bus.publish("no-such-topic", 0.0, x=1)
+    bus.publish("events", 0.0, kind="saturation", detail=object(), count=1)  # not encodable
+    bus.publish("events", "not a time")  # type: ignore[arg-type]
+    bus.publish("events", 0.1, kind="link_lost", detail="ok", count=1)
+    bus.close()
+    assert bus.stats().errors == 3
+    assert [(p["seq"], p["kind"]) for p in s.of("events")] == [(1, "link_lost")]  # seq 0 was lost: a gap downstream
+    bus.publish("events", 0.2, kind="link_lost", detail="after close", count=2)  # ignored, no raise
+
+
+@pytest.mark.parametrize("policy", ["drop_oldest", "drop_newest"])
+def test_full_queue_drops_are_counted_and_chosen_by_policy(policy: str) -> None:
+    s = FakeSession()
+    s.gate.clear()  # the publisher thread blocks in its first put, like a stalled network
+    bus = make_bus(s, queue_size=10, overflow=policy)
+    bus.publish("events", 0.0, kind="saturation", detail="", count=0)
+    deadline = time.monotonic() + 5
+    while bus.stats().enqueued and len(bus._queue) and time.monotonic() < deadline:
+        time.sleep(0.001)  # wait until the thread has taken seq 0 and blocks on it
+    for k in range(1, 31):
+        bus.publish("events", 0.0, kind="saturation", detail="", count=k)
+    assert bus.stats().dropped == 20
+    s.gate.set()
+    bus.close()
+    seqs = [p["seq"] for p in s.of("events")]
+    expected_tail = list(range(21, 31)) if policy == "drop_oldest" else list(range(1, 11))
+    assert seqs == [0] + expected_tail
+
+
+def test_close_sends_what_is_queued() -> None:
+    s = FakeSession()
+    bus = TelemetryBus("tri-1", TelemetryConfig(flush_interval_s=0.5), session=s)  # type: ignore[arg-type]
+    for k in range(100):
+        bus.publish("events", float(k), kind="saturation", detail="", count=k)
+    t0 = time.monotonic()
+    bus.close()
+    assert time.monotonic() - t0 < 0.4  # close() does not wait for the next poll
+    assert [p["seq"] for p in s.of("events")] == list(range(100))
+
+
+def test_null_telemetry_has_the_same_api() -> None:
+    n = NullTelemetry()
+    n.publish("state", 0.0, attitude=[1.0])
+    n.serve_design({"mode": "ffb"})
+    assert n.stats().sent == 0
+    n.close()
+    for name in ("publish", "serve_design", "close", "stats"):
+        assert callable(getattr(TelemetryBus, name)) and callable(getattr(NullTelemetry, name))
+
+
+def test_config_validation_and_peer_defaults() -> None:
+    with pytest.raises(ValueError, match="queue_size"):
+        TelemetryConfig(queue_size=0)
+    with pytest.raises(ValueError, match="overflow"):
+        TelemetryConfig(overflow="block")
+    with pytest.raises(ValueError, match="unknown topic 'stat'"):
+        TelemetryConfig(rates_hz={"stat": 10.0})
+    with pytest.raises(ValueError, match="> 0 Hz"):
+        TelemetryConfig(rates_hz={"state": 0.0})
+    with pytest.raises(ValueError, match="list of locator"):
+        TelemetryConfig(listen="tcp/127.0.0.1:7447")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="flush_interval_s"):
+        TelemetryConfig(flush_interval_s=0.0)
+    cfg = TelemetryConfig()
+    assert cfg.rate_hz("state") is None and cfg.rate_hz("loop") == 10.0 and cfg.rate_hz("events") is None
+    d = peer_config_dict(["tcp/127.0.0.1:1234"], [])
+    assert d["mode"] == "peer" and d["scouting"]["multicast"]["enabled"] is False
+    lb = TelemetryConfig.loopback(1234, listen=False)
+    assert lb.listen == [] and lb.connect == ["tcp/127.0.0.1:1234"]
