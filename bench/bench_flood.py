@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import ipaddress
 import json
 import random
 import socket
@@ -38,6 +37,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mavlink_defs import load_dialect  # noqa: E402
+from tests.utils.fault_proxy import require_loopback  # noqa: E402
 from tests.utils.mavlink_fuzz import FrameFactory, pack_frame  # noqa: E402
 
 KINDS = ("foreign", "foreign_target", "junk")
@@ -59,12 +59,7 @@ class FloodConfig:
     pool_size: int = 3000
 
     def __post_init__(self) -> None:
-        try:
-            loopback = ipaddress.ip_address(self.host).is_loopback
-        except ValueError:
-            loopback = False
-        if not loopback:
-            raise ValueError(f"host {self.host!r}: the flood only targets loopback addresses")
+        require_loopback((self.host, self.port), "flood destination")
         if not 0 < self.port < 65536:
             raise ValueError(f"port {self.port}: expected 1-65535")
         if not self.base_rate_hz > 0 or not self.multiple > 0 or self.rate_hz > 200_000:

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, given, settings
 
 from mavlink_defs import connect, load_dialect
 from mavlink_defs.signing import (
@@ -25,6 +26,7 @@ from mavlink_defs.signing import (
     load_key_file,
     read_timestamp_file,
 )
+from tests.utils.mavlink_fuzz import assert_receive_path_survives, datagram_sequences
 
 KEY = bytes(range(1, 33))
 WRONG_KEY = bytes(range(101, 133))
@@ -476,3 +478,25 @@ def test_signed_link_over_loopback_udp(tmp_path: Path) -> None:
         comp_sig.close()
         for c in (plant, comp, intruder):
             c.close()
+
+
+# ---------------------------------------------------------------- fuzzed input
+
+
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(datagram_sequences())
+def test_required_mode_lets_nothing_unsigned_through_and_counts_each_rejection(receiver, datagrams) -> None:
+    """No fuzzed datagram is signed with the key, so only BAD_DATA may come out; each signing rejection counted once."""
+    rx, policy = receiver
+    emitted_rejections = [0]
+    before = policy.counters.rejected
+
+    def handler(b: bytes) -> list[str]:
+        msgs = rx.parse_buffer(b) or []
+        emitted_rejections[0] += sum(1 for m in msgs if is_signing_rejection(m))
+        return [m.get_type() for m in msgs]
+
+    for types in assert_receive_path_survives(handler, datagrams):
+        assert set(types) <= {"BAD_DATA"}
+    assert policy.counters.accepted_signed == policy.counters.accepted_unsigned == 0
+    assert policy.counters.rejected - before == emitted_rejections[0]

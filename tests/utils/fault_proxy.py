@@ -86,13 +86,14 @@ class ProxyCounters:
     to_client: DirectionCounters = dataclasses.field(default_factory=DirectionCounters)
 
 
-def _require_loopback(addr: tuple[str, int], what: str) -> None:
+def require_loopback(addr: tuple[str, int], what: str) -> None:
+    """Raise ``ValueError`` unless ``addr``'s host is a loopback IP address."""
     try:
         ok = ipaddress.ip_address(addr[0]).is_loopback
     except ValueError:
         ok = False
     if not ok:
-        raise ValueError(f"{what} {addr!r}: the fault proxy only talks to loopback addresses (127.0.0.0/8)")
+        raise ValueError(f"{what} {addr!r}: only loopback addresses (127.0.0.0/8) are allowed")
 
 
 class FaultProxy:
@@ -115,7 +116,7 @@ class FaultProxy:
         listen_port: int = 0,
         max_duration_s: float = 60.0,
     ) -> None:
-        _require_loopback(upstream, "upstream")
+        require_loopback(upstream, "upstream")
         if not 0 < max_duration_s <= 3600:
             raise ValueError(f"max_duration_s={max_duration_s!r}: expected 0 < s <= 3600")
         self.upstream = (upstream[0], int(upstream[1]))
