@@ -1,0 +1,126 @@
+"""Configuration of the companion runtime: dataclasses, every field with its unit."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+VEHICLES = ("trirotor", "quadrotor")
+MODES = ("ffb", "fb")
+PROFILES = ("sitl", "autopilot")
+OUTPUTS = ("hil", "set_actuator_control_target", "do_set_actuator")
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """MAVLink link.
+
+    Attributes:
+        connection: pymavlink connection string (``udpout:127.0.0.1:14560``, ``udpin:...``, ``tcp:...``, serial).
+        target_system: the vehicle's system id; the companion uses it too (component 191).
+        target_component: the vehicle's component (1, MAV_COMP_ID_AUTOPILOT1).
+        source_component: the companion's component (191, MAV_COMP_ID_ONBOARD_COMPUTER).
+        profile: ``sitl`` or ``autopilot``.
+        output: ``hil`` (HIL_ACTUATOR_CONTROLS, the sitl profile's),
+            ``set_actuator_control_target`` or ``do_set_actuator`` (autopilot profile).
+        heartbeat_period_s: HEARTBEAT period, s.
+    """
+
+    connection: str = "udpout:127.0.0.1:14560"
+    target_system: int = 1
+    target_component: int = 1
+    source_component: int = 191
+    profile: str = "sitl"
+    output: str = "hil"
+    heartbeat_period_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.profile not in PROFILES:
+            raise ValueError(f"unknown profile {self.profile!r} (one of {', '.join(PROFILES)})")
+        if self.output not in OUTPUTS:
+            raise ValueError(f"unknown output {self.output!r} (one of {', '.join(OUTPUTS)})")
+        if self.profile == "sitl" and self.output != "hil":
+            raise ValueError("the sitl profile sends HIL_ACTUATOR_CONTROLS (output 'hil')")
+        if self.profile == "autopilot" and self.output == "hil":
+            raise ValueError("the autopilot profile sends set_actuator_control_target or do_set_actuator")
+        if not 1 <= self.target_system <= 255:
+            raise ValueError(f"target system must be 1..255, got {self.target_system}")
+
+
+@dataclass(frozen=True)
+class FailsafeConfig:
+    """Failsafe triggers and the safe output.
+
+    Attributes:
+        state_timeout_s: no fresh state for this long (s) enters failsafe.
+        max_tilt_rad: |roll| or |pitch| beyond this (rad) is out of envelope.
+        max_rate_rad_s: any body rate beyond this (rad/s) is out of envelope.
+        max_speed_m_s: any velocity component beyond this (m/s) is out of envelope.
+        max_distance_m: any position component beyond this (m) is out of envelope.
+        hover_hold_s: tri-rotor: time (s) the safe output holds hover trim before descending.
+        descent_thrust_fraction: tri-rotor: thrust during the descent as a fraction of
+            hover thrust (0.97 gives about 0.3 m/s^2 downwards).
+    """
+
+    state_timeout_s: float = 0.1
+    max_tilt_rad: float = 1.0
+    max_rate_rad_s: float = 10.0
+    max_speed_m_s: float = 20.0
+    max_distance_m: float = 1000.0
+    hover_hold_s: float = 1.0
+    descent_thrust_fraction: float = 0.97
+
+    def __post_init__(self) -> None:
+        if not self.state_timeout_s > 0:
+            raise ValueError(f"state timeout must be positive, got {self.state_timeout_s} s")
+        if not 0 < self.descent_thrust_fraction <= 1:
+            raise ValueError(f"descent thrust fraction must be in (0, 1], got {self.descent_thrust_fraction}")
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """The control loop.
+
+    Attributes:
+        vehicle: ``trirotor`` or ``quadrotor`` (the trainer).
+        mode: ``ffb`` (feedforward/feedback) or ``fb`` (feedback only, same K).
+        rate_hz: loop rate, Hz (the controller is discretised at it).
+        duration_s: run length in plant time, s (``None``: until stopped).
+        lockstep: the plant waits for every answer (deterministic); otherwise real time.
+        first_state_timeout_s: wall time (s) to wait for the first state before giving up.
+        lost_link_abort_s: wall time (s) without any state after which the run ends
+            with an error (the failsafe output is sent meanwhile).
+        prewarp_rad_s: Tustin prewarping frequency, rad/s (``None``: a tenth of Nyquist).
+        antiwindup_gain: scale (0..1) of the observer-form anti-windup gain (0 disables;
+            see :mod:`companion.runtime.controller`).
+        record: keep the time series (for plots and the summary).
+    """
+
+    vehicle: str = "trirotor"
+    mode: str = "ffb"
+    rate_hz: float = 250.0
+    duration_s: float | None = 25.0
+    lockstep: bool = False
+    first_state_timeout_s: float = 10.0
+    lost_link_abort_s: float = 10.0
+    prewarp_rad_s: float | None = None
+    antiwindup_gain: float = 1.0
+    record: bool = True
+    failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
+
+    def __post_init__(self) -> None:
+        if self.vehicle not in VEHICLES:
+            raise ValueError(f"unknown vehicle {self.vehicle!r} (one of {', '.join(VEHICLES)})")
+        if self.mode not in MODES:
+            raise ValueError(f"unknown mode {self.mode!r} (one of {', '.join(MODES)})")
+        if not (self.rate_hz > 0 and math.isfinite(self.rate_hz)) or self.rate_hz > 2000:
+            raise ValueError(f"loop rate must be in (0, 2000] Hz, got {self.rate_hz}")
+        if self.duration_s is not None and not (self.duration_s > 0 and math.isfinite(self.duration_s)):
+            raise ValueError(f"duration must be positive, got {self.duration_s} s")
+        if not 0 <= self.antiwindup_gain <= 1:
+            raise ValueError(f"anti-windup gain must be in [0, 1], got {self.antiwindup_gain}")
+
+    @property
+    def dt(self) -> float:
+        """Loop period, s."""
+        return 1.0 / self.rate_hz

@@ -1,0 +1,123 @@
+"""The companion's failsafe: a two-state machine, one module (no scattered ifs).
+
+States: ``NOMINAL`` and ``FAILSAFE``. Triggers (enter):
+
+* no fresh state for ``state_timeout_s`` (default 100 ms; the link dropped, the
+  plant stopped answering),
+* a state with a NaN/Inf or out of the envelope (tilt, rate, speed, distance),
+* a failed control step (the tri-rotor's feedback-linearisation law refused).
+
+Recovery (leave) only when a *fresh* state arrives, passes validation, and the
+control step on it succeeds; the loop then restarts the controller from that
+state (see :mod:`companion.runtime.loop`).
+
+Safe output, sent at the loop rate while in failsafe (never the last command):
+
+* trainer: 0 V on every rotor;
+* tri-rotor: level hover trim (servos at the trim angle, motors at hover speed)
+  for ``hover_hold_s``, then a descent with ``descent_thrust_fraction`` of the
+  hover thrust. It is open loop on purpose: it must not depend on the state or
+  the law that just failed.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.runtime.config import FailsafeConfig
+from companion.vehicles.trirotor import NOMINAL as TRIROTOR
+
+_log = logging.getLogger(__name__)
+
+NOMINAL = "nominal"
+FAILSAFE = "failsafe"
+
+
+@dataclass(frozen=True)
+class Transition:
+    """A failsafe event: ``kind`` is ``failsafe_enter`` or ``failsafe_leave``."""
+
+    kind: str
+    reason: str
+    time: float
+
+
+class Failsafe:
+    """The failsafe state machine for one vehicle (``trirotor`` or ``quadrotor``)."""
+
+    def __init__(self, cfg: FailsafeConfig, vehicle: str) -> None:
+        self.cfg = cfg
+        self.vehicle = vehicle
+        self.state = NOMINAL
+        self.entries = 0
+        self.reason = ""
+        self._entered_at = -math.inf
+        self._last_valid = None
+
+    @property
+    def active(self) -> bool:
+        """True while the safe output is in force."""
+        return self.state == FAILSAFE
+
+    # -- triggers ---------------------------------------------------------------------------
+    def validate(self, frame) -> str | None:
+        """Why ``frame`` (a :class:`~companion.runtime.link.StateFrame`) is not usable, or ``None``."""
+        if not frame.is_finite():
+            return "non-finite state"
+        c = self.cfg
+        if max(abs(frame.attitude[0]), abs(frame.attitude[1])) > c.max_tilt_rad:
+            return f"tilt beyond {c.max_tilt_rad} rad"
+        if np.max(np.abs(frame.rates)) > c.max_rate_rad_s:
+            return f"body rate beyond {c.max_rate_rad_s} rad/s"
+        if np.max(np.abs(frame.velocity)) > c.max_speed_m_s:
+            return f"speed beyond {c.max_speed_m_s} m/s"
+        if np.max(np.abs(frame.position)) > c.max_distance_m:
+            return f"position beyond {c.max_distance_m} m"
+        return None
+
+    def enter(self, now: float, reason: str) -> Transition | None:
+        """Enter failsafe (no-op if already in it). Returns the transition, if any."""
+        if self.active:
+            return None
+        self.state = FAILSAFE
+        self.entries += 1
+        self.reason = reason
+        self._entered_at = now
+        _log.warning("failsafe entered: %s", reason)
+        return Transition("failsafe_enter", reason, now)
+
+    def leave(self, now: float) -> Transition | None:
+        """Leave failsafe after a fresh valid state and a successful step (no-op if nominal)."""
+        self._last_valid = now
+        if not self.active:
+            return None
+        self.state = NOMINAL
+        _log.warning("failsafe left after %.3f s (%s)", now - self._entered_at, self.reason)
+        reason, self.reason = self.reason, ""
+        return Transition("failsafe_leave", f"fresh valid state (was: {reason})", now)
+
+    def mark_fresh(self, now: float) -> None:
+        """A valid state arrived at ``now`` (monotonic s): restarts the timeout."""
+        self._last_valid = now
+
+    def tick(self, now: float) -> Transition | None:
+        """Check the state timeout at ``now``; the clock starts at the first valid state."""
+        if self._last_valid is None or self.active:
+            return None
+        if now - self._last_valid > self.cfg.state_timeout_s:
+            return self.enter(now, f"no state for {1e3 * self.cfg.state_timeout_s:.0f} ms")
+        return None
+
+    # -- output -----------------------------------------------------------------------------
+    def safe_output(self, now: float) -> np.ndarray:
+        """The safe actuator setpoints (physical units) at ``now``."""
+        if self.vehicle == "quadrotor":
+            return np.zeros(4)
+        hover = TRIROTOR.hover_actuators()
+        if now - self._entered_at > self.cfg.hover_hold_s:
+            hover[:3] *= math.sqrt(self.cfg.descent_thrust_fraction)
+        return hover

@@ -1,0 +1,266 @@
+"""The companion's MAVLink link: state frames in, actuator commands out.
+
+All frame conversion happens in :func:`state_from_mavlink`, the one function at
+this boundary that turns MAVLink's NED/FRD numbers into the paper's frames
+(earth NWU, body FLU) via :func:`mavlink_defs.frames.flip_axes`. Nothing after
+it sees NED.
+
+Profiles (``docs/CONTRACTS.md``):
+
+* ``sitl``: a frame is ``ATTITUDE``, ``LOCAL_POSITION_NED``, ``FFB_ACTUATOR_STATE``
+  (the last closes it); commands go out as ``HIL_ACTUATOR_CONTROLS`` whose
+  ``time_usec`` echoes the frame answered.
+* ``autopilot``: the link asks for ``ATTITUDE`` and ``LOCAL_POSITION_NED`` at the
+  loop rate (``MAV_CMD_SET_MESSAGE_INTERVAL``); every ``ATTITUDE`` closes a frame
+  with the newest position; commands go out as ``SET_ACTUATOR_CONTROL_TARGET``
+  (group 0) or ``MAV_CMD_DO_SET_ACTUATOR`` (``COMMAND_LONG``, actuators 1-6),
+  chosen by :attr:`LinkConfig.output`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.runtime.config import LinkConfig
+from mavlink_defs import connect
+from mavlink_defs.frames import flip_axes
+
+_log = logging.getLogger(__name__)
+
+MAV_COMP_ID_AUTOPILOT1 = 1
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+
+
+class LinkError(RuntimeError):
+    """The MAVLink connection could not be opened or used."""
+
+
+@dataclass
+class StateFrame:
+    """One measured state in the paper's frames.
+
+    Attributes:
+        time_usec: plant (vehicle) time of the frame, us.
+        attitude: (roll, pitch, yaw), rad, ZYX, paper frame.
+        rates: body rates, rad/s, body FLU.
+        position: m, earth NWU (z up).
+        velocity: m/s, earth NWU.
+        actuators: actuator states from ``FFB_ACTUATOR_STATE`` (rad/s, rad or V), or ``None``.
+        rx_time: companion monotonic time at which the frame was complete, s.
+    """
+
+    time_usec: int
+    attitude: np.ndarray
+    rates: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+    actuators: np.ndarray | None
+    rx_time: float
+
+    def is_finite(self) -> bool:
+        """True if every number in the frame is finite."""
+        parts = [self.attitude, self.rates, self.position, self.velocity]
+        if self.actuators is not None:
+            parts.append(self.actuators)
+        return bool(all(np.all(np.isfinite(p)) for p in parts))
+
+
+def state_from_mavlink(attitude_msg, position_msg, actuator_msg, rx_time: float) -> StateFrame:
+    """Convert one MAVLink state frame (NED/FRD) to the paper's frames (NWU/FLU).
+
+    ``position_msg`` may be ``None`` (no position yet: zeros, as the trainer
+    sends); ``actuator_msg`` may be ``None`` (autopilot profile). The time stamp
+    is ``FFB_ACTUATOR_STATE.time_usec`` when present, else
+    ``ATTITUDE.time_boot_ms * 1000``.
+    """
+    att = flip_axes([attitude_msg.roll, attitude_msg.pitch, attitude_msg.yaw])
+    rates = flip_axes([attitude_msg.rollspeed, attitude_msg.pitchspeed, attitude_msg.yawspeed])
+    if position_msg is not None:
+        pos = flip_axes([position_msg.x, position_msg.y, position_msg.z])
+        vel = flip_axes([position_msg.vx, position_msg.vy, position_msg.vz])
+    else:
+        pos = np.zeros(3)
+        vel = np.zeros(3)
+    if actuator_msg is not None:
+        n = max(0, min(int(actuator_msg.count), len(actuator_msg.values)))
+        act = np.array(actuator_msg.values[:n], dtype=float)
+        t_us = int(actuator_msg.time_usec)
+    else:
+        act = None
+        t_us = int(attitude_msg.time_boot_ms) * 1000
+    return StateFrame(t_us, att, rates, pos, vel, act, rx_time)
+
+
+@dataclass
+class LinkCounters:
+    """Link statistics: messages received, rejected (wrong sender), sent, frames."""
+
+    rx_messages: int = 0
+    rx_rejected: int = 0
+    tx_messages: int = 0
+    frames: int = 0
+    frames_inconsistent: int = 0
+    bad_data: int = 0
+
+
+@dataclass
+class MavlinkLink:
+    """A MAVLink connection speaking for the companion (component 191).
+
+    Use :meth:`open`, then :meth:`poll` for frames, :meth:`send_actuators`,
+    :meth:`heartbeat_if_due`, :meth:`close`. Only messages from
+    ``cfg.target_system`` are accepted; others are counted in ``rx_rejected``.
+    """
+
+    cfg: LinkConfig
+    counters: LinkCounters = field(default_factory=LinkCounters)
+
+    def __post_init__(self) -> None:
+        self._conn = None
+        self._att = None
+        self._pos = None
+        self._last_hb = -math.inf
+        self._mav = None
+        self._vehicle_heard = False
+
+    # -- connection -------------------------------------------------------------------------
+    def open(self) -> None:
+        """Open the connection and send the first HEARTBEAT (the plant learns our address)."""
+        try:
+            self._conn = connect(self.cfg.connection, self.cfg.target_system, self.cfg.source_component)
+        except Exception as exc:  # pymavlink raises assorted OSErrors/ValueErrors
+            raise LinkError(f"cannot open MAVLink connection {self.cfg.connection!r}: {exc}") from exc
+        self._mav = self._conn.mav
+        self.heartbeat_if_due(time.monotonic())
+
+    def close(self) -> None:
+        """Close the connection (idempotent)."""
+        if self._conn is not None:
+            try:
+                self._conn.close()
+            except Exception:  # pragma: no cover - closing a dead socket
+                pass
+            self._conn = None
+
+    @property
+    def vehicle_heard(self) -> bool:
+        """True once any message from the target system has arrived."""
+        return self._vehicle_heard
+
+    def _send(self, fn, *args) -> None:
+        try:
+            fn(*args)
+            self.counters.tx_messages += 1
+        except OSError as exc:
+            # an unreachable peer (ECONNREFUSED on udpout) must not stop the loop
+            _log.debug("send failed: %s", exc)
+
+    def heartbeat_if_due(self, now: float) -> None:
+        """Send HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER) if a period has passed."""
+        if now - self._last_hb < self.cfg.heartbeat_period_s:
+            return
+        self._last_hb = now
+        m = self._mav
+        self._send(m.heartbeat_send, 18, 8, 0, 0, 4)  # ONBOARD_CONTROLLER, AUTOPILOT_INVALID, ACTIVE
+
+    def request_streams(self, rate_hz: float) -> None:
+        """Autopilot profile: ask for ATTITUDE and LOCAL_POSITION_NED at ``rate_hz``."""
+        interval_us = 1e6 / rate_hz
+        for msg_id in (30, 32):  # ATTITUDE, LOCAL_POSITION_NED
+            self._send(self._mav.command_long_send, self.cfg.target_system, self.cfg.target_component,
+                       511, 0, float(msg_id), interval_us, 0, 0, 0, 0, 0)
+
+    def statustext(self, text: str, severity: int = 4) -> None:
+        """Send STATUSTEXT (default MAV_SEVERITY_WARNING), truncated to 50 characters."""
+        self._send(self._mav.statustext_send, severity, text.encode("ascii", "replace")[:50])
+
+    # -- receive ----------------------------------------------------------------------------
+    def poll(self, timeout: float, clock=time.monotonic) -> list[StateFrame]:
+        """Wait up to ``timeout`` s for data; return every state frame completed meanwhile (oldest first)."""
+        frames: list[StateFrame] = []
+        conn = self._conn
+        if conn is None:
+            raise LinkError("link is not open")
+        deadline = clock() + max(0.0, timeout)
+        while True:
+            got_any = False
+            while True:
+                try:
+                    msg = conn.recv_msg()
+                except (OSError, ValueError) as exc:
+                    self.counters.bad_data += 1
+                    _log.debug("receive error: %s", exc)
+                    msg = None
+                if msg is None:
+                    break
+                got_any = True
+                frame = self._handle(msg, clock)
+                if frame is not None:
+                    frames.append(frame)
+            if frames:
+                return frames
+            remaining = deadline - clock()
+            if remaining <= 0:
+                return frames
+            if not got_any:
+                try:
+                    conn.select(remaining)
+                except (OSError, ValueError):  # pragma: no cover - select on a closed fd
+                    time.sleep(min(remaining, 0.001))
+
+    def _handle(self, msg, clock) -> StateFrame | None:
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":
+            self.counters.bad_data += 1
+            return None
+        self.counters.rx_messages += 1
+        if msg.get_srcSystem() != self.cfg.target_system:
+            self.counters.rx_rejected += 1
+            return None
+        if msg.get_srcComponent() == self.cfg.source_component:
+            return None  # our own echo through a router
+        self._vehicle_heard = True
+        if mtype == "ATTITUDE":
+            self._att = msg
+            if self.cfg.profile == "autopilot":
+                return self._frame(None, clock)
+        elif mtype == "LOCAL_POSITION_NED":
+            self._pos = msg
+        elif mtype == "FFB_ACTUATOR_STATE" and self.cfg.profile == "sitl":
+            return self._frame(msg, clock)
+        return None
+
+    def _frame(self, act, clock) -> StateFrame | None:
+        if self._att is None:
+            self.counters.frames_inconsistent += 1
+            return None
+        if act is not None:
+            t_ms = int(act.time_usec) // 1000
+            if self._att.time_boot_ms != t_ms or (self._pos is not None and self._pos.time_boot_ms != t_ms):
+                self.counters.frames_inconsistent += 1
+        self.counters.frames += 1
+        return state_from_mavlink(self._att, self._pos, act, clock())
+
+    # -- send -------------------------------------------------------------------------------
+    def send_actuators(self, normalized: np.ndarray, time_usec: int) -> None:
+        """Send normalised actuator commands (see docs/CONTRACTS.md) answering frame ``time_usec``."""
+        controls = [float(v) for v in normalized]
+        out = self.cfg.output
+        if out == "hil":
+            padded = controls + [0.0] * (16 - len(controls))
+            self._send(self._mav.hil_actuator_controls_send, int(time_usec), padded, MAV_MODE_FLAG_SAFETY_ARMED, 0)
+        elif out == "set_actuator_control_target":
+            padded = controls + [0.0] * (8 - len(controls))
+            self._send(self._mav.set_actuator_control_target_send, int(time_usec), 0, self.cfg.target_system,
+                       self.cfg.target_component, padded)
+        elif out == "do_set_actuator":
+            params = controls[:6] + [math.nan] * (6 - len(controls[:6]))  # NaN: leave that actuator unchanged
+            self._send(self._mav.command_long_send, self.cfg.target_system, self.cfg.target_component,
+                       187, 0, *params, 0.0)
+        else:  # pragma: no cover - validated in LinkConfig
+            raise ValueError(f"unknown output {out!r}")

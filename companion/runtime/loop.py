@@ -1,0 +1,328 @@
+"""The companion's closed loop: link in, failsafe, control step, link out, telemetry.
+
+Timing model:
+
+* **Lockstep** (``LoopConfig.lockstep``): the plant waits for each answer; every
+  state frame is answered in order, echoing its ``time_usec``. The run is a
+  pure function of the options (deterministic).
+* **Real time**: the companion keeps its own monotonic clock. It steps once per
+  fresh state frame, always on the newest (older frames still queued are
+  dropped and counted as deadline misses), so the state-to-actuator latency is
+  one control step, not a sampling period. A step that ends more than one loop
+  period after its state arrived is also a deadline miss. Heartbeat, state
+  timeout and the failsafe output (sent at the loop rate while no state
+  arrives) run on the same clock.
+
+The trajectory runs on plant time (``time_usec`` of the frames, relative to the
+first frame), so lockstep and real-time runs follow the same reference.
+Telemetry is published after each step (decimation is the bus's job).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from companion.runlog import RunLog
+from companion.runtime.config import LoopConfig
+from companion.runtime.failsafe import Failsafe, Transition
+from companion.runtime.link import LinkError, MavlinkLink, StateFrame
+from companion.runtime.summary import summarize
+from companion.trajectories.template import Trajectory
+from companion.vehicles.trirotor import FeedbackLinearisationError
+
+_log = logging.getLogger(__name__)
+
+
+class _NullTelemetry:
+    """Used when ``companion.telemetry.bus`` is not available."""
+
+    def publish(self, topic: str, plant_time_s: float, **fields: Any) -> None:
+        pass
+
+    def serve_design(self, summary: dict) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def null_telemetry():
+    """The telemetry engineer's ``NullTelemetry`` if present, else a local null object."""
+    try:
+        from companion.telemetry.bus import NullTelemetry  # type: ignore[import-not-found]
+
+        return NullTelemetry()
+    except Exception:  # module not there yet, or broken: never stop the loop for telemetry
+        return _NullTelemetry()
+
+
+@dataclass
+class _Recorder:
+    t: list = field(default_factory=list)
+    r: list = field(default_factory=list)
+    y: list = field(default_factory=list)
+    y_nom: list = field(default_factory=list)
+    u: list = field(default_factory=list)
+    sat: list = field(default_factory=list)
+    fs: list = field(default_factory=list)
+    step_us: list = field(default_factory=list)
+    latency_us: list = field(default_factory=list)
+    act_state: list = field(default_factory=list)
+    position: list = field(default_factory=list)
+
+
+@dataclass
+class RunResult:
+    """What a run returns: the summary, the time series, and counters."""
+
+    summary: dict[str, Any]
+    log: RunLog | None
+    step_us: np.ndarray
+    latency_us: np.ndarray
+    events: list[Transition]
+    counters: dict[str, int]
+
+
+class Loop:
+    """One closed-loop run of ``law`` along ``trajectory`` over ``link``."""
+
+    def __init__(self, cfg: LoopConfig, link: MavlinkLink, law, trajectory: Trajectory,
+                 telemetry=None, stop_event: threading.Event | None = None, clock=time.monotonic,
+                 label: str = "nominal") -> None:
+        if tuple(trajectory.channels) != tuple(law.channels):
+            raise ValueError(f"trajectory channels {trajectory.channels} do not match the vehicle's {law.channels}")
+        self.cfg = cfg
+        self.link = link
+        self.law = law
+        self.traj = trajectory
+        self.tel = telemetry if telemetry is not None else null_telemetry()
+        self.stop_event = stop_event or threading.Event()
+        self.clock = clock
+        self.label = label
+        self.failsafe = Failsafe(cfg.failsafe, cfg.vehicle)
+        self.rec = _Recorder()
+        self.events: list[Transition] = []
+        self.saturated_steps = 0
+        self.deadline_misses = 0
+        self.steps = 0
+        self._t0_us: int | None = None
+        self._last_us = -1
+        self._last_cmd_norm: np.ndarray | None = None
+        self._last_step_start: float | None = None
+        self._last_safe_send = -np.inf
+        self._last_frame_wall: float | None = None
+
+    # -- helpers ----------------------------------------------------------------------------
+    def _plant_time(self, frame: StateFrame) -> float:
+        return (frame.time_usec - self._t0_us) / 1e6
+
+    def _event(self, tr: Transition | None, plant_t: float) -> None:
+        if tr is None:
+            return
+        self.events.append(tr)
+        text = f"FFB {tr.kind.replace('failsafe_', 'failsafe ')}: {tr.reason}"
+        self.link.statustext(text, severity=4 if tr.kind == "failsafe_enter" else 6)
+        self.tel.publish("events", plant_t, kind=tr.kind, detail=tr.reason, count=self.failsafe.entries)
+
+    def _safe_command(self, now: float) -> np.ndarray:
+        return self.failsafe.safe_output(now)
+
+    # -- one frame --------------------------------------------------------------------------
+    def _process(self, frame: StateFrame) -> None:
+        start = self.clock()
+        t = self._plant_time(frame)
+        r = self.traj.reference(t)
+        fs = self.failsafe
+        transition = None
+        reason = fs.validate(frame)
+        res = None
+        if reason is not None:
+            transition = fs.enter(start, reason)
+        else:
+            fs.mark_fresh(start)
+            if fs.active:
+                self.law.reset(frame)  # restart from this state; the reference resumes through N
+            try:
+                res = self.law.step(r, frame)
+            except FeedbackLinearisationError as exc:
+                transition = fs.enter(start, f"feedback linearisation failed: {exc}")
+            else:
+                transition = fs.leave(start)
+        if res is not None:
+            cmd, norm, sat = res.command, res.normalized, res.saturated
+        else:
+            cmd = self._safe_command(start)
+            norm = self.law.normalize(cmd)
+            sat = np.zeros(len(cmd), dtype=bool)
+        computed = self.clock()
+        self.link.send_actuators(norm, frame.time_usec)
+        sent = self.clock()
+        self._last_cmd_norm = norm
+        self._last_us = frame.time_usec
+        self.steps += 1
+        if np.any(sat):
+            self.saturated_steps += 1
+        step_us = (computed - start) * 1e6
+        latency_us = (sent - frame.rx_time) * 1e6
+        period_us = (start - self._last_step_start) * 1e6 if self._last_step_start is not None else 0.0
+        self._last_step_start = start
+        if not self.cfg.lockstep and sent - frame.rx_time > self.cfg.dt:
+            self.deadline_misses += 1
+        self._event(transition, t)
+        if self.cfg.record:
+            rec = self.rec
+            rec.t.append(t)
+            rec.r.append(r)
+            rec.y.append(res.output if res is not None else self.law.measured_output(frame))
+            rec.y_nom.append(res.nominal if res is not None else np.full(len(r), np.nan))
+            rec.u.append(cmd)
+            rec.sat.append(sat)
+            rec.fs.append(fs.active)
+            rec.step_us.append(step_us)
+            rec.latency_us.append(latency_us)
+            rec.act_state.append(frame.actuators if frame.actuators is not None else np.full(len(cmd), np.nan))
+        self._publish(t, frame, r, res, cmd, norm, sat, step_us, period_us)
+
+    def _publish(self, t, frame, r, res, cmd, norm, sat, step_us, period_us) -> None:
+        tel = self.tel
+        ch = list(self.law.channels)
+        tel.publish("state", t, attitude=frame.attitude.tolist(), rates=frame.rates.tolist(),
+                    position=frame.position.tolist(), velocity=frame.velocity.tolist(),
+                    actuator_state=(frame.actuators.tolist() if frame.actuators is not None else []))
+        tel.publish("reference", t, channels=ch, r=r.tolist())
+        if res is not None:
+            tel.publish("error", t, channels=ch, e=(r - res.output).tolist(),
+                        model_match=(res.output - res.nominal).tolist())
+        tel.publish("actuators", t, names=list(self.law.actuator_names), command=np.asarray(cmd).tolist(),
+                    normalized=np.asarray(norm).tolist(), saturated=[bool(s) for s in sat],
+                    saturated_steps=self.saturated_steps)
+        c = self.link.counters
+        tel.publish("loop", t, steps=self.steps, step_us=step_us, period_us=period_us,
+                    jitter_us=abs(period_us - 1e6 * self.cfg.dt) if period_us else 0.0,
+                    deadline_misses=self.deadline_misses, rx_messages=c.rx_messages,
+                    rx_rejected=c.rx_rejected, tx_messages=c.tx_messages, failsafe=self.failsafe.active)
+
+    def _no_state(self, now: float) -> None:
+        """No fresh frame this poll: timeout check and the failsafe output at the loop rate."""
+        fs = self.failsafe
+        was = fs.active
+        tr = fs.tick(now)
+        t = (self._last_us - self._t0_us) / 1e6 if self._t0_us is not None else 0.0
+        if tr is not None and not was:
+            self._event(tr, t)
+            self.tel.publish("events", t, kind="link_lost", detail=tr.reason, count=fs.entries)
+        if fs.active and now - self._last_safe_send >= self.cfg.dt:
+            self._last_safe_send = now
+            self.link.send_actuators(self.law.normalize(self._safe_command(now)), max(self._last_us, 0))
+
+    # -- the run ----------------------------------------------------------------------------
+    def _wait_first(self) -> StateFrame:
+        start = self.clock()
+        while not self.stop_event.is_set():
+            now = self.clock()
+            if now - start > self.cfg.first_state_timeout_s:
+                heard = "heard the vehicle but got no state frame" if self.link.vehicle_heard else "heard nothing"
+                raise LinkError(
+                    f"no state from {self.link.cfg.connection} (system {self.link.cfg.target_system}) within "
+                    f"{self.cfg.first_state_timeout_s:.0f} s: {heard}. Is the vehicle/plant running there?"
+                )
+            self.link.heartbeat_if_due(now)
+            frames = self.link.poll(0.05, self.clock)
+            if frames:
+                return frames[0]
+        raise KeyboardInterrupt
+
+    def run(self) -> RunResult:
+        """Run until ``duration_s`` of plant time, a stop request, or a lost link; return the result.
+
+        Raises:
+            LinkError: no first state within ``first_state_timeout_s``, or no state
+                at all for ``lost_link_abort_s`` (after the failsafe output was sent).
+        """
+        cfg = self.cfg
+        if self.link.cfg.profile == "autopilot":
+            self.link.request_streams(cfg.rate_hz)
+        first = self._wait_first()
+        self._t0_us = first.time_usec
+        self.law.reset(first)
+        self._last_frame_wall = self.clock()
+        wall_start = self.clock()
+        pending = [first]
+        aborted: str | None = None
+        try:
+            while not self.stop_event.is_set():
+                if pending:
+                    frames, pending = pending, []
+                else:
+                    frames = self.link.poll(cfg.dt, self.clock)
+                now = self.clock()
+                self.link.heartbeat_if_due(now)
+                if frames:
+                    self._last_frame_wall = now
+                    fresh = [f for f in frames if f.time_usec > self._last_us]
+                    if len(fresh) < len(frames) and self._last_cmd_norm is not None:
+                        # the plant re-sent a frame we answered (lockstep start-up): answer it again
+                        self.link.send_actuators(self._last_cmd_norm, self._last_us)
+                    if not cfg.lockstep and len(fresh) > 1:
+                        self.deadline_misses += len(fresh) - 1
+                        fresh = fresh[-1:]
+                    done = False
+                    for frame in fresh:
+                        if cfg.duration_s is not None and self._plant_time(frame) > cfg.duration_s + 1e-9:
+                            done = True
+                            break
+                        self._process(frame)
+                    if done:
+                        break
+                else:
+                    self._no_state(now)
+                    if now - self._last_frame_wall > cfg.lost_link_abort_s:
+                        aborted = f"no state for {cfg.lost_link_abort_s:.0f} s: link lost"
+                        break
+                if (not cfg.lockstep and cfg.duration_s is not None
+                        and now - wall_start > 1.5 * cfg.duration_s + 5.0):
+                    _log.warning("real-time run exceeded its wall-time guard; stopping")
+                    break
+        except KeyboardInterrupt:
+            _log.info("stopped by the user")
+        result = self._result()
+        if aborted:
+            raise LinkError(aborted)
+        return result
+
+    def _result(self) -> RunResult:
+        cfg = self.cfg
+        rec = self.rec
+        n = len(rec.t)
+        p = len(self.law.channels)
+        m = len(self.law.actuator_names)
+
+        def arr(x, width):
+            return np.array(x, dtype=float).reshape(n, width) if n else np.zeros((0, width))
+
+        log = RunLog(
+            vehicle=cfg.vehicle, mode=cfg.mode, channels=list(self.law.channels), t=np.array(rec.t, dtype=float),
+            reference=arr(rec.r, p), output=arr(rec.y, p), nominal=arr(rec.y_nom, p),
+            actuator_names=list(self.law.actuator_names), actuators=arr(rec.u, m),
+            actuator_limits=np.column_stack([self.law.lower, self.law.upper]), label=self.label,
+            extra={"failsafe": np.array(rec.fs, dtype=bool), "saturated": np.array(rec.sat, dtype=bool).reshape(n, m),
+                   "step_us": np.array(rec.step_us), "latency_us": np.array(rec.latency_us),
+                   "actuator_state": arr(rec.act_state, m)},
+        )
+        step_us = np.array(rec.step_us)
+        duration = cfg.duration_s if cfg.duration_s is not None else (float(log.t[-1]) if n else 0.0)
+        if n and log.t[-1] < duration - 2 * cfg.dt:
+            duration = float(log.t[-1])
+        summary = summarize(log, self.traj, duration_s=duration, lockstep=cfg.lockstep, rate_hz=cfg.rate_hz,
+                            saturated_steps=self.saturated_steps, step_us=step_us,
+                            deadline_misses=self.deadline_misses, failsafe_events=self.failsafe.entries)
+        c = self.link.counters
+        counters = {"rx_messages": c.rx_messages, "rx_rejected": c.rx_rejected, "tx_messages": c.tx_messages,
+                    "frames": c.frames, "frames_inconsistent": c.frames_inconsistent, "bad_data": c.bad_data}
+        return RunResult(summary, log, step_us, np.array(rec.latency_us), list(self.events), counters)

@@ -1,0 +1,126 @@
+"""Start the bundled ``ffb-sitl`` plant as a child process on loopback (never imported).
+
+Used by ``ffb demo``, the integration tests and the benchmark. The plant binds
+``udpin:127.0.0.1:PORT`` on a free port; the companion connects with
+``udpout:127.0.0.1:PORT``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+_log = logging.getLogger(__name__)
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that is free right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def sitl_command() -> list[str]:
+    """The ``ffb-sitl`` console script next to this Python, else ``python -m sitl_plant.cli``."""
+    beside = Path(sys.executable).with_name("ffb-sitl")
+    if beside.exists():
+        return [str(beside)]
+    found = shutil.which("ffb-sitl")
+    if found:
+        return [found]
+    return [sys.executable, "-m", "sitl_plant.cli"]
+
+
+@dataclass
+class PlantOptions:
+    """Options passed to ``ffb-sitl`` (see ``ffb-sitl --help``).
+
+    Attributes:
+        vehicle: ``trirotor`` or ``quadrotor``.
+        lockstep: plant waits for each answer.
+        rate_hz: control (state frame) rate, Hz.
+        uncertainty, disturbance: ``paper`` or ``none``.
+        seed: RNG seed of the plant.
+        initial_position: tri-rotor start, m, earth NWU (z up).
+        duration_s: plant stops after this much plant time (s), or ``None``.
+        extra: further raw arguments.
+    """
+
+    vehicle: str = "trirotor"
+    lockstep: bool = False
+    rate_hz: float = 250.0
+    uncertainty: str = "none"
+    disturbance: str = "none"
+    seed: int = 0
+    initial_position: tuple[float, float, float] | None = None
+    duration_s: float | None = None
+    extra: list[str] = field(default_factory=list)
+
+
+class PlantProcess:
+    """``with PlantProcess(opts) as plant: ...``; ``plant.connection`` is the companion's string."""
+
+    def __init__(self, opts: PlantOptions, port: int | None = None, log_path: str | None = None) -> None:
+        self.opts = opts
+        self.port = port or free_udp_port()
+        self.connection = f"udpout:127.0.0.1:{self.port}"
+        self._log_path = log_path
+        self.proc: subprocess.Popen | None = None
+        self._log_file = None
+
+    def args(self) -> list[str]:
+        o = self.opts
+        rate = int(o.rate_hz) if float(o.rate_hz).is_integer() else o.rate_hz
+        a = sitl_command() + [
+            "--vehicle", o.vehicle, "--mavlink", f"udpin:127.0.0.1:{self.port}", "--control-rate-hz", str(rate),
+            "--uncertainty", o.uncertainty, "--disturbance", o.disturbance, "--seed", str(o.seed),
+        ]
+        if o.lockstep:
+            a.append("--lockstep")
+        if o.initial_position is not None and o.vehicle == "trirotor":
+            a += ["--initial-position", ",".join(f"{v:g}" for v in o.initial_position)]
+        if o.duration_s is not None:
+            a += ["--duration", f"{o.duration_s:g}"]
+        return a + list(o.extra)
+
+    def start(self) -> "PlantProcess":
+        """Start the child (its stderr goes to ``log_path`` or is discarded)."""
+        out = open(self._log_path, "wb") if self._log_path else subprocess.DEVNULL
+        self._log_file = out if self._log_path else None
+        env = dict(os.environ)
+        self.proc = subprocess.Popen(self.args(), stdin=subprocess.DEVNULL, stdout=out, stderr=out, env=env)
+        time.sleep(0.05)
+        if self.proc.poll() is not None:
+            raise RuntimeError(f"ffb-sitl exited at once with code {self.proc.returncode}: {' '.join(self.args())}")
+        return self
+
+    def stop(self, timeout: float = 5.0) -> int | None:
+        """SIGTERM, wait up to ``timeout`` s, then SIGKILL. Returns the exit code."""
+        p = self.proc
+        if p is None:
+            return None
+        if p.poll() is None:
+            p.terminate()
+            try:
+                p.wait(timeout)
+            except subprocess.TimeoutExpired:
+                _log.warning("ffb-sitl did not stop on SIGTERM; killing it")
+                p.kill()
+                p.wait(timeout)
+        if self._log_file is not None:
+            self._log_file.close()
+            self._log_file = None
+        return p.returncode
+
+    def __enter__(self) -> "PlantProcess":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
