@@ -31,14 +31,18 @@ stored value is a reservation ahead of the last used timestamp (two persist
 intervals of clock), so even a crash between two writes cannot make a
 restarted process reuse a timestamp.
 
-Typical use (both plant and companion)::
+Typical use::
 
     signing = SigningPolicy.from_key_file(path, mode="required")
     conn = mavlink_defs.connect(...)
-    signing.attach(conn)          # signs outgoing, checks incoming
+    signing.attach(conn)          # signs outgoing, checks what conn.mav parses
     ...
     signing.counters.rejected     # for telemetry
     signing.close()               # persists the own timestamp
+
+A receive path that parses datagrams with its own parser (one fresh parser per
+datagram needs no key) calls ``signing.check_message(msg)`` on every parsed
+message that is not ``BAD_DATA`` and drops it unless ``.accepted``.
 
 Rejected frames surface from pymavlink like malformed ones (``BAD_DATA``
 messages with robust parsing, which mavutil enables), with a reason starting
@@ -420,6 +424,15 @@ class SigningPolicy:
         if not verdict.accepted and verdict is not Verdict.MALFORMED:
             _log.debug("signing rejected a frame: %s", verdict.value)
         return verdict
+
+    def check_message(self, msg: Any) -> Verdict:
+        """:meth:`check_frame` on the raw frame of a message parsed elsewhere.
+
+        For receive paths that parse with their own pymavlink parser (e.g. a
+        fresh one per datagram, which needs no key): pass every parsed message
+        that is not ``BAD_DATA``; drop it unless the verdict is accepted.
+        """
+        return self.check_frame(msg.get_msgbuf())
 
     def _verdict(self, frame: bytes | bytearray) -> Verdict:
         n = len(frame)

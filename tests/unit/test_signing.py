@@ -295,6 +295,23 @@ def test_unknown_message_ids_are_checked_too(receiver) -> None:
     assert policy.counters.rejected_unsigned == 1
 
 
+def test_check_message_for_a_fresh_parser_per_datagram(tmp_path: Path) -> None:
+    """The plant's pattern: a keyless parser per datagram, then the policy on each parsed message."""
+    d = _dialect()
+    tx = d.MAVLink(_Sink(), srcSystem=1, srcComponent=1)
+    with SigningPolicy(KEY, timestamp_path=tmp_path / "ts", clock=lambda: T0_UNIX) as policy:
+        policy.attach(tx)  # for sending
+        genuine = _heartbeat(_sender(KEY), ts=T0 + 5)
+        verdicts = []
+        for datagram in (genuine, genuine, _heartbeat(_sender(WRONG_KEY), ts=T0 + 9), _heartbeat(_sender(None))):
+            parser = d.MAVLink(None)
+            parser.robust_parsing = True
+            for msg in parser.parse_buffer(datagram) or []:
+                assert msg.get_type() == "HEARTBEAT"  # the keyless parser checks nothing about signatures
+                verdicts.append(policy.check_message(msg))
+    assert verdicts == [Verdict.ACCEPTED_SIGNED, Verdict.REPLAY, Verdict.BAD_SIGNATURE, Verdict.UNSIGNED]
+
+
 def test_check_frame_on_truncated_input_counts_malformed() -> None:
     policy = SigningPolicy(KEY, clock=lambda: T0_UNIX)
     frame = _heartbeat(_sender(KEY))
