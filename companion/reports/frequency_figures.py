@@ -15,7 +15,7 @@ import numpy as np  # noqa: E402
 import scipy.linalg as sla  # noqa: E402
 
 from companion.design._ss import SS, freqresp  # noqa: E402
-from companion.design.analysis import split_closed_loop  # noqa: E402
+from companion.design.analysis import bandwidth, split_closed_loop  # noqa: E402
 from companion.design.ffb import FfFbController  # noqa: E402
 from companion.design.loopshaping import LoopShapingDesign  # noqa: E402
 
@@ -100,14 +100,19 @@ def write_figures(name: str, design: LoopShapingDesign, ffb: FfFbController, fb:
     paths.append(_save(fig, out / f"{name}_closed_loop.png"))
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    t_end = 15.0
-    for ctrl, label, style in ((ffb, "Ff/Fb", "C0"), (fb, "Fb only", "C3")):
-        t, y = step_response(ctrl.closed_loop_ss("physical"), t_end)
+    T_ry_ffb, _ = split_closed_loop(ffb.closed_loop_ss("physical"), p)
+    t_end = float(np.clip(12.0 / bandwidth(T_ry_ffb), 1.0, 30.0))
+    responses = [(ctrl, label, style, *step_response(ctrl.closed_loop_ss("physical"), t_end))
+                 for ctrl, label, style in ((ffb, "Ff/Fb", "C0"), (fb, "Fb only", "C3"))]
+    # the physical input most used by the step (input 1 may not act on output 1)
+    u_peak = np.max(np.abs(responses[1][4][:, p:]), axis=0)
+    j = int(np.argmax(u_peak))
+    for _ctrl, label, style, t, y in responses:
         axes[0].plot(t, y[:, 0], style, label=label)
-        axes[1].plot(t, y[:, p], style, label=label)
+        axes[1].plot(t, y[:, p + j], style, label=label)
     axes[0].axhline(1.0, color="k", lw=0.5)
     axes[0].set(title="unit step on reference 1: output 1", xlabel="time (s)", ylabel="y")
-    axes[1].set(title="unit step on reference 1: input 1 (physical)", xlabel="time (s)", ylabel="u")
+    axes[1].set(title=f"unit step on reference 1: physical input {j + 1}", xlabel="time (s)", ylabel="u")
     for a in axes:
         a.grid(True, alpha=0.3)
         a.legend()
