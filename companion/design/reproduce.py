@@ -54,4 +54,11 @@ def reproduce_example(ex: Example, gamma_factor: float = 1.0) -> dict[str, Any]:
 
 def claims_block(result: RetuneResult) -> dict[str, Any]:
     """The ``claims`` entry of the JSON."""
-    return {"retune_bandwidth_loss_pct": result.loss_pct, "retune_search": asdict(result)}
+    at_lowest = 100.0 * (1.0 - result.best_bandwidth_rad_s / result.ffb_bandwidth_rad_s)
+    return {
+        "retune_bandwidth_loss_pct": result.loss_pct,
+        # When no design meets 0 dB (loss undefined): the same figure for the
+        # lowest-peak design found (negative: wider than Ff/Fb).
+        "retune_bandwidth_loss_pct_at_lowest_peak": None if result.feasible else at_lowest,
+        "retune_search": asdict(result),
+    }
