@@ -36,9 +36,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from mavlink_defs import load_dialect  # noqa: E402
 from tests.utils.fault_proxy import require_loopback  # noqa: E402
-from tests.utils.mavlink_fuzz import FrameFactory, pack_frame  # noqa: E402
+from tests.utils.mavlink_fuzz import FrameFactory  # noqa: E402
 
 KINDS = ("foreign", "foreign_target", "junk")
 
@@ -99,7 +98,6 @@ def build_pool(cfg: FloodConfig) -> list[tuple[str, bytes]]:
     """Seeded frames to cycle through: (kind, datagram)."""
     rng = random.Random(cfg.seed)
     factory = FrameFactory(seed=cfg.seed)
-    d = load_dialect()
     kinds = [k for k, _ in cfg.mix]
     weights = [w for _, w in cfg.mix]
     foreign_systems = [s for s in range(1, 256) if s != cfg.own_system]
@@ -109,11 +107,7 @@ def build_pool(cfg: FloodConfig) -> list[tuple[str, bytes]]:
         if kind == "foreign":
             frame = factory.valid(source_system=rng.choice(foreign_systems))
         elif kind == "foreign_target":
-            msg = d.MAVLink_set_actuator_control_target_message(
-                rng.randint(0, 2**40), 0, rng.choice(foreign_systems), rng.randint(0, 255),
-                [rng.uniform(-1.0, 1.0) for _ in range(8)],
-            )
-            frame = pack_frame(msg, cfg.own_system, 191, rng.randint(0, 255))
+            frame = factory.foreign_target(cfg.own_system)
         else:
             frame = factory.junk()
         pool.append((kind, frame))

@@ -150,10 +150,10 @@ def test_cut_drops_both_ways_then_restores(sockets) -> None:
     with FaultProxy(upstream.getsockname(), max_duration_s=20) as proxy:
         client.sendto(b"before", proxy.address)
         assert [d for d, _ in _drain(upstream)] == [b"before"]
-        proxy.cut(0.4)
-        assert proxy.is_cut
+        proxy.cut(0.6)
         client.sendto(b"during", proxy.address)
         upstream.sendto(b"during-back", proxy.back_address)
+        assert proxy.is_cut  # both were sent inside the cut
         assert _drain(upstream, 0.1) == [] and _drain(client, 0.1) == []
         assert _wait_until(lambda: not proxy.is_cut, 2.0)
         client.sendto(b"after", proxy.address)

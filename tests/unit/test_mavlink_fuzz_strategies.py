@@ -28,6 +28,7 @@ from tests.utils.mavlink_fuzz import (
     declared_length,
     frame_mutations,
     field_specs,
+    foreign_target_frames,
     hostile_value_frames,
     is_hostile,
     message_class,
@@ -115,6 +116,14 @@ def test_hostile_values_are_all_non_finite_or_out_of_envelope() -> None:
 
 
 @FUZZ
+@given(foreign_target_frames(own_system=1))
+def test_foreign_target_frames_aim_elsewhere(frame: bytes) -> None:
+    (msg,) = _parse(frame)
+    assert msg.get_type() == "SET_ACTUATOR_CONTROL_TARGET"
+    assert msg.get_srcSystem() == 1 and msg.target_system != 1
+
+
+@FUZZ
 @given(wrong_crc_frames())
 def test_wrong_crc_frames_fail_pymavlinks_crc_check(frame: bytes) -> None:
     parsed = _parse(frame)
@@ -197,6 +206,8 @@ def test_frame_factory_kinds_match_the_strategies() -> None:
         crc = _parse(f.junk("wrong_crc"))
         assert len(crc) == 1 and "CRC" in crc[0].reason
         assert _parse(f.junk("truncated")) == []
+        (ft,) = _parse(f.foreign_target(own_system=1))
+        assert ft.get_srcSystem() == 1 and ft.target_system != 1
         wl = f.junk("wrong_length")
         assert declared_length(wl) != actual_payload_length(wl)
     for kind in JUNK_KINDS:

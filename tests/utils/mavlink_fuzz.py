@@ -7,6 +7,7 @@ packed by pymavlink itself, then damaged:
 * :func:`valid_frames` - well-formed frames with nominal values;
 * :func:`hostile_value_frames` - well-formed frames (right CRC and length)
   carrying NaN, +-Inf, huge or out-of-envelope values in at least one field;
+* :func:`foreign_target_frames` - well-formed commands aimed at another system;
 * :func:`truncated_frames`, :func:`mutated_frames`, :func:`wrong_crc_frames`,
   :func:`wrong_length_frames`, :func:`random_bytes`;
 * :func:`any_datagram` / :func:`datagram_sequences` - a mix of all of them.
@@ -203,6 +204,20 @@ def mutate(frame: bytes, edits: Sequence[tuple[int, int]]) -> bytes:
     return bytes(out)
 
 
+def foreign_target_frame(
+    target_system: int,
+    controls: Sequence[float],
+    source_system: int = 1,
+    source_component: int = 191,
+    seq: int = 0,
+    time_usec: int = 0,
+) -> bytes:
+    """A SET_ACTUATOR_CONTROL_TARGET frame (group 0) aimed at ``target_system``."""
+    d = load_dialect()
+    msg = d.MAVLink_set_actuator_control_target_message(time_usec, 0, target_system, 1, list(controls))
+    return pack_frame(msg, source_system, source_component, seq)
+
+
 # ---------------------------------------------------------------- hypothesis strategies
 
 NOMINAL_FLOATS = st.floats(min_value=-10.0, max_value=10.0, allow_nan=False, width=32)
@@ -231,6 +246,19 @@ def valid_frames(
     """A well-formed, unsigned MAVLink 2 frame (pymavlink parses it back to the same message)."""
     msg = draw(messages(names, hostile))
     return pack_frame(msg, draw(source_systems), draw(st.integers(0, 255)), draw(st.integers(0, 255)))
+
+
+@st.composite
+def foreign_target_frames(draw: st.DrawFn, own_system: int = 1, source_component: int = 191) -> bytes:
+    """Well-formed SET_ACTUATOR_CONTROL_TARGET from ``own_system`` aimed at another target system."""
+    return foreign_target_frame(
+        draw(st.integers(1, 255).filter(lambda s: s != own_system)),
+        [draw(NOMINAL_FLOATS) for _ in range(8)],
+        own_system,
+        source_component,
+        draw(st.integers(0, 255)),
+        draw(st.integers(0, 2**40)),
+    )
 
 
 def hostile_value_frames(names: Sequence[str] = MESSAGE_NAMES) -> st.SearchStrategy[bytes]:
@@ -332,6 +360,13 @@ class FrameFactory:
         rng = self.rng
         sysid = source_system if source_system is not None else rng.randint(1, 255)
         return pack_frame(self.message(hostile), sysid, rng.randint(0, 255), rng.randint(0, 255))
+
+    def foreign_target(self, own_system: int = 1) -> bytes:
+        """A SET_ACTUATOR_CONTROL_TARGET from ``own_system`` (component 191) aimed at another system."""
+        rng = self.rng
+        target = rng.choice([s for s in range(1, 256) if s != own_system])
+        controls = [rng.uniform(-1.0, 1.0) for _ in range(8)]
+        return foreign_target_frame(target, controls, own_system, 191, rng.randint(0, 255), rng.randint(0, 2**40))
 
     def junk(self, kind: str | None = None) -> bytes:
         """A malformed datagram of ``kind`` (one of :data:`JUNK_KINDS`, default random)."""
