@@ -123,13 +123,14 @@ def run_monitor(
     duration_s: float | None = None,
     once: bool = False,
     refresh_s: float = 0.5,
-    out: TextIO = sys.stdout,
+    out: TextIO | None = None,
 ) -> MonitorView:
     """Subscribe and show the view until ``duration_s`` passes (None: until Ctrl-C).
 
     ``once``: gather for ``duration_s`` (default 2 s), print one plain-text
     snapshot, return. Otherwise redraw every ``refresh_s`` with ANSI escapes.
     """
+    out = sys.stdout if out is None else out
     view = MonitorView()
     lock = threading.Lock()
 

@@ -1,0 +1,332 @@
+"""Telemetry over real Zenoh sessions on loopback (tcp/127.0.0.1, multicast scouting off)."""
+
+from __future__ import annotations
+
+import io
+import random
+import socket
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import pytest
+import zenoh
+
+from companion.telemetry import schema
+from companion.telemetry.bus import TelemetryBus
+from companion.telemetry.config import TelemetryConfig, open_session
+from companion.telemetry.monitor import run_monitor
+from companion.telemetry.recorder import Recorder, read_mcap
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_until(cond: Callable[[], bool], timeout_s: float = 10.0) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.01)
+    return cond()
+
+
+def topic_fields(k: int, n_ch: int = 3) -> dict[str, dict[str, Any]]:
+    """Fields of every topic for step ``k`` (distinct values per step)."""
+    ch = ["roll", "pitch", "yaw", "x", "y", "z"][:n_ch]
+    x = 0.001 * k
+    return {
+        "state": dict(attitude=[x, -x, 2 * x], rates=[0.1, 0.2, 0.3], position=[1.0, 2.0, x],
+                      velocity=[0.0, 0.0, 0.5], actuator_state=[500.0 + k, 501.0, 502.0, 0.06, 0.06, 0.06]),
+        "reference": dict(channels=ch, r=[x] * n_ch),
+        "error": dict(channels=ch, e=[x / 10] * n_ch, model_match=[x / 100] * n_ch),
+        "actuators": dict(names=["V1", "V2", "V3", "V4"], command=[1.0, 2.0, 3.0, float(k)],
+                          normalized=[1 / 24, 2 / 24, 3 / 24, k / 24], saturated=[False, False, False, k % 2 == 0],
+                          saturated_steps=k // 2),
+        "loop": dict(steps=k, step_us=80.0, period_us=2000.0, jitter_us=3.0, deadline_misses=0,
+                     rx_messages=3 * k, rx_rejected=0, tx_messages=k, failsafe=False),
+        "events": dict(kind="saturation", detail=f"step {k}", count=k),
+    }
+
+
+@pytest.fixture
+def port() -> int:
+    return free_port()
+
+
+def test_two_sessions_round_trip_every_topic_and_design_query(port: int) -> None:
+    hub = open_session(TelemetryConfig.loopback(port, listen=True))
+    got: list[tuple[str, str, dict[str, Any]]] = []
+    lock = threading.Lock()
+
+    def on_sample(s: zenoh.Sample) -> None:
+        with lock:
+            got.append((str(s.key_expr), str(s.encoding), schema.decode(s.payload.to_bytes())))
+
+    sub = hub.declare_subscriber(schema.subscription_key(), on_sample)
+    bus = TelemetryBus("tri-1", TelemetryConfig.loopback(port, listen=False))
+    try:
+        summary = {"vehicle": "trirotor", "mode": "ffb", "gamma": 2.61, "loop_rate_hz": 500.0,
+                   "margins": {"gain_db": [6.1, 6.2]}, "actuator_limits": [[0.0, 1047.2]] * 3}
+        bus.serve_design(summary)
+        assert wait_until(lambda: bool(bus.session.info.peers_zid()))
+        time.sleep(0.3)  # let the subscription propagate
+        fields = topic_fields(7)
+        t_before = time.time()
+        for topic, f in fields.items():
+            bus.publish(topic, 0.014, **f)
+        assert wait_until(lambda: len(got) >= len(fields))
+        by_key = {k: (enc, p) for k, enc, p in got}
+        assert set(by_key) == {f"ffb/tri-1/{t}" for t in schema.TOPICS}
+        for topic, f in fields.items():
+            enc, p = by_key[f"ffb/tri-1/{topic}"]
+            assert enc == schema.ENCODING
+            assert schema.validate(topic, p) == []
+            assert {k: p[k] for k in f} == f
+            assert p["seq"] == 0 and p["t"] == 0.014 and p["schema"] == schema.SCHEMA_VERSION
+            assert t_before <= p["wall"] <= time.time()
+        replies = list(hub.get("ffb/tri-1/design", timeout=5.0))
+        oks = [r.ok for r in replies if r.ok is not None]
+        assert len(oks) == 1
+        assert str(oks[0].key_expr) == "ffb/tri-1/design"
+        assert str(oks[0].encoding) == "application/json"
+        assert schema.decode_design(oks[0].payload.to_bytes()) == summary
+        # A wildcard query finds it too; an unknown vehicle gets no answer.
+        assert len([r for r in hub.get("ffb/*/design", timeout=5.0) if r.ok]) == 1
+        assert [r for r in hub.get("ffb/nobody/design", timeout=1.0) if r.ok] == []
+    finally:
+        bus.close()
+        sub.undeclare()
+        hub.close()
+
+
+def test_default_hub_election_joins_peers(port: int) -> None:
+    """Without explicit endpoints the first session listens on the hub, the others connect."""
+    cfg = TelemetryConfig(hub_endpoint=f"tcp/127.0.0.1:{port}")
+    a = open_session(cfg)
+    b = open_session(cfg)
+    c = open_session(cfg)
+    try:
+        got: list[str] = []
+        sub = c.declare_subscriber("ffb/**", lambda s: got.append(str(s.key_expr)))
+        assert wait_until(lambda: len(b.info.peers_zid()) >= 1 and len(c.info.peers_zid()) >= 1)
+        assert wait_until(lambda: len(c.info.peers_zid()) >= 2)  # gossip: c also connects to b
+        time.sleep(0.3)
+        b.put("ffb/b/events", b"x")
+        assert wait_until(lambda: got == ["ffb/b/events"])
+        sub.undeclare()
+    finally:
+        for s in (c, b, a):
+            s.close()
+
+
+def _paced_loop(bus: TelemetryBus, steps: int, rate_hz: float, pad: list[float]) -> tuple[list[float], list[float]]:
+    """A 5-topic loop paced by sleeping; returns publish() durations and step periods (s)."""
+    fields = [topic_fields(k) for k in range(50)]
+    durations, periods = [], []
+    dt = 1.0 / rate_hz
+    t0 = last = time.perf_counter()
+    for k in range(steps):
+        for topic in ("state", "reference", "error", "actuators", "loop"):
+            f = dict(fields[k % 50][topic])
+            if topic == "state":
+                f["pad"] = pad
+            a = time.perf_counter()
+            bus.publish(topic, k * dt, **f)
+            durations.append(time.perf_counter() - a)
+        delay = t0 + (k + 1) * dt - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+        now = time.perf_counter()
+        periods.append(now - last)
+        last = now
+    return durations, periods
+
+
+@pytest.mark.timeout(90)
+def test_stalled_subscriber_changes_nothing_in_loop_timing(port: int) -> None:
+    """publish() costs the same with a subscriber that sleeps 20 ms in its callback.
+
+    State messages carry a 4000-float pad (about 36 kB) so that Zenoh's buffers
+    fill within the run and the reliable/BLOCK publisher thread really is
+    held back (the bus then drops, counted). Bounds are generous: a publish()
+    that waited on the network even once would take >= 20 ms.
+    """
+    pad = [0.123456789] * 4000
+    steps, rate = 800, 400.0  # 2 s per case
+
+    def run_case(stalled: bool) -> tuple[list[float], list[float], Any, int]:
+        hub = open_session(TelemetryConfig.loopback(port, listen=True))
+        received = [0]
+
+        def slow(_s: zenoh.Sample) -> None:
+            received[0] += 1
+            time.sleep(0.02)
+
+        sub = hub.declare_subscriber(schema.subscription_key(), slow) if stalled else None
+        bus = TelemetryBus("tri-1", TelemetryConfig.loopback(port, listen=False, queue_size=256))
+        try:
+            assert wait_until(lambda: bool(bus.session.info.peers_zid()))
+            time.sleep(0.3)
+            d, p = _paced_loop(bus, steps, rate, pad)
+            time.sleep(0.2)
+            stats = bus.stats()
+        finally:
+            if sub is not None:
+                sub.undeclare()
+            bus.close(timeout_s=1.0)
+            hub.close()
+        return d, p, stats, received[0]
+
+    d_free, p_free, st_free, _ = run_case(stalled=False)
+    d_stall, p_stall, st_stall, n_rx = run_case(stalled=True)
+    sent_total = steps * 4 + int(steps / rate * 10)
+    # The stall was real: the subscriber saw a small part, the bus had to drop.
+    assert n_rx < sent_total / 5
+    assert st_stall.dropped > 0 and st_free.dropped == 0
+    # ... and the loop did not notice.
+    p99_free, p99_stall = np.percentile(d_free, 99), np.percentile(d_stall, 99)
+    assert max(d_stall) < 0.010, f"a publish() call took {max(d_stall) * 1e3:.1f} ms"
+    assert p99_stall < max(5 * p99_free, 500e-6), (p99_free, p99_stall)
+    assert abs(np.mean(p_stall) - np.mean(p_free)) < 0.1 / rate  # same loop period within 10 %
+
+
+def test_recorder_reports_exact_gaps_when_messages_are_dropped_on_purpose(port: int, tmp_path: Path) -> None:
+    """A raw publisher skips chosen sequence numbers; the recorder names exactly those."""
+    path = tmp_path / "gaps.mcap"
+    rec = Recorder(path, TelemetryConfig.loopback(port, listen=True)).start()
+    pub_sess = open_session(TelemetryConfig.loopback(port, listen=False))
+    skip = {"state": {17, 18, 19, 500, 1998}, "loop": {0, 1, 2, 3, 4, 50}, "error": set()}
+    n = {"state": 2000, "loop": 100, "error": 300}
+    pubs = {t: pub_sess.declare_publisher(schema.key("tri-9", t), encoding=zenoh.Encoding(schema.ENCODING),
+                                         congestion_control=zenoh.CongestionControl.BLOCK) for t in n}
+    try:
+        assert wait_until(lambda: bool(pub_sess.info.peers_zid()))
+        time.sleep(0.3)
+        for topic, count in n.items():
+            f = topic_fields(1)[topic]
+            for seq in range(count):
+                if seq not in skip[topic]:
+                    pubs[topic].put(schema.encode(schema.make_payload(seq, seq * 0.002, time.time(), f)))
+        expected_total = sum(n[t] - len(skip[t]) for t in n)
+        assert wait_until(lambda: rec.snapshot().gaps.total >= expected_total)
+    finally:
+        for p in pubs.values():
+            p.undeclare()
+        pub_sess.close()
+        summary = rec.stop(design_wait_s=0.1)
+    tracks = summary.gaps.tracks
+    assert tracks[("tri-9", "state")].gaps == [(17, 19), (500, 500), (1998, 1998)]
+    assert tracks[("tri-9", "state")].count == 1995 and tracks[("tri-9", "state")].last == 1999
+    # Losing the first messages is not a gap (the stream starts at seq 5); 50 is.
+    assert tracks[("tri-9", "loop")].first == 5 and tracks[("tri-9", "loop")].gaps == [(50, 50)]
+    assert tracks[("tri-9", "error")].gaps == [] and tracks[("tri-9", "error")].count == 300
+    assert "gaps: 5 missing: 17-19, 500, 1998" in summary.report() and "gaps: 1 missing: 50" in summary.report()
+    # The file holds the same (recomputed from it, not from the recorder's counters).
+    back = read_mcap(path)
+    assert back.gaps.tracks[("tri-9", "state")].gaps == [(17, 19), (500, 500), (1998, 1998)]
+    assert back.gaps.total == summary.gaps.total
+
+
+@pytest.mark.timeout(90)
+def test_two_vehicles_on_one_network_seen_apart_by_monitor_and_recorder(port: int, tmp_path: Path) -> None:
+    """Two publishers (standing in for two companions) share one network with a recorder and a monitor."""
+    path = tmp_path / "two.mcap"
+    hub_cfg = TelemetryConfig(hub_endpoint=f"tcp/127.0.0.1:{port}")  # default election: first listens
+    rec = Recorder(path, hub_cfg).start()
+    buses = {vid: TelemetryBus(vid, hub_cfg) for vid in ("tri-1", "quad-2")}
+    buses["tri-1"].serve_design({"vehicle": "trirotor", "mode": "ffb"})
+    buses["quad-2"].serve_design({"vehicle": "quadrotor", "mode": "fb"})
+    out = io.StringIO()
+    monitor = threading.Thread(target=run_monitor, args=(hub_cfg,), kwargs=dict(duration_s=3.0, once=True, out=out))
+    steps = 300
+    try:
+        for b in buses.values():
+            assert wait_until(lambda b=b: bool(b.session.info.peers_zid()))
+        monitor.start()
+        time.sleep(0.8)
+        for k in range(steps):
+            for i, (vid, b) in enumerate(buses.items()):
+                f = topic_fields(k + 1000 * i)
+                for topic in ("state", "error", "actuators", "loop"):
+                    b.publish(topic, k * 0.005, **f[topic])
+            time.sleep(0.002)
+        monitor.join(10)
+        per_vehicle = steps * 3 + 15  # loop at 10 Hz over 1.5 s of plant time
+        assert wait_until(lambda: rec.snapshot().gaps.total >= 2 * per_vehicle)
+    finally:
+        for b in buses.values():
+            b.close()
+        summary = rec.stop()
+    counts = summary.counts()
+    for vid in ("tri-1", "quad-2"):
+        assert counts[(vid, "state")] == steps and counts[(vid, "error")] == steps and counts[(vid, "loop")] == 15
+    assert summary.gaps.total_missing == 0
+    assert summary.designs == {"tri-1": {"vehicle": "trirotor", "mode": "ffb"}, "quad-2": {"vehicle": "quadrotor", "mode": "fb"}}
+    back = read_mcap(path)
+    assert back.vehicles() == ["quad-2", "tri-1"]
+    # Keyed apart: each vehicle's stream carries only its own values.
+    assert back.of("tri-1", "actuators")[-1]["command"][3] == float(steps - 1)
+    assert back.of("quad-2", "actuators")[-1]["command"][3] == float(steps - 1 + 1000)
+    text = out.getvalue()
+    assert "2 vehicle(s)" in text and "vehicle tri-1" in text and "vehicle quad-2" in text
+    quad_block = text[text.index("vehicle quad-2"): text.index("vehicle tri-1")]
+    assert "V4 " in quad_block and "fb" not in quad_block.split("\n")[0]
+
+
+def test_monitor_cli_once_prints_snapshot(port: int, capsys: pytest.CaptureFixture[str]) -> None:
+    from companion.commands.telemetry import main
+
+    bus = TelemetryBus("tri-1", TelemetryConfig.loopback(port, listen=True))
+    stop = threading.Event()
+
+    def feed() -> None:
+        k = 0
+        while not stop.is_set():
+            bus.publish("error", k * 0.01, **topic_fields(k)["error"])
+            k += 1
+            time.sleep(0.01)
+
+    th = threading.Thread(target=feed)
+    th.start()
+    try:
+        rc = main(["monitor", "--once", "--duration", "1.5", "--zenoh-endpoint", f"tcp/127.0.0.1:{port}"])
+    finally:
+        stop.set()
+        th.join()
+        bus.close()
+    text = capsys.readouterr().out
+    assert rc == 0
+    assert "1 vehicle(s)" in text and "vehicle tri-1" in text and "error e=r-y   roll +" in text
+    assert "\x1b[" not in text  # --once: plain text
+
+
+def test_random_order_of_topics_still_round_trips(port: int) -> None:
+    """Topics interleaved at random keep their own sequence numbers."""
+    hub = open_session(TelemetryConfig.loopback(port, listen=True))
+    seqs: dict[str, list[int]] = {t: [] for t in schema.TOPICS}
+    sub = hub.declare_subscriber(schema.subscription_key("r-1"), lambda s: seqs[schema.parse_key(str(s.key_expr))[1]].append(schema.decode(s.payload.to_bytes())["seq"]))
+    bus = TelemetryBus("r-1", TelemetryConfig.loopback(port, listen=False, rates_hz={"loop": None}))
+    rng = random.Random(5)
+    sent = {t: 0 for t in schema.TOPICS}
+    try:
+        assert wait_until(lambda: bool(bus.session.info.peers_zid()))
+        time.sleep(0.3)
+        for k in range(600):
+            topic = rng.choice(sorted(schema.TOPICS))
+            bus.publish(topic, k * 0.001, **topic_fields(k)[topic])
+            sent[topic] += 1
+        assert wait_until(lambda: sum(map(len, seqs.values())) >= 600)
+    finally:
+        bus.close()
+        sub.undeclare()
+        hub.close()
+    for t in schema.TOPICS:
+        assert seqs[t] == list(range(sent[t]))
