@@ -284,6 +284,15 @@ def test_accepted_newer_timestamp_raises_own_timestamp(receiver) -> None:
     assert policy.own_timestamp > ahead
 
 
+def test_new_stream_age_measured_from_newest_accepted_timestamp(receiver) -> None:
+    """An accepted peer 30 s ahead moves "newest seen": a new stream 45 s behind now is then 75 s behind it."""
+    rx, policy = receiver
+    assert _feed(rx, _heartbeat(_sender(KEY, sysid=1), ts=T0 + 30 * 100_000)).get_type() == "HEARTBEAT"
+    assert is_signing_rejection(_feed(rx, _heartbeat(_sender(KEY, sysid=2), ts=T0 - 45 * 100_000)))
+    assert policy.counters.rejected_stream_too_old == 1
+    assert _feed(rx, _heartbeat(_sender(KEY, sysid=3), ts=T0 - 25 * 100_000)).get_type() == "HEARTBEAT"
+
+
 def test_unknown_message_ids_are_checked_too(receiver) -> None:
     """pymavlink returns unknown ids before its signature check; the policy still rejects them unsigned."""
     rx, policy = receiver
