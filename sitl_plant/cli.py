@@ -116,6 +116,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--companion-system", type=int, default=1, metavar="ID", help="accepted command source system")
     p.add_argument("--companion-component", type=int, default=191, metavar="ID",
                    help="accepted command source component (default 191, MAV_COMP_ID_ONBOARD_COMPUTER)")
+    p.add_argument("--frame-datagram", action="store_true",
+                   help="send each state frame's three messages in one UDP datagram (faster lockstep)")
     p.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"),
                    help="stderr log level (default WARNING)")
     return p
@@ -148,7 +150,8 @@ def configs_from_args(args: argparse.Namespace) -> tuple[PlantConfig, ServerConf
     server = ServerConfig(
         connection=args.mavlink, lockstep=args.lockstep, control_rate_hz=args.control_rate_hz,
         duration_s=args.duration, command_timeout_s=timeout,
-        companion_system=args.companion_system, companion_component=args.companion_component)
+        companion_system=args.companion_system, companion_component=args.companion_component,
+        frame_datagram=args.frame_datagram)
     return plant, server
 
 
@@ -163,6 +166,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:
         parser.error(str(exc))
     stop = threading.Event()
+    try:
+        server = PlantServer(plant_cfg, server_cfg, stop=stop)  # binds the link now
+    except ValueError as exc:
+        parser.error(str(exc))
+    except OSError as exc:
+        print(f"ffb-sitl: cannot open {server_cfg.connection}: {exc}", file=sys.stderr)
+        return 1
 
     def _stop(signum: int, _frame: object) -> None:
         logging.getLogger("sitl_plant").info("signal %d: stopping", signum)
@@ -170,13 +180,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     signal.signal(signal.SIGINT, _stop)
     signal.signal(signal.SIGTERM, _stop)
-    try:
-        server = PlantServer(plant_cfg, server_cfg, stop=stop)
-    except ValueError as exc:
-        parser.error(str(exc))
-    except OSError as exc:
-        print(f"ffb-sitl: cannot open {server_cfg.connection}: {exc}", file=sys.stderr)
-        return 1
     return server.run()
 
 

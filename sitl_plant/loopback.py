@@ -9,6 +9,7 @@ gives the paper's frames.
 
 from __future__ import annotations
 
+import select
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -31,7 +32,11 @@ class Frame:
 
 
 class FrameClient:
-    """Talks to a plant at ``udpout:host:port`` as system/component ``1/191`` by default."""
+    """Talks to a plant at ``udpout:host:port`` as system/component ``1/191`` by default.
+
+    Reads the UDP socket directly and parses each datagram with the dialect's
+    parser (cheaper per frame than ``recv_match``).
+    """
 
     def __init__(self, connection: str, system: int = 1, component: int = 191) -> None:
         self.dialect = load_dialect()
@@ -41,6 +46,8 @@ class FrameClient:
         self.heartbeat: Any = None
         self._att: Any = None
         self._pos: Any = None
+        self._pending: list[Any] = []
+        self.conn.mav.robust_parsing = True
 
     def hello(self) -> None:
         """Send the HEARTBEAT that makes the plant start."""
@@ -51,27 +58,39 @@ class FrameClient:
         """Block until the next complete state frame (or None after ``timeout`` s)."""
         end = time.monotonic() + timeout
         while True:
+            while self._pending:
+                frame = self._take(self._pending.pop(0))
+                if frame is not None:
+                    return frame
             remaining = end - time.monotonic()
             if remaining <= 0:
                 return None
-            m = self.conn.recv_match(blocking=True, timeout=remaining)
-            if m is None:
+            ready, _, _ = select.select([self.conn.port], [], [], remaining)
+            if not ready:
                 continue
-            kind = m.get_type()
-            if kind == "ATTITUDE":
-                self._att = m
-            elif kind == "LOCAL_POSITION_NED":
-                self._pos = m
-            elif kind == "STATUSTEXT":
-                self.statustext.append(m.text)
-            elif kind == "FFB_PLANT_STATUS":
-                self.status = m
-            elif kind == "HEARTBEAT":
-                self.heartbeat = m
-            elif kind == "FFB_ACTUATOR_STATE" and self._att is not None and self._pos is not None:
-                a, p = self._att, self._pos
-                return Frame(m.time_usec, (a.roll, a.pitch, a.yaw), (a.rollspeed, a.pitchspeed, a.yawspeed),
-                             (p.x, p.y, p.z), (p.vx, p.vy, p.vz), tuple(m.values[:m.count]), m.flags)
+            try:
+                data = self.conn.port.recv(65535)
+            except OSError:  # e.g. ECONNREFUSED while the plant is not up yet
+                continue
+            self._pending.extend(self.conn.mav.parse_buffer(data) or [])
+
+    def _take(self, m: Any) -> Frame | None:
+        kind = m.get_type()
+        if kind == "ATTITUDE":
+            self._att = m
+        elif kind == "LOCAL_POSITION_NED":
+            self._pos = m
+        elif kind == "STATUSTEXT":
+            self.statustext.append(m.text)
+        elif kind == "FFB_PLANT_STATUS":
+            self.status = m
+        elif kind == "HEARTBEAT":
+            self.heartbeat = m
+        elif kind == "FFB_ACTUATOR_STATE" and self._att is not None and self._pos is not None:
+            a, p = self._att, self._pos
+            return Frame(m.time_usec, (a.roll, a.pitch, a.yaw), (a.rollspeed, a.pitchspeed, a.yawspeed),
+                         (p.x, p.y, p.z), (p.vx, p.vy, p.vz), tuple(m.values[:m.count]), m.flags)
+        return None
 
     def answer(self, time_usec: int, controls: Sequence[float]) -> None:
         """HIL_ACTUATOR_CONTROLS with normalised ``controls`` (padded to 16), stamped ``time_usec``."""

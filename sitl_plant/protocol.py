@@ -125,25 +125,25 @@ def validate_message(msg: Any, policy: RxPolicy, window: StampWindow) -> RxEvent
     if name not in COMMAND_MESSAGES:
         if from_companion:
             return PeerMessage(name)
-        return Rejected(IGNORED, f"{name} from {msg.get_srcSystem()}/{msg.get_srcComponent()} (not the companion)")
+        return Rejected(IGNORED, f"ignored {name} from {msg.get_srcSystem()}/{msg.get_srcComponent()}")
     if not from_companion:
-        return Rejected(REJECTED, f"{name} from {msg.get_srcSystem()}/{msg.get_srcComponent()}, "
-                                  f"expected {policy.companion_system}/{policy.companion_component}")
+        return Rejected(REJECTED, f"cmd rejected: from {msg.get_srcSystem()}/{msg.get_srcComponent()}, "
+                                  f"not {policy.companion_system}/{policy.companion_component} ({name})")
     if name == "SET_ACTUATOR_CONTROL_TARGET":
         if msg.group_mlx != 0:
-            return Rejected(REJECTED, f"{name} group {msg.group_mlx}, only group 0 is used")
+            return Rejected(REJECTED, f"cmd rejected: group {msg.group_mlx} != 0 ({name})")
         if msg.target_system != policy.plant_system:
-            return Rejected(REJECTED, f"{name} for system {msg.target_system}, plant is {policy.plant_system}")
+            return Rejected(REJECTED, f"cmd rejected: target system {msg.target_system} != {policy.plant_system}")
     controls = list(msg.controls)
     n = len(policy.norm_min)
     if not all(map(math.isfinite, controls)):
-        return Rejected(REJECTED, f"{name} has non-finite controls {controls[:n]}")
+        return Rejected(REJECTED, f"cmd rejected: non-finite controls ({name}: {controls[:n]})")
     stamp = int(msg.time_usec)
     if window.awaited is not None:
         if stamp != window.awaited:
-            return Rejected(REJECTED, f"{name} time_usec {stamp} does not answer the state at {window.awaited}")
+            return Rejected(REJECTED, f"cmd rejected: stamp {stamp} != awaited {window.awaited} us")
     elif stamp > window.newest or stamp < window.last_accepted:
-        return Rejected(REJECTED, f"{name} time_usec {stamp} outside [{window.last_accepted}, {window.newest}]")
+        return Rejected(REJECTED, f"cmd rejected: stamp {stamp} not in [{window.last_accepted}, {window.newest}] us")
     used = controls[:n]
     clamped = [min(max(v, lo), hi) for v, lo, hi in zip(used, policy.norm_min, policy.norm_max)]
     return Command(stamp, tuple(clamped), clamped != used, name)

@@ -66,6 +66,9 @@ class ServerConfig:
         statustext_per_s: at most this many STATUSTEXT/log reports of bad input per wall second.
         max_lag_s: real time: when the loop falls this far behind the clock, it
             re-anchors the schedule instead of racing to catch up.
+        frame_datagram: send the three messages of a state frame in one UDP
+            datagram (one write) instead of one datagram each. Same bytes, same
+            order; pymavlink's ``recv_msg`` returns them one by one either way.
     """
 
     connection: str = "udpin:127.0.0.1:14560"
@@ -80,6 +83,7 @@ class ServerConfig:
     plant_component: int = 1
     statustext_per_s: float = 5.0
     max_lag_s: float = 0.25
+    frame_datagram: bool = False
 
     def __post_init__(self) -> None:
         if not (isinstance(self.control_rate_hz, int) and self.control_rate_hz > 0):
@@ -109,8 +113,9 @@ class Counters:
     deadline_misses: int = 0  # real time: frames published more than a period late
     frames: int = 0
 
-    def snapshot(self) -> tuple[int, ...]:
-        return (self.accepted, self.rejected, self.clamped, self.malformed, self.failsafe_entries)
+    def problems(self) -> tuple[int, ...]:
+        """The counters of things that went wrong (``accepted`` grows every frame in lockstep)."""
+        return (self.rejected, self.clamped, self.malformed, self.failsafe_entries)
 
 
 class Link:
@@ -170,6 +175,16 @@ class Link:
         """Pack and send one message with the plant's ids."""
         self.mav.send(msg)
         self.tx_messages += 1
+
+    def send_together(self, msgs: Sequence[Any]) -> None:
+        """Pack several messages and send them in one write (one datagram on UDP)."""
+        mav = self.mav
+        buf = bytearray()
+        for m in msgs:
+            buf += m.pack(mav)
+            mav.seq = (mav.seq + 1) % 256
+        self.write(bytes(buf))
+        self.tx_messages += len(msgs)
 
     def local_address(self) -> Any:
         """The bound address (useful with port 0)."""
@@ -254,8 +269,12 @@ class PlantServer:
         """Send ATTITUDE, LOCAL_POSITION_NED, FFB_ACTUATOR_STATE for the current time."""
         y = self.plant.observe()
         act = self.plant.actuator_values()
-        for msg in state_frame(self.dialect, self.t_us, y, act, self.vehicle_enum, self._flags()):
-            self.link.send(msg)
+        msgs = state_frame(self.dialect, self.t_us, y, act, self.vehicle_enum, self._flags())
+        if self.sc.frame_datagram:
+            self.link.send_together(msgs)
+        else:
+            for msg in msgs:
+                self.link.send(msg)
         self.counters.frames += 1
         self.saturated = False  # the flag covers one control period
         if self.plant.crashed and not self._crash_reported:
@@ -286,8 +305,9 @@ class PlantServer:
         self.statustext(self.dialect.MAV_SEVERITY_WARNING, text)
 
     def housekeeping(self, force_status: bool = False) -> None:
-        """HEARTBEAT and FFB_PLANT_STATUS at 1 Hz wall time; status also when counters
-        changed in lockstep (``force_status``)."""
+        """HEARTBEAT and FFB_PLANT_STATUS at 1 Hz wall time; with ``force_status`` (lockstep,
+        after each frame) the status also goes out when a problem counter (rejected,
+        clamped, malformed, failsafe entries) changed since the last status."""
         now = self.clock()
         d = self.dialect
         if now >= self._next_heartbeat and self.link.ready:
@@ -296,7 +316,7 @@ class PlantServer:
                       else d.MAV_STATE_CRITICAL if self.failsafe else d.MAV_STATE_ACTIVE)
             self.link.send(d.MAVLink_heartbeat_message(
                 self.mav_type, d.MAV_AUTOPILOT_GENERIC, d.MAV_MODE_FLAG_HIL_ENABLED, 0, status, 3))
-        snap = self.counters.snapshot()
+        snap = self.counters.problems()
         if now >= self._next_status or (force_status and snap != self._sent_counters):
             self._next_status = now + 1.0
             self._sent_counters = snap
@@ -373,9 +393,11 @@ class PlantServer:
 
     def run(self) -> int:
         """Serve until stopped or the duration is reached. Returns 0."""
+        cpu0 = time.process_time()
         try:
             if not self.wait_for_companion():
                 return 0
+            cpu0 = time.process_time()
             if self.sc.lockstep:
                 self._run_lockstep()
             else:
@@ -383,8 +405,9 @@ class PlantServer:
         finally:
             c = self.counters
             _log.info("plant stopped at t=%.3f s: %d frames, %d accepted, %d rejected, %d clamped, "
-                      "%d malformed, %d failsafe entries, %d deadline misses", self.t_us / 1e6, c.frames,
-                      c.accepted, c.rejected, c.clamped, c.malformed, c.failsafe_entries, c.deadline_misses)
+                      "%d malformed, %d failsafe entries, %d deadline misses; %.0f us CPU per frame",
+                      self.t_us / 1e6, c.frames, c.accepted, c.rejected, c.clamped, c.malformed,
+                      c.failsafe_entries, c.deadline_misses, (time.process_time() - cpu0) / max(c.frames, 1) * 1e6)
             self.link.close()
         return 0
 

@@ -21,7 +21,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal
 
 #: The paper's uncertainty samples, ``Delta^2`` as (num, den), descending powers of s.
 PAPER_DELTA2 = {
@@ -104,25 +103,40 @@ class InputFilter:
     def __init__(self, spec: UncertaintySpec, channels: int, dt: float) -> None:
         if channels < 1 or not (dt > 0):
             raise ValueError(f"InputFilter needs channels >= 1 and dt > 0, got {channels}, {dt}")
+        from scipy import signal  # lazy: importing scipy.signal costs ~1 s of ffb-sitl start-up
+
         a, b, c, d = signal.tf2ss(np.asarray(spec.num, float), np.asarray(spec.den, float))
         if a.size:
             ad, bd, cd, dd, _ = signal.cont2discrete((a, b, c, d), dt, method="zoh")
         else:
             ad, bd, cd, dd = a, b, c, d
         self._n = ad.shape[0]
-        self._a = ad.tolist()
-        self._b = bd[:, 0].tolist()
-        self._c = cd[0, :].tolist() if self._n else []
-        self._d = float(dd[0, 0])
-        self._x = [[0.0] * self._n for _ in range(channels)]
+        self._ad, self._bd, self._cd, self._d = ad, bd[:, 0], cd[0, :] if self._n else cd, float(dd[0, 0])
+        self._xs = np.zeros((self._n, channels))  # general path: one column per channel
+        if self._n == 2:  # the usual Delta^2: unrolled on floats (hot path, ~1 us per channel)
+            (self._a00, self._a01), (self._a10, self._a11) = ad.tolist()
+            self._b0, self._b1 = bd[:, 0].tolist()
+            self._c0, self._c1 = cd[0, :].tolist()
+            self._x0 = [0.0] * channels
+            self._x1 = [0.0] * channels
 
     def step(self, e: Sequence[float]) -> list[float]:
         """Filter one step: ``y = C x + D e``, then ``x <- A x + B e`` per channel."""
+        if self._n != 2:
+            ea = np.asarray(e, float)
+            y = (self._cd @ self._xs if self._n else 0.0) + self._d * ea
+            if self._n:
+                self._xs = self._ad @ self._xs + np.outer(self._bd, ea)
+            return np.broadcast_to(y, ea.shape).tolist()
+        a00, a01, a10, a11 = self._a00, self._a01, self._a10, self._a11
+        b0, b1, c0, c1, d = self._b0, self._b1, self._c0, self._c1, self._d
+        xs0, xs1 = self._x0, self._x1
         out = []
-        n, a, b, c, d = self._n, self._a, self._b, self._c, self._d
-        for xs, ei in zip(self._x, e):
-            out.append(sum(ci * xi for ci, xi in zip(c, xs)) + d * ei)
-            xs[:] = [sum(aij * xj for aij, xj in zip(a[i], xs)) + b[i] * ei for i in range(n)]
+        for i, ei in enumerate(e):
+            x0, x1 = xs0[i], xs1[i]
+            out.append(c0 * x0 + c1 * x1 + d * ei)
+            xs0[i] = a00 * x0 + a01 * x1 + b0 * ei
+            xs1[i] = a10 * x0 + a11 * x1 + b1 * ei
         return out
 
 

@@ -92,7 +92,7 @@ def test_wrong_sender_is_rejected() -> None:
 
 def test_lockstep_needs_the_awaited_stamp() -> None:
     ev = _one(_hil([0.5] * 6, stamp=0))
-    assert isinstance(ev, Rejected) and ev.counter == REJECTED and "does not answer" in ev.reason
+    assert isinstance(ev, Rejected) and ev.counter == REJECTED and "!= awaited" in ev.reason
 
 
 def test_real_time_accepts_stamps_between_last_accepted_and_newest() -> None:

@@ -1,0 +1,129 @@
+"""Benchmark of the SITL plant: simulated seconds per wall second.
+
+1. Physics alone at 1 kHz (RK4 of the bare model, and the full plant step with
+   the paper's uncertainty and disturbance), both vehicles.
+2. Lockstep over loopback UDP at 250 Hz: ``ffb-sitl --lockstep`` as a child
+   process, a pymavlink client here answering every state frame.
+
+Targets (2-core machine): physics trainer >= 50x, tri-rotor >= 20x real time;
+lockstep >= 5x real time. Prints the numbers; asserts nothing.
+
+    python bench/bench_sitl.py [--seconds S]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import socket
+import subprocess
+import sys
+import time
+
+from sitl_plant.dynamics.integrate import rk4_step
+from sitl_plant.loopback import FrameClient
+from sitl_plant.plant import Plant, PlantConfig
+from sitl_plant.uncertainty import UncertaintySpec
+from sitl_plant.vehicles import vehicle_spec
+
+
+def bench_rk4(vehicle: str, seconds: float) -> float:
+    spec = vehicle_spec(vehicle)
+    x = spec.initial_state(None, (0.0, 0.0, 0.0))
+    u, f, n = list(spec.u_trim), spec.rhs, round(seconds * 1000)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        x = rk4_step(f, x, u, 1e-3)
+    return seconds / (time.perf_counter() - t0)
+
+
+def bench_plant(vehicle: str, seconds: float, model_error: bool) -> float:
+    """Full plant step (uncertainty filter, saturation, RK4, ground check) holding trim.
+
+    The paper's uncertainty acts on the trim-relative input, so holding trim
+    keeps the vehicle flying (a disturbance would make the open-loop
+    tri-rotor crash and freeze, which would flatter the number).
+    """
+    spec = vehicle_spec(vehicle)
+    cfg = PlantConfig(vehicle=vehicle, physics_rate_hz=1000,
+                      uncertainty=UncertaintySpec.paper(vehicle) if model_error else None)
+    plant = Plant(cfg)
+    u, n = list(spec.u_trim), round(seconds * 1000)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        plant.step(u)
+    wall = time.perf_counter() - t0
+    assert not plant.crashed
+    return seconds / wall
+
+
+_CHILD_CPU = [0.0]  # CPU seconds of children already accounted for
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def bench_lockstep(vehicle: str, seconds: float, rate: int = 250, frame_datagram: bool = False) -> tuple[float, int, str]:
+    port = _free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "sitl_plant.cli", "--vehicle", vehicle, "--lockstep",
+                             "--control-rate-hz", str(rate), "--duration", str(seconds),
+                             "--uncertainty", "paper",
+                             "--mavlink", f"udpin:127.0.0.1:{port}"] + (["--frame-datagram"] if frame_datagram else []))
+    spec = vehicle_spec(vehicle)
+    trim = [u / s for u, s in zip(spec.u_trim, spec.scale)]
+    client = FrameClient(f"udpout:127.0.0.1:{port}")
+    frames, t_first, last = 0, None, None
+    cpu0 = time.process_time()
+    try:
+        while proc.poll() is None:
+            if t_first is None:
+                client.hello()
+            f = client.next_frame(timeout=0.5)
+            if f is None:
+                continue
+            if t_first is None:
+                t_first = time.perf_counter()
+            frames += 1
+            last = f
+            client.answer(f.time_usec, trim)
+        wall = time.perf_counter() - (t_first or time.perf_counter())
+        client_cpu = time.process_time() - cpu0
+    finally:
+        client.close()
+        if proc.poll() is None:
+            proc.terminate()
+        proc.wait(10)
+    sim = (last.time_usec / 1e6) if last else 0.0
+    child = resource.getrusage(resource.RUSAGE_CHILDREN)
+    server_cpu = child.ru_utime + child.ru_stime - _CHILD_CPU[0]
+    _CHILD_CPU[0] += server_cpu
+    note = (f"CPU per frame: plant process {server_cpu / max(frames, 1) * 1e6:.0f} us incl. its start-up, "
+            f"client {client_cpu / max(frames, 1) * 1e6:.0f} us")
+    return sim / wall if wall > 0 else 0.0, frames, note
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=5.0, help="simulated seconds per measurement")
+    args = ap.parse_args()
+    s = args.seconds
+    print(f"SITL plant benchmark, {s:g} simulated s per case (x = simulated s per wall s)")
+    for vehicle, target in (("quadrotor", 50), ("trirotor", 20)):
+        print(f"  physics 1 kHz {vehicle:9s}: bare RK4 {bench_rk4(vehicle, s):6.1f}x, "
+              f"plant step {bench_plant(vehicle, s, False):6.1f}x, "
+              f"with paper uncertainty {bench_plant(vehicle, s, True):6.1f}x  (target >= {target}x)")
+    for vehicle in ("quadrotor", "trirotor"):
+        for batched in (False, True):
+            speed, frames, note = bench_lockstep(vehicle, s, frame_datagram=batched)
+            how = "1 datagram per frame  " if batched else "1 datagram per message"
+            print(f"  lockstep UDP 250 Hz {vehicle:9s} ({how}, paper uncertainty): "
+                  f"{speed:6.1f}x over {frames} frames  (target >= 5x)\n      {note}")
+    print(f"  load average during the run: {os.getloadavg()[0]:.2f} (2 cores shared with other work)")
+
+
+if __name__ == "__main__":
+    main()
