@@ -93,16 +93,12 @@ def _plot(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"ffb plot: {exc}", file=sys.stderr)
         return 2
-    try:
-        from companion.plotting import plot_runlog  # written with ffb demo --plots
-    except ImportError:
-        print("ffb plot: companion.plotting.plot_runlog is not available in this build", file=sys.stderr)
-        return 3
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    files = plot_runlog(runlog, out)
-    for f in files or []:
+    from companion.plotting import plot_run  # the same figures as ffb demo --plots
+
+    files = plot_run(runlog, args.out)
+    for f in files:
         print(f)
+    print(f"{len(files)} figures written to {args.out}")
     return 0
 
 

@@ -124,11 +124,13 @@ def run_monitor(
     once: bool = False,
     refresh_s: float = 0.5,
     out: TextIO | None = None,
+    stop_event: threading.Event | None = None,
 ) -> MonitorView:
     """Subscribe and show the view until ``duration_s`` passes (None: until Ctrl-C).
 
     ``once``: gather for ``duration_s`` (default 2 s), print one plain-text
     snapshot, return. Otherwise redraw every ``refresh_s`` with ANSI escapes.
+    ``stop_event`` (set from another thread) ends either mode early.
     """
     out = sys.stdout if out is None else out
     view = MonitorView()
@@ -150,8 +152,9 @@ def run_monitor(
     sub = session.declare_subscriber(schema.subscription_key(vehicle), on_sample)
     end = None if duration_s is None and not once else time.monotonic() + (duration_s if duration_s is not None else 2.0)
     try:
-        while end is None or time.monotonic() < end:
-            time.sleep(refresh_s if end is None else max(0.0, min(refresh_s, end - time.monotonic())))
+        stop = stop_event if stop_event is not None else threading.Event()
+        while (end is None or time.monotonic() < end) and not stop.is_set():
+            stop.wait(refresh_s if end is None else max(0.0, min(refresh_s, end - time.monotonic())))
             if not once:
                 with lock:
                     text = view.render(time.time())

@@ -1,10 +1,13 @@
 """A recorded run (MCAP) as a :class:`companion.runlog.RunLog`, for ``ffb plot``.
 
-Samples are the plant times at which ``reference``, ``error`` and
-``actuators`` were all recorded (the loop publishes the three at every step).
-The measured output is ``y = r - e`` and the designed nominal response is
-``y - model_match`` (both from the ``error`` topic), so they are in the same
-channel order and units as the reference (m, rad; paper frames).
+Samples are the plant times at which ``reference`` and ``actuators`` were
+both recorded (the loop publishes them at every step). The measured output is
+``y = r - e`` and the designed nominal response ``y - model_match`` (both from
+the ``error`` topic), in the channel order and units of the reference (m, rad;
+paper frames). At steps without ``error`` (failsafe: no controller step) the
+output comes from ``state`` (roll/pitch/yaw from ``attitude``, x/y/z from
+``position``) and the nominal is NaN, as in the live run's log. The failsafe
+flag per sample (``extra["failsafe"]``) comes from the failsafe events.
 """
 
 from __future__ import annotations
@@ -32,6 +35,33 @@ def _matrix(rows: list[list[Any]], name: str, width: int) -> np.ndarray:
     return arr
 
 
+_STATE_CHANNELS = {"roll": ("attitude", 0), "pitch": ("attitude", 1), "yaw": ("attitude", 2),
+                   "x": ("position", 0), "y": ("position", 1), "z": ("position", 2)}
+
+
+def _output_from_state(state: dict[str, Any], channels: list[str]) -> np.ndarray:
+    out = np.full(len(channels), np.nan)
+    for j, c in enumerate(channels):
+        src = _STATE_CHANNELS.get(c)
+        if src is not None and len(state.get(src[0], [])) > src[1]:
+            out[j] = state[src[0]][src[1]]
+    return out
+
+
+def _failsafe_flags(events: list[dict[str, Any]], times: list[float]) -> np.ndarray:
+    """True from each ``failsafe_enter`` event's plant time until the next ``failsafe_leave``."""
+    switches = sorted((float(e["t"]), e["kind"] == "failsafe_enter") for e in events
+                      if e.get("kind") in ("failsafe_enter", "failsafe_leave"))
+    flags = np.zeros(len(times), dtype=bool)
+    active, k = False, 0
+    for i, t in enumerate(times):
+        while k < len(switches) and switches[k][0] <= t:
+            active = switches[k][1]
+            k += 1
+        flags[i] = active
+    return flags
+
+
 def choose_vehicle(recording: Recording, vehicle: str | None) -> str:
     """The vehicle to convert: ``vehicle`` if given, else the only one recorded."""
     vehicles = recording.vehicles()
@@ -50,8 +80,8 @@ def runlog_from_recording(recording: Recording, vehicle: str | None = None) -> R
     ref = _by_time(recording.of(vid, "reference"))
     err = _by_time(recording.of(vid, "error"))
     act = _by_time(recording.of(vid, "actuators"))
-    times = sorted(set(ref) & set(err) & set(act))
-    if not times:
+    times = sorted(set(ref) & set(act))
+    if not times or not err:
         raise ValueError(
             f"vehicle {vid!r}: no plant time has reference, error and actuators all recorded "
             f"({len(ref)}, {len(err)}, {len(act)} messages)"
@@ -60,14 +90,21 @@ def runlog_from_recording(recording: Recording, vehicle: str | None = None) -> R
     names = [str(n) for n in act[times[0]]["names"]]
     p, m = len(channels), len(names)
     r = _matrix([ref[t]["r"] for t in times], "reference.r", p)
-    e = _matrix([err[t]["e"] for t in times], "error.e", p)
-    mm = _matrix([err[t]["model_match"] for t in times], "error.model_match", p)
     u = _matrix([act[t]["command"] for t in times], "actuators.command", m)
-    y = r - e
+    state = _by_time(recording.of(vid, "state"))
+    y = np.full((len(times), p), np.nan)
+    nominal = np.full((len(times), p), np.nan)
+    for i, t in enumerate(times):
+        if t in err:
+            y[i] = r[i] - _matrix([err[t]["e"]], "error.e", p)[0]
+            nominal[i] = y[i] - _matrix([err[t]["model_match"]], "error.model_match", p)[0]
+        elif t in state:
+            y[i] = _output_from_state(state[t], channels)
     design = recording.designs.get(vid, {})
     limits_raw = design.get("actuator_limits")
     limits = np.full((m, 2), np.nan) if limits_raw is None else _matrix(limits_raw, "design.actuator_limits", 2)
     extra = {
+        "failsafe": _failsafe_flags(recording.of(vid, "events"), times),
         "normalized": _matrix([act[t]["normalized"] for t in times], "actuators.normalized", m),
         "saturated": _matrix([act[t]["saturated"] for t in times], "actuators.saturated", m),
     }
@@ -78,7 +115,7 @@ def runlog_from_recording(recording: Recording, vehicle: str | None = None) -> R
         t=np.array(times, dtype=float),
         reference=r,
         output=y,
-        nominal=y - mm,
+        nominal=nominal,
         actuator_names=names,
         actuators=u,
         actuator_limits=limits,
