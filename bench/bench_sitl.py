@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import resource
 import socket
 import subprocess
 import sys
@@ -58,9 +57,6 @@ def bench_plant(vehicle: str, seconds: float, model_error: bool) -> float:
     return seconds / wall
 
 
-_CHILD_CPU = [0.0]  # CPU seconds of children already accounted for
-
-
 def _free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -71,8 +67,9 @@ def bench_lockstep(vehicle: str, seconds: float, rate: int = 250, frame_datagram
     port = _free_port()
     proc = subprocess.Popen([sys.executable, "-m", "sitl_plant.cli", "--vehicle", vehicle, "--lockstep",
                              "--control-rate-hz", str(rate), "--duration", str(seconds),
-                             "--uncertainty", "paper",
-                             "--mavlink", f"udpin:127.0.0.1:{port}"] + (["--frame-datagram"] if frame_datagram else []))
+                             "--uncertainty", "paper", "--log-level", "INFO",
+                             "--mavlink", f"udpin:127.0.0.1:{port}"] + (["--frame-datagram"] if frame_datagram else []),
+                            stderr=subprocess.PIPE, text=True)
     spec = vehicle_spec(vehicle)
     trim = [u / s for u, s in zip(spec.u_trim, spec.scale)]
     client = FrameClient(f"udpout:127.0.0.1:{port}")
@@ -96,14 +93,45 @@ def bench_lockstep(vehicle: str, seconds: float, rate: int = 250, frame_datagram
         client.close()
         if proc.poll() is None:
             proc.terminate()
-        proc.wait(10)
     sim = (last.time_usec / 1e6) if last else 0.0
-    child = resource.getrusage(resource.RUSAGE_CHILDREN)
-    server_cpu = child.ru_utime + child.ru_stime - _CHILD_CPU[0]
-    _CHILD_CPU[0] += server_cpu
-    note = (f"CPU per frame: plant process {server_cpu / max(frames, 1) * 1e6:.0f} us incl. its start-up, "
-            f"client {client_cpu / max(frames, 1) * 1e6:.0f} us")
+    err = proc.communicate(timeout=10)[1]
+    plant_cpu = next((line.rsplit(";", 1)[-1].strip() for line in err.splitlines() if "plant stopped" in line), "?")
+    note = f"plant: {plant_cpu}, client: {client_cpu / max(frames, 1) * 1e6:.0f} us CPU per frame"
     return sim / wall if wall > 0 else 0.0, frames, note
+
+
+def bench_realtime(vehicle: str, seconds: float, rate: int = 250) -> str:
+    """Real-time mode: frames per wall second and the plant's own deadline-miss count."""
+    port = _free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "sitl_plant.cli", "--vehicle", vehicle,
+                             "--control-rate-hz", str(rate), "--duration", str(seconds), "--log-level", "INFO",
+                             "--mavlink", f"udpin:127.0.0.1:{port}"], stderr=subprocess.PIPE, text=True)
+    spec = vehicle_spec(vehicle)
+    trim = [u / s for u, s in zip(spec.u_trim, spec.scale)]
+    client = FrameClient(f"udpout:127.0.0.1:{port}")
+    stamps: list[float] = []
+    first = None
+    try:
+        while proc.poll() is None:
+            if first is None:
+                client.hello()
+            f = client.next_frame(timeout=0.5)
+            if f is None:
+                continue
+            first = first or f
+            stamps.append(time.perf_counter())
+            client.answer(f.time_usec, trim)
+    finally:
+        client.close()
+        if proc.poll() is None:
+            proc.terminate()
+        err = proc.communicate(timeout=10)[1]
+    summary = next((line.split(": ", 1)[-1] for line in err.splitlines() if "plant stopped" in line), "?")
+    gaps = [b - a for a, b in zip(stamps, stamps[1:])]
+    wall = stamps[-1] - stamps[0] if len(stamps) > 1 else float("nan")
+    late = sum(g > 2.0 / rate for g in gaps)
+    return (f"{len(stamps) / wall if wall else 0:.1f} frames per wall s (target {rate}), "
+            f"{late} inter-frame gaps > 2 periods at the client; plant: {summary}")
 
 
 def main() -> None:
@@ -122,6 +150,8 @@ def main() -> None:
             how = "1 datagram per frame  " if batched else "1 datagram per message"
             print(f"  lockstep UDP 250 Hz {vehicle:9s} ({how}, paper uncertainty): "
                   f"{speed:6.1f}x over {frames} frames  (target >= 5x)\n      {note}")
+    for vehicle in ("quadrotor", "trirotor"):
+        print(f"  real time 250 Hz {vehicle:9s}: {bench_realtime(vehicle, s)}")
     print(f"  load average during the run: {os.getloadavg()[0]:.2f} (2 cores shared with other work)")
 
 
