@@ -94,6 +94,8 @@ class LoopConfig:
         antiwindup_gain: scale (0..1) of the observer-form anti-windup gain (0 disables;
             see :mod:`companion.runtime.controller`).
         record: keep the time series (for plots and the summary).
+        actuator_source: tri-rotor: ``measured`` (FFB_ACTUATOR_STATE when present) or
+            ``estimate`` (the companion's actuator model driven by its commands).
     """
 
     vehicle: str = "trirotor"
@@ -106,6 +108,7 @@ class LoopConfig:
     prewarp_rad_s: float | None = None
     antiwindup_gain: float = 1.0
     record: bool = True
+    actuator_source: str = "measured"
     failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
 
     def __post_init__(self) -> None:

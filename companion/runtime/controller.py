@@ -176,13 +176,18 @@ class TrainerLaw:
 
 
 class TriRotorLaw:
-    """Tri-rotor: discrete Ff/Fb on ``I6/s^3`` gives ``nu``; the feedback-linearisation law gives setpoints."""
+    """Tri-rotor: discrete Ff/Fb on ``I6/s^3`` gives ``nu``; the feedback-linearisation law gives setpoints.
+
+    ``actuator_source``: ``measured`` uses ``FFB_ACTUATOR_STATE`` when the frame
+    has it (else the estimate); ``estimate`` always uses the companion's own
+    actuator-model estimate driven by its clamped commands.
+    """
 
     channels = tuple(tr.OUTPUT_NAMES)
     actuator_names = tr.ACTUATOR_NAMES
 
     def __init__(self, core: FfFbCore, dt: float, params: tr.TriRotorParams = tr.NOMINAL,
-                 fl: tr.FLConfig = tr.FLConfig()) -> None:
+                 fl: tr.FLConfig = tr.FLConfig(), actuator_source: str = "measured") -> None:
         if core.p != 6 or core.controller.noutputs != 6:
             raise ValueError("the tri-rotor controller must map 6 references and 6 outputs to 6 virtual inputs")
         self.core = core
@@ -192,6 +197,9 @@ class TriRotorLaw:
         self.lower = params.lower
         self.upper = params.upper
         self.xa_estimate = params.hover_actuators()
+        if actuator_source not in ("measured", "estimate"):
+            raise ValueError(f"actuator source must be 'measured' or 'estimate', got {actuator_source!r}")
+        self.actuator_source = actuator_source
         self.used_estimate_steps = 0
         self.floored_steps = 0
 
@@ -203,7 +211,7 @@ class TriRotorLaw:
         """The 18-state of the nominal model from a frame: body velocity ``R^T v_earth``."""
         R = tr.rotation(frame.attitude)
         v_body = R.T @ frame.velocity
-        if frame.actuators is not None and len(frame.actuators) >= 6:
+        if self.actuator_source == "measured" and frame.actuators is not None and len(frame.actuators) >= 6:
             xa = np.asarray(frame.actuators[:6], dtype=float)
         else:
             xa = self.xa_estimate
@@ -244,7 +252,7 @@ class TriRotorLaw:
 
 
 def build_law(vehicle: str, mode: str, dt: float, prewarp_rad_s: float | None = None,
-              antiwindup_gain: float = 1.0):
+              antiwindup_gain: float = 1.0, actuator_source: str = "measured"):
     """Design (``companion.design``), discretise and wrap the controller for ``vehicle``.
 
     Returns ``(law, summary)`` where ``summary`` is the design summary served on
@@ -266,7 +274,10 @@ def build_law(vehicle: str, mode: str, dt: float, prewarp_rad_s: float | None = 
     C = discretise(ctrl.controller_physical(), dt, wp)
     N = discretise(ctrl.nominal_response(), dt, wp)
     core = FfFbCore(C, N, antiwindup_gain)
-    law = TriRotorLaw(core, dt) if vehicle == "trirotor" else TrainerLaw(core)
+    if vehicle == "trirotor":
+        law = TriRotorLaw(core, dt, actuator_source=actuator_source)
+    else:
+        law = TrainerLaw(core)
     summary = {
         "vehicle": vehicle,
         "mode": mode,

@@ -117,6 +117,7 @@ class Loop:
         self._last_step_start: float | None = None
         self._last_safe_send = -np.inf
         self._last_frame_wall: float | None = None
+        self._last_ctrl_us: int | None = None
 
     # -- helpers ----------------------------------------------------------------------------
     def _plant_time(self, frame: StateFrame) -> float:
@@ -133,6 +134,11 @@ class Loop:
     def _safe_command(self, now: float) -> np.ndarray:
         return self.failsafe.safe_output(now)
 
+    def _resumable(self, frame: StateFrame) -> bool:
+        """After a timeout-only failsafe, the plant did not move on (lockstep): keep the controller state."""
+        return (self.failsafe.reason.startswith("no state") and self._last_ctrl_us is not None
+                and frame.time_usec - self._last_ctrl_us <= 1.5e6 * self.cfg.dt)
+
     # -- one frame --------------------------------------------------------------------------
     def _process(self, frame: StateFrame) -> None:
         start = self.clock()
@@ -146,7 +152,7 @@ class Loop:
             transition = fs.enter(start, reason)
         else:
             fs.mark_fresh(start)
-            if fs.active:
+            if fs.active and not self._resumable(frame):
                 self.law.reset(frame)  # restart from this state; the reference resumes through N
             try:
                 res = self.law.step(r, frame)
@@ -154,6 +160,7 @@ class Loop:
                 transition = fs.enter(start, f"feedback linearisation failed: {exc}")
             else:
                 transition = fs.leave(start)
+                self._last_ctrl_us = frame.time_usec
         if res is not None:
             cmd, norm, sat = res.command, res.normalized, res.saturated
         else:

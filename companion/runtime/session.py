@@ -41,7 +41,8 @@ class Session:
     def run(self, stop_event: threading.Event | None = None) -> RunResult:
         """Build, connect, run and close. Raises ``LinkError`` for an unusable link."""
         cfg = self.loop_cfg
-        law, law_summary = build_law(cfg.vehicle, cfg.mode, cfg.dt, cfg.prewarp_rad_s, cfg.antiwindup_gain)
+        law, law_summary = build_law(cfg.vehicle, cfg.mode, cfg.dt, cfg.prewarp_rad_s, cfg.antiwindup_gain,
+                                     cfg.actuator_source)
         tel = self.telemetry if self.telemetry is not None else null_telemetry()
         tel.serve_design(self.design_summary(law_summary, law))
         link = MavlinkLink(self.link_cfg)
