@@ -63,74 +63,58 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def bench_lockstep(vehicle: str, seconds: float, rate: int = 250, frame_datagram: bool = False) -> tuple[float, int, str]:
+def _serve_and_answer(vehicle: str, options: list[str]) -> tuple[list[tuple[float, int]], float, str]:
+    """Run ``ffb-sitl`` with ``options`` as a child; answer every frame with the trim.
+
+    Returns (wall time, frame stamp) per frame, the client's CPU seconds, and the
+    plant's final log line ("plant stopped ...").
+    """
     port = _free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "sitl_plant.cli", "--vehicle", vehicle, "--lockstep",
-                             "--control-rate-hz", str(rate), "--duration", str(seconds),
-                             "--uncertainty", "paper", "--log-level", "INFO",
-                             "--mavlink", f"udpin:127.0.0.1:{port}"] + (["--frame-datagram"] if frame_datagram else []),
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([sys.executable, "-m", "sitl_plant.cli", "--vehicle", vehicle, "--log-level", "INFO",
+                             "--mavlink", f"udpin:127.0.0.1:{port}"] + options, stderr=subprocess.PIPE, text=True)
     spec = vehicle_spec(vehicle)
     trim = [u / s for u, s in zip(spec.u_trim, spec.scale)]
     client = FrameClient(f"udpout:127.0.0.1:{port}")
-    frames, t_first, last = 0, None, None
+    frames: list[tuple[float, int]] = []
     cpu0 = time.process_time()
     try:
         while proc.poll() is None:
-            if t_first is None:
+            if not frames:
                 client.hello()
             f = client.next_frame(timeout=0.5)
             if f is None:
                 continue
-            if t_first is None:
-                t_first = time.perf_counter()
-            frames += 1
-            last = f
+            frames.append((time.perf_counter(), f.time_usec))
             client.answer(f.time_usec, trim)
-        wall = time.perf_counter() - (t_first or time.perf_counter())
         client_cpu = time.process_time() - cpu0
-    finally:
-        client.close()
-        if proc.poll() is None:
-            proc.terminate()
-    sim = (last.time_usec / 1e6) if last else 0.0
-    err = proc.communicate(timeout=10)[1]
-    plant_cpu = next((line.rsplit(";", 1)[-1].strip() for line in err.splitlines() if "plant stopped" in line), "?")
-    note = f"plant: {plant_cpu}, client: {client_cpu / max(frames, 1) * 1e6:.0f} us CPU per frame"
-    return sim / wall if wall > 0 else 0.0, frames, note
-
-
-def bench_realtime(vehicle: str, seconds: float, rate: int = 250) -> str:
-    """Real-time mode: frames per wall second and the plant's own deadline-miss count."""
-    port = _free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "sitl_plant.cli", "--vehicle", vehicle,
-                             "--control-rate-hz", str(rate), "--duration", str(seconds), "--log-level", "INFO",
-                             "--mavlink", f"udpin:127.0.0.1:{port}"], stderr=subprocess.PIPE, text=True)
-    spec = vehicle_spec(vehicle)
-    trim = [u / s for u, s in zip(spec.u_trim, spec.scale)]
-    client = FrameClient(f"udpout:127.0.0.1:{port}")
-    stamps: list[float] = []
-    first = None
-    try:
-        while proc.poll() is None:
-            if first is None:
-                client.hello()
-            f = client.next_frame(timeout=0.5)
-            if f is None:
-                continue
-            first = first or f
-            stamps.append(time.perf_counter())
-            client.answer(f.time_usec, trim)
     finally:
         client.close()
         if proc.poll() is None:
             proc.terminate()
         err = proc.communicate(timeout=10)[1]
     summary = next((line.split(": ", 1)[-1] for line in err.splitlines() if "plant stopped" in line), "?")
+    return frames, client_cpu, summary
+
+
+def bench_lockstep(vehicle: str, seconds: float, rate: int = 250, frame_datagram: bool = False) -> tuple[float, int, str]:
+    """Lockstep with the paper's uncertainty: simulated s per wall s, frames, CPU note."""
+    frames, client_cpu, summary = _serve_and_answer(
+        vehicle, ["--lockstep", "--control-rate-hz", str(rate), "--duration", str(seconds), "--uncertainty", "paper"]
+        + (["--frame-datagram"] if frame_datagram else []))
+    wall = frames[-1][0] - frames[0][0]
+    sim = (frames[-1][1] - frames[0][1]) / 1e6
+    note = f"plant: {summary.rsplit(';', 1)[-1].strip()}, client: {client_cpu / len(frames) * 1e6:.0f} us CPU per frame"
+    return sim / wall, len(frames), note
+
+
+def bench_realtime(vehicle: str, seconds: float, rate: int = 250) -> str:
+    """Real-time mode: frames per wall second, late frames at the client, the plant's own summary."""
+    frames, _, summary = _serve_and_answer(vehicle, ["--control-rate-hz", str(rate), "--duration", str(seconds)])
+    stamps = [w for w, _ in frames]
     gaps = [b - a for a, b in zip(stamps, stamps[1:])]
-    wall = stamps[-1] - stamps[0] if len(stamps) > 1 else float("nan")
+    wall = stamps[-1] - stamps[0]
     late = sum(g > 2.0 / rate for g in gaps)
-    return (f"{len(stamps) / wall if wall else 0:.1f} frames per wall s (target {rate}), "
+    return (f"{(len(stamps) - 1) / wall:.1f} frames per wall s (target {rate}), "
             f"{late} inter-frame gaps > 2 periods at the client; plant: {summary}")
 
 
