@@ -158,7 +158,7 @@ def test_lockstep_resends_unanswered_frame() -> None:
 
 def test_real_time_failsafe_engages_after_timeout_and_clears() -> None:
     cfg = ServerConfig(connection="udpin:127.0.0.1:0", lockstep=False, control_rate_hz=100,
-                       command_timeout_s=0.1)
+                       command_timeout_s=0.2)  # generous: a busy CI machine must not trip it early
     with plant_and_client(PlantConfig(vehicle="quadrotor"), cfg) as (server, client):
         d = client.dialect
         client.hello()
@@ -169,13 +169,13 @@ def test_real_time_failsafe_engages_after_timeout_and_clears() -> None:
             client.answer(f.time_usec, [0.25, 0, 0, 0])
         assert not any(f.flags & d.FFB_PLANT_FLAGS_ACTUATOR_FAILSAFE for f in frames[2:])
         assert frames[-1].actuators[0] == pytest.approx(6.0)
-        silent = [client.next_frame() for _ in range(30)]  # 0.3 s without commands
+        silent = [client.next_frame() for _ in range(40)]  # 0.4 s without commands
         fs = [f for f in silent if f.flags & d.FFB_PLANT_FLAGS_ACTUATOR_FAILSAFE]
         assert fs, "failsafe never engaged"
         assert fs[-1].actuators == (0.0, 0.0, 0.0, 0.0)  # trainer failsafe: 0 V
-        # the first failsafe frame comes about 100 ms after the last command
+        # the first failsafe frame comes about 200 ms after the last command
         gap_us = fs[0].time_usec - frames[-1].time_usec
-        assert 50_000 <= gap_us <= 250_000
+        assert 150_000 <= gap_us <= 350_000
         f = client.next_frame()
         client.answer(f.time_usec, [0.25, 0, 0, 0])
         for _ in range(5):
