@@ -109,7 +109,7 @@ class Plant:
         """The input the model sees this step for command ``u_cmd`` (physical units):
         uncertainty on the trim-relative part, plus disturbance, then saturation.
         Advances the filter and disturbance state (call once per step)."""
-        u = list(u_cmd)
+        u = u_cmd
         trim = self._trim
         if self._filter is not None:
             u = [t + y for t, y in zip(trim, self._filter.step([a - t for a, t in zip(u, trim)]))]

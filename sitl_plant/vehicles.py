@@ -131,9 +131,13 @@ def failsafe_setpoints(spec: VehicleSpec, seconds_in_failsafe: float, hold_s: fl
 def clamp(u: Sequence[float], lo: Sequence[float], hi: Sequence[float]) -> tuple[list[float], bool]:
     """Clamp each entry to ``[lo, hi]``; returns the result and whether anything was clamped."""
     out = [min(max(v, a), b) for v, a, b in zip(u, lo, hi)]
-    return out, any(o != v for o, v in zip(out, u))
+    return out, out != list(u)
 
 
 def is_finite(values: Sequence[float]) -> bool:
-    """True when every entry is finite (no NaN, no +-Inf)."""
-    return all(map(math.isfinite, values))
+    """True when every entry is finite (no NaN, no +-Inf).
+
+    A NaN or infinite entry always makes the sum non-finite; the only false
+    alarm is a sum overflowing past 1e308, which is a diverged state anyway.
+    """
+    return math.isfinite(sum(values))
