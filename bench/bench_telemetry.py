@@ -239,10 +239,11 @@ def bench_recorder(rates: list[float], seconds: float) -> None:
             size = (Path(tmp) / "rate.mcap").stat().st_size
         got = summary.gaps.total
         achieved = res["n"] / res["t_pub"]
+        lag = (f"caught up {max(caught_up, 0.0):5.2f} s after the publisher closed" if got >= res["n"]
+               else "did NOT keep up (publisher closed with messages unsent)")
         print(
             f"   target {rate:8.0f}/s  published {achieved:8.0f}/s  recorded {got}/{res['n']}  "
-            f"missing {summary.gaps.total_missing}  bus drops {res['dropped']}  "
-            f"caught up {max(caught_up, 0.0):5.2f} s after the publisher closed  file {size / 1e6:.1f} MB"
+            f"gaps {summary.gaps.total_missing}  bus drops {res['dropped']}  {lag}  file {size / 1e6:.1f} MB"
         )
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import random
+import re
 import socket
 import threading
 import time
@@ -330,3 +331,87 @@ def test_random_order_of_topics_still_round_trips(port: int) -> None:
         hub.close()
     for t in schema.TOPICS:
         assert seqs[t] == list(range(sent[t]))
+
+
+def _feed(bus: TelemetryBus, stop: threading.Event, topic: str = "error") -> threading.Thread:
+    def run() -> None:
+        k = 0
+        while not stop.is_set():
+            bus.publish(topic, k * 0.01, **topic_fields(k)[topic])
+            k += 1
+            time.sleep(0.01)
+
+    th = threading.Thread(target=run)
+    th.start()
+    return th
+
+
+def test_zenoh_config_file_is_used_as_given(port: int, tmp_path: Path) -> None:
+    """--zenoh-config FILE: a standard JSON5 file (here: peer listening on a free loopback port)."""
+    cfg_file = tmp_path / "peer.json5"
+    cfg_file.write_text(
+        "// test peer\n{ mode: 'peer', listen: { endpoints: ['tcp/127.0.0.1:%d'] },\n"
+        "  scouting: { multicast: { enabled: false } } }\n" % port
+    )
+    got: list[str] = []
+    bus = TelemetryBus("file-1", TelemetryConfig(zenoh_config_file=str(cfg_file)))
+    other = open_session(TelemetryConfig.loopback(port, listen=False))
+    sub = other.declare_subscriber("ffb/file-1/*", lambda s: got.append(str(s.key_expr)))
+    try:
+        assert wait_until(lambda: bool(other.info.peers_zid()))
+        time.sleep(0.3)
+        bus.publish("events", 0.0, kind="link_restored", detail="", count=1)
+        assert wait_until(lambda: got == ["ffb/file-1/events"])
+    finally:
+        sub.undeclare()
+        other.close()
+        bus.close()
+
+
+def test_shipped_example_config_keeps_multicast_off() -> None:
+    import json
+
+    import companion.telemetry as pkg
+
+    path = Path(pkg.__file__).with_name("zenoh_example.json5")
+    cfg = zenoh.Config.from_file(str(path))
+    assert json.loads(cfg.get_json("scouting/multicast/enabled")) is False
+    assert all(ep.startswith("tcp/") for ep in json.loads(cfg.get_json("connect/endpoints")))
+
+
+def test_record_cli_writes_and_reports(port: int, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from companion.commands.telemetry import main
+
+    bus = TelemetryBus("tri-1", TelemetryConfig.loopback(port, listen=True))
+    stop = threading.Event()
+    th = _feed(bus, stop)
+    out = tmp_path / "cli.mcap"
+    try:
+        rc = main(["record", "--out", str(out), "--duration", "1.0", "--vehicle", "tri-1",
+                   "--zenoh-endpoint", f"tcp/127.0.0.1:{port}"])
+    finally:
+        stop.set()
+        th.join()
+        bus.close()
+    text = capsys.readouterr().out
+    assert rc == 0
+    back = read_mcap(out)
+    n = back.gaps.tracks[("tri-1", "error")].count
+    assert n >= 20 and back.gaps.total_missing == 0
+    assert re.search(rf"\n  error +{n} messages  seq \d+\.\.\d+  gaps: none\n", text), text
+
+
+def test_monitor_live_mode_redraws_with_ansi(port: int) -> None:
+    bus = TelemetryBus("tri-1", TelemetryConfig.loopback(port, listen=True))
+    stop = threading.Event()
+    th = _feed(bus, stop)
+    out = io.StringIO()
+    try:
+        run_monitor(TelemetryConfig.loopback(port, listen=False), duration_s=1.2, refresh_s=0.2, out=out)
+    finally:
+        stop.set()
+        th.join()
+        bus.close()
+    frames = out.getvalue().split("\x1b[H\x1b[2J")
+    assert frames[0] == "" and 4 <= len(frames) - 1 <= 7
+    assert "vehicle tri-1" in frames[-1]
