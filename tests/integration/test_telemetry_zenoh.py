@@ -287,16 +287,7 @@ def test_monitor_cli_once_prints_snapshot(port: int, capsys: pytest.CaptureFixtu
 
     bus = TelemetryBus("tri-1", TelemetryConfig.loopback(port, listen=True))
     stop = threading.Event()
-
-    def feed() -> None:
-        k = 0
-        while not stop.is_set():
-            bus.publish("error", k * 0.01, **topic_fields(k)["error"])
-            k += 1
-            time.sleep(0.01)
-
-    th = threading.Thread(target=feed)
-    th.start()
+    th = _feed(bus, stop)
     try:
         rc = main(["monitor", "--once", "--duration", "1.5", "--zenoh-endpoint", f"tcp/127.0.0.1:{port}"])
     finally:
