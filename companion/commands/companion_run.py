@@ -52,6 +52,8 @@ def add_loop_arguments(p: argparse.ArgumentParser, duration_default: float | Non
     p.add_argument("--actuator-state", choices=("measured", "estimate"), default="measured",
                    help="tri-rotor feedback linearisation: measured actuator states (FFB_ACTUATOR_STATE, "
                         "default) or the companion's own estimate from its commands")
+    p.add_argument("--connect-timeout", type=positive_float, default=10.0, metavar="S",
+                   help="give up if no state arrives within S seconds of the start (default 10)")
     p.add_argument("--json", metavar="PATH", help="write the run summary as JSON")
     p.add_argument("--no-telemetry", action="store_true", help="do not publish telemetry on Zenoh")
     p.add_argument("--vehicle-id", default=None, help="telemetry vehicle id (default <vehicle>-1)")
@@ -67,7 +69,8 @@ def loop_config(args: argparse.Namespace) -> LoopConfig:
     """The :class:`LoopConfig` from parsed options (ValueError on bad combinations)."""
     return LoopConfig(
         vehicle=args.vehicle, mode=args.mode, rate_hz=args.rate_hz, duration_s=args.duration,
-        lockstep=args.lockstep, actuator_source=args.actuator_state, failsafe=FailsafeConfig(state_timeout_s=args.state_timeout_ms / 1000.0),
+        lockstep=args.lockstep, actuator_source=args.actuator_state, first_state_timeout_s=args.connect_timeout,
+        failsafe=FailsafeConfig(state_timeout_s=args.state_timeout_ms / 1000.0),
     )
 
 

@@ -1,0 +1,97 @@
+"""Acceptance, failsafe against the real plant: the plant stops answering, the link drops for 1 s.
+
+(The NaN-state case needs a plant that sends NaN; it is tested against the
+fake plant in tests/unit/test_companion_loop.py.)
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from companion.runtime.config import FailsafeConfig, LinkConfig, LoopConfig
+from companion.runtime.controller import build_law
+from companion.runtime.link import MavlinkLink
+from companion.runtime.loop import Loop
+from companion.runtime.plant_process import PlantOptions, PlantProcess
+from companion.trajectories import SquareWaves, make_trajectory
+from tests.utils.fault_proxy import FaultProxy
+
+pytestmark = pytest.mark.timeout(120)
+
+
+def _when_steps(loop: Loop, n: int, action, timeout: float = 30.0) -> threading.Thread:
+    """Run ``action()`` in a thread once ``loop`` has made ``n`` steps."""
+
+    def body():
+        t_end = time.monotonic() + timeout
+        while loop.steps < n and time.monotonic() < t_end:
+            time.sleep(0.002)
+        action()
+
+    th = threading.Thread(target=body, daemon=True)
+    th.start()
+    return th
+
+
+def test_plant_stops_answering_lockstep_enter_and_leave():
+    cfg = LoopConfig(vehicle="trirotor", duration_s=3.0, lockstep=True, failsafe=FailsafeConfig(state_timeout_s=0.1))
+    law, _ = build_law("trirotor", "ffb", cfg.dt)
+    with PlantProcess(PlantOptions(vehicle="trirotor", lockstep=True)) as plant:
+        link = MavlinkLink(LinkConfig(connection=plant.connection))
+        link.open()
+        loop = Loop(cfg, link, law, make_trajectory("helix", "trirotor"))
+
+        def pause():
+            os.kill(plant.proc.pid, signal.SIGSTOP)
+            time.sleep(0.5)
+            os.kill(plant.proc.pid, signal.SIGCONT)
+
+        th = _when_steps(loop, 250, pause)
+        try:
+            res = loop.run()
+        finally:
+            th.join(5)
+            link.close()
+    kinds = [e.kind for e in res.events]
+    assert kinds == ["failsafe_enter", "failsafe_leave"]
+    assert res.events[0].reason == "no state for 100 ms"
+    assert 0.3 < res.events[1].time - res.events[0].time < 1.5
+    # the lockstep plant did not move while stopped: the run resumes exactly where it was
+    assert res.summary["loop"]["steps"] == 751
+    assert res.summary["channels"]["z"]["model_match_max"] <= 0.05
+
+
+def test_link_drop_of_one_second_real_time_enter_and_leave():
+    cfg = LoopConfig(vehicle="quadrotor", duration_s=5.0, lockstep=False, failsafe=FailsafeConfig(state_timeout_s=0.1))
+    law, _ = build_law("quadrotor", "ffb", cfg.dt)
+    with PlantProcess(PlantOptions(vehicle="quadrotor", lockstep=False)) as plant:
+        with FaultProxy(upstream=("127.0.0.1", plant.port), max_duration_s=30.0) as proxy:
+            host, port = proxy.address
+            link = MavlinkLink(LinkConfig(connection=f"udpout:{host}:{port}"))
+            link.open()
+            loop = Loop(cfg, link, law, SquareWaves(roll_amplitude=0.02, pitch_amplitude=0.04))
+            th = _when_steps(loop, 300, lambda: proxy.cut(1.0))
+            try:
+                res = loop.run()
+            finally:
+                th.join(5)
+                link.close()
+    enters = [e for e in res.events if e.kind == "failsafe_enter"]
+    leaves = [e for e in res.events if e.kind == "failsafe_leave"]
+    cut = [e for e in enters if e.reason == "no state for 100 ms"]
+    assert cut, [(e.kind, e.reason) for e in res.events]
+    after = [e for e in leaves if e.time > cut[0].time]
+    assert after and 0.7 < after[0].time - cut[0].time < 1.5  # left when state came back, not before
+    assert not loop.failsafe.active  # the run ended under control
+    fs = res.log.extra["failsafe"]
+    assert not fs[-50:].any()
+    # after the drop the trainer was brought back onto the reference
+    ip = res.log.channels.index("pitch")
+    tail = res.log.t > res.log.t[-1] - 0.5
+    assert np.max(np.abs(res.log.output[tail, ip] - res.log.nominal[tail, ip])) < 0.05

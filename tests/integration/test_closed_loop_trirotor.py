@@ -1,0 +1,42 @@
+"""Acceptance, tri-rotor (lockstep against ffb-sitl): the helix with feedback linearisation."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from closed_loop_helpers import run_closed_loop
+
+pytestmark = pytest.mark.timeout(120)
+RADIUS = 1.0
+
+
+def test_helix_within_limits_and_matching_the_design():
+    res = run_closed_loop("trirotor", "ffb", 12.0)
+    s = res.summary
+    u = res.log.actuators
+    assert np.all(np.abs(u[:, 3:]) <= math.pi / 2)  # servo setpoints
+    assert np.all((u[:, :3] >= 0) & (u[:, :3] <= 1e4 * 2 * math.pi / 60))  # motor setpoints, 10^4 RPM
+    act = res.log.extra["actuator_state"]  # the plant's actuator states
+    assert np.all(np.abs(act[:, 3:]) <= math.pi / 2) and np.all(act[:, :3] <= 1047.2)
+    assert s["model_match_after_s"] == 2.0
+    for name in ("x", "y", "z"):
+        assert s["channels"][name]["model_match_max"] <= 0.05 * RADIUS
+    for name in ("roll", "pitch", "yaw"):  # attitude held level
+        assert s["channels"][name]["max_error"] <= 0.02
+    assert s["failsafe_events"] == 0 and s["actuators"]["saturated_steps"] == 0
+    # it did fly the helix: a quarter turn or more of the 1 m circle, and climbed
+    ix, iy, iz = (res.log.channels.index(c) for c in ("x", "y", "z"))
+    assert res.log.output[-1, iz] - res.log.output[0, iz] > 0.9
+    assert np.max(np.hypot(res.log.output[:, ix] + RADIUS, res.log.output[:, iy])) > 0.9
+
+
+@pytest.mark.xfail(strict=True, reason="known limitation, see docs/companion.md: the plant applies the paper's "
+                   "uncertainty (Delta^2(0) = 3.3) to the actuator setpoints, which the feedback linearisation "
+                   "inverts; the loop diverges within about 1 s")
+def test_helix_with_the_paper_uncertainty():
+    res = run_closed_loop("trirotor", "ffb", 4.0, uncertainty="paper")
+    assert res.summary["failsafe_events"] == 0
+    assert res.summary["channels"]["z"]["max_error"] <= 0.3
