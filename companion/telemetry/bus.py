@@ -115,6 +115,7 @@ class TelemetryBus:
         self._maxlen = self.config.queue_size
         self._drop_oldest = self.config.overflow == "drop_oldest"
         self._wake = threading.Event()
+        self._lock = threading.Lock()
         self._closing = False
         self._closed = False
         self._enqueued = self._decimated = self._dropped = self._sent = self._errors = 0
@@ -162,19 +163,20 @@ class TelemetryBus:
             for k, v in fields.items():
                 if hasattr(v, "tolist"):
                     fields[k] = v.tolist()
-            seq = self._seq[topic]
-            self._seq[topic] = seq + 1
             q = self._queue
-            if len(q) >= self._maxlen:
-                self._dropped += 1
-                if not self._drop_oldest:
-                    return
-                try:
-                    q.popleft()
-                except IndexError:  # the publisher thread emptied it meanwhile
-                    pass
-            q.append((topic, seq, t, time.time(), fields))
-            self._enqueued += 1
+            with self._lock:  # uncontended from the loop thread; keeps seq exact if others publish too
+                seq = self._seq[topic]
+                self._seq[topic] = seq + 1
+                if len(q) >= self._maxlen:
+                    self._dropped += 1
+                    if not self._drop_oldest:
+                        return
+                    try:
+                        q.popleft()
+                    except IndexError:  # the publisher thread emptied it meanwhile
+                        pass
+                q.append((topic, seq, t, time.time(), fields))
+                self._enqueued += 1
         except Exception as exc:  # never raise into the control loop
             self._fail(topic, f"publish({topic!r}) failed: {exc!r}")
 

@@ -406,3 +406,39 @@ def test_monitor_live_mode_redraws_with_ansi(port: int) -> None:
     frames = out.getvalue().split("\x1b[H\x1b[2J")
     assert frames[0] == "" and 4 <= len(frames) - 1 <= 7
     assert "vehicle tri-1" in frames[-1]
+
+
+def test_record_cli_killed_mid_run_leaves_readable_file(port: int, tmp_path: Path) -> None:
+    """SIGKILL an `ffb record` process: the file reads back up to its last complete chunk."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    out = tmp_path / "killed.mcap"
+    bus = TelemetryBus("tri-1", TelemetryConfig.loopback(port, listen=True))
+    proc = subprocess.Popen([sys.executable, "-m", "companion.commands.telemetry", "record", "--out", str(out),
+                             "--zenoh-endpoint", f"tcp/127.0.0.1:{port}"], stdout=subprocess.DEVNULL)
+    try:
+        assert wait_until(lambda: len(bus.session.info.peers_zid()) >= 1, 20)
+        time.sleep(0.5)
+        k = 0
+        # Publish until at least 4 chunks (128 kB each) are on disk.
+        while (not out.exists() or out.stat().st_size < 4 * 128 * 1024) and k < 200_000:
+            for _ in range(50):
+                bus.publish("state", k * 0.002, **topic_fields(k)["state"])
+                k += 1
+            time.sleep(0.002)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+        bus.close()
+    rec = read_mcap(out)
+    assert rec.truncated
+    seqs = [m.payload["seq"] for m in rec.messages]
+    assert len(seqs) > 1000
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))  # gap-free prefix
+    assert all(schema.validate("state", m.payload) == [] for m in rec.messages)

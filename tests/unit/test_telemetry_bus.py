@@ -192,3 +192,21 @@ def test_config_validation_and_peer_defaults() -> None:
     assert d["mode"] == "peer" and d["scouting"]["multicast"]["enabled"] is False
     lb = TelemetryConfig.loopback(1234, listen=False)
     assert lb.listen == [] and lb.connect == ["tcp/127.0.0.1:1234"]
+
+
+def test_sequence_numbers_stay_exact_with_several_publishing_threads() -> None:
+    s = FakeSession()
+    bus = make_bus(s, queue_size=100_000)
+    sys_switch = __import__("sys").getswitchinterval()
+    __import__("sys").setswitchinterval(1e-6)  # provoke thread switches inside publish()
+    try:
+        threads = [threading.Thread(target=lambda: [bus.publish("events", 0.0, kind="saturation", detail="", count=0)
+                                                    for _ in range(2000)]) for _ in range(4)]
+        for th in threads:
+            th.start()
+        for th in threads:
+            th.join()
+    finally:
+        __import__("sys").setswitchinterval(sys_switch)
+    bus.close()
+    assert sorted(p["seq"] for p in s.of("events")) == list(range(8000))

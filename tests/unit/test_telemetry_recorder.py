@@ -69,6 +69,11 @@ def test_mcap_round_trip_with_schemas(tmp_path: Path) -> None:
         assert summary.statistics.chunk_count > 1
         seqs = [msg.sequence for _, ch, msg in reader.iter_messages(topics=["ffb/tri-1/error"])]
         assert seqs == list(range(50))
+    # Chunk and data-section CRCs check out.
+    from mcap.stream_reader import StreamReader
+
+    with open(path, "rb") as f:
+        assert sum(1 for _ in StreamReader(f, validate_crcs=True).records) > 151
 
 
 def test_runlog_from_recording(tmp_path: Path) -> None:
