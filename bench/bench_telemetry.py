@@ -9,8 +9,10 @@ the recorder keeps up with 20,000 messages/s.
    ``state`` payload with realistic (full-precision) floats.
 2. Publish cost: a loop paced at 500 Hz (sleeping between steps like the real
    loop) publishes state, reference, error, actuators and loop each step;
-   every ``publish()`` call is timed. Three cases: no subscriber, a recorder in
-   another process, a subscriber that sleeps 50 ms in its callback (stalled).
+   every ``publish()`` call is timed. Four cases: no subscriber, a recorder in
+   another process, a subscriber that sleeps 50 ms in its callback (stalled),
+   and a recorder on the bus's own session in the loop's process (as
+   ``ffb demo --record``: it runs on the publisher thread, sharing the GIL).
 3. End-to-end latency publish() -> subscriber callback (wall clock, same host)
    from the recorder case.
 4. Recorder throughput: another process publishes ``state`` at a fixed rate
@@ -157,14 +159,17 @@ def pct(xs: list[float], q: float) -> float:
 def bench_publish(steps: int) -> None:
     print(f"\n2. publish() cost on the loop thread: 500 Hz loop, 5 topics per step, {steps} steps")
     ctx = mp.get_context("spawn")
-    for mode in ("none", "record", "stalled"):
+    for mode in ("none", "record", "stalled", "in-process"):
         port = free_port()
         bus = TelemetryBus("bench-1", TelemetryConfig.loopback(port, listen=True))
         proc = None
+        local = None
         stop = ctx.Event()
         out = ctx.Queue()
         with tempfile.TemporaryDirectory() as tmp:
-            if mode != "none":
+            if mode == "in-process":  # as ffb demo --record: the recorder on the bus's own session
+                local = Recorder(Path(tmp) / "local.mcap", session=bus.session).start()
+            elif mode != "none":
                 ready = ctx.Event()
                 proc = ctx.Process(target=_subscriber_proc, args=(port, mode, ready, stop, out, str(Path(tmp) / "b.mcap")))
                 proc.start()
@@ -179,8 +184,11 @@ def bench_publish(steps: int) -> None:
                 res = out.get(timeout=30)
                 proc.join(10)
             bus.close(timeout_s=1.0)
+            if local is not None:
+                got = local.stop(design_wait_s=0.0).gaps.total
+                res = {"count": got, "latency": [], "missing": 0}
         print(
-            f"   subscriber {mode:<8} p50 {pct(d, 50) * 1e6:6.2f} us  p99 {pct(d, 99) * 1e6:6.2f} us  "
+            f"   subscriber {mode:<10} p50 {pct(d, 50) * 1e6:6.2f} us  p99 {pct(d, 99) * 1e6:6.2f} us  "
             f"p99.9 {pct(d, 99.9) * 1e6:7.2f} us  max {max(d) * 1e6:8.1f} us  "
             f"(sent {st.sent}, dropped in queue {st.dropped}" + (f", subscriber got {res['count']})" if res else ")")
         )
