@@ -273,7 +273,10 @@ class Recorder:
                         break
                 time.sleep(0.02)
         if self._sub is not None:
-            self._sub.undeclare()
+            try:
+                self._sub.undeclare()
+            except Exception:  # the shared session was closed first (bus.close())
+                pass
             self._sub = None
         if self._given_session is None and self._session is not None:
             self._session.close()
