@@ -1,8 +1,8 @@
 """Discretise a continuous controller at the loop rate (pure: no I/O, no clocks).
 
-Method: Tustin (bilinear) with frequency prewarping,
+Method: Tustin (bilinear), optionally with frequency prewarping,
 
-    s = a (z - 1) / (z + 1),   a = w_p / tan(w_p T / 2)   (a = 2 / T without prewarp),
+    s = a (z - 1) / (z + 1),   a = 2 / T   (prewarped: a = w_p / tan(w_p T / 2)),
 
 in the balanced state-space form (``Q = (a I - A)^-1``)::
 
@@ -10,10 +10,20 @@ in the balanced state-space form (``Q = (a I - A)^-1``)::
     Cd = sqrt(2a) C Q    Dd = D + C Q B
 
 whose transfer function is exactly ``H(a (z - 1)/(z + 1))``. Tustin maps the
-left half plane onto the unit disc (a stable controller stays stable), keeps
-the DC gain, and with prewarping is exact at ``w_p``. The default ``w_p`` is a
-tenth of the Nyquist frequency, the top of the band in which the discrete loop
-is required to match the continuous one.
+left half plane onto the unit disc (a stable controller stays stable) and keeps
+the DC gain. The default is plain Tustin: prewarping at ``w_p`` makes the map
+exact there but scales every low frequency by ``a T / 2`` (0.8 % at a tenth of
+Nyquist), which costs more than it gains for controllers whose dynamics lie far
+below Nyquist, as here.
+
+Hold compensation (:func:`discretise_controller`, the runtime's method): the
+zero-order hold in front of the plant delays the loop by half a sample. Before
+the Tustin step the controller's outputs get the lead
+``(1 + s T/2) / (1 + s T/10)``, which cancels that delay to first order
+(phase ``~ w T / 2``) up to well past a tenth of Nyquist. With it, the sampled
+loops of the paper's tri-rotor and trainer designs at 250 Hz agree with the
+continuous ones within 0.07 dB up to a tenth of Nyquist (0.27 dB without it,
+for the trainer; see tests/unit/test_discretise.py).
 
 :class:`DiscreteStateSpace` runs the result as one state-space update per step.
 """
@@ -27,9 +37,7 @@ import control
 import numpy as np
 
 
-def default_prewarp(dt: float) -> float:
-    """A tenth of the Nyquist frequency, rad/s."""
-    return 0.1 * math.pi / dt
+HOLD_LEAD_POLE_RATIO = 10.0
 
 
 @dataclass
@@ -100,8 +108,8 @@ def discretise(sys: control.StateSpace, dt: float, prewarp_rad_s: float | None =
     Args:
         sys: continuous python-control ``StateSpace`` (proper).
         dt: sample time, s (> 0).
-        prewarp_rad_s: prewarping frequency, rad/s, below Nyquist; ``None`` uses
-            :func:`default_prewarp`; ``0`` means plain Tustin (``a = 2 / dt``).
+        prewarp_rad_s: prewarping frequency, rad/s, below Nyquist; ``None`` or
+            ``0`` means plain Tustin (``a = 2 / dt``).
 
     Raises:
         ValueError: non-positive ``dt``, discrete input system, prewarp at or
@@ -116,7 +124,7 @@ def discretise(sys: control.StateSpace, dt: float, prewarp_rad_s: float | None =
         if not np.all(np.isfinite(m)):
             raise ValueError(f"system matrix {name} has non-finite entries")
     if prewarp_rad_s is None:
-        prewarp_rad_s = default_prewarp(dt)
+        prewarp_rad_s = 0.0
     nyquist = math.pi / dt
     if prewarp_rad_s < 0 or prewarp_rad_s >= nyquist:
         raise ValueError(f"prewarp frequency {prewarp_rad_s} rad/s must be in [0, Nyquist = {nyquist:.1f})")
@@ -127,3 +135,14 @@ def discretise(sys: control.StateSpace, dt: float, prewarp_rad_s: float | None =
     Q = np.linalg.inv(a * np.eye(n) - A)
     k = math.sqrt(2.0 * a)
     return DiscreteStateSpace(Q @ (a * np.eye(n) + A), k * Q @ B, k * C @ Q, D + C @ Q @ B, dt)
+
+
+def hold_compensation(sys: control.StateSpace, dt: float) -> control.StateSpace:
+    """``sys`` followed, on every output, by the lead ``(1 + s dt/2) / (1 + s dt/10)`` (continuous)."""
+    lead = control.ss(control.tf([dt / 2.0, 1.0], [dt / HOLD_LEAD_POLE_RATIO, 1.0]))
+    return control.append(*([lead] * sys.noutputs)) * sys
+
+
+def discretise_controller(sys: control.StateSpace, dt: float, prewarp_rad_s: float | None = None) -> DiscreteStateSpace:
+    """The runtime's discretisation of a controller driving a zero-order hold: lead, then Tustin."""
+    return discretise(hold_compensation(sys, dt), dt, prewarp_rad_s)

@@ -90,7 +90,7 @@ class LoopConfig:
         first_state_timeout_s: wall time (s) to wait for the first state before giving up.
         lost_link_abort_s: wall time (s) without any state after which the run ends
             with an error (the failsafe output is sent meanwhile).
-        prewarp_rad_s: Tustin prewarping frequency, rad/s (``None``: a tenth of Nyquist).
+        prewarp_rad_s: Tustin prewarping frequency, rad/s (``None``: plain Tustin).
         antiwindup_gain: scale (0..1) of the observer-form anti-windup gain (0 disables;
             see :mod:`companion.runtime.controller`).
         record: keep the time series (for plots and the summary).

@@ -264,14 +264,14 @@ def build_law(vehicle: str, mode: str, dt: float, prewarp_rad_s: float | None = 
         from companion.design import ffb_controller
     except ImportError:  # older design package layout
         from companion.design.ffb import ffb_controller
-    from companion.design.discretise import default_prewarp, discretise
+    from companion.design.discretise import discretise, discretise_controller
     from companion.vehicles.paper_examples import EXAMPLES
 
     ex = EXAMPLES["trirotor" if vehicle == "trirotor" else "quadrotor"]
     design = loopshape(ex.plant, ex.W1, ex.W2)
     ctrl = ffb_controller(design) if mode == "ffb" else ffb_controller(design, mode="fb")
-    wp = default_prewarp(dt) if prewarp_rad_s is None else prewarp_rad_s
-    C = discretise(ctrl.controller_physical(), dt, wp)
+    wp = prewarp_rad_s or 0.0
+    C = discretise_controller(ctrl.controller_physical(), dt, wp)
     N = discretise(ctrl.nominal_response(), dt, wp)
     core = FfFbCore(C, N, antiwindup_gain)
     if vehicle == "trirotor":
@@ -282,7 +282,7 @@ def build_law(vehicle: str, mode: str, dt: float, prewarp_rad_s: float | None = 
         "vehicle": vehicle,
         "mode": mode,
         "rate_hz": 1.0 / dt,
-        "discretisation": f"tustin, prewarp {wp:.2f} rad/s",
+        "discretisation": "hold-compensated tustin" + (f", prewarp {wp:.2f} rad/s" if wp else ""),
         "controller_states": int(C.A.shape[0]),
         "antiwindup": f"back-calculation, gain {antiwindup_gain}",
     }

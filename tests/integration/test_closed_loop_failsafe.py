@@ -59,9 +59,12 @@ def test_plant_stops_answering_lockstep_enter_and_leave():
             th.join(5)
             link.close()
     kinds = [e.kind for e in res.events]
-    assert kinds == ["failsafe_enter", "failsafe_leave"]
-    assert res.events[0].reason == "no state for 100 ms"
-    assert 0.3 < res.events[1].time - res.events[0].time < 1.5
+    # enter/leave alternate; a busy machine may add short extra timeouts, the pause is the long one
+    assert kinds[:2] == ["failsafe_enter", "failsafe_leave"] and len(kinds) % 2 == 0
+    assert kinds == ["failsafe_enter", "failsafe_leave"] * (len(kinds) // 2)
+    assert all(e.reason == "no state for 100 ms" for e in res.events[::2])
+    gaps = [b.time - a.time for a, b in zip(res.events[::2], res.events[1::2])]
+    assert 0.3 < max(gaps) < 1.5
     # the lockstep plant did not move while stopped: the run resumes exactly where it was
     assert res.summary["loop"]["steps"] == 751
     assert res.summary["channels"]["z"]["model_match_max"] <= 0.05

@@ -33,10 +33,24 @@ def test_helix_within_limits_and_matching_the_design():
     assert np.max(np.hypot(res.log.output[:, ix] + RADIUS, res.log.output[:, iy])) > 0.9
 
 
-@pytest.mark.xfail(strict=True, reason="known limitation, see docs/companion.md: the plant applies the paper's "
-                   "uncertainty (Delta^2(0) = 3.3) to the actuator setpoints, which the feedback linearisation "
-                   "inverts; the loop diverges within about 1 s")
-def test_helix_with_the_paper_uncertainty():
-    res = run_closed_loop("trirotor", "ffb", 4.0, uncertainty="paper")
+def test_helix_with_the_paper_uncertainty_still_tracks():
+    """Bounds: no failsafe, |y - y_nominal| <= 0.15 m after 2 s, |r - y| <= 0.3 m, attitude within 0.02 rad."""
+    res = run_closed_loop("trirotor", "ffb", 12.0, uncertainty="paper")
+    s = res.summary
+    assert s["failsafe_events"] == 0
+    for name in ("x", "y", "z"):
+        assert s["channels"][name]["model_match_max"] <= 0.15
+        assert s["channels"][name]["max_error"] <= 0.3
+    for name in ("roll", "pitch", "yaw"):
+        assert s["channels"][name]["max_error"] <= 0.02
+    assert np.all(np.abs(res.log.actuators[:, 3:]) <= math.pi / 2)
+
+
+@pytest.mark.xfail(strict=True, reason="known limitation, see docs/companion.md: the plant's 'paper' disturbance "
+                   "is +-10 % of each actuator's trim-relative range, +-0.157 rad on the servos (a 0.19 N m torque "
+                   "step per rotor), beyond what the paper's loop bandwidth rejects; the vehicle leaves the "
+                   "envelope within about 1 s")
+def test_helix_with_the_paper_disturbance():
+    res = run_closed_loop("trirotor", "ffb", 4.0, disturbance="paper")
     assert res.summary["failsafe_events"] == 0
     assert res.summary["channels"]["z"]["max_error"] <= 0.3

@@ -8,7 +8,7 @@ import control
 import numpy as np
 import pytest
 
-from companion.design.discretise import DiscreteStateSpace, default_prewarp, discretise
+from companion.design.discretise import DiscreteStateSpace, discretise, discretise_controller
 
 DT = 1 / 250
 
@@ -58,7 +58,7 @@ def test_closed_loop_discrete_agrees_with_continuous_within_0p1_db_to_a_tenth_of
     C = control.ss(control.tf([10.5 * 4, 10.5 * 4 * 0.6], [1, 8]))  # lead, crossover ~ 5 rad/s
     T_c = control.feedback(P * C, 1)
     assert np.all(np.real(T_c.poles()) < 0)
-    Cd = discretise(C, DT).to_statespace()
+    Cd = discretise_controller(C, DT).to_statespace()
     Pd = control.sample_system(P, DT, method="zoh")
     T_d = control.feedback(Pd * Cd, 1)
     w = np.logspace(-1, math.log10(0.1 * math.pi / DT), 80)
@@ -67,8 +67,48 @@ def test_closed_loop_discrete_agrees_with_continuous_within_0p1_db_to_a_tenth_of
     assert np.max(np.abs(db_c - db_d)) < 0.1
 
 
-def test_default_prewarp_is_a_tenth_of_nyquist():
-    assert default_prewarp(DT) == pytest.approx(0.1 * math.pi * 250)
+def test_default_is_plain_tustin():
+    np.random.seed(11)
+    sys = control.rss(4, 2, 2)
+    ref = control.sample_system(sys, DT, method="bilinear")
+    w = np.logspace(-1, 2.5, 30)
+    np.testing.assert_allclose(_freqresp(discretise(sys, DT).to_statespace(), w), _freqresp(ref, w),
+                               rtol=1e-8, atol=1e-10)
+
+
+def _fr(sys, s):
+    A, B, C, D = (np.asarray(m) for m in (sys.A, sys.B, sys.C, sys.D))
+    return C @ np.linalg.solve(s * np.eye(A.shape[0]) - A, B) + D
+
+
+@pytest.mark.parametrize("vehicle", ["trirotor", "quadrotor"])
+@pytest.mark.parametrize("mode", ["ffb", "fb"])
+def test_paper_designs_sampled_loop_within_0p1_db_to_a_tenth_of_nyquist(vehicle, mode):
+    """Continuous loop (P, C) against the sampled loop (zero-order-hold P, discretised C) at 250 Hz.
+
+    Compared: the largest singular value of r -> y, frequency by frequency,
+    each loop evaluated from its parts (no big closed-loop realisation).
+    """
+    from companion.design import loopshape
+    from companion.design.ffb import ffb_controller
+    from companion.vehicles.paper_examples import EXAMPLES
+
+    ex = EXAMPLES[vehicle]
+    ctrl = ffb_controller(loopshape(ex.plant, ex.W1, ex.W2), mode=mode)
+    C = ctrl.controller_physical()
+    P = ex.plant
+    p = P.noutputs
+    Cd = discretise_controller(C, DT).to_statespace()
+    Pd = control.sample_system(P, DT, method="zoh")
+    worst = 0.0
+    for w in np.logspace(-2, math.log10(0.1 * math.pi / DT), 150):
+        sv = []
+        for plant, ctl, x in ((P, C, 1j * w), (Pd, Cd, np.exp(1j * w * DT))):
+            Pw, Cw = _fr(plant, x), _fr(ctl, x)
+            T = np.linalg.solve(np.eye(p) - Pw @ Cw[:, p:], Pw @ Cw[:, :p])
+            sv.append(np.linalg.svd(T, compute_uv=False)[0])
+        worst = max(worst, abs(20 * math.log10(sv[1] / sv[0])))
+    assert worst < 0.1
 
 
 @pytest.mark.parametrize(
