@@ -359,14 +359,15 @@ def test_zenoh_config_file_is_used_as_given(port: int, tmp_path: Path) -> None:
         bus.close()
 
 
-def test_shipped_example_config_keeps_multicast_off() -> None:
+def test_documented_example_config_keeps_multicast_off() -> None:
     import json
 
-    import companion.telemetry as pkg
-
-    path = Path(pkg.__file__).with_name("zenoh_example.json5")
-    cfg = zenoh.Config.from_file(str(path))
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "telemetry.md").read_text()
+    block = re.search(r"```json5\n(.*?)```", doc, re.S)
+    assert block is not None
+    cfg = zenoh.Config.from_json5(block.group(1))
     assert json.loads(cfg.get_json("scouting/multicast/enabled")) is False
+    assert json.loads(cfg.get_json("mode")) == "client"
     assert all(ep.startswith("tcp/") for ep in json.loads(cfg.get_json("connect/endpoints")))
 
 
