@@ -93,7 +93,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--physics-rate-hz", type=_positive_int, default=1000, metavar="N",
                    help="RK4 rate, a multiple of the control rate (default 1000)")
     p.add_argument("--uncertainty", default="none", metavar="paper|none|a,b|NUM/DEN",
-                   help="multiplicative input uncertainty Delta^2 on every input: the paper's sample, none, "
+                   help="multiplicative uncertainty Delta^2 (trainer: on every voltage; tri-rotor: on every "
+                        "thrust-vector component w^2 sin a, w^2 cos a): the paper's sample, none, "
                         "Delta = 1 + a/(s+b), or explicit Delta^2 coefficients like 1,3.504,3.07/1,1.1919,0.9206 "
                         "(default none)")
     p.add_argument("--disturbance", choices=("paper", "none"), default="none",

@@ -3,8 +3,17 @@
 :class:`Plant` advances one physics step at a time with a held actuator
 command (physical units, already within limits), through
 
-    command -> Delta^2 on the trim-relative part -> + disturbance -> saturation
-            -> RK4 of the vehicle model -> ground plane / divergence check
+    command -> [trainer: Delta^2 on the trim-relative part] -> + disturbance -> saturation
+            -> RK4 of the vehicle model [tri-rotor: with Delta^2 on the thrust vector rho]
+            -> ground plane / divergence check
+
+The paper's uncertainty is ``P Delta^2`` on the plant the design sees: the
+trainer's voltages, but the tri-rotor's *feedback-linearised* input. The
+companion's feedback linearisation cancels the measured actuator dynamics, so a
+``Delta^2`` on the tri-rotor's setpoints would not be the paper's model error
+(it becomes positive feedback through the cancellation); there it acts on
+``rho``, the rotor thrust map, and the actuator states stay the true ones
+(docs/CONTRACTS.md).
 
 and publishes its state in the paper's frames (optionally with sensor noise).
 Plant time is an integer count of physics steps, so time stamps are exact.
@@ -41,7 +50,8 @@ class PlantConfig:
     Attributes:
         vehicle: 'trirotor' or 'quadrotor'.
         physics_rate_hz: RK4 rate (Hz).
-        uncertainty: ``Delta^2`` on every input, or None for the nominal plant.
+        uncertainty: ``Delta^2`` (trainer: on every input; tri-rotor: on every
+            component of the thrust vector rho), or None for the nominal plant.
         disturbance: input disturbance, or None.
         noise: sensor noise on the published state.
         seed: seed of every random stream (disturbance, noise).
@@ -84,14 +94,22 @@ class Plant:
         self.crash_reason: str | None = None
         dist_rng, noise_rng = rng_streams(config.seed, 2)
         n = self.spec.n_inputs
-        self._filter = InputFilter(config.uncertainty, n, self.dt) if config.uncertainty else None
+        self._rhs = self.spec.rhs
+        self._filter: InputFilter | None = None
+        #: filter states of an uncertainty inside the model (tri-rotor), integrated with x
+        self.x_filter: list[float] = []
+        if config.uncertainty is not None and self.spec.uncertain_rhs is not None:
+            form = config.uncertainty.companion_form()
+            self._rhs = self.spec.uncertain_rhs(form)
+            self.x_filter = [0.0] * (self.spec.n_rho * form.order)
+        elif config.uncertainty is not None:
+            self._filter = InputFilter(config.uncertainty, n, self.dt)
         self._disturbance = None
         if config.disturbance is not None:
             if len(config.disturbance.amplitude) != n:
                 raise ValueError(f"disturbance needs {n} amplitudes for {config.vehicle}, got {len(config.disturbance.amplitude)}")
             self._disturbance = InputDisturbance(config.disturbance, dist_rng, self.dt)
         self._noise = SensorNoise(config.noise, noise_rng) if config.noise.enabled else None
-        self._rhs = self.spec.rhs
         self._trim = self.spec.u_trim
         self._lo, self._hi = self.spec.u_min, self.spec.u_max
 
@@ -107,7 +125,7 @@ class Plant:
 
     def applied_input(self, u_cmd: Sequence[float]) -> list[float]:
         """The input the model sees this step for command ``u_cmd`` (physical units):
-        uncertainty on the trim-relative part, plus disturbance, then saturation.
+        trainer's uncertainty on the trim-relative part, plus disturbance, then saturation.
         Advances the filter and disturbance state (call once per step)."""
         u = u_cmd
         trim = self._trim
@@ -125,8 +143,15 @@ class Plant:
         self.steps += 1
         if self.crash_reason is not None:
             return
-        x_new = rk4_step(self._rhs, self.x, u, self.dt)
-        if not is_finite(x_new) or abs(math.cos(x_new[7 if self.spec.has_ground else 1])) < _COS_THETA_MIN:
+        x_filter = self.x_filter
+        if x_filter:  # the model's own uncertainty states, integrated in the same RK4 step
+            x_new = rk4_step(self._rhs, self.x + x_filter, u, self.dt)
+            x_new, x_filter = x_new[:self.spec.n_states], x_new[self.spec.n_states:]
+            finite = is_finite(x_new) and is_finite(x_filter)
+        else:
+            x_new = rk4_step(self._rhs, self.x, u, self.dt)
+            finite = is_finite(x_new)
+        if not finite or abs(math.cos(x_new[7 if self.spec.has_ground else 1])) < _COS_THETA_MIN:
             self.crash_reason = "diverged (non-finite state or pitch at +-90 deg)"
             self._freeze(self.x)
         elif self.spec.has_ground and x_new[11] < 0.0:
@@ -134,7 +159,7 @@ class Plant:
             x_new[11] = 0.0
             self._freeze(x_new)
         else:
-            self.x = x_new
+            self.x, self.x_filter = x_new, x_filter
             return
         _log.warning("plant %s: %s; state frozen", self.spec.name, self.crash_reason)
 

@@ -1,10 +1,13 @@
 """Model error the plant applies to itself: input uncertainty, input disturbances, sensor noise.
 
-* Multiplicative input uncertainty ``u_applied = u_trim + Delta^2(s) (u_cmd - u_trim)``,
-  each channel filtered separately (docs/CONTRACTS.md). ``Delta = 1 + a/(s + b)``
-  or explicit ``Delta^2`` coefficients; the paper's samples are the presets.
-  The continuous filter is discretised exactly (zero-order hold) at the physics
-  step; its output is held over each physics sub-step.
+* Multiplicative uncertainty ``Delta^2(s)`` on a trim-relative signal, each
+  channel filtered separately (docs/CONTRACTS.md): on the trainer's voltages
+  (:class:`InputFilter`, discretised exactly with a zero-order hold at the
+  physics step, its output held over each sub-step), on the tri-rotor's thrust
+  vector ``rho`` (:meth:`UncertaintySpec.companion_form`, a continuous
+  realisation integrated with the rigid body by the model's RK4).
+  ``Delta = 1 + a/(s + b)`` or explicit ``Delta^2`` coefficients; the paper's
+  samples are the presets.
 * Input disturbances: piecewise-constant offsets, uniform in ``+-amplitude`` per
   channel, redrawn every ``hold_s`` seconds of plant time from a seeded RNG.
 * Sensor noise: zero-mean Gaussian on the published state only (the true state
@@ -72,6 +75,37 @@ class UncertaintySpec:
     def dc_gain(self) -> float:
         """``Delta^2(0)``."""
         return float(self.num[-1] / self.den[-1])
+
+    def companion_form(self) -> CompanionForm:
+        """The continuous controllable-canonical realisation of ``Delta^2`` (see :class:`CompanionForm`)."""
+        den = np.asarray(self.den, float)
+        num = np.asarray(self.num, float)
+        num = np.concatenate([np.zeros(den.size - num.size), num]) / den[0]
+        den = den / den[0]
+        d = float(num[0])
+        return CompanionForm(a=tuple((den[1:]).tolist()), c=tuple((num[1:] - d * den[1:]).tolist()), d=d)
+
+
+@dataclass(frozen=True)
+class CompanionForm:
+    """``Delta^2(s) = d + (c_1 s^(n-1) + ... + c_n)/(s^n + a_1 s^(n-1) + ... + a_n)`` as a state space.
+
+    For one channel with input ``e`` and state ``z`` (n entries)::
+
+        z_1' = e - (a_1 z_1 + ... + a_n z_n),   z_k' = z_(k-1)  (k = 2..n)
+        y    = c_1 z_1 + ... + c_n z_n + d e
+
+    ``z = 0`` is the rest state for ``e = 0``. Time in s.
+    """
+
+    a: tuple[float, ...]
+    c: tuple[float, ...]
+    d: float
+
+    @property
+    def order(self) -> int:
+        """Number of states per channel."""
+        return len(self.a)
 
 
 def parse_uncertainty(text: str, vehicle: str) -> UncertaintySpec | None:

@@ -12,6 +12,9 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from sitl_plant.dynamics import quadrotor, trirotor
+from sitl_plant.uncertainty import CompanionForm
+
+Rhs = Callable[[Sequence[float], Sequence[float]], list[float]]
 
 VEHICLES = ("trirotor", "quadrotor")
 
@@ -25,12 +28,17 @@ class VehicleSpec:
         rhs: fast ``f(x, u) -> xdot`` on lists of floats.
         n_states, n_inputs: sizes of ``x`` and ``u``.
         u_min, u_max: physical actuator setpoint limits (rad/s, rad or V).
-        u_trim: the trim inputs that the uncertainty is relative to.
+        u_trim: the trim inputs (the trainer's uncertainty is relative to them).
         scale: wire normalisation, physical = normalised * scale.
         norm_min, norm_max: the normalised range, ``u_min/scale`` .. ``u_max/scale``.
         paper_disturbance: the paper's disturbance amplitude per channel (physical units).
         has_ground: whether the ground plane z = 0 applies (free-flying vehicle).
         input_names: actuator channel names with units.
+        uncertain_rhs: ``rhs`` with the multiplicative uncertainty inside the model
+            (tri-rotor: on the thrust vector ``rho``), the extra states appended to
+            ``x`` (``n_rho`` channels of ``form.order`` states each, starting at
+            rest); None when the uncertainty acts on the inputs (trainer).
+        n_rho: number of channels ``uncertain_rhs`` filters (0 when None).
     """
 
     name: str
@@ -44,6 +52,8 @@ class VehicleSpec:
     paper_disturbance: tuple[float, ...]
     has_ground: bool
     input_names: tuple[str, ...]
+    uncertain_rhs: Callable[[CompanionForm], Rhs] | None = None
+    n_rho: int = 0
 
     @property
     def norm_min(self) -> tuple[float, ...]:
@@ -91,6 +101,7 @@ def _trirotor_spec() -> VehicleSpec:
         u_min=p.input_min, u_max=p.input_max, u_trim=trim.setpoints, scale=scale,
         paper_disturbance=tuple(0.1 * s for s in span), has_ground=True,
         input_names=("w_sp1 [rad/s]", "w_sp2 [rad/s]", "w_sp3 [rad/s]", "a_sp1 [rad]", "a_sp2 [rad]", "a_sp3 [rad]"),
+        uncertain_rhs=lambda form: trirotor.make_rhs(p, rho_filter=form), n_rho=trirotor.N_RHO,
     )
 
 

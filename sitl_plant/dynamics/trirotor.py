@@ -7,8 +7,10 @@ Frames: earth NWU (x north, y west, z up), body FLU; Euler angles ZYX,
          lambda = (x, y, z) (earth NWU, m),
          x_a = (w_m1, w_m2, w_m3 (motor speeds, rad/s), a_1, a_2, a_3 (servo tilts, rad)))
 
-Input ``u`` = the six actuator *setpoints* actually applied (after uncertainty,
-disturbance and saturation): ``(w_sp1..3 rad/s, a_sp1..3 rad)``.
+Input ``u`` = the six actuator *setpoints* actually applied (after disturbance
+and saturation): ``(w_sp1..3 rad/s, a_sp1..3 rad)``. The paper's multiplicative
+uncertainty acts on the thrust vector ``rho``, not on ``u``
+(``make_rhs(p, rho_filter)``, docs/CONTRACTS.md).
 
 Equations (docs/CONTRACTS.md: the paper's model with an explicit arm length)::
 
@@ -34,14 +36,20 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from sitl_plant.dynamics.integrate import evaluate_numpy
 from sitl_plant.dynamics.kinematics import body_to_earth, euler_rates
 
+if TYPE_CHECKING:
+    from sitl_plant.uncertainty import CompanionForm
+
 N_STATES = 18
 N_INPUTS = 6
+#: Components of the thrust vector rho.
+N_RHO = 6
 #: Index slices into the state vector.
 V, W, ETA, POS, MOTORS, SERVOS = (
     slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15), slice(15, 18),
@@ -129,11 +137,28 @@ def hover_trim(p: TrirotorParams) -> HoverTrim:
     return HoverTrim(alpha=alpha, omega=omega)
 
 
-def make_rhs(p: TrirotorParams) -> Callable[[Sequence[float], Sequence[float]], list[float]]:
+def thrust_trim(p: TrirotorParams) -> tuple[float, ...]:
+    """``rho`` at hover trim: ``(w^2 sin a,) * 3 + (w^2 cos a,) * 3`` in (rad/s)^2."""
+    trim = hover_trim(p)
+    q = trim.omega * trim.omega
+    return (q * math.sin(trim.alpha),) * 3 + (q * math.cos(trim.alpha),) * 3
+
+
+def make_rhs(
+    p: TrirotorParams, rho_filter: CompanionForm | None = None,
+) -> Callable[[Sequence[float], Sequence[float]], list[float]]:
     """Return the fast right-hand side ``f(x, u) -> xdot`` on lists of floats.
 
     The parameters are bound once as closure constants (the hot path of the
     plant calls this four times per RK4 step).
+
+    With ``rho_filter`` (the paper's multiplicative uncertainty ``Delta^2``,
+    docs/CONTRACTS.md) the rigid body sees
+    ``rho_applied = rho_trim + Delta^2(s) (rho - rho_trim)`` instead of ``rho``,
+    each of the six components filtered separately, and the state is extended by
+    the filter states: ``x = (the 18 states above, z)``, ``z`` = ``rho_filter.order``
+    states per component in the order of ``rho`` (units (rad/s)^2 s^k). The
+    actuator states stay the true motor speeds and tilts.
     """
     g = p.g
     kf_m = p.kf / p.mass
@@ -143,12 +168,17 @@ def make_rhs(p: TrirotorParams) -> Callable[[Sequence[float], Sequence[float]], 
     c_m, k_m, c_s, k_s = p.c_m, p.k_m, p.c_s, p.k_s
     sin, cos = math.sin, math.cos
 
-    def rhs(x: Sequence[float], u: Sequence[float]) -> list[float]:
-        (vx, vy, vz, wx, wy, wz, ph, th, ps, _px, _py, _pz,
-         m1, m2, m3, a1, a2, a3) = x
+    def thrust(x: Sequence[float]) -> tuple[float, float, float, float, float, float]:
+        """``rho`` of the actuator states in ``x`` ((rad/s)^2)."""
+        m1, m2, m3, a1, a2, a3 = x[12:18]
         q1, q2, q3 = m1 * m1, m2 * m2, m3 * m3
-        h1, h2, h3 = q1 * sin(a1), q2 * sin(a2), q3 * sin(a3)  # rho[0:3]
-        c1, c2, c3 = q1 * cos(a1), q2 * cos(a2), q3 * cos(a3)  # rho[3:6]
+        return q1 * sin(a1), q2 * sin(a2), q3 * sin(a3), q1 * cos(a1), q2 * cos(a2), q3 * cos(a3)
+
+    def body(x: Sequence[float], u: Sequence[float], h1: float, h2: float, h3: float,
+             c1: float, c2: float, c3: float) -> list[float]:
+        """``xdot`` (18 entries) with the rigid body driven by ``rho = (h1, h2, h3, c1, c2, c3)``."""
+        (vx, vy, vz, wx, wy, wz, ph, th, ps, _px, _py, _pz,
+         m1, m2, m3, a1, a2, a3) = x[:18]
         # H_f rho and H_t rho
         fx = _S32 * (h3 - h2)
         fy = h1 - 0.5 * (h2 + h3)
@@ -174,7 +204,50 @@ def make_rhs(p: TrirotorParams) -> Callable[[Sequence[float], Sequence[float]], 
                 c_m * m1 + k_m * u[0], c_m * m2 + k_m * u[1], c_m * m3 + k_m * u[2],
                 c_s * a1 + k_s * u[3], c_s * a2 + k_s * u[4], c_s * a3 + k_s * u[5]]
 
-    return rhs
+    if rho_filter is None:
+        def rhs(x: Sequence[float], u: Sequence[float]) -> list[float]:
+            return body(x, u, *thrust(x))
+
+        return rhs
+
+    rho_trim = thrust_trim(p)
+    fa, fc, fd, n = rho_filter.a, rho_filter.c, rho_filter.d, rho_filter.order
+
+    if n == 2:  # every Delta^2 = (1 + a/(s+b))^2: unrolled (hot path)
+        (a1, a2), (f1, f2) = fa, fc
+
+        def rhs_uncertain(x: Sequence[float], u: Sequence[float]) -> list[float]:
+            applied, dz = [], []
+            for r, r0, z1, z2 in zip(thrust(x), rho_trim, x[18::2], x[19::2]):
+                e = r - r0
+                applied.append(r0 + f1 * z1 + f2 * z2 + fd * e)
+                dz += (e - a1 * z1 - a2 * z2, z1)
+            out = body(x, u, *applied)
+            out += dz
+            return out
+
+        return rhs_uncertain
+
+    channels = tuple(zip(rho_trim, range(N_STATES, N_STATES + N_RHO * n, n)))
+
+    def rhs_uncertain(x: Sequence[float], u: Sequence[float]) -> list[float]:
+        applied, dz = [], []
+        for r, (r0, k) in zip(thrust(x), channels):
+            z = x[k:k + n]
+            e = r - r0
+            y = fd * e
+            z1dot = e
+            for ai, ci, zi in zip(fa, fc, z):
+                y += ci * zi
+                z1dot -= ai * zi
+            applied.append(r0 + y)
+            dz.append(z1dot)
+            dz.extend(z[:-1])
+        out = body(x, u, *applied)
+        out.extend(dz)
+        return out
+
+    return rhs_uncertain
 
 
 def rhs(x: np.ndarray, u: np.ndarray, params: TrirotorParams = TrirotorParams()) -> np.ndarray:

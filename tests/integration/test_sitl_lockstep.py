@@ -117,6 +117,24 @@ def test_lockstep_is_bit_identical_for_equal_seed() -> None:
     assert a != c
 
 
+def test_trirotor_lockstep_with_thrust_uncertainty_is_bit_identical() -> None:
+    spec = vehicle_spec("trirotor")
+    trim = [u / s for u, s in zip(spec.u_trim, spec.scale)]
+
+    def config(uncertainty: UncertaintySpec | None) -> PlantConfig:
+        return PlantConfig(vehicle="trirotor", uncertainty=uncertainty, seed=5,
+                           disturbance=DisturbanceSpec(tuple(0.02 * a for a in spec.paper_disturbance), hold_s=0.1))
+
+    paper = UncertaintySpec.paper("trirotor")
+    a, _, _ = run_lockstep(config(paper), 0.4, lambda f: trim)
+    b, _, _ = run_lockstep(config(paper), 0.4, lambda f: trim)
+    nominal, _, _ = run_lockstep(config(None), 0.4, lambda f: trim)
+    assert len(a) == len(b) == 101
+    assert a == b  # every float of every frame, as sent
+    assert [f.actuators for f in a] == [f.actuators for f in nominal]  # Delta^2 acts on rho, not on x_a
+    assert [f.position for f in a] != [f.position for f in nominal]
+
+
 def test_bad_input_over_the_wire_is_counted_and_reported() -> None:
     cfg = ServerConfig(connection="udpin:127.0.0.1:0", lockstep=True, statustext_per_s=100.0)
     with plant_and_client(PlantConfig(vehicle="quadrotor"), cfg) as (server, client):

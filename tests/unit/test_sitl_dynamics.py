@@ -10,6 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from sitl_plant.dynamics import quadrotor, trirotor
 from sitl_plant.dynamics.integrate import rk4_step
+from sitl_plant.uncertainty import UncertaintySpec
 
 P = trirotor.TrirotorParams()
 Q = quadrotor.TrainerParams()
@@ -111,6 +112,31 @@ def test_actuators_are_first_order_with_unit_dc_gain() -> None:
     t = 0.1
     np.testing.assert_allclose(x[12:15], np.array(u[:3]) * (1 - math.exp(-20 * t)), rtol=1e-6)
     np.testing.assert_allclose(x[15:18], np.array(u[3:]) * (1 - math.exp(-50 * t)), rtol=1e-6)
+
+
+@pytest.mark.parametrize("spec", [UncertaintySpec.paper("trirotor"),
+                                  UncertaintySpec((2.0, 1.0, 3.0, 1.5), (1.0, 3.0, 3.0, 1.0))])  # 3rd order
+def test_thrust_uncertainty_keeps_hover_trim_and_the_true_actuator_states(spec: UncertaintySpec) -> None:
+    """With Delta^2 on rho inside the model: trim with the filter at rest is an equilibrium,
+    the actuator rows are the nominal ones, and the rigid body feels the filter's direct
+    gain ``Delta^2(inf)`` times the instantaneous rho deviation."""
+    order = len(spec.den) - 1
+    f = trirotor.make_rhs(P, rho_filter=spec.companion_form())
+    trim = trirotor.hover_trim(P).setpoints
+    x0 = trirotor.initial_state(P, (0.3, -0.2, 2.0), (0.0, 0.0, 0.7))
+    np.testing.assert_allclose(f(x0 + [0.0] * (6 * order), trim), 0.0, atol=1e-9)
+    rng = np.random.default_rng(4)
+    x = x0[:12] + list(rng.uniform(400, 700, 3)) + list(rng.uniform(-0.3, 0.3, 3))
+    u = list(rng.uniform(400, 700, 3)) + list(rng.uniform(-0.3, 0.3, 3))
+    nominal = trirotor.make_rhs(P)(x, u)
+    uncertain = f(x + [0.0] * (6 * order), u)
+    assert len(uncertain) == 18 + 6 * order
+    assert uncertain[12:18] == nominal[12:18]
+    # filter at rest: body acceleration deviation from hover = Delta^2(inf) (= num[0]/den[0]) times the nominal one
+    hover = trirotor.make_rhs(P)(x0, trim)
+    gain = spec.num[0] / spec.den[0] if len(spec.num) == len(spec.den) else 0.0
+    np.testing.assert_allclose(np.array(uncertain[0:6]) - hover[0:6], gain * (np.array(nominal[0:6]) - hover[0:6]),
+                               rtol=1e-9, atol=1e-9)
 
 
 def test_trirotor_limits_and_bad_inputs() -> None:

@@ -61,17 +61,111 @@ def test_discrete_filter_matches_continuous_step_response() -> None:
     assert last[1] == pytest.approx(-2 * spec.dc_gain, rel=1e-4)
 
 
-def test_uncertainty_acts_on_trim_relative_input_only() -> None:
-    plant = Plant(PlantConfig(vehicle="trirotor", uncertainty=UncertaintySpec.paper("trirotor")))
-    trim = plant.spec.u_trim
-    for _ in range(50):
-        assert plant.applied_input(trim) == pytest.approx(list(trim))
+@pytest.mark.parametrize("spec", [UncertaintySpec.paper("trirotor"), UncertaintySpec.from_ab(0.3, 0.8),
+                                  UncertaintySpec((3.0, 1.0), (2.0, 6.0, 4.0, 1.0))])  # strictly proper, den not monic
+def test_companion_form_realises_the_transfer_function(spec: UncertaintySpec) -> None:
+    form = spec.companion_form()
+    n = form.order
+    a = np.zeros((n, n))
+    a[0, :] = -np.array(form.a)
+    a[1:, :-1] = np.eye(n - 1)
+    b = np.eye(n)[:, 0]
+    for w in (0.0, 0.1, 1.0, 7.0, 100.0):
+        s = 1j * w
+        h = np.array(form.c) @ np.linalg.solve(s * np.eye(n) - a, b) + form.d
+        assert h == pytest.approx(np.polyval(spec.num, s) / np.polyval(spec.den, s), rel=1e-12)
+
+
+def test_trainer_uncertainty_acts_on_the_trim_relative_voltages() -> None:
     plant = Plant(PlantConfig(vehicle="quadrotor", uncertainty=UncertaintySpec.paper("quadrotor")))
+    for _ in range(50):
+        assert plant.applied_input([0.0] * 4) == [0.0] * 4
     dv = 0.5
     for _ in range(20000):  # 20 s: settled
         u = plant.applied_input([dv, 0.0, -dv, 0.0])
     assert u[0] == pytest.approx(dv * (1.721 / 0.9058) ** 2, rel=1e-3)
     assert u[2] == pytest.approx(-dv * (1.721 / 0.9058) ** 2, rel=1e-3)
+
+
+def test_trirotor_uncertainty_keeps_setpoints_and_hover() -> None:
+    cfg = PlantConfig(vehicle="trirotor", uncertainty=UncertaintySpec.paper("trirotor"), initial_position=(1.0, 2.0, 3.0))
+    plant = Plant(cfg)
+    u = [s + 10.0 for s in plant.spec.u_trim[:3]] + [s + 0.1 for s in plant.spec.u_trim[3:]]
+    assert plant.applied_input(u) == u  # the setpoints pass unfiltered: Delta^2 acts on rho
+    plant = Plant(cfg)
+    for _ in range(2000):
+        plant.step(plant.spec.u_trim)
+    np.testing.assert_allclose(plant.observe(), [0.0] * 6 + [1.0, 2.0, 3.0] + [0.0] * 3, atol=1e-9)
+
+
+def _climb_and_yaw(uncertainty: UncertaintySpec | None, dw: float, da: float, seconds: float, rate: int):
+    """Hover trim, then all motor setpoints + dw (rad/s) and all servo setpoints + da (rad):
+    symmetric, so the body only climbs and yaws. Returns times (s), the vertical and yaw
+    accelerations by central differences of the published rates (m/s^2, rad/s^2), the plant."""
+    plant = Plant(PlantConfig(vehicle="trirotor", physics_rate_hz=rate, uncertainty=uncertainty))
+    u = [s + dw for s in plant.spec.u_trim[:3]] + [s + da for s in plant.spec.u_trim[3:]]
+    ys = [plant.observe()]
+    for _ in range(round(seconds * rate)):
+        plant.step(u)
+        ys.append(plant.observe())
+    ys = np.array(ys)
+    h = 1.0 / rate
+    acc_z = (ys[2:, 11] - ys[:-2, 11]) / (2 * h)
+    acc_yaw = (ys[2:, 5] - ys[:-2, 5]) / (2 * h)
+    return np.arange(1, len(ys) - 1) * h, acc_z, acc_yaw, plant
+
+
+def test_trirotor_uncertainty_acts_on_the_thrust_vector() -> None:
+    """Delta^2 on rho = (w^2 sin a, w^2 cos a): for a constant small setpoint step the
+    steady-state force and torque deviations are Delta^2(0) = 3.07/0.9206 times the
+    nominal ones, the transient is Delta^2 applied to the nominal deviation, and the
+    actuator states are the nominal ones (first order, unit DC gain)."""
+    spec = UncertaintySpec.paper("trirotor")
+    dw, da, seconds, rate = 2.0, 0.01, 20.0, 500
+    t, az0, ayaw0, nominal = _climb_and_yaw(None, dw, da, seconds, rate)
+    _, az, ayaw, uncertain = _climb_and_yaw(spec, dw, da, seconds, rate)
+    # independent reference (METHOD.md section 5, docs/CONTRACTS.md parameters)
+    kf, mass, arm, kt, izz = 1.8e-5, 1.5, 0.25, 2.88e-7, 0.035
+    w0, a0 = nominal.spec.u_trim[0], nominal.spec.u_trim[3]
+
+    def deviations(w: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Vertical and yaw acceleration deviations from hover for three equal rotors."""
+        dsin = w**2 * np.sin(a) - w0**2 * math.sin(a0)
+        dcos = w**2 * np.cos(a) - w0**2 * math.cos(a0)
+        return kf / mass * 3 * dcos, 3 * (arm * kf * dsin - kt * dcos) / izz
+
+    w_t, a_t = w0 + dw * (1 - np.exp(-20 * t)), a0 + da * (1 - np.exp(-50 * t))
+    dz_nom, dyaw_nom = deviations(w_t, a_t)
+    dz_end, dyaw_end = deviations(np.array(w0 + dw), np.array(a0 + da))
+    assert abs(dz_end) > 0.05 and abs(dyaw_end) > 0.1  # both channels are excited
+    settled = t >= 0.2  # past the central-difference error of the fast actuator modes
+    # nominal plant: the analytic rho (gravity cancels at hover trim, level attitude)
+    np.testing.assert_allclose(az0[settled], dz_nom[settled], atol=1e-5 * abs(dz_end))
+    np.testing.assert_allclose(ayaw0[settled], dyaw_nom[settled], atol=1e-5 * abs(dyaw_end))
+    # steady state: Delta^2(0) times the nominal deviation
+    dc = 3.07 / 0.9206
+    assert az[-1] == pytest.approx(dc * dz_end, rel=1e-4)
+    assert ayaw[-1] == pytest.approx(dc * dyaw_end, rel=1e-4)
+    # the transient: Delta^2 applied to the nominal deviation (scipy's lsim as the reference)
+    tf = signal.lti(list(spec.num), list(spec.den))
+    for acc, nominal_dev, scale in ((az, dz_nom, dz_end), (ayaw, dyaw_nom, dyaw_end)):
+        _, ref, _ = signal.lsim(tf, nominal_dev, t)
+        np.testing.assert_allclose(acc[settled], ref[settled], atol=1e-4 * abs(dc * scale))
+    # the actuator states (FFB_ACTUATOR_STATE) are the true, nominal ones
+    assert uncertain.actuator_values() == pytest.approx(nominal.actuator_values(), rel=1e-13)
+    assert uncertain.actuator_values() == pytest.approx([w0 + dw] * 3 + [a0 + da] * 3, rel=1e-12)
+
+
+def test_trirotor_thrust_uncertainty_of_any_order() -> None:
+    """The general-order filter path: the paper's Delta^2 times (s + 1)/(s + 1), a third-order
+    realisation of the same filter, gives the same flight as the unrolled second-order path."""
+    paper = UncertaintySpec.paper("trirotor")
+    third = UncertaintySpec(tuple(np.polymul(paper.num, [1.0, 1.0])), tuple(np.polymul(paper.den, [1.0, 1.0])))
+    t, az2, ayaw2, p2 = _climb_and_yaw(paper, 2.0, 0.01, 3.0, 500)
+    _, az3, ayaw3, p3 = _climb_and_yaw(third, 2.0, 0.01, 3.0, 500)
+    assert len(p3.x_filter) == 18 and len(p2.x_filter) == 12
+    np.testing.assert_allclose(az3, az2, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(ayaw3, ayaw2, rtol=1e-9, atol=1e-12)
 
 
 def test_disturbance_bounded_piecewise_constant_and_seeded() -> None:
