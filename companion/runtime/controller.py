@@ -53,7 +53,8 @@ class StepResult:
         normalized: the same, normalised for the wire (docs/CONTRACTS.md).
         saturated: per actuator, True if clamped this step.
         output: measured output y (rad, m; paper frame, yaw unwrapped to the reference).
-        nominal: designed nominal response at this step (same units).
+        nominal: designed nominal response at this step (same units); filled by
+            :meth:`FfFbCore.nominal` after the command is sent (``None`` before).
         virtual: the controller's output u (V, or nu in rad/s^3, m/s^3).
     """
 
@@ -61,7 +62,7 @@ class StepResult:
     normalized: np.ndarray
     saturated: np.ndarray
     output: np.ndarray
-    nominal: np.ndarray
+    nominal: np.ndarray | None
     virtual: np.ndarray
 
 
@@ -116,13 +117,18 @@ class FfFbCore:
         self.nominal_model.reset()
         self.offset = np.array(y0, dtype=float)
 
-    def compute(self, r: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Controller output ``u`` and the nominal output for reference ``r`` and measured ``y``."""
-        rd = r - self.offset
-        self._e = np.concatenate([rd, y - self.offset])
-        u = self.controller.output(self._e)
-        y_nom = self.nominal_model.step(rd) + self.offset
-        return u, y_nom
+    def compute(self, r: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Controller output ``u`` for reference ``r`` and measured ``y``."""
+        self._rd = r - self.offset
+        self._e = np.concatenate([self._rd, y - self.offset])
+        return self.controller.output(self._e)
+
+    def nominal(self) -> np.ndarray:
+        """Advance the nominal model on this step's reference; its output (physical units).
+
+        Kept off the state-to-actuator path: the loop calls it after sending.
+        """
+        return self.nominal_model.step(self._rd) + self.offset
 
     def commit(self, u: np.ndarray, u_achieved: np.ndarray) -> None:
         """Advance the controller state with the back-calculation correction."""
@@ -164,11 +170,11 @@ class TrainerLaw:
     def step(self, r: np.ndarray, frame) -> StepResult:
         """One control step on a valid frame."""
         y = _unwrap_yaw(self.measured_output(frame), r, 2)
-        u, y_nom = self.core.compute(r, y)
+        u = self.core.compute(r, y)
         cmd = np.clip(u, self.lower, self.upper)
         sat = cmd != u
         self.core.commit(u, cmd)
-        return StepResult(cmd, cmd / TRAINER_VOLT_LIMIT, sat, y, y_nom, u)
+        return StepResult(cmd, cmd / TRAINER_VOLT_LIMIT, sat, y, None, u)
 
     def normalize(self, command: np.ndarray) -> np.ndarray:
         """Volts -> [-1, 1]."""
@@ -234,7 +240,7 @@ class TriRotorLaw:
         x = self.full_state(frame)
         x[8] = r[2] + math.remainder(x[8] - r[2], 2 * math.pi)
         y = tr.outputs(x)
-        nu, y_nom = self.core.compute(r, y)
+        nu = self.core.compute(r, y)
         res = tr.feedback_linearise(x, nu, self.params, self.fl)
         if res.floored:
             self.floored_steps += 1
@@ -243,7 +249,7 @@ class TriRotorLaw:
         nu_achieved = res.beta @ cmd + res.drift if np.any(sat) else nu
         self.core.commit(nu, nu_achieved)
         self.xa_estimate = tr.actuator_estimate_step(x[12:18], cmd, self.dt, self.params)
-        return StepResult(cmd, self.normalize(cmd), sat, y, y_nom, nu)
+        return StepResult(cmd, self.normalize(cmd), sat, y, None, nu)
 
     def normalize(self, command: np.ndarray) -> np.ndarray:
         """Motor speed / 10^4 RPM in [0, 1]; servo angle / (pi/2) in [-1, 1]."""

@@ -20,6 +20,7 @@ Telemetry is published after each step (decimation is the bus's job).
 
 from __future__ import annotations
 
+import gc
 import logging
 import threading
 import time
@@ -170,6 +171,8 @@ class Loop:
         computed = self.clock()
         self.link.send_actuators(norm, frame.time_usec)
         sent = self.clock()
+        if res is not None:
+            res.nominal = self.law.core.nominal()
         self._last_cmd_norm = norm
         self._last_us = frame.time_usec
         self.steps += 1
@@ -256,6 +259,8 @@ class Loop:
         if self.link.cfg.profile == "autopilot":
             self.link.request_streams(cfg.rate_hz)
         first = self._wait_first()
+        gc.collect()
+        gc.freeze()  # the set-up objects never need scanning again: shorter collector pauses in the loop
         self._t0_us = first.time_usec
         self.law.reset(first)
         self._last_frame_wall = self.clock()

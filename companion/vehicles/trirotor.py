@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -130,6 +131,13 @@ ACTUATOR_NAMES = ["motor1", "motor2", "motor3", "servo1", "servo2", "servo3"]
 OUTPUT_NAMES = ["roll", "pitch", "yaw", "x", "y", "z"]
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x b`` for 3-vectors (a fast special case of ``np.cross``)."""
+    a0, a1, a2 = a
+    b0, b1, b2 = b
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def skew(a: np.ndarray) -> np.ndarray:
     """Skew matrix ``S(a)`` with ``S(a) b = a x b``."""
     return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
@@ -191,7 +199,13 @@ def rho_jacobian(xa: np.ndarray) -> np.ndarray:
     """``J(x_a) = d rho / d x_a`` (6x6, the paper's ``N``)."""
     w, a = xa[:3], xa[3:]
     s, c = np.sin(a), np.cos(a)
-    return np.block([[np.diag(2 * w * s), np.diag(w**2 * c)], [np.diag(2 * w * c), np.diag(-(w**2) * s)]])
+    J = np.zeros((6, 6))
+    i = np.arange(3)
+    J[i, i] = 2 * w * s
+    J[i, i + 3] = w**2 * c
+    J[i + 3, i] = 2 * w * c
+    J[i + 3, i + 3] = -(w**2) * s
+    return J
 
 
 def dynamics(x: np.ndarray, u_a: np.ndarray, p: TriRotorParams = NOMINAL) -> np.ndarray:
@@ -243,6 +257,12 @@ class FLResult:
     floored: bool
 
 
+@lru_cache(maxsize=8)
+def _constant_matrices(p: TriRotorParams):
+    """``(I, I^-1, G_t, G_f, A_a, B_a)`` of ``p`` (computed once per parameter set)."""
+    return p.I, np.diag(1.0 / np.asarray(p.inertia)), p.G_t, p.G_f, p.A_a, p.B_a
+
+
 def output_derivative_terms(x: np.ndarray, p: TriRotorParams = NOMINAL, motor_floor: float = 0.0):
     """``beta`` (6x6) and ``drift`` (6) with ``y''' = beta u_a + drift`` at state ``x``.
 
@@ -250,20 +270,18 @@ def output_derivative_terms(x: np.ndarray, p: TriRotorParams = NOMINAL, motor_fl
     ``rho``). Returns ``(beta, drift, floored)``.
     """
     v, w, eta, xa = x[0:3], x[3:6], x[6:9], x[12:18]
-    I = p.I
-    I_inv = np.diag(1.0 / np.asarray(p.inertia))
-    Gt, Gf = p.G_t, p.G_f
+    I, I_inv, Gt, Gf, A_a, B_a = _constant_matrices(p)
     xa_j = xa.copy()
     floored = bool(np.any(xa_j[:3] < motor_floor))
     xa_j[:3] = np.maximum(xa_j[:3], motor_floor)
     J = rho_jacobian(xa_j)
     r = rho(xa)
-    rho_d0 = J @ (p.A_a @ xa)  # rho' with u_a = 0
-    JB = J @ p.B_a  # d rho' / d u_a
+    rho_d0 = J @ (A_a @ xa)  # rho' with u_a = 0
+    JB = J @ B_a  # d rho' / d u_a
 
     Iw = I @ w
-    wd = I_inv @ (-np.cross(w, Iw) + Gt @ r)
-    vd = gravity_body(eta, p.g) - np.cross(w, v) + Gf @ r
+    wd = I_inv @ (-cross(w, Iw) + Gt @ r)
+    vd = gravity_body(eta, p.g) - cross(w, v) + Gf @ r
 
     # Euler angles.
     phi, theta = eta[0], eta[1]
@@ -276,7 +294,7 @@ def output_derivative_terms(x: np.ndarray, p: TriRotorParams = NOMINAL, motor_fl
     fdd, tdd = etadd[0], etadd[1]
     Psi_dd = d_ff * fd**2 + 2.0 * d_ft * fd * td + d_tt * td**2 + d_f * fdd + d_t * tdd
     # w'' = -I^-1 (S(w') I w + S(w) I w') + I^-1 Gt rho'
-    wdd0 = I_inv @ (-(np.cross(wd, Iw) + np.cross(w, I @ wd)) + Gt @ rho_d0)
+    wdd0 = I_inv @ (-(cross(wd, Iw) + cross(w, I @ wd)) + Gt @ rho_d0)
     eta3_0 = Psi_dd @ w + 2.0 * Psi_d @ wd + Psi @ wdd0
     beta_eta = Psi @ I_inv @ Gt @ JB
 
@@ -286,7 +304,7 @@ def output_derivative_terms(x: np.ndarray, p: TriRotorParams = NOMINAL, motor_fl
     cf, sf = math.cos(phi), math.sin(phi)
     ct, st = math.cos(theta), math.sin(theta)
     hg_d = p.g * np.array([ct * td, -cf * ct * fd + sf * st * td, sf * ct * fd + cf * st * td])
-    vdd0 = hg_d - np.cross(wd, v) - np.cross(w, vd) + Gf @ rho_d0
+    vdd0 = hg_d - cross(wd, v) - cross(w, vd) + Gf @ rho_d0
     R_d = R @ Sw
     R_dd = R @ (Sw @ Sw + Swd)
     lam3_0 = R_dd @ v + 2.0 * R_d @ vd + R @ vdd0
@@ -321,12 +339,12 @@ def feedback_linearise(
             f"tilt (roll {x[6]:.3f}, pitch {x[7]:.3f} rad) beyond the law's bound {cfg.max_tilt} rad"
         )
     beta, drift, floored = output_derivative_terms(x, p, cfg.motor_floor)
-    try:
-        u_a = np.linalg.solve(beta, nu - drift)
-    except np.linalg.LinAlgError as exc:
-        raise FeedbackLinearisationError(f"beta singular: {exc}") from exc
-    if not np.all(np.isfinite(u_a)) or np.linalg.cond(beta) > cfg.max_cond:
-        raise FeedbackLinearisationError(f"beta ill-conditioned (cond {np.linalg.cond(beta):.3g})")
+    sv = np.linalg.svd(beta, compute_uv=False)
+    if not (sv[-1] > 0 and sv[0] / sv[-1] <= cfg.max_cond):
+        raise FeedbackLinearisationError(f"beta ill-conditioned (singular values {sv[0]:.3g} .. {sv[-1]:.3g})")
+    u_a = np.linalg.solve(beta, nu - drift)
+    if not np.all(np.isfinite(u_a)):
+        raise FeedbackLinearisationError("non-finite actuator setpoints")
     return FLResult(u_a=u_a, beta=beta, drift=drift, floored=floored)
 
 

@@ -72,9 +72,9 @@ def test_no_saturation_no_correction():
         c.reset(np.zeros(3))
     for k in range(100):
         r = np.array([0.01 * math.sin(k * DT), 0, 0])
-        u1, _ = core.compute(r, np.zeros(3))
+        u1 = core.compute(r, np.zeros(3))
         core.commit(u1, u1)
-        u2, _ = ref.compute(r, np.zeros(3))
+        u2 = ref.compute(r, np.zeros(3))
         ref.commit(u2, u2)
     np.testing.assert_allclose(core.controller.x, ref.controller.x)
 
