@@ -98,7 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "Delta = 1 + a/(s+b), or explicit Delta^2 coefficients like 1,3.504,3.07/1,1.1919,0.9206 "
                         "(default none)")
     p.add_argument("--disturbance", choices=("paper", "none"), default="none",
-                   help="input disturbance: paper = tri-rotor +-10%% of each input's trim-relative range, "
+                   help="input disturbance: paper = tri-rotor +-10%% of each input (u (1 + d), |d| <= 0.1), "
                         "trainer +-1 V, piecewise constant (default none)")
     p.add_argument("--disturbance-hold", type=_nonneg_float, default=1.0, metavar="S",
                    help="seconds of plant time each disturbance value is held (default 1)")
@@ -129,7 +129,8 @@ def configs_from_args(args: argparse.Namespace) -> tuple[PlantConfig, ServerConf
     spec = vehicle_spec(args.vehicle)
     disturbance = None
     if args.disturbance == "paper":
-        disturbance = DisturbanceSpec(spec.paper_disturbance, hold_s=args.disturbance_hold)
+        disturbance = DisturbanceSpec(spec.paper_disturbance, hold_s=args.disturbance_hold,
+                                      relative=spec.paper_disturbance_relative)
     noise = SensorNoiseSpec()
     if args.sensor_noise.strip().lower() != "none":
         try:

@@ -3,7 +3,7 @@
 :class:`Plant` advances one physics step at a time with a held actuator
 command (physical units, already within limits), through
 
-    command -> [trainer: Delta^2 on the trim-relative part] -> + disturbance -> saturation
+    command -> [trainer: Delta^2 on the trim-relative part] -> disturbance (trainer: + offset, tri-rotor: x (1 + d)) -> saturation
             -> RK4 of the vehicle model [tri-rotor: with Delta^2 on the thrust vector rho]
             -> ground plane / divergence check
 
@@ -105,6 +105,7 @@ class Plant:
         elif config.uncertainty is not None:
             self._filter = InputFilter(config.uncertainty, n, self.dt)
         self._disturbance = None
+        self._disturbance_relative = config.disturbance is not None and config.disturbance.relative
         if config.disturbance is not None:
             if len(config.disturbance.amplitude) != n:
                 raise ValueError(f"disturbance needs {n} amplitudes for {config.vehicle}, got {len(config.disturbance.amplitude)}")
@@ -132,7 +133,11 @@ class Plant:
         if self._filter is not None:
             u = [t + y for t, y in zip(trim, self._filter.step([a - t for a, t in zip(u, trim)]))]
         if self._disturbance is not None:
-            u = [a + d for a, d in zip(u, self._disturbance.at_step(self.steps))]
+            offsets = self._disturbance.at_step(self.steps)
+            if self._disturbance_relative:
+                u = [a * (1.0 + d) for a, d in zip(u, offsets)]
+            else:
+                u = [a + d for a, d in zip(u, offsets)]
         u, self.saturated = clamp(u, self._lo, self._hi)
         return u
 

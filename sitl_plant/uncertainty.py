@@ -176,11 +176,17 @@ class InputFilter:
 
 @dataclass(frozen=True)
 class DisturbanceSpec:
-    """Piecewise-constant input disturbance: each channel uniform in ``+-amplitude[i]``
-    (the channel's physical unit), redrawn every ``hold_s`` seconds of plant time."""
+    """Piecewise-constant input disturbance: each channel uniform in ``+-amplitude[i]``,
+    redrawn every ``hold_s`` seconds of plant time.
+
+    ``relative=False``: an additive offset in the channel's physical unit (trainer: +-1 V).
+    ``relative=True``: a fraction of the input itself, ``u (1 + d)`` (tri-rotor: +-10 %
+    of each motor-speed and servo-angle input, the paper's "+-10 % of the input").
+    """
 
     amplitude: tuple[float, ...]
     hold_s: float = 1.0
+    relative: bool = False
 
     def __post_init__(self) -> None:
         if not all(math.isfinite(a) and a >= 0 for a in self.amplitude):

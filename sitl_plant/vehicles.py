@@ -31,7 +31,9 @@ class VehicleSpec:
         u_trim: the trim inputs (the trainer's uncertainty is relative to them).
         scale: wire normalisation, physical = normalised * scale.
         norm_min, norm_max: the normalised range, ``u_min/scale`` .. ``u_max/scale``.
-        paper_disturbance: the paper's disturbance amplitude per channel (physical units).
+        paper_disturbance: the paper's disturbance amplitude per channel (physical units,
+            or a fraction of the input when ``paper_disturbance_relative``).
+        paper_disturbance_relative: whether the paper's disturbance is relative (tri-rotor).
         has_ground: whether the ground plane z = 0 applies (free-flying vehicle).
         input_names: actuator channel names with units.
         uncertain_rhs: ``rhs`` with the multiplicative uncertainty inside the model
@@ -54,6 +56,7 @@ class VehicleSpec:
     input_names: tuple[str, ...]
     uncertain_rhs: Callable[[CompanionForm], Rhs] | None = None
     n_rho: int = 0
+    paper_disturbance_relative: bool = False
 
     @property
     def norm_min(self) -> tuple[float, ...]:
@@ -94,12 +97,11 @@ def _trirotor_spec() -> VehicleSpec:
     p = trirotor.TrirotorParams()
     trim = trirotor.hover_trim(p)
     scale = (p.motor_speed_max,) * 3 + (p.servo_angle_max,) * 3
-    # +-10 % of each input's trim-relative range (trim to the limit further away)
-    span = tuple(max(hi - t, t - lo) for lo, hi, t in zip(p.input_min, p.input_max, trim.setpoints))
     return VehicleSpec(
         name="trirotor", rhs=trirotor.make_rhs(p), n_states=trirotor.N_STATES, n_inputs=trirotor.N_INPUTS,
         u_min=p.input_min, u_max=p.input_max, u_trim=trim.setpoints, scale=scale,
-        paper_disturbance=tuple(0.1 * s for s in span), has_ground=True,
+        # the paper's "+-10 % of the input": a relative disturbance u (1 + d), |d| <= 0.1
+        paper_disturbance=(0.1,) * 6, paper_disturbance_relative=True, has_ground=True,
         input_names=("w_sp1 [rad/s]", "w_sp2 [rad/s]", "w_sp3 [rad/s]", "a_sp1 [rad]", "a_sp2 [rad]", "a_sp3 [rad]"),
         uncertain_rhs=lambda form: trirotor.make_rhs(p, rho_filter=form), n_rho=trirotor.N_RHO,
     )

@@ -46,10 +46,10 @@ def test_helix_with_the_paper_uncertainty_still_tracks():
     assert np.all(np.abs(res.log.actuators[:, 3:]) <= math.pi / 2)
 
 
-@pytest.mark.xfail(strict=True, reason="known limitation, see docs/companion.md: the plant's 'paper' disturbance "
-                   "is +-10 % of each actuator's trim-relative range, +-0.157 rad on the servos (a 0.19 N m torque "
-                   "step per rotor), beyond what the paper's loop bandwidth rejects; the vehicle leaves the "
-                   "envelope within about 1 s")
+@pytest.mark.xfail(strict=True, reason="known limitation, see README: the plant's 'paper' disturbance is +-10 % of "
+                   "each actuator setpoint (u (1 + d)); through the first-order actuators a setpoint offset enters the "
+                   "feedback-linearised plant as a step at the nu (third-derivative) level, k J d, which the paper's "
+                   "loop bandwidth cannot reject: the vehicle tilts beyond the 1 rad envelope within about 1 s")
 def test_helix_with_the_paper_disturbance():
     res = run_closed_loop("trirotor", "ffb", 4.0, disturbance="paper")
     assert res.summary["failsafe_events"] == 0

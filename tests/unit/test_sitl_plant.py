@@ -186,12 +186,21 @@ def test_disturbance_bounded_piecewise_constant_and_seeded() -> None:
     assert other != list(seq[0])
 
 
-def test_trirotor_paper_disturbance_is_ten_percent_of_trim_relative_range() -> None:
+def test_trirotor_paper_disturbance_is_ten_percent_of_the_input() -> None:
     spec = vehicle_spec("trirotor")
-    w_max, w_trim = 1e4 * 2 * math.pi / 60, spec.u_trim[0]
-    a_trim = spec.u_trim[3]
-    np.testing.assert_allclose(spec.paper_disturbance[:3], 0.1 * max(w_max - w_trim, w_trim))
-    np.testing.assert_allclose(spec.paper_disturbance[3:], 0.1 * (math.pi / 2 + a_trim))
+    assert spec.paper_disturbance == (0.1,) * 6 and spec.paper_disturbance_relative
+    dist = DisturbanceSpec(spec.paper_disturbance, hold_s=0.5, relative=True)
+    plant = Plant(PlantConfig(vehicle="trirotor", disturbance=dist, seed=11))
+    u_cmd = list(spec.u_trim)
+    ratios = []
+    for _ in range(3000):  # 3 s at 1 kHz: six 0.5 s segments
+        u = plant.applied_input(u_cmd)
+        ratios.append([a / c for a, c in zip(u, u_cmd)])
+        plant.steps += 1
+    ratios = np.array(ratios)
+    assert np.all(np.abs(ratios - 1.0) <= 0.1 + 1e-12)
+    assert np.max(np.abs(ratios - 1.0)) > 0.05  # not trivially zero
+    assert len(np.unique(ratios[:, 0])) == 6  # piecewise constant, redrawn every 0.5 s
 
 
 def test_sensor_noise_only_on_published_state() -> None:
