@@ -81,7 +81,7 @@ def test_companion_stops_cleanly_on_ctrl_c(tmp_path):
                                        "--no-telemetry", "--json", str(out)],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
-            time.sleep(3.0)
+            time.sleep(6.0)  # start-up (imports, design, discretisation) can take seconds on a loaded machine
             proc.send_signal(signal.SIGINT)
             stdout, stderr = proc.communicate(timeout=20)
         finally:
