@@ -136,7 +136,7 @@ def _run(args: argparse.Namespace) -> int:
         traj = make_trajectory(args.trajectory or default_trajectory_name(args.vehicle), args.vehicle)
         output = args.output or ("hil" if args.profile == "sitl" else "set_actuator_control_target")
         link = LinkConfig(connection=args.mavlink, target_system=args.target_system, profile=args.profile,
-                          output=output)
+                          output=output, require_position=args.vehicle == "trirotor")
     except (ValueError, WaypointFileError) as exc:
         print(f"ffb companion: error: {exc}")
         return 2

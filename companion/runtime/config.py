@@ -24,6 +24,8 @@ class LinkConfig:
         output: ``hil`` (HIL_ACTUATOR_CONTROLS, the sitl profile's),
             ``set_actuator_control_target`` or ``do_set_actuator`` (autopilot profile).
         heartbeat_period_s: HEARTBEAT period, s.
+        require_position: autopilot profile: emit frames only once a
+            LOCAL_POSITION_NED has arrived (the tri-rotor needs position).
     """
 
     connection: str = "udpout:127.0.0.1:14560"
@@ -33,6 +35,7 @@ class LinkConfig:
     profile: str = "sitl"
     output: str = "hil"
     heartbeat_period_s: float = 1.0
+    require_position: bool = False
 
     def __post_init__(self) -> None:
         if self.profile not in PROFILES:

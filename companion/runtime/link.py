@@ -228,6 +228,8 @@ class MavlinkLink:
         if mtype == "ATTITUDE":
             self._att = msg
             if self.cfg.profile == "autopilot":
+                if self.cfg.require_position and self._pos is None:
+                    return None  # no position yet: not a usable tri-rotor state
                 return self._frame(None, clock)
         elif mtype == "LOCAL_POSITION_NED":
             self._pos = msg

@@ -185,6 +185,8 @@ class Loop:
         if not self.cfg.lockstep and sent - frame.rx_time > self.cfg.dt:
             self.deadline_misses += 1
         self._event(transition, t)
+        if transition is not None and transition.kind == "failsafe_leave" and "no state" in transition.reason:
+            self.tel.publish("events", t, kind="link_restored", detail=transition.reason, count=fs.entries)
         if self.cfg.record:
             rec = self.rec
             rec.t.append(t)

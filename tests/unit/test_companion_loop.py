@@ -262,3 +262,26 @@ def test_autopilot_profile_requests_streams_and_sends_chosen_output():
     do = [m for m in got["COMMAND_LONG"] if m.command == 187][0]
     np.testing.assert_allclose([do.param1, do.param2, do.param3, do.param4], [0.5, -0.25, 0.0, 1.0])
     assert math.isnan(do.param5) and do.param7 == 0
+
+
+def test_autopilot_profile_frames_close_on_attitude_after_a_position():
+    peer = connect("udpin:127.0.0.1:0", 1, 1)
+    port = peer.port.getsockname()[1]
+    link = MavlinkLink(LinkConfig(connection=f"udpout:127.0.0.1:{port}", profile="autopilot",
+                                  output="set_actuator_control_target", require_position=True))
+    link.open()  # its HEARTBEAT tells the peer where we are
+    try:
+        assert peer.recv_match(type="HEARTBEAT", blocking=True, timeout=2.0) is not None
+        peer.mav.attitude_send(1000, 0.1, 0.0, 0.0, 0, 0, 0)
+        assert link.poll(0.3) == []  # no position yet: no tri-rotor frame
+        peer.mav.local_position_ned_send(1004, 1.0, 2.0, -3.0, 0, 0, 0)
+        peer.mav.attitude_send(1008, 0.2, 0.0, 0.0, 0, 0, 0)
+        frames = link.poll(0.5)
+        assert len(frames) == 1
+        f = frames[0]
+        assert f.time_usec == 1_008_000 and f.actuators is None
+        np.testing.assert_allclose(f.attitude, [0.2, 0, 0])
+        np.testing.assert_allclose(f.position, [1.0, -2.0, 3.0])
+    finally:
+        link.close()
+        peer.close()
