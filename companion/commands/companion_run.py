@@ -168,7 +168,7 @@ def register(sub: "argparse._SubParsersAction") -> None:
     )
     add_loop_arguments(p, duration_default=None)
     p.add_argument("--mavlink", required=True, metavar="CONNECTION",
-                   help="pymavlink connection string, e.g. udpout:127.0.0.1:14560, udpin:0.0.0.0:14550, "
+                   help="pymavlink connection string, e.g. udpout:127.0.0.1:14560, udpin:127.0.0.1:14550, "
                         "tcp:127.0.0.1:5760, /dev/ttyACM0")
     p.add_argument("--profile", choices=("sitl", "autopilot"), default="sitl",
                    help="sitl: HIL_ACTUATOR_CONTROLS + FFB_ACTUATOR_STATE (default); autopilot: request "
