@@ -3,8 +3,8 @@
 :class:`Plant` advances one physics step at a time with a held actuator
 command (physical units, already within limits), through
 
-    command -> [trainer: Delta^2 on the trim-relative part] -> disturbance (trainer: + offset, tri-rotor: x (1 + d)) -> saturation
-            -> RK4 of the vehicle model [tri-rotor: with Delta^2 on the thrust vector rho]
+    command -> [trainer: Delta^2 on the trim-relative part] -> [trainer: + disturbance offset] -> saturation
+            -> RK4 of the vehicle model [tri-rotor: Delta^2 on the thrust vector rho, then rho (1 + d)]
             -> ground plane / divergence check
 
 The paper's uncertainty is ``P Delta^2`` on the plant the design sees: the
@@ -13,7 +13,9 @@ companion's feedback linearisation cancels the measured actuator dynamics, so a
 ``Delta^2`` on the tri-rotor's setpoints would not be the paper's model error
 (it becomes positive feedback through the cancellation); there it acts on
 ``rho``, the rotor thrust map, and the actuator states stay the true ones
-(docs/CONTRACTS.md).
+(docs/CONTRACTS.md). The tri-rotor's relative disturbance acts on ``rho`` for
+the same reason: on the setpoints, the cancellation turns it into a step of
+``k d`` in the actuator rates, i.e. a step in ``nu`` itself.
 
 and publishes its state in the paper's frames (optionally with sensor noise).
 Plant time is an integer count of physics steps, so time stamps are exact.
@@ -52,7 +54,8 @@ class PlantConfig:
         physics_rate_hz: RK4 rate (Hz).
         uncertainty: ``Delta^2`` (trainer: on every input; tri-rotor: on every
             component of the thrust vector rho), or None for the nominal plant.
-        disturbance: input disturbance, or None.
+        disturbance: input disturbance (trainer: added to the voltages; tri-rotor: relative,
+            on every component of rho), or None.
         noise: sensor noise on the published state.
         seed: seed of every random stream (disturbance, noise).
         initial_position: tri-rotor start (earth NWU, m); None = (0, 0, 1).
@@ -98,18 +101,28 @@ class Plant:
         self._filter: InputFilter | None = None
         #: filter states of an uncertainty inside the model (tri-rotor), integrated with x
         self.x_filter: list[float] = []
-        if config.uncertainty is not None and self.spec.uncertain_rhs is not None:
-            form = config.uncertainty.companion_form()
-            self._rhs = self.spec.uncertain_rhs(form)
-            self.x_filter = [0.0] * (self.spec.n_rho * form.order)
-        elif config.uncertainty is not None:
+        #: tri-rotor: the disturbance's factors on each component of rho (updated in place)
+        self.rho_gain: list[float] | None = None
+        in_model = self.spec.model_rhs is not None
+        form = config.uncertainty.companion_form() if config.uncertainty is not None and in_model else None
+        if config.uncertainty is not None and not in_model:
             self._filter = InputFilter(config.uncertainty, n, self.dt)
         self._disturbance = None
         self._disturbance_relative = config.disturbance is not None and config.disturbance.relative
         if config.disturbance is not None:
-            if len(config.disturbance.amplitude) != n:
-                raise ValueError(f"disturbance needs {n} amplitudes for {config.vehicle}, got {len(config.disturbance.amplitude)}")
+            channels = self.spec.n_rho if in_model else n
+            if len(config.disturbance.amplitude) != channels:
+                raise ValueError(f"disturbance needs {channels} amplitudes for {config.vehicle}, "
+                                 f"got {len(config.disturbance.amplitude)}")
+            if in_model:
+                if not config.disturbance.relative:
+                    raise ValueError(f"the {config.vehicle} disturbance acts on rho and must be relative")
+                self.rho_gain = [1.0] * channels
             self._disturbance = InputDisturbance(config.disturbance, dist_rng, self.dt)
+        if form is not None or self.rho_gain is not None:
+            self._rhs = self.spec.model_rhs(form, self.rho_gain)
+        if form is not None:
+            self.x_filter = [0.0] * (self.spec.n_rho * form.order)
         self._noise = SensorNoise(config.noise, noise_rng) if config.noise.enabled else None
         self._trim = self.spec.u_trim
         self._lo, self._hi = self.spec.u_min, self.spec.u_max
@@ -134,7 +147,9 @@ class Plant:
             u = [t + y for t, y in zip(trim, self._filter.step([a - t for a, t in zip(u, trim)]))]
         if self._disturbance is not None:
             offsets = self._disturbance.at_step(self.steps)
-            if self._disturbance_relative:
+            if self.rho_gain is not None:  # tri-rotor: on rho inside the model, setpoints untouched
+                self.rho_gain[:] = [1.0 + d for d in offsets]
+            elif self._disturbance_relative:
                 u = [a * (1.0 + d) for a, d in zip(u, offsets)]
             else:
                 u = [a + d for a, d in zip(u, offsets)]

@@ -36,11 +36,13 @@ class VehicleSpec:
         paper_disturbance_relative: whether the paper's disturbance is relative (tri-rotor).
         has_ground: whether the ground plane z = 0 applies (free-flying vehicle).
         input_names: actuator channel names with units.
-        uncertain_rhs: ``rhs`` with the multiplicative uncertainty inside the model
-            (tri-rotor: on the thrust vector ``rho``), the extra states appended to
-            ``x`` (``n_rho`` channels of ``form.order`` states each, starting at
-            rest); None when the uncertainty acts on the inputs (trainer).
-        n_rho: number of channels ``uncertain_rhs`` filters (0 when None).
+        model_rhs: ``model_rhs(form, rho_gain)``: ``rhs`` with the model error inside the
+            model (tri-rotor, on the thrust vector ``rho``): the multiplicative
+            uncertainty ``form`` (its states appended to ``x``, ``n_rho`` channels of
+            ``form.order`` states each, starting at rest) and/or the relative
+            disturbance ``rho_gain`` (``n_rho`` factors, a list the plant updates in
+            place); None when both act on the inputs (trainer).
+        n_rho: number of channels of ``model_rhs`` (0 when None).
     """
 
     name: str
@@ -54,7 +56,7 @@ class VehicleSpec:
     paper_disturbance: tuple[float, ...]
     has_ground: bool
     input_names: tuple[str, ...]
-    uncertain_rhs: Callable[[CompanionForm], Rhs] | None = None
+    model_rhs: Callable[[CompanionForm | None, list[float] | None], Rhs] | None = None
     n_rho: int = 0
     paper_disturbance_relative: bool = False
 
@@ -100,10 +102,10 @@ def _trirotor_spec() -> VehicleSpec:
     return VehicleSpec(
         name="trirotor", rhs=trirotor.make_rhs(p), n_states=trirotor.N_STATES, n_inputs=trirotor.N_INPUTS,
         u_min=p.input_min, u_max=p.input_max, u_trim=trim.setpoints, scale=scale,
-        # the paper's "+-10 % of the input": a relative disturbance u (1 + d), |d| <= 0.1
+        # the paper's "+-10 % of the input" of the design plant: rho (1 + d), |d| <= 0.1 per component
         paper_disturbance=(0.1,) * 6, paper_disturbance_relative=True, has_ground=True,
         input_names=("w_sp1 [rad/s]", "w_sp2 [rad/s]", "w_sp3 [rad/s]", "a_sp1 [rad]", "a_sp2 [rad]", "a_sp3 [rad]"),
-        uncertain_rhs=lambda form: trirotor.make_rhs(p, rho_filter=form), n_rho=trirotor.N_RHO,
+        model_rhs=lambda form, gain: trirotor.make_rhs(p, rho_filter=form, rho_gain=gain), n_rho=trirotor.N_RHO,
     )
 
 

@@ -145,7 +145,7 @@ def thrust_trim(p: TrirotorParams) -> tuple[float, ...]:
 
 
 def make_rhs(
-    p: TrirotorParams, rho_filter: CompanionForm | None = None,
+    p: TrirotorParams, rho_filter: CompanionForm | None = None, rho_gain: list[float] | None = None,
 ) -> Callable[[Sequence[float], Sequence[float]], list[float]]:
     """Return the fast right-hand side ``f(x, u) -> xdot`` on lists of floats.
 
@@ -159,6 +159,14 @@ def make_rhs(
     the filter states: ``x = (the 18 states above, z)``, ``z`` = ``rho_filter.order``
     states per component in the order of ``rho`` (units (rad/s)^2 s^k). The
     actuator states stay the true motor speeds and tilts.
+
+    With ``rho_gain`` (the paper's relative input disturbance, docs/CONTRACTS.md)
+    the deviation of each component of ``rho`` from hover trim (after the
+    uncertainty, if any) is multiplied by ``rho_gain[k]`` (dimensionless, 1 = no
+    disturbance): ``rho_trim + rho_gain (rho - rho_trim)``, the input of the
+    linearised design plant scaled by ``1 + d``. The list is read on every call,
+    so the caller updates it in place (the plant redraws it every ``hold_s``
+    seconds); the actuator states stay the true ones.
     """
     g = p.g
     kf_m = p.kf / p.mass
@@ -203,6 +211,19 @@ def make_rhs(
         return [dvx, dvy, dvz, dwx, dwy, dwz, dph, dth, dps, dpx, dpy, dpz,
                 c_m * m1 + k_m * u[0], c_m * m2 + k_m * u[1], c_m * m3 + k_m * u[2],
                 c_s * a1 + k_s * u[3], c_s * a2 + k_s * u[4], c_s * a3 + k_s * u[5]]
+
+    if rho_gain is not None:
+        if len(rho_gain) != N_RHO:
+            raise ValueError(f"rho_gain needs {N_RHO} entries (one per component of rho), got {len(rho_gain)}")
+        gain = rho_gain
+        undisturbed = body
+        t1, t2, t3, t4, t5, t6 = thrust_trim(p)
+
+        def body(x: Sequence[float], u: Sequence[float], h1: float, h2: float, h3: float,  # noqa: F811
+                 c1: float, c2: float, c3: float) -> list[float]:
+            g1, g2, g3, g4, g5, g6 = gain
+            return undisturbed(x, u, t1 + g1 * (h1 - t1), t2 + g2 * (h2 - t2), t3 + g3 * (h3 - t3),
+                               t4 + g4 * (c1 - t4), t5 + g5 * (c2 - t5), t6 + g6 * (c3 - t6))
 
     if rho_filter is None:
         def rhs(x: Sequence[float], u: Sequence[float]) -> list[float]:

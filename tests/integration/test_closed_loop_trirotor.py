@@ -46,11 +46,17 @@ def test_helix_with_the_paper_uncertainty_still_tracks():
     assert np.all(np.abs(res.log.actuators[:, 3:]) <= math.pi / 2)
 
 
-@pytest.mark.xfail(strict=True, reason="known limitation, see README: the plant's 'paper' disturbance is +-10 % of "
-                   "each actuator setpoint (u (1 + d)); through the first-order actuators a setpoint offset enters the "
-                   "feedback-linearised plant as a step at the nu (third-derivative) level, k J d, which the paper's "
-                   "loop bandwidth cannot reject: the vehicle tilts beyond the 1 rad envelope within about 1 s")
-def test_helix_with_the_paper_disturbance():
-    res = run_closed_loop("trirotor", "ffb", 4.0, disturbance="paper")
-    assert res.summary["failsafe_events"] == 0
-    assert res.summary["channels"]["z"]["max_error"] <= 0.3
+def test_helix_with_the_paper_disturbance_still_tracks():
+    """The plant's +-10 % disturbance on the thrust vector's deviation from trim, redrawn every 1 s.
+
+    Bounds: no failsafe, no saturation, |y - y_nominal| <= 0.05 m (5 % of the
+    radius) after 2 s, attitude within 0.1 rad of level (measured 0.017 m and
+    0.077 rad, yaw, with seed 0).
+    """
+    res = run_closed_loop("trirotor", "ffb", 12.0, disturbance="paper")
+    s = res.summary
+    assert s["failsafe_events"] == 0 and s["actuators"]["saturated_steps"] == 0
+    for name in ("x", "y", "z"):
+        assert s["channels"][name]["model_match_max"] <= 0.05 * RADIUS
+    for name in ("roll", "pitch", "yaw"):
+        assert s["channels"][name]["max_error"] <= 0.1

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
+from sitl_plant.dynamics.trirotor import TrirotorParams, hover_trim, initial_state, make_rhs
 from sitl_plant.plant import Plant, PlantConfig
 from sitl_plant.uncertainty import (
     DisturbanceSpec,
@@ -186,21 +187,45 @@ def test_disturbance_bounded_piecewise_constant_and_seeded() -> None:
     assert other != list(seq[0])
 
 
-def test_trirotor_paper_disturbance_is_ten_percent_of_the_input() -> None:
+def test_trirotor_paper_disturbance_scales_rho_about_trim_by_ten_percent() -> None:
+    """The tri-rotor's disturbance is rho_trim + (1 + d)(rho - rho_trim), |d| <= 0.1, redrawn every hold_s;
+    the setpoints and the published actuator states are untouched."""
     spec = vehicle_spec("trirotor")
     assert spec.paper_disturbance == (0.1,) * 6 and spec.paper_disturbance_relative
     dist = DisturbanceSpec(spec.paper_disturbance, hold_s=0.5, relative=True)
     plant = Plant(PlantConfig(vehicle="trirotor", disturbance=dist, seed=11))
     u_cmd = list(spec.u_trim)
-    ratios = []
+    gains = []
     for _ in range(3000):  # 3 s at 1 kHz: six 0.5 s segments
-        u = plant.applied_input(u_cmd)
-        ratios.append([a / c for a, c in zip(u, u_cmd)])
+        assert plant.applied_input(u_cmd) == u_cmd
+        gains.append(list(plant.rho_gain))
         plant.steps += 1
-    ratios = np.array(ratios)
-    assert np.all(np.abs(ratios - 1.0) <= 0.1 + 1e-12)
-    assert np.max(np.abs(ratios - 1.0)) > 0.05  # not trivially zero
-    assert len(np.unique(ratios[:, 0])) == 6  # piecewise constant, redrawn every 0.5 s
+    gains = np.array(gains)
+    assert np.all(np.abs(gains - 1.0) <= 0.1 + 1e-12)
+    assert np.max(np.abs(gains - 1.0)) > 0.05  # not trivially zero
+    assert len(np.unique(gains[:, 0])) == 6  # piecewise constant, redrawn every 0.5 s
+
+
+def test_trirotor_disturbance_reaches_the_rigid_body_as_in_method_eq_15() -> None:
+    """Independent check from METHOD.md section 5: z-force row of H_f is (0, 0, 0, 1, 1, 1) and the
+    yaw torque is l kf (h1 + h2 + h3) - kt (c1 + c2 + c3); with the motors 10 % above hover speed the
+    disturbed rho deviation is scaled per component."""
+    p = TrirotorParams()
+    trim = hover_trim(p)
+    g = [1.1, 0.95, 1.0, 0.9, 1.05, 1.08]
+    rhs = make_rhs(p, rho_gain=g)
+    x = initial_state(p, (0.0, 0.0, 1.0), (0.0, 0.0, 0.0))
+    x[12:15] = [1.1 * trim.omega] * 3
+    dx = rhs(x, list(trim.setpoints))
+    q0, q = trim.omega ** 2, (1.1 * trim.omega) ** 2
+    h0, c0 = q0 * math.sin(trim.alpha), q0 * math.cos(trim.alpha)
+    h = [h0 + gi * (q * math.sin(trim.alpha) - h0) for gi in g[:3]]
+    c = [c0 + gi * (q * math.cos(trim.alpha) - c0) for gi in g[3:]]
+    assert dx[2] == pytest.approx(-p.g + p.kf / p.mass * sum(c), rel=1e-12)
+    tz = p.arm * p.kf * sum(h) - p.kt * sum(c)
+    assert dx[5] == pytest.approx(tz / p.inertia[2], rel=1e-12)
+    with pytest.raises(ValueError, match="rho_gain needs 6"):
+        make_rhs(p, rho_gain=[1.0] * 5)
 
 
 def test_sensor_noise_only_on_published_state() -> None:
