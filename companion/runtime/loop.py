@@ -39,6 +39,9 @@ from companion.vehicles.trirotor import FeedbackLinearisationError
 
 _log = logging.getLogger(__name__)
 
+#: A plant time stepping back by more than this (s) is a new plant session (see ``Loop._new_plant_session``).
+RESTART_BACKSTEP_S = 0.25
+
 
 class _NullTelemetry:
     """Used when ``companion.telemetry.bus`` is not available."""
@@ -119,6 +122,7 @@ class Loop:
         self._last_safe_send = -np.inf
         self._last_frame_wall: float | None = None
         self._last_ctrl_us: int | None = None
+        self.plant_restarts = 0
 
     # -- helpers ----------------------------------------------------------------------------
     def _plant_time(self, frame: StateFrame) -> float:
@@ -139,6 +143,41 @@ class Loop:
         """After a timeout-only failsafe, the plant did not move on (lockstep): keep the controller state."""
         return (self.failsafe.reason.startswith("no state") and self._last_ctrl_us is not None
                 and frame.time_usec - self._last_ctrl_us <= 1.5e6 * self.cfg.dt)
+
+    def _new_plant_session(self, frames: list[StateFrame]) -> list[StateFrame]:
+        """Detect a restarted plant in ``frames``; return the frames still to consider.
+
+        A plant whose ``time_usec`` goes back by more than :data:`RESTART_BACKSTEP_S`
+        (and more than one period) is a new plant session (restarted plant, new
+        simulator run). From its first frame on, the plant clock is re-anchored so
+        that the run's time (trajectory, duration, recording) continues where it
+        was plus the wall time of the outage, the law restarts from that state and
+        a ``plant_restart`` event goes to telemetry. Smaller steps back (reordered
+        or delayed datagrams) are old frames and are ignored as before.
+        """
+        if self._t0_us is None or self._last_us < 0:
+            return frames
+        back_us = 1e6 * max(RESTART_BACKSTEP_S, self.cfg.dt)
+        for i, frame in enumerate(frames):
+            if frame.time_usec < self._last_us - back_us:
+                break
+        else:
+            return frames
+        frame = frames[i]
+        now = self.clock()
+        gap = now - self._last_step_start if self._last_step_start is not None else 0.0
+        t_cont = (self._last_us - self._t0_us) / 1e6 + self.cfg.dt + max(0.0, gap)
+        old_us = self._last_us
+        self._t0_us = frame.time_usec - int(round(t_cont * 1e6))
+        self._last_us = frame.time_usec - 1
+        self._last_ctrl_us = None  # never resume the old controller state
+        self.law.reset(frame)
+        self.plant_restarts += 1
+        detail = (f"plant time went back from {old_us / 1e6:.3f} s to {frame.time_usec / 1e6:.3f} s: "
+                  f"new plant session, run time continues at {t_cont:.3f} s")
+        _log.warning("%s", detail)
+        self.tel.publish("events", t_cont, kind="plant_restart", detail=detail, count=self.plant_restarts)
+        return frames[i:]
 
     # -- one frame --------------------------------------------------------------------------
     def _process(self, frame: StateFrame) -> None:
@@ -218,7 +257,9 @@ class Loop:
         tel.publish("loop", t, steps=self.steps, step_us=step_us, period_us=period_us,
                     jitter_us=abs(period_us - 1e6 * self.cfg.dt) if period_us else 0.0,
                     deadline_misses=self.deadline_misses, rx_messages=c.rx_messages,
-                    rx_rejected=c.rx_rejected, tx_messages=c.tx_messages, failsafe=self.failsafe.active)
+                    tx_messages=c.tx_messages, failsafe=self.failsafe.active, **c.rejections())
+        for reason, count in self.link.rejection_events(self.clock()):  # at most 1/s per reason
+            tel.publish("events", t, kind="packet_rejected", detail=reason, count=count)
 
     def _no_state(self, now: float) -> None:
         """No fresh frame this poll: timeout check and the failsafe output at the loop rate."""
@@ -279,10 +320,13 @@ class Loop:
                 self.link.heartbeat_if_due(now)
                 if frames:
                     self._last_frame_wall = now
+                    frames = self._new_plant_session(frames)
                     fresh = [f for f in frames if f.time_usec > self._last_us]
-                    if len(fresh) < len(frames) and self._last_cmd_norm is not None:
+                    if len(fresh) < len(frames) and self._last_cmd_norm is not None and not self.failsafe.active:
                         # the plant re-sent a frame we answered (lockstep start-up): answer it again
                         self.link.send_actuators(self._last_cmd_norm, self._last_us)
+                    if not fresh:
+                        self._no_state(now)  # only old frames: no state, as far as the failsafe is concerned
                     if not cfg.lockstep and len(fresh) > 1:
                         self.deadline_misses += len(fresh) - 1
                         fresh = fresh[-1:]
@@ -333,10 +377,13 @@ class Loop:
         duration = cfg.duration_s if cfg.duration_s is not None else (float(log.t[-1]) if n else 0.0)
         if n and log.t[-1] < duration - 2 * cfg.dt:
             duration = float(log.t[-1])
+        c = self.link.counters
         summary = summarize(log, self.traj, duration_s=duration, lockstep=cfg.lockstep, rate_hz=cfg.rate_hz,
                             saturated_steps=self.saturated_steps, step_us=step_us,
-                            deadline_misses=self.deadline_misses, failsafe_events=self.failsafe.entries)
-        c = self.link.counters
-        counters = {"rx_messages": c.rx_messages, "rx_rejected": c.rx_rejected, "tx_messages": c.tx_messages,
-                    "frames": c.frames, "frames_inconsistent": c.frames_inconsistent, "bad_data": c.bad_data}
+                            deadline_misses=self.deadline_misses, failsafe_events=self.failsafe.entries,
+                            link=c.rejections())
+        counters = {"rx_messages": c.rx_messages, "tx_messages": c.tx_messages, "rx_echo": c.rx_echo,
+                    "frames": c.frames, "frames_inconsistent": c.frames_inconsistent, **c.rejections()}
+        if self.link.signing is not None:
+            counters.update({f"signing_{k}": v for k, v in self.link.signing.counters.as_dict().items()})
         return RunResult(summary, log, step_us, np.array(rec.latency_us), list(self.events), counters)
