@@ -242,10 +242,11 @@ def valid_frames(
     names: Sequence[str] = MESSAGE_NAMES,
     source_systems: st.SearchStrategy[int] = st.integers(1, 255),
     hostile: bool = False,
+    source_components: st.SearchStrategy[int] = st.integers(0, 255),
 ) -> bytes:
     """A well-formed, unsigned MAVLink 2 frame (pymavlink parses it back to the same message)."""
     msg = draw(messages(names, hostile))
-    return pack_frame(msg, draw(source_systems), draw(st.integers(0, 255)), draw(st.integers(0, 255)))
+    return pack_frame(msg, draw(source_systems), draw(source_components), draw(st.integers(0, 255)))
 
 
 @st.composite
@@ -261,13 +262,98 @@ def foreign_target_frames(draw: st.DrawFn, own_system: int = 1, source_component
     )
 
 
-def hostile_value_frames(names: Sequence[str] = MESSAGE_NAMES) -> st.SearchStrategy[bytes]:
+def hostile_value_frames(
+    names: Sequence[str] = MESSAGE_NAMES,
+    source_systems: st.SearchStrategy[int] = st.integers(1, 255),
+    source_components: st.SearchStrategy[int] = st.integers(0, 255),
+) -> st.SearchStrategy[bytes]:
     """Well-formed frames (valid CRC and length) with one NaN, Inf, huge or out-of-envelope float.
 
     HEARTBEAT has no float field, so it is never among them.
     """
     with_floats = [n for n in names if any(s.is_float for s in field_specs(message_class(n)))]
-    return valid_frames(with_floats, hostile=True)
+    return valid_frames(with_floats, source_systems, hostile=True, source_components=source_components)
+
+
+COMMAND_NAMES: tuple[str, ...] = ("HIL_ACTUATOR_CONTROLS", "SET_ACTUATOR_CONTROL_TARGET")
+STATE_NAMES: tuple[str, ...] = ("ATTITUDE", "LOCAL_POSITION_NED", "FFB_ACTUATOR_STATE")
+
+
+def command_frame(
+    name: str,
+    controls: Sequence[float],
+    time_usec: int,
+    source_system: int = 1,
+    source_component: int = 191,
+    target_system: int = 1,
+    group: int = 0,
+    seq: int = 0,
+) -> bytes:
+    """A well-formed HIL_ACTUATOR_CONTROLS (16 controls) or SET_ACTUATOR_CONTROL_TARGET (8) frame.
+
+    ``controls`` are normalised (any float, NaN and Inf included: packing does
+    not check them), padded with zeros; ``time_usec`` in us; ``target_system``
+    and ``group`` apply to SET_ACTUATOR_CONTROL_TARGET only.
+    """
+    d = load_dialect()
+    if name == "HIL_ACTUATOR_CONTROLS":
+        msg = d.MAVLink_hil_actuator_controls_message(time_usec, list(controls) + [0.0] * (16 - len(controls)), 128, 0)
+    elif name == "SET_ACTUATOR_CONTROL_TARGET":
+        padded = list(controls) + [0.0] * (8 - len(controls))
+        msg = d.MAVLink_set_actuator_control_target_message(time_usec, group, target_system, 1, padded)
+    else:
+        raise ValueError(f"command message {name!r}: expected one of {', '.join(COMMAND_NAMES)}")
+    return pack_frame(msg, source_system, source_component, seq)
+
+
+ANY_FLOAT32 = st.floats(width=32)
+"""Every float32, NaN and +-Inf included."""
+
+
+@st.composite
+def command_frames(
+    draw: st.DrawFn,
+    source_system: int = 1,
+    source_component: int = 191,
+    stamps: st.SearchStrategy[int] = st.integers(0, 2**40),
+    controls: st.SearchStrategy[float] = st.one_of(NOMINAL_FLOATS, ANY_FLOAT32, st.sampled_from(HOSTILE_FLOATS)),
+    target_systems: st.SearchStrategy[int] = st.integers(1, 255),
+    groups: st.SearchStrategy[int] = st.integers(0, 255),
+) -> bytes:
+    """A well-formed command frame from ``source_system``/``source_component``, every field drawn.
+
+    The defaults cover NaN, Inf, huge and out-of-range controls, any stamp,
+    any target system and control group; pass narrower strategies to aim.
+    """
+    name = draw(st.sampled_from(COMMAND_NAMES))
+    n = 16 if name == "HIL_ACTUATOR_CONTROLS" else 8
+    return command_frame(name, [draw(controls) for _ in range(n)], draw(stamps), source_system,
+                         source_component, draw(target_systems), draw(groups), draw(st.integers(0, 255)))
+
+
+@st.composite
+def state_frame_datagrams(
+    draw: st.DrawFn,
+    source_system: int = 1,
+    source_component: int = 1,
+    values: st.SearchStrategy[float] = st.one_of(NOMINAL_FLOATS, ANY_FLOAT32, st.sampled_from(HOSTILE_FLOATS)),
+) -> list[bytes]:
+    """One plant state frame as three datagrams: ATTITUDE, LOCAL_POSITION_NED, FFB_ACTUATOR_STATE.
+
+    Consistent stamps (``time_boot_ms`` = ``time_usec // 1000``); every float
+    drawn from ``values`` (nominal, any float32, or hostile), NED on the wire.
+    """
+    d = load_dialect()
+    t_us = draw(st.integers(0, 2**40))
+    ms = (t_us // 1000) & 0xFFFFFFFF
+    f = [draw(values) for _ in range(12)]
+    acts = [draw(values) for _ in range(8)]
+    msgs = [
+        d.MAVLink_attitude_message(ms, *f[:6]),
+        d.MAVLink_local_position_ned_message(ms, *f[6:]),
+        d.MAVLink_ffb_actuator_state_message(t_us, acts, draw(st.integers(0, 255)), draw(st.integers(0, 255)), 0),
+    ]
+    return [pack_frame(m, source_system, source_component, k) for k, m in enumerate(msgs)]
 
 
 @st.composite
