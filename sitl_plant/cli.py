@@ -14,6 +14,7 @@ import sys
 import threading
 from collections.abc import Sequence
 
+from mavlink_defs.signing import SigningConfig, load_key_file
 from sitl_plant.plant import PlantConfig
 from sitl_plant.server import PlantServer, ServerConfig
 from sitl_plant.uncertainty import DisturbanceSpec, SensorNoiseSpec, parse_uncertainty
@@ -43,6 +44,12 @@ protocol (MAVLink 2, dialect ffb; docs/CONTRACTS.md, docs/sitl_plant.md):
   Real time: newest command held (zero-order hold); after --command-timeout-ms
   without one the actuator failsafe engages (tri-rotor: hover-trim setpoints
   for --failsafe-hold s, then motor cut; trainer: 0 V).
+signing: --signing-key-file FILE (32-byte key as 64 hex characters, the same
+  file as the companion's) signs every frame and checks every received one;
+  --signing-mode required (default) rejects unsigned packets, optional accepts
+  them but still rejects forged and replayed ones. Rejections count in
+  FFB_PLANT_STATUS.commands_rejected. The own signing timestamp is kept in
+  FILE.ts-1-1 so a restart never reuses one. A bad key file: exit code 2.
 frames: --initial-position and --initial-attitude are in the paper's frames
   (earth NWU: x north, y west, z up; angles ZYX roll, pitch, yaw), not NED."""
 
@@ -98,7 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "Delta = 1 + a/(s+b), or explicit Delta^2 coefficients like 1,3.504,3.07/1,1.1919,0.9206 "
                         "(default none)")
     p.add_argument("--disturbance", choices=("paper", "none"), default="none",
-                   help="input disturbance: paper = tri-rotor +-10%% of each input (u (1 + d), |d| <= 0.1), "
+                   help="input disturbance: paper = tri-rotor +-10%% of the thrust vector's deviation from trim "
+                        "(rho_trim + (1 + d)(rho - rho_trim), |d| <= 0.1, per component), "
                         "trainer +-1 V, piecewise constant (default none)")
     p.add_argument("--disturbance-hold", type=_nonneg_float, default=1.0, metavar="S",
                    help="seconds of plant time each disturbance value is held (default 1)")
@@ -119,6 +127,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="accepted command source component (default 191, MAV_COMP_ID_ONBOARD_COMPUTER)")
     p.add_argument("--frame-datagram", action="store_true",
                    help="send each state frame's three messages in one UDP datagram (faster lockstep)")
+    p.add_argument("--signing-key-file", metavar="FILE",
+                   help="MAVLink 2 signing key (64 hex characters); default: no signing")
+    p.add_argument("--signing-mode", choices=("required", "optional"), default=None,
+                   help="with a key: required (default) rejects unsigned packets, optional accepts them")
     p.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"),
                    help="stderr log level (default WARNING)")
     return p
@@ -153,8 +165,21 @@ def configs_from_args(args: argparse.Namespace) -> tuple[PlantConfig, ServerConf
         connection=args.mavlink, lockstep=args.lockstep, control_rate_hz=args.control_rate_hz,
         duration_s=args.duration, command_timeout_s=timeout,
         companion_system=args.companion_system, companion_component=args.companion_component,
-        frame_datagram=args.frame_datagram)
+        frame_datagram=args.frame_datagram, signing=signing_from_args(args))
     return plant, server
+
+
+def signing_from_args(args: argparse.Namespace) -> SigningConfig | None:
+    """The :class:`SigningConfig` of ``--signing-key-file``/``--signing-mode``, key file checked now.
+
+    Raises ``ValueError`` naming the file and the problem (never its content).
+    """
+    if args.signing_key_file is None:
+        if args.signing_mode is not None:
+            raise ValueError("--signing-mode needs --signing-key-file")
+        return None
+    load_key_file(args.signing_key_file)  # fail before anything starts
+    return SigningConfig(key_file=args.signing_key_file, mode=args.signing_mode or "required")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

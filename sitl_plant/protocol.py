@@ -4,8 +4,18 @@ Receive path: :func:`receive` turns one datagram (bytes) into a list of
 :class:`Command` (a validated, clamped actuator command), :class:`PeerMessage`
 (any other message from the companion: it tells the plant where the companion
 is) or :class:`Rejected` (with the counter it belongs to and a reason). It
-depends only on its arguments, so it can be fuzzed directly; MAVLink signing
-would be checked here as well.
+depends only on its arguments, so it can be fuzzed directly. With a
+:class:`mavlink_defs.signing.SigningPolicy` every parsed message is
+authenticated first (before the sender filter); a signing rejection is a
+``REJECTED`` event whose reason starts with
+:data:`mavlink_defs.signing.REJECT_PREFIX`.
+
+Who may talk: only the companion's system/component is listened to.
+Actuator commands from anyone else, or SET_ACTUATOR_CONTROL_TARGET aimed at
+another system, are ``REJECTED`` (``FFB_PLANT_STATUS.commands_rejected``); any
+other message from anyone else, or aimed at another system (a ``target_system``
+field that is neither 0 nor the plant's, e.g. COMMAND_LONG), is ``IGNORED``
+(counted locally, it does not tell the plant where the companion is).
 
 Send path: :func:`state_frame` builds the three messages of a state frame
 (ATTITUDE, LOCAL_POSITION_NED, FFB_ACTUATOR_STATE) from the paper-frame state,
@@ -23,6 +33,7 @@ from typing import Any, Union
 
 from mavlink_defs import load_dialect
 from mavlink_defs.frames import flip_axes
+from mavlink_defs.signing import REJECT_PREFIX, SigningPolicy
 
 #: Rejection counters (FFB_PLANT_STATUS fields) plus "ignored" (not counted on the wire).
 MALFORMED, REJECTED, IGNORED = "malformed", "rejected", "ignored"
@@ -123,6 +134,9 @@ def validate_message(msg: Any, policy: RxPolicy, window: StampWindow) -> RxEvent
     from_companion = (msg.get_srcSystem(), msg.get_srcComponent()) == (
         policy.companion_system, policy.companion_component)
     if name not in COMMAND_MESSAGES:
+        target = getattr(msg, "target_system", 0)
+        if from_companion and target not in (0, policy.plant_system):
+            return Rejected(IGNORED, f"ignored {name} aimed at system {target}, not {policy.plant_system}")
         if from_companion:
             return PeerMessage(name)
         return Rejected(IGNORED, f"ignored {name} from {msg.get_srcSystem()}/{msg.get_srcComponent()}")
@@ -149,10 +163,28 @@ def validate_message(msg: Any, policy: RxPolicy, window: StampWindow) -> RxEvent
     return Command(stamp, tuple(clamped), clamped != used, name)
 
 
-def receive(data: bytes, policy: RxPolicy, window: StampWindow, dialect: ModuleType | None = None) -> list[RxEvent]:
-    """The whole receive path for one datagram: bytes in, classified events out."""
-    return [m if isinstance(m, Rejected) else validate_message(m, policy, window)
-            for m in decode_datagram(data, dialect)]
+def receive(data: bytes, policy: RxPolicy, window: StampWindow, dialect: ModuleType | None = None,
+            signing: SigningPolicy | None = None) -> list[RxEvent]:
+    """The whole receive path for one datagram: bytes in, classified events out.
+
+    With ``signing``, each parsed message is checked first
+    (:meth:`SigningPolicy.check_message`, which counts it and updates the
+    stream table only for an accepted, correctly signed frame); one it does not
+    accept becomes ``Rejected(REJECTED, "signing: <verdict> ...")``.
+    """
+    out: list[RxEvent] = []
+    for m in decode_datagram(data, dialect):
+        if isinstance(m, Rejected):
+            out.append(m)
+            continue
+        if signing is not None:
+            verdict = signing.check_message(m)
+            if not verdict.accepted:
+                out.append(Rejected(REJECTED, f"{REJECT_PREFIX}{verdict.value} {m.get_type()} "
+                                              f"from {m.get_srcSystem()}/{m.get_srcComponent()}"))
+                continue
+        out.append(validate_message(m, policy, window))
+    return out
 
 
 def state_frame(

@@ -18,6 +18,12 @@ docs/sitl_plant.md.
   arrived by its start (zero-order hold), and publishes the frame. Without a
   valid command for ``command_timeout_s`` the actuator failsafe engages
   (:func:`sitl_plant.vehicles.failsafe_setpoints`).
+* Signing (``ServerConfig.signing``): every outgoing frame is MAVLink 2 signed
+  and every parsed incoming message is checked by the
+  :class:`mavlink_defs.signing.SigningPolicy` before anything else; a rejection
+  counts in ``rejected`` (``FFB_PLANT_STATUS.commands_rejected``) and in the
+  local ``rejected_signing``. Until a message of the companion is accepted the
+  plant does not know where to send, so an unsigned companion never gets a frame.
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from mavlink_defs import connect, load_dialect
+from mavlink_defs.signing import REJECT_PREFIX, SigningConfig, SigningPolicy
 from sitl_plant.plant import Plant, PlantConfig
 from sitl_plant.protocol import (
     IGNORED,
@@ -69,6 +76,7 @@ class ServerConfig:
         frame_datagram: send the three messages of a state frame in one UDP
             datagram (one write) instead of one datagram each. Same bytes, same
             order; pymavlink's ``recv_msg`` returns them one by one either way.
+        signing: MAVLink 2 signing (key file, mode); ``None`` = unsigned link.
     """
 
     connection: str = "udpin:127.0.0.1:14560"
@@ -84,6 +92,7 @@ class ServerConfig:
     statustext_per_s: float = 5.0
     max_lag_s: float = 0.25
     frame_datagram: bool = False
+    signing: SigningConfig | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.control_rate_hz, int) and self.control_rate_hz > 0):
@@ -109,7 +118,8 @@ class Counters:
     clamped: int = 0
     malformed: int = 0
     failsafe_entries: int = 0
-    ignored: int = 0  # well-formed messages from others: logged, not on the wire
+    ignored: int = 0  # well-formed messages from others (or aimed at others): logged, not on the wire
+    rejected_signing: int = 0  # of ``rejected``: unsigned / badly signed / replayed / too old
     deadline_misses: int = 0  # real time: frames published more than a period late
     frames: int = 0
 
@@ -234,7 +244,11 @@ class PlantServer:
                              else self.dialect.FFB_VEHICLE_QUADROTOR_TRAINER)
         self.mav_type = (self.dialect.MAV_TYPE_TRICOPTER if self.spec.name == "trirotor"
                          else self.dialect.MAV_TYPE_QUADROTOR)
+        # The key is loaded before the socket is bound: a bad key file stops start-up here (ValueError).
+        self.signing = SigningPolicy.from_config(server_config.signing) if server_config.signing else None
         self.link = Link(server_config.connection, server_config.plant_system, server_config.plant_component)
+        if self.signing is not None:
+            self.signing.attach(self.link.conn)  # signs every frame the link's mav packs
         self.k = 0  # control step index: plant time t_k = k * period
         self.failsafe = False
         self.saturated = False  # a clamp happened in the last control period
@@ -344,7 +358,7 @@ class PlantServer:
             data, addr = got
             window = StampWindow(awaited=self.t_us if self.sc.lockstep else None,
                                  newest=self.t_us, last_accepted=self._last_accepted_us)
-            for event in receive(data, self.policy, window, self.dialect):
+            for event in receive(data, self.policy, window, self.dialect, self.signing):
                 if isinstance(event, Rejected):
                     self._count_rejection(event)
                     continue
@@ -368,6 +382,8 @@ class PlantServer:
             self.counters.malformed += 1
         elif event.counter == REJECTED:
             self.counters.rejected += 1
+            if event.reason.startswith(REJECT_PREFIX):
+                self.counters.rejected_signing += 1
         else:
             assert event.counter == IGNORED
             self.counters.ignored += 1
@@ -404,11 +420,14 @@ class PlantServer:
                 self._run_realtime()
         finally:
             c = self.counters
-            _log.info("plant stopped at t=%.3f s: %d frames, %d accepted, %d rejected, %d clamped, "
-                      "%d malformed, %d failsafe entries, %d deadline misses; %.0f us CPU per frame",
-                      self.t_us / 1e6, c.frames, c.accepted, c.rejected, c.clamped, c.malformed,
-                      c.failsafe_entries, c.deadline_misses, (time.process_time() - cpu0) / max(c.frames, 1) * 1e6)
+            _log.info("plant stopped at t=%.3f s: %d frames, %d accepted, %d rejected (%d signing), %d clamped, "
+                      "%d malformed, %d ignored, %d failsafe entries, %d deadline misses; %.0f us CPU per frame",
+                      self.t_us / 1e6, c.frames, c.accepted, c.rejected, c.rejected_signing, c.clamped, c.malformed,
+                      c.ignored, c.failsafe_entries, c.deadline_misses,
+                      (time.process_time() - cpu0) / max(c.frames, 1) * 1e6)
             self.link.close()
+            if self.signing is not None:
+                self.signing.close()  # after the last send: persists the own timestamp
         return 0
 
     def _advance(self, u_phys: Sequence[float]) -> None:
