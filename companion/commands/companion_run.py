@@ -20,6 +20,7 @@ from companion.runtime.link import LinkError
 from companion.runtime.session import Session
 from companion.runtime.summary import format_table
 from companion.trajectories import WaypointFileError, default_trajectory_name, make_trajectory
+from mavlink_defs.signing import SigningConfig, load_key_file
 
 _log = logging.getLogger(__name__)
 
@@ -54,6 +55,12 @@ def add_loop_arguments(p: argparse.ArgumentParser, duration_default: float | Non
                         "default) or the companion's own estimate from its commands")
     p.add_argument("--connect-timeout", type=positive_float, default=10.0, metavar="S",
                    help="give up if no state arrives within S seconds of the start (default 10)")
+    p.add_argument("--signing-key-file", metavar="FILE",
+                   help="MAVLink 2 signing key, 64 hex characters (give the plant/vehicle the same file); "
+                        "default: no signing")
+    p.add_argument("--signing-mode", choices=("required", "optional"), default=None,
+                   help="with a key: required (default) rejects unsigned packets; optional accepts them but "
+                        "still rejects forged and replayed ones")
     p.add_argument("--json", metavar="PATH", help="write the run summary as JSON")
     p.add_argument("--no-telemetry", action="store_true", help="do not publish telemetry on Zenoh")
     p.add_argument("--vehicle-id", default=None, help="telemetry vehicle id (default <vehicle>-1)")
@@ -63,6 +70,20 @@ def add_loop_arguments(p: argparse.ArgumentParser, duration_default: float | Non
         tel_config.add_arguments(p)
     except Exception:  # telemetry not installed: the options are simply absent
         pass
+
+
+def signing_config(args: argparse.Namespace) -> SigningConfig | None:
+    """The :class:`SigningConfig` of ``--signing-key-file``/``--signing-mode``; the key file is read now.
+
+    Raises ``ValueError`` naming the file and the problem (never its content),
+    so a bad key stops the command before anything starts.
+    """
+    if args.signing_key_file is None:
+        if args.signing_mode is not None:
+            raise ValueError("--signing-mode needs --signing-key-file")
+        return None
+    load_key_file(args.signing_key_file)
+    return SigningConfig(key_file=args.signing_key_file, mode=args.signing_mode or "required")
 
 
 def loop_config(args: argparse.Namespace) -> LoopConfig:
@@ -135,8 +156,9 @@ def _run(args: argparse.Namespace) -> int:
         cfg = loop_config(args)
         traj = make_trajectory(args.trajectory or default_trajectory_name(args.vehicle), args.vehicle)
         output = args.output or ("hil" if args.profile == "sitl" else "set_actuator_control_target")
-        link = LinkConfig(connection=args.mavlink, target_system=args.target_system, profile=args.profile,
-                          output=output, require_position=args.vehicle == "trirotor")
+        link = LinkConfig(connection=args.mavlink, target_system=args.target_system,
+                          target_component=args.target_component, profile=args.profile, output=output,
+                          require_position=args.vehicle == "trirotor", signing=signing_config(args))
     except (ValueError, WaypointFileError) as exc:
         print(f"ffb companion: error: {exc}")
         return 2
@@ -175,7 +197,12 @@ def register(sub: "argparse._SubParsersAction") -> None:
                         "ATTITUDE/LOCAL_POSITION_NED at the loop rate and send actuator outputs")
     p.add_argument("--output", choices=("set_actuator_control_target", "do_set_actuator"), default=None,
                    help="autopilot profile: actuator message (default set_actuator_control_target)")
-    p.add_argument("--target-system", type=int, default=1, help="the vehicle's MAVLink system id (default 1)")
+    p.add_argument("--target-system", type=int, default=1,
+                   help="the vehicle's MAVLink system id; messages from other systems are ignored and counted "
+                        "(default 1)")
+    p.add_argument("--target-component", type=int, default=1,
+                   help="the vehicle's component id, 0 = any; messages from other components are ignored and "
+                        "counted (default 1, the autopilot)")
     p.add_argument("--trajectory", default=None,
                    help="helix (tri-rotor default), square (trainer default), hold, or a waypoint FILE.csv")
     p.set_defaults(func=_run)

@@ -15,32 +15,47 @@ import sys
 import time
 from dataclasses import replace
 
-from companion.commands.companion_run import Telemetry, add_loop_arguments, loop_config, stop_on_signals, write_json
+from companion.commands.companion_run import (
+    Telemetry,
+    add_loop_arguments,
+    loop_config,
+    signing_config,
+    stop_on_signals,
+    write_json,
+)
 from companion.runtime.config import LinkConfig, LoopConfig
 from companion.runtime.link import LinkError
 from companion.runtime.plant_process import PlantOptions, PlantProcess
 from companion.runtime.session import Session
 from companion.runtime.summary import format_table
 from companion.trajectories import DEFAULT_START, default_trajectory_name, make_trajectory
+from mavlink_defs.signing import SigningConfig
 
 _log = logging.getLogger(__name__)
 DEFAULT_DURATION_S = 25.0
 
 
 def run_scenario(cfg: LoopConfig, *, uncertainty: str, disturbance: str, seed: int, label: str,
-                 telemetry=None, stop=None):
-    """One plant child + one companion session; the child is always stopped. Returns the RunResult."""
+                 telemetry=None, stop=None, signing: SigningConfig | None = None):
+    """One plant child + one companion session; the child is always stopped. Returns the RunResult.
+
+    With ``signing`` both ends sign with the same key file and mode.
+    """
     traj = make_trajectory(default_trajectory_name(cfg.vehicle), cfg.vehicle)
     opts = PlantOptions(vehicle=cfg.vehicle, lockstep=cfg.lockstep, rate_hz=cfg.rate_hz, uncertainty=uncertainty,
-                        disturbance=disturbance, seed=seed, initial_position=DEFAULT_START)
+                        disturbance=disturbance, seed=seed, initial_position=DEFAULT_START,
+                        signing_key_file=str(signing.key_file) if signing else None,
+                        signing_mode=signing.mode if signing else "required")
     with PlantProcess(opts) as plant:
-        session = Session(cfg, LinkConfig(connection=plant.connection), traj, telemetry=telemetry, label=label)
+        link = LinkConfig(connection=plant.connection, signing=signing)
+        session = Session(cfg, link, traj, telemetry=telemetry, label=label)
         return session.run(stop_event=stop)
 
 
 def _demo(args: argparse.Namespace) -> int:
     try:
         cfg = loop_config(args)
+        signing = signing_config(args)  # a bad key file stops here, before the plant starts
         tel = Telemetry(args, args.vehicle, record=args.record)
     except Exception as exc:
         print(f"ffb demo: error: {exc}")
@@ -57,7 +72,7 @@ def _demo(args: argparse.Namespace) -> int:
     try:
         with stop_on_signals() as stop:
             main = run_scenario(cfg, uncertainty=args.uncertainty, disturbance=args.disturbance, seed=args.seed,
-                                label=label, telemetry=tel.bus, stop=stop)
+                                label=label, telemetry=tel.bus, stop=stop, signing=signing)
             results.append(main)
             if args.plots and not stop.is_set():
                 extra_cfg = replace(cfg, lockstep=True)
@@ -65,7 +80,7 @@ def _demo(args: argparse.Namespace) -> int:
                     if lab == label or stop.is_set():
                         continue
                     results.append(run_scenario(extra_cfg, uncertainty=unc, disturbance=dist, seed=args.seed,
-                                                label=lab))
+                                                label=lab, signing=signing))
     except (LinkError, RuntimeError) as exc:
         print(f"ffb demo: error: {exc}")
         return 1

@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from mavlink_defs.signing import SigningConfig
+
 VEHICLES = ("trirotor", "quadrotor")
 MODES = ("ffb", "fb")
 PROFILES = ("sitl", "autopilot")
@@ -18,7 +20,9 @@ class LinkConfig:
     Attributes:
         connection: pymavlink connection string (``udpout:127.0.0.1:14560``, ``udpin:...``, ``tcp:...``, serial).
         target_system: the vehicle's system id; the companion uses it too (component 191).
-        target_component: the vehicle's component (1, MAV_COMP_ID_AUTOPILOT1).
+            Only messages from this system are listened to.
+        target_component: the vehicle's component (1, MAV_COMP_ID_AUTOPILOT1); only
+            messages from it are listened to.
         source_component: the companion's component (191, MAV_COMP_ID_ONBOARD_COMPUTER).
         profile: ``sitl`` or ``autopilot``.
         output: ``hil`` (HIL_ACTUATOR_CONTROLS, the sitl profile's),
@@ -26,6 +30,8 @@ class LinkConfig:
         heartbeat_period_s: HEARTBEAT period, s.
         require_position: autopilot profile: emit frames only once a
             LOCAL_POSITION_NED has arrived (the tri-rotor needs position).
+        signing: MAVLink 2 signing (key file, ``required``/``optional``), or ``None``
+            for an unsigned link. The key itself never appears in the config.
     """
 
     connection: str = "udpout:127.0.0.1:14560"
@@ -36,6 +42,7 @@ class LinkConfig:
     output: str = "hil"
     heartbeat_period_s: float = 1.0
     require_position: bool = False
+    signing: SigningConfig | None = None
 
     def __post_init__(self) -> None:
         if self.profile not in PROFILES:
@@ -48,6 +55,8 @@ class LinkConfig:
             raise ValueError("the autopilot profile sends set_actuator_control_target or do_set_actuator")
         if not 1 <= self.target_system <= 255:
             raise ValueError(f"target system must be 1..255, got {self.target_system}")
+        if not 0 <= self.target_component <= 255:
+            raise ValueError(f"target component must be 0..255, got {self.target_component}")
 
 
 @dataclass(frozen=True)

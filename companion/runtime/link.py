@@ -15,6 +15,13 @@ Profiles (``docs/CONTRACTS.md``):
   with the newest position; commands go out as ``SET_ACTUATOR_CONTROL_TARGET``
   (group 0) or ``MAV_CMD_DO_SET_ACTUATOR`` (``COMMAND_LONG``, actuators 1-6),
   chosen by :attr:`LinkConfig.output`.
+
+Who may talk (``docs/hardening.md``): with :attr:`LinkConfig.signing` every
+outgoing frame is MAVLink 2 signed and every incoming one is authenticated by a
+:class:`mavlink_defs.signing.SigningPolicy` first. Then only messages from the
+vehicle (``target_system``/``target_component``) that are not addressed to
+someone else are used. Everything else is counted by reason in
+:class:`LinkCounters`.
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ import numpy as np
 from companion.runtime.config import LinkConfig
 from mavlink_defs import connect
 from mavlink_defs.frames import flip_axes
+from mavlink_defs.signing import SigningPolicy, is_signing_rejection
 
 _log = logging.getLogger(__name__)
 
@@ -96,16 +104,48 @@ def state_from_mavlink(attitude_msg, position_msg, actuator_msg, rx_time: float)
     return StateFrame(t_us, att, rates, pos, vel, act, rx_time)
 
 
+#: The rejection counters of :class:`LinkCounters`, one per reason (their sum is ``rx_rejected``).
+REJECTION_REASONS = ("rx_foreign", "rx_other_target", "rx_rejected_signing", "bad_data")
+
+
 @dataclass
 class LinkCounters:
-    """Link statistics: messages received, rejected (wrong sender), sent, frames."""
+    """Link statistics (counts since the link was made).
+
+    Attributes:
+        rx_messages: well-formed, authenticated messages parsed (from anyone).
+        rx_foreign: of those, from a system/component other than the vehicle's.
+        rx_other_target: of those, from the vehicle but addressed to another system or
+            component (a ``target_system``/``target_component`` field neither 0 nor ours).
+        rx_echo: of those, our own messages echoed back (e.g. by a router); not a rejection.
+        rx_rejected_signing: frames the signing policy rejected (unsigned in required
+            mode, bad signature, replay, stream too old).
+        bad_data: bytes that did not parse (bad CRC, wrong length, receive errors).
+        tx_messages: messages sent.
+        frames: state frames completed.
+        frames_inconsistent: frames whose messages carried different time stamps.
+    """
 
     rx_messages: int = 0
-    rx_rejected: int = 0
+    rx_foreign: int = 0
+    rx_other_target: int = 0
+    rx_echo: int = 0
+    rx_rejected_signing: int = 0
     tx_messages: int = 0
     frames: int = 0
     frames_inconsistent: int = 0
     bad_data: int = 0
+
+    @property
+    def rx_rejected(self) -> int:
+        """Everything received and not used for a reason that is a rejection (sum over reasons)."""
+        return self.rx_foreign + self.rx_other_target + self.rx_rejected_signing + self.bad_data
+
+    def rejections(self) -> dict[str, int]:
+        """``{reason: count}`` for :data:`REJECTION_REASONS` plus their total ``rx_rejected``."""
+        d = {name: getattr(self, name) for name in REJECTION_REASONS}
+        d["rx_rejected"] = self.rx_rejected
+        return d
 
 
 @dataclass
@@ -114,7 +154,10 @@ class MavlinkLink:
 
     Use :meth:`open`, then :meth:`poll` for frames, :meth:`send_actuators`,
     :meth:`heartbeat_if_due`, :meth:`close`. Only messages from
-    ``cfg.target_system`` are accepted; others are counted in ``rx_rejected``.
+    ``cfg.target_system``/``cfg.target_component`` (0: any component) that are
+    not addressed to another system or component are used; the others are
+    counted by reason (:class:`LinkCounters`, total ``rx_rejected``).
+    :meth:`rejection_events` says which counters grew, at most once per second each.
     """
 
     cfg: LinkConfig
@@ -127,29 +170,87 @@ class MavlinkLink:
         self._last_hb = -math.inf
         self._mav = None
         self._vehicle_heard = False
+        self._signing: SigningPolicy | None = None
+        self._reported: dict[str, int] = {}
+        self._reported_at: dict[str, float] = {}
+        self._reported_total = 0
 
     # -- connection -------------------------------------------------------------------------
     def open(self) -> None:
-        """Open the connection and send the first HEARTBEAT (the plant learns our address)."""
+        """Open the connection (signed if configured) and send the first HEARTBEAT.
+
+        Raises ``LinkError`` for a connection that cannot be opened or a signing
+        key/timestamp file that cannot be used (the message names the file).
+        """
+        signing = None
+        if self.cfg.signing is not None:
+            try:
+                signing = SigningPolicy.from_config(self.cfg.signing)
+            except ValueError as exc:
+                raise LinkError(str(exc)) from None
         try:
-            self._conn = connect(self.cfg.connection, self.cfg.target_system, self.cfg.source_component)
+            conn = connect(self.cfg.connection, self.cfg.target_system, self.cfg.source_component)
         except Exception as exc:  # pymavlink raises assorted OSErrors/ValueErrors
             raise LinkError(f"cannot open MAVLink connection {self.cfg.connection!r}: {exc}") from exc
-        self._mav = self._conn.mav
+        if signing is not None:
+            try:
+                signing.attach(conn)
+            except ValueError as exc:
+                conn.close()
+                raise LinkError(str(exc)) from None
+        self._conn, self._signing = conn, signing
+        self._mav = conn.mav
         self.heartbeat_if_due(time.monotonic())
 
     def close(self) -> None:
-        """Close the connection (idempotent)."""
+        """Close the connection, then the signing policy (persists its timestamp). Idempotent."""
         if self._conn is not None:
             try:
                 self._conn.close()
             except Exception:  # pragma: no cover - closing a dead socket
                 pass
             self._conn = None
+        if self._signing is not None:
+            self._signing.close()
+            self._signing = None
+
+    def local_address(self) -> tuple | None:
+        """The bound local (host, port) of a UDP connection (e.g. an ephemeral udpout port), else ``None``."""
+        sock = getattr(self._conn, "port", None)
+        try:
+            return sock.getsockname() if sock is not None else None
+        except (AttributeError, OSError):
+            return None
+
+    @property
+    def signing(self) -> SigningPolicy | None:
+        """The signing policy while the link is open and signed, else ``None``."""
+        return self._signing
+
+    def rejection_events(self, now: float, min_interval_s: float = 1.0) -> list[tuple[str, int]]:
+        """``(reason, count)`` for each rejection counter that grew since it was last reported.
+
+        A reason is reported at most once per ``min_interval_s`` (s, on the
+        caller's clock ``now``), so a flood cannot swamp the telemetry bus; the
+        count is that reason's total so far.
+        """
+        c = self.counters
+        total = c.rx_rejected
+        if total == self._reported_total:
+            return []
+        out = []
+        for name in REJECTION_REASONS:
+            n = getattr(c, name)
+            if n > self._reported.get(name, 0) and now - self._reported_at.get(name, -math.inf) >= min_interval_s:
+                self._reported[name] = n
+                self._reported_at[name] = now
+                out.append((name, n))
+        self._reported_total = sum(self._reported.values())
+        return out
 
     @property
     def vehicle_heard(self) -> bool:
-        """True once any message from the target system has arrived."""
+        """True once a message from the vehicle (accepted by the filters) has arrived."""
         return self._vehicle_heard
 
     def _send(self, fn, *args) -> None:
@@ -215,15 +316,26 @@ class MavlinkLink:
 
     def _handle(self, msg, clock) -> StateFrame | None:
         mtype = msg.get_type()
+        c = self.counters
         if mtype == "BAD_DATA":
-            self.counters.bad_data += 1
+            if is_signing_rejection(msg):
+                c.rx_rejected_signing += 1
+            else:
+                c.bad_data += 1
             return None
-        self.counters.rx_messages += 1
-        if msg.get_srcSystem() != self.cfg.target_system:
-            self.counters.rx_rejected += 1
+        c.rx_messages += 1
+        cfg = self.cfg
+        src_sys, src_comp = msg.get_srcSystem(), msg.get_srcComponent()
+        if src_sys == cfg.target_system and src_comp == cfg.source_component:
+            c.rx_echo += 1  # our own message echoed by a router
             return None
-        if msg.get_srcComponent() == self.cfg.source_component:
-            return None  # our own echo through a router
+        if src_sys != cfg.target_system or (cfg.target_component and src_comp != cfg.target_component):
+            c.rx_foreign += 1
+            return None
+        if (getattr(msg, "target_system", 0) not in (0, cfg.target_system)
+                or getattr(msg, "target_component", 0) not in (0, cfg.source_component)):
+            c.rx_other_target += 1
+            return None
         self._vehicle_heard = True
         if mtype == "ATTITUDE":
             self._att = msg

@@ -257,7 +257,9 @@ class Loop:
         tel.publish("loop", t, steps=self.steps, step_us=step_us, period_us=period_us,
                     jitter_us=abs(period_us - 1e6 * self.cfg.dt) if period_us else 0.0,
                     deadline_misses=self.deadline_misses, rx_messages=c.rx_messages,
-                    rx_rejected=c.rx_rejected, tx_messages=c.tx_messages, failsafe=self.failsafe.active)
+                    tx_messages=c.tx_messages, failsafe=self.failsafe.active, **c.rejections())
+        for reason, count in self.link.rejection_events(self.clock()):  # at most 1/s per reason
+            tel.publish("events", t, kind="packet_rejected", detail=reason, count=count)
 
     def _no_state(self, now: float) -> None:
         """No fresh frame this poll: timeout check and the failsafe output at the loop rate."""
@@ -375,10 +377,13 @@ class Loop:
         duration = cfg.duration_s if cfg.duration_s is not None else (float(log.t[-1]) if n else 0.0)
         if n and log.t[-1] < duration - 2 * cfg.dt:
             duration = float(log.t[-1])
+        c = self.link.counters
         summary = summarize(log, self.traj, duration_s=duration, lockstep=cfg.lockstep, rate_hz=cfg.rate_hz,
                             saturated_steps=self.saturated_steps, step_us=step_us,
-                            deadline_misses=self.deadline_misses, failsafe_events=self.failsafe.entries)
-        c = self.link.counters
-        counters = {"rx_messages": c.rx_messages, "rx_rejected": c.rx_rejected, "tx_messages": c.tx_messages,
-                    "frames": c.frames, "frames_inconsistent": c.frames_inconsistent, "bad_data": c.bad_data}
+                            deadline_misses=self.deadline_misses, failsafe_events=self.failsafe.entries,
+                            link=c.rejections())
+        counters = {"rx_messages": c.rx_messages, "tx_messages": c.tx_messages, "rx_echo": c.rx_echo,
+                    "frames": c.frames, "frames_inconsistent": c.frames_inconsistent, **c.rejections()}
+        if self.link.signing is not None:
+            counters.update({f"signing_{k}": v for k, v in self.link.signing.counters.as_dict().items()})
         return RunResult(summary, log, step_us, np.array(rec.latency_us), list(self.events), counters)

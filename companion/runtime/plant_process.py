@@ -50,6 +50,9 @@ class PlantOptions:
         seed: RNG seed of the plant.
         initial_position: tri-rotor start, m, earth NWU (z up).
         duration_s: plant stops after this much plant time (s), or ``None``.
+        signing_key_file: MAVLink 2 signing key file (64 hex characters) given to the
+            plant (``--signing-key-file``), or ``None`` for an unsigned link.
+        signing_mode: ``required`` or ``optional`` (``--signing-mode``), with a key.
         extra: further raw arguments.
     """
 
@@ -61,6 +64,8 @@ class PlantOptions:
     seed: int = 0
     initial_position: tuple[float, float, float] | None = None
     duration_s: float | None = None
+    signing_key_file: str | None = None
+    signing_mode: str = "required"
     extra: list[str] = field(default_factory=list)
 
 
@@ -88,6 +93,8 @@ class PlantProcess:
             a += ["--initial-position", ",".join(f"{v:g}" for v in o.initial_position)]
         if o.duration_s is not None:
             a += ["--duration", f"{o.duration_s:g}"]
+        if o.signing_key_file is not None:
+            a += ["--signing-key-file", str(o.signing_key_file), "--signing-mode", o.signing_mode]
         return a + list(o.extra)
 
     def start(self) -> "PlantProcess":

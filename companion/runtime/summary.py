@@ -41,13 +41,16 @@ def step_overshoot_pct(t: np.ndarray, y: np.ndarray, steps: list, channel: int) 
 
 def summarize(log: RunLog, trajectory: Trajectory, *, duration_s: float, lockstep: bool, rate_hz: float,
               saturated_steps: int, step_us: np.ndarray, deadline_misses: int, failsafe_events: int,
-              settle_s: float = 2.0) -> dict[str, Any]:
+              settle_s: float = 2.0, link: dict[str, int] | None = None) -> dict[str, Any]:
     """Build the summary dictionary.
 
     ``model_match_max`` is the largest ``|y - y_nominal|`` after ``settle_s``
     (reported as ``model_match_after_s``), ``rms_error`` and ``max_error`` are over
     the whole run; all in the channel's unit (m or rad). Samples taken in
-    failsafe are excluded from the error figures.
+    failsafe are excluded from the error figures. ``link``, if given, becomes
+    the ``"link"`` key: the link's rejection counters by reason
+    (``rx_foreign``, ``rx_other_target``, ``rx_rejected_signing``, ``bad_data``,
+    their total ``rx_rejected``; counts).
     """
     t = log.t
     ok = ~log.extra.get("failsafe", np.zeros(len(t), dtype=bool)).astype(bool)
@@ -66,7 +69,7 @@ def summarize(log: RunLog, trajectory: Trajectory, *, duration_s: float, lockste
         }
     limits = np.max(np.abs(log.actuator_limits), axis=1)
     peak = np.max(np.abs(log.actuators), axis=0) if len(t) else np.zeros(len(limits))
-    return {
+    out = {
         "vehicle": log.vehicle,
         "mode": log.mode,
         "duration_s": float(duration_s),
@@ -88,6 +91,9 @@ def summarize(log: RunLog, trajectory: Trajectory, *, duration_s: float, lockste
         "failsafe_events": int(failsafe_events),
         "model_match_after_s": float(settle_s),
     }
+    if link is not None:
+        out["link"] = {str(k): int(v) for k, v in link.items()}
+    return out
 
 
 def format_table(summary: dict[str, Any]) -> str:

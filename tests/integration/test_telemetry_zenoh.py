@@ -52,7 +52,8 @@ def topic_fields(k: int, n_ch: int = 3) -> dict[str, dict[str, Any]]:
                           normalized=[1 / 24, 2 / 24, 3 / 24, k / 24], saturated=[False, False, False, k % 2 == 0],
                           saturated_steps=k // 2),
         "loop": dict(steps=k, step_us=80.0, period_us=2000.0, jitter_us=3.0, deadline_misses=0,
-                     rx_messages=3 * k, rx_rejected=0, tx_messages=k, failsafe=False),
+                     rx_messages=3 * k, rx_rejected=0, rx_foreign=0, rx_other_target=0, rx_rejected_signing=0,
+                     bad_data=0, tx_messages=k, failsafe=False),
         "events": dict(kind="saturation", detail=f"step {k}", count=k),
     }
 

@@ -33,7 +33,8 @@ EXAMPLES = {
     ),
     "loop": dict(
         steps=1000, step_us=85.5, period_us=2001.0, jitter_us=12.0, deadline_misses=0,
-        rx_messages=3000, rx_rejected=1, tx_messages=1000, failsafe=False,
+        rx_messages=3000, rx_rejected=1, rx_foreign=1, rx_other_target=0, rx_rejected_signing=0, bad_data=0,
+        tx_messages=1000, failsafe=False,
     ),
     "events": dict(kind="failsafe_enter", detail="link lost for 0.5 s", count=1),
 }
