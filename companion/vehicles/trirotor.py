@@ -131,18 +131,6 @@ ACTUATOR_NAMES = ["motor1", "motor2", "motor3", "servo1", "servo2", "servo3"]
 OUTPUT_NAMES = ["roll", "pitch", "yaw", "x", "y", "z"]
 
 
-def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a x b`` for 3-vectors (a fast special case of ``np.cross``)."""
-    a0, a1, a2 = a
-    b0, b1, b2 = b
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
-
-
-def skew(a: np.ndarray) -> np.ndarray:
-    """Skew matrix ``S(a)`` with ``S(a) b = a x b``."""
-    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-
-
 def rotation(eta: np.ndarray) -> np.ndarray:
     """Body-to-earth rotation ``Rz(psi) Ry(theta) Rx(phi)`` (FLU -> NWU)."""
     phi, theta, psi = eta
@@ -166,23 +154,6 @@ def euler_rate_matrix(eta: np.ndarray) -> np.ndarray:
     return np.array([[1.0, sf * tt, cf * tt], [0.0, cf, -sf], [0.0, sf / ct, cf / ct]])
 
 
-def _psi_partials(phi: float, theta: float):
-    """First and second partial derivatives of ``Psi`` w.r.t. (phi, theta)."""
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(theta), math.sin(theta)
-    tt = st / ct
-    sec2 = 1.0 / ct**2
-    z = 0.0
-    d_f = np.array([[z, cf * tt, -sf * tt], [z, -sf, -cf], [z, cf / ct, -sf / ct]])
-    d_t = np.array([[z, sf * sec2, cf * sec2], [z, z, z], [z, sf * tt / ct, cf * tt / ct]])
-    d_ff = np.array([[z, -sf * tt, -cf * tt], [z, -cf, sf], [z, -sf / ct, -cf / ct]])
-    d_ft = np.array([[z, cf * sec2, -sf * sec2], [z, z, z], [z, cf * tt / ct, -sf * tt / ct]])
-    k2 = 2.0 * sec2 * tt
-    k3 = (1.0 + st**2) / ct**3
-    d_tt = np.array([[z, sf * k2, cf * k2], [z, z, z], [z, sf * k3, cf * k3]])
-    return d_f, d_t, d_ff, d_ft, d_tt
-
-
 def gravity_body(eta: np.ndarray, g: float) -> np.ndarray:
     """Gravity in body FLU, m/s^2: ``g (sin theta, -sin phi cos theta, -cos phi cos theta)``."""
     phi, theta = eta[0], eta[1]
@@ -193,19 +164,6 @@ def rho(xa: np.ndarray) -> np.ndarray:
     """``rho = (w_i^2 sin a_i, w_i^2 cos a_i)``, (rad/s)^2."""
     w2 = xa[:3] ** 2
     return np.concatenate([w2 * np.sin(xa[3:]), w2 * np.cos(xa[3:])])
-
-
-def rho_jacobian(xa: np.ndarray) -> np.ndarray:
-    """``J(x_a) = d rho / d x_a`` (6x6, the paper's ``N``)."""
-    w, a = xa[:3], xa[3:]
-    s, c = np.sin(a), np.cos(a)
-    J = np.zeros((6, 6))
-    i = np.arange(3)
-    J[i, i] = 2 * w * s
-    J[i, i + 3] = w**2 * c
-    J[i + 3, i] = 2 * w * c
-    J[i + 3, i + 3] = -(w**2) * s
-    return J
 
 
 def dynamics(x: np.ndarray, u_a: np.ndarray, p: TriRotorParams = NOMINAL) -> np.ndarray:
@@ -258,9 +216,24 @@ class FLResult:
 
 
 @lru_cache(maxsize=8)
-def _constant_matrices(p: TriRotorParams):
-    """``(I, I^-1, G_t, G_f, A_a, B_a)`` of ``p`` (computed once per parameter set)."""
-    return p.I, np.diag(1.0 / np.asarray(p.inertia)), p.G_t, p.G_f, p.A_a, p.B_a
+def _float_constants(p: TriRotorParams):
+    """Parameters of ``p`` as plain floats and row tuples (computed once per parameter set)."""
+    return (tuple(float(i) for i in p.inertia), tuple(tuple(r) for r in p.G_t.tolist()),
+            tuple(tuple(r) for r in p.G_f.tolist()), float(p.c_m), float(p.c_s), float(p.k_m), float(p.k_s),
+            float(p.g))
+
+
+def _cross(ax: float, ay: float, az: float, bx: float, by: float, bz: float) -> tuple[float, float, float]:
+    return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+
+
+def _rows_times(rows, vec) -> tuple[float, float, float]:
+    """``G @ vec`` for a 3x6 ``G`` given as row tuples."""
+    v0, v1, v2, v3, v4, v5 = vec
+    (a0, a1, a2, a3, a4, a5), (b0, b1, b2, b3, b4, b5), (c0, c1, c2, c3, c4, c5) = rows
+    return (a0 * v0 + a1 * v1 + a2 * v2 + a3 * v3 + a4 * v4 + a5 * v5,
+            b0 * v0 + b1 * v1 + b2 * v2 + b3 * v3 + b4 * v4 + b5 * v5,
+            c0 * v0 + c1 * v1 + c2 * v2 + c3 * v3 + c4 * v4 + c5 * v5)
 
 
 def output_derivative_terms(x: np.ndarray, p: TriRotorParams = NOMINAL, motor_floor: float = 0.0):
@@ -268,50 +241,115 @@ def output_derivative_terms(x: np.ndarray, p: TriRotorParams = NOMINAL, motor_fl
 
     Motor speeds below ``motor_floor`` are raised to it in ``J(x_a)`` (not in
     ``rho``). Returns ``(beta, drift, floored)``.
+
+    The chain rule of METHOD.md section 5 written on plain floats (the loop's
+    hot path: about four times faster than the same algebra on 3x3 numpy
+    arrays). Notation: ``Psi`` and its partial derivatives act on a body-rate
+    vector ``a`` only through ``P = sin(phi) a_y + cos(phi) a_z`` and
+    ``Q = cos(phi) a_y - sin(phi) a_z``; the position part uses
+    ``R_dd v + 2 R_d v' + R v'' = R (w x (w x v) + w' x v + 2 w x v' + v'')``
+    with ``R_d = R S(w)``, ``R_dd = R (S(w)^2 + S(w'))``.
     """
-    v, w, eta, xa = x[0:3], x[3:6], x[6:9], x[12:18]
-    I, I_inv, Gt, Gf, A_a, B_a = _constant_matrices(p)
-    xa_j = xa.copy()
-    floored = bool(np.any(xa_j[:3] < motor_floor))
-    xa_j[:3] = np.maximum(xa_j[:3], motor_floor)
-    J = rho_jacobian(xa_j)
-    r = rho(xa)
-    rho_d0 = J @ (A_a @ xa)  # rho' with u_a = 0
-    JB = J @ B_a  # d rho' / d u_a
+    (vx, vy, vz, wx, wy, wz, phi, theta, psi, _px, _py, _pz,
+     m1, m2, m3, a1, a2, a3) = np.asarray(x, dtype=float).tolist()
+    (ix, iy, iz), Gt, Gf, c_m, c_s, k_m, k_s, g = _float_constants(p)
+    sin, cos = math.sin, math.cos
 
-    Iw = I @ w
-    wd = I_inv @ (-cross(w, Iw) + Gt @ r)
-    vd = gravity_body(eta, p.g) - cross(w, v) + Gf @ r
+    # Thrust vector rho, its Jacobian J (floored speeds), rho' at u_a = 0 and d rho'/d u_a = J B_a.
+    speeds, tilts = (m1, m2, m3), (a1, a2, a3)
+    floored = min(speeds) < motor_floor
+    rh, rc, dh0, dc0 = [], [], [], []
+    jb_hw, jb_ha, jb_cw, jb_ca = [], [], [], []
+    for m, a in zip(speeds, tilts):
+        s, c = sin(a), cos(a)
+        q = m * m
+        rh.append(q * s)
+        rc.append(q * c)
+        mj = m if m >= motor_floor else motor_floor
+        jhw, jha, jcw, jca = 2.0 * mj * s, mj * mj * c, 2.0 * mj * c, -mj * mj * s
+        dm, da = c_m * m, c_s * a
+        dh0.append(jhw * dm + jha * da)
+        dc0.append(jcw * dm + jca * da)
+        jb_hw.append(jhw * k_m)
+        jb_ha.append(jha * k_s)
+        jb_cw.append(jcw * k_m)
+        jb_ca.append(jca * k_s)
+    r = rh + rc
+    rho_d0 = dh0 + dc0
 
-    # Euler angles.
-    phi, theta = eta[0], eta[1]
-    Psi = euler_rate_matrix(eta)
-    d_f, d_t, d_ff, d_ft, d_tt = _psi_partials(phi, theta)
-    etad = Psi @ w
-    fd, td = etad[0], etad[1]
-    Psi_d = d_f * fd + d_t * td
-    etadd = Psi_d @ w + Psi @ wd
-    fdd, tdd = etadd[0], etadd[1]
-    Psi_dd = d_ff * fd**2 + 2.0 * d_ft * fd * td + d_tt * td**2 + d_f * fdd + d_t * tdd
-    # w'' = -I^-1 (S(w') I w + S(w) I w') + I^-1 Gt rho'
-    wdd0 = I_inv @ (-(cross(wd, Iw) + cross(w, I @ wd)) + Gt @ rho_d0)
-    eta3_0 = Psi_dd @ w + 2.0 * Psi_d @ wd + Psi @ wdd0
-    beta_eta = Psi @ I_inv @ Gt @ JB
+    def times_jb(rows):
+        """``G @ J B_a`` (3x6) for ``G`` as row tuples; columns in the order of ``u_a``."""
+        out = []
+        for row in rows:
+            out.append([row[i] * jb_hw[i] + row[i + 3] * jb_cw[i] for i in range(3)]
+                       + [row[i] * jb_ha[i] + row[i + 3] * jb_ca[i] for i in range(3)])
+        return out
 
-    # Position.
-    R = rotation(eta)
-    Sw, Swd = skew(w), skew(wd)
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(theta), math.sin(theta)
-    hg_d = p.g * np.array([ct * td, -cf * ct * fd + sf * st * td, sf * ct * fd + cf * st * td])
-    vdd0 = hg_d - cross(wd, v) - cross(w, vd) + Gf @ rho_d0
-    R_d = R @ Sw
-    R_dd = R @ (Sw @ Sw + Swd)
-    lam3_0 = R_dd @ v + 2.0 * R_d @ vd + R @ vdd0
-    beta_lam = R @ Gf @ JB
+    # Rigid body: w', v'.
+    Iwx, Iwy, Iwz = ix * wx, iy * wy, iz * wz
+    tx, ty, tz = _rows_times(Gt, r)
+    cx, cy, cz = _cross(wx, wy, wz, Iwx, Iwy, Iwz)
+    wdx, wdy, wdz = (tx - cx) / ix, (ty - cy) / iy, (tz - cz) / iz
+    sf, cf = sin(phi), cos(phi)
+    st, ct = sin(theta), cos(theta)
+    fx, fy, fz = _rows_times(Gf, r)
+    cx, cy, cz = _cross(wx, wy, wz, vx, vy, vz)
+    vdx, vdy, vdz = g * st - cx + fx, -g * sf * ct - cy + fy, -g * cf * ct - cz + fz
 
-    beta = np.vstack([beta_eta, beta_lam])
-    drift = np.concatenate([eta3_0, lam3_0])
+    # Euler angles: Psi and its partials applied to a vector a via P, Q (see docstring).
+    tt = st / ct
+    sec2 = 1.0 / (ct * ct)
+    k2 = 2.0 * sec2 * tt
+    k3 = (1.0 + st * st) / (ct * ct * ct)
+
+    def pq(ay: float, az: float) -> tuple[float, float]:
+        return sf * ay + cf * az, cf * ay - sf * az
+
+    def psi_of(ax: float, ay: float, az: float) -> tuple[float, float, float]:
+        P, Q = pq(ay, az)
+        return ax + tt * P, Q, P / ct
+
+    def psi_dot_of(ay: float, az: float, fd: float, td: float) -> tuple[float, float, float]:
+        """``(d_f fd + d_t td) a``."""
+        P, Q = pq(ay, az)
+        return fd * tt * Q + td * sec2 * P, -fd * P, fd * Q / ct + td * tt / ct * P
+
+    Pw, Qw = pq(wy, wz)
+    fd, td = wx + tt * Pw, Qw
+    pd1 = psi_dot_of(wy, wz, fd, td)
+    pw2 = psi_of(wdx, wdy, wdz)
+    fdd, tdd = pd1[0] + pw2[0], pd1[1] + pw2[1]
+    # Psi_dd w = fd^2 d_ff w + 2 fd td d_ft w + td^2 d_tt w + fdd d_f w + tdd d_t w
+    psi_dd_w = (
+        -fd * fd * tt * Pw + 2.0 * fd * td * sec2 * Qw + td * td * k2 * Pw + fdd * tt * Qw + tdd * sec2 * Pw,
+        -fd * fd * Qw - fdd * Pw,
+        -fd * fd * Pw / ct + 2.0 * fd * td * tt / ct * Qw + td * td * k3 * Pw + fdd * Qw / ct + tdd * tt / ct * Pw,
+    )
+    pd_wd = psi_dot_of(wdy, wdz, fd, td)
+    # w'' at u_a = 0: I^-1 (-(w' x I w + w x I w') + Gt rho'_0)
+    ax_, ay_, az_ = _cross(wdx, wdy, wdz, Iwx, Iwy, Iwz)
+    bx_, by_, bz_ = _cross(wx, wy, wz, ix * wdx, iy * wdy, iz * wdz)
+    gx, gy, gz = _rows_times(Gt, rho_d0)
+    wdd = ((gx - ax_ - bx_) / ix, (gy - ay_ - by_) / iy, (gz - az_ - bz_) / iz)
+    pw3 = psi_of(*wdd)
+    eta3 = [psi_dd_w[k] + 2.0 * pd_wd[k] + pw3[k] for k in range(3)]
+    gt_jb = times_jb(Gt)
+    inv_i = (1.0 / ix, 1.0 / iy, 1.0 / iz)
+    beta_eta_cols = [psi_of(inv_i[0] * c0, inv_i[1] * c1, inv_i[2] * c2) for c0, c1, c2 in zip(*gt_jb)]
+
+    # Position: lambda''' = R (w x (w x v) + w x v' + g H_g' + Gf rho'_0) at u_a = 0.
+    R = rotation((phi, theta, psi))
+    hgx, hgy, hgz = g * ct * td, g * (-cf * ct * fd + sf * st * td), g * (sf * ct * fd + cf * st * td)
+    wv = _cross(wx, wy, wz, vx, vy, vz)
+    wwv = _cross(wx, wy, wz, *wv)
+    wvd = _cross(wx, wy, wz, vdx, vdy, vdz)
+    ex, ey, ez = _rows_times(Gf, rho_d0)
+    body = (wwv[0] + wvd[0] + hgx + ex, wwv[1] + wvd[1] + hgy + ey, wwv[2] + wvd[2] + hgz + ez)
+    lam3 = R @ body
+    beta_lam = R @ np.array(times_jb(Gf))
+
+    beta = np.vstack([np.array(beta_eta_cols).T, beta_lam])
+    drift = np.concatenate([eta3, lam3])
     return beta, drift, floored
 
 
