@@ -12,6 +12,8 @@ import importlib
 import logging
 import sys
 
+from companion.commands.config_file import ConfigFileError, reparse_with_config
+
 # Modules under companion.commands that define subcommands, in --help order.
 _COMMAND_MODULES = ("design", "companion_run", "demo", "telemetry")
 
@@ -37,6 +39,11 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``ffb`` console script."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    try:
+        args = reparse_with_config(parser, argv, args)
+    except ConfigFileError as exc:
+        print(f"ffb: error: {exc}", file=sys.stderr)
+        return 2
     logging.basicConfig(
         level=logging.WARNING - 10 * min(args.verbose, 2) if args.verbose else logging.INFO,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
