@@ -3,6 +3,7 @@
 Prints numbers; asserts nothing. Usage::
 
     python bench/bench_companion.py [--duration 60] [--rate-hz 250] [--steps 5000] [--vehicle both]
+                                    [--realtime-priority N]
 
 * step cost: ``law.step`` (discrete Ff/Fb update, feedback linearisation for
   the tri-rotor, clamping, anti-windup) on recorded-like frames, p50/p99 in us;
@@ -29,6 +30,7 @@ from companion.runtime.config import LinkConfig, LoopConfig  # noqa: E402
 from companion.runtime.controller import build_law  # noqa: E402
 from companion.runtime.link import StateFrame  # noqa: E402
 from companion.runtime.plant_process import PlantOptions, PlantProcess  # noqa: E402
+from companion.runtime.realtime import apply_realtime_priority, current_policy  # noqa: E402
 from companion.runtime.session import Session  # noqa: E402
 from companion.trajectories import default_trajectory_name, make_trajectory  # noqa: E402
 from companion.vehicles.trirotor import NOMINAL  # noqa: E402
@@ -82,8 +84,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=5000, help="steps for the step-cost measurement")
     ap.add_argument("--telemetry", action="store_true", help="publish telemetry on Zenoh during the real-time run")
     ap.add_argument("--skip-realtime", action="store_true")
+    ap.add_argument("--realtime-priority", type=int, default=None, metavar="N",
+                    help="run this process and the plant it starts under SCHED_FIFO priority N (needs root "
+                         "or CAP_SYS_NICE; default: the normal scheduler)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
+    if args.realtime_priority is not None:
+        apply_realtime_priority(args.realtime_priority)  # inherited by the plant child
+    policy, prio = current_policy()
     vehicles = ("trirotor", "quadrotor") if args.vehicle == "both" else (args.vehicle,)
     print(f"{'vehicle':<10}{'step p50 us':>12}{'step p99 us':>12}{'max us':>10}   (law.step alone, {args.steps} steps)")
     for v in vehicles:
@@ -93,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     print()
     print(f"real time at {args.rate_hz:g} Hz for {args.duration:g} s against ffb-sitl (loopback), "
-          f"telemetry {'on' if args.telemetry else 'off'}:")
+          f"telemetry {'on' if args.telemetry else 'off'}, scheduler {policy} {prio}:")
     print(f"{'vehicle':<10}{'steps':>7}{'misses':>8}{'miss %':>8}{'lat p50 us':>12}{'lat p99 us':>12}"
           f"{'step p50':>10}{'step p99':>10}{'failsafe':>9}")
     for v in vehicles:
