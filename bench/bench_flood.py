@@ -114,6 +114,36 @@ def build_pool(cfg: FloodConfig) -> list[tuple[str, bytes]]:
     return pool
 
 
+def stream_parse_counts(cfg: FloodConfig, passes: int = 2) -> dict[str, int]:
+    """What one receiver's pymavlink parser makes of the pool sent back to back, ``passes`` times.
+
+    A reference for a receiver that, like pymavlink's UDP connections, keeps
+    one parse buffer across datagrams: a truncated or over-long junk frame
+    then swallows the start of the next datagram, so fewer well-formed frames
+    come out than were sent. Feeds the datagrams, in the order :func:`flood`
+    sends them, to a fresh robust ``ffb`` parser and returns ``sent_foreign``
+    (foreign frames sent), ``parsed_foreign`` (messages parsed from systems
+    other than ``own_system``) and ``bad_data``.
+    """
+    from mavlink_defs import load_dialect
+
+    d = load_dialect()
+    mav = d.MAVLink(None, srcSystem=cfg.own_system, srcComponent=191)
+    mav.robust_parsing = True
+    out = {"sent_foreign": 0, "parsed_foreign": 0, "bad_data": 0}
+    pool = build_pool(cfg)
+    for _ in range(passes):
+        for kind, frame in pool:
+            out["sent_foreign"] += kind == "foreign"
+            msgs = mav.parse_buffer(frame) or []
+            for m in msgs:
+                if m.get_type() == "BAD_DATA":
+                    out["bad_data"] += 1
+                elif m.get_srcSystem() != cfg.own_system:
+                    out["parsed_foreign"] += 1
+    return out
+
+
 def flood(cfg: FloodConfig, stop: threading.Event | None = None) -> FloodReport:
     """Send the flood described by ``cfg``; returns what was sent. ``stop`` ends it early."""
     pool = build_pool(cfg)

@@ -125,6 +125,37 @@ def _leaves(res: RunResult):
     return [e for e in res.events if e.kind == "failsafe_leave"]
 
 
+#: A failsafe shorter than this (s) is a scheduling stall of one of the two processes on a busy machine.
+STALL_S = 0.3
+
+
+def _episodes(res: RunResult) -> list[tuple[float, float, str]]:
+    """``(enter time, leave time or inf, reason)`` of each failsafe episode (monotonic s)."""
+    out = []
+    for ev in res.events:
+        if ev.kind == "failsafe_enter":
+            out.append([ev.time, np.inf, ev.reason])
+        elif ev.kind == "failsafe_leave" and out:
+            out[-1][1] = ev.time
+    return [tuple(e) for e in out]
+
+
+def _fault_episode(res: RunResult, t_fault: float) -> tuple[float, float, str]:
+    """The one failsafe episode caused by the fault at ``t_fault``; any other is a short stall.
+
+    Other episodes are allowed only as what they are when a loaded machine
+    deschedules the plant or the companion past the 100 ms timeout: reason
+    ``no state``, left within :data:`STALL_S`, and not overlapping the fault.
+    """
+    eps = _episodes(res)
+    caused = [e for e in eps if e[0] >= t_fault - 1 / RATE_HZ and e[0] - t_fault <= STATE_TIMEOUT_S + MARGIN_S]
+    assert len(caused) == 1, eps
+    for e in eps:
+        if e is not caused[0]:
+            assert e[2] == "no state for 100 ms" and e[1] - e[0] < STALL_S, (e, eps)
+    return caused[0]
+
+
 def test_ten_percent_loss_both_ways_keeps_tracking_without_failsafe():
     """10 % datagram loss to and from the plant, 5 s real time at 250 Hz.
 
@@ -217,7 +248,9 @@ def test_plant_restarted_mid_run_companion_recovers_by_itself(tmp_path: Path):
     """The plant is killed (SIGKILL) 2.5 s into an 8 s real-time run; a new one starts on the same port.
 
     Bounds: one failsafe entry (``no state for 100 ms``) within 0.1 s + 0.15 s
-    of the kill; exactly one ``plant_restart`` event on telemetry (the new
+    of the kill (other entries only as scheduling stalls, see
+    :func:`_fault_episode`: seen once in four runs right after the new plant
+    started); exactly one ``plant_restart`` event on telemetry (the new
     plant's time starts again near 0); failsafe left within 2.5 s of the new
     plant's start (it waits for the companion's first accepted packet: the
     companion's 1 Hz HEARTBEAT, since its failsafe commands still carry the
@@ -244,12 +277,11 @@ def test_plant_restarted_mid_run_companion_recovers_by_itself(tmp_path: Path):
     finally:
         first.stop()
         second.stop()
-    enters, leaves = _enters(res), _leaves(res)
-    assert len(enters) == 1, [(e.kind, e.reason) for e in res.events]
-    assert enters[0].reason == "no state for 100 ms"
-    assert STATE_TIMEOUT_S - 1 / RATE_HZ <= enters[0].time - times["kill"] <= STATE_TIMEOUT_S + MARGIN_S
+    enter, leave, reason = _fault_episode(res, times["kill"])
+    assert reason == "no state for 100 ms"
+    assert STATE_TIMEOUT_S - 1 / RATE_HZ <= enter - times["kill"] <= STATE_TIMEOUT_S + MARGIN_S
     assert tel.kinds().count("plant_restart") == 1 and loop.plant_restarts == 1
-    assert len(leaves) == 1 and 0 < leaves[0].time - times["start"] <= 2.5
+    assert 0 < leave - times["start"] <= 2.5
     assert np.all(np.diff(res.log.t) > 0)
     assert res.log.t[-1] > 7.5  # the run went on to its end
     assert not loop.failsafe.active
