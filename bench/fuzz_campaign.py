@@ -1,6 +1,6 @@
 """A longer fuzz campaign over the MAVLink strategies of tests/utils/mavlink_fuzz.py.
 
-Run: ``python bench/fuzz_campaign.py --seconds 60 [--target pymavlink|signing|MODULE:FACTORY]
+Run: ``python bench/fuzz_campaign.py --seconds 60 [--target pymavlink|signing|plant|companion|MODULE:FACTORY]
 [--engine hypothesis|random]``.
 
 Targets (each gets a fresh receive path per example):
@@ -10,6 +10,13 @@ Targets (each gets a fresh receive path per example):
   :class:`mavlink_defs.signing.SigningPolicy` attached, fed a mix of genuine
   signed frames, wrong-key frames, replays and junk; also checks that every
   signing rejection it emitted is counted exactly once;
+* ``plant``: :func:`sitl_plant.protocol.receive` with the oracle of
+  ``tests/unit/test_fuzz_plant_receive.py`` (commands finite and within the
+  limits, every datagram yields events, each classified);
+* ``companion``: a real ``udpin:127.0.0.1`` :class:`companion.runtime.link.MavlinkLink`
+  fed over loopback UDP, every frame through ``Failsafe.validate``, with the
+  oracle of ``tests/unit/test_fuzz_companion_receive.py`` (a fresh link per
+  example, flushed and closed after it);
 * ``MODULE:FACTORY``: ``FACTORY()`` returns ``(handler, state, accounted)``
   or just ``handler``, as taken by ``assert_receive_path_survives`` - the hook
   for the plant's and the companion's receive paths.
@@ -105,18 +112,44 @@ def _signed_datagrams() -> st.SearchStrategy[list[bytes]]:
     return st.one_of(build(), datagram_sequences())
 
 
+Generate = Callable[[FrameFactory], list[bytes]]
+"""The random engine's example for a target: datagrams drawn from a seeded factory."""
+
 TARGETS: dict[str, tuple[Target, Callable[[], st.SearchStrategy[list[bytes]]]]] = {
     "pymavlink": (pymavlink_target, datagram_sequences),
     "signing": (signing_target, _signed_datagrams),
 }
+RECEIVE_PATHS = {
+    "plant": "tests.unit.test_fuzz_plant_receive",
+    "companion": "tests.unit.test_fuzz_companion_receive",
+}
+"""Targets whose harness, oracle and strategies live in a test module (``fuzz_target``,
+``fuzz_datagrams``, ``random_datagrams``): the campaign runs exactly what the tests run."""
+
+
+def default_datagrams(f: FrameFactory) -> list[bytes]:
+    """Junk (60 %) and valid frames (half of them hostile), 1 to 30 datagrams."""
+    return [f.junk() if f.rng.random() < 0.6 else f.valid(hostile=f.rng.random() < 0.5)
+            for _ in range(f.rng.randint(1, 30))]
+
+
+def random_generator(spec: str) -> Generate:
+    """The random engine's datagram generator for ``--target spec``."""
+    if spec in RECEIVE_PATHS:
+        return importlib.import_module(RECEIVE_PATHS[spec]).random_datagrams
+    return default_datagrams
 
 
 def _load_target(spec: str) -> tuple[Target, Callable[[], st.SearchStrategy[list[bytes]]]]:
     if spec in TARGETS:
         return TARGETS[spec]
+    if spec in RECEIVE_PATHS:
+        module = importlib.import_module(RECEIVE_PATHS[spec])
+        return module.fuzz_target, module.fuzz_datagrams
     module, _, name = spec.partition(":")
     if not name:
-        raise SystemExit(f"--target {spec!r}: expected one of {', '.join(TARGETS)} or MODULE:FACTORY")
+        raise SystemExit(f"--target {spec!r}: expected one of {', '.join([*TARGETS, *RECEIVE_PATHS])} "
+                         "or MODULE:FACTORY")
     factory = getattr(importlib.import_module(module), name)
 
     def wrapped():  # normalise to (handler, state, accounted)
@@ -159,17 +192,13 @@ def run_hypothesis(target: Target, strategy: st.SearchStrategy[list[bytes]], sec
     return stats
 
 
-def run_random(target: Target, seconds: float, seed: int) -> dict:
+def run_random(target: Target, seconds: float, seed: int, generate: Generate = default_datagrams) -> dict:
     end = time.monotonic() + seconds
     rng = random.Random(seed)
     stats = {"examples": 0, "datagrams": 0, "seed": seed}
     while time.monotonic() < end:
         example_seed = rng.getrandbits(32)
-        f = FrameFactory(seed=example_seed)
-        datagrams = [
-            f.junk() if f.rng.random() < 0.6 else f.valid(hostile=f.rng.random() < 0.5)
-            for _ in range(f.rng.randint(1, 30))
-        ]
+        datagrams = generate(FrameFactory(seed=example_seed))
         try:
             _run_one(target, datagrams)
         except AssertionError as exc:
@@ -196,16 +225,19 @@ def main(argv: list[str] | None = None) -> int:
         if args.engine == "hypothesis":
             stats = run_hypothesis(target, strategy(), args.seconds, args.round_examples)
         else:
-            stats = run_random(target, args.seconds, args.seed)
+            stats = run_random(target, args.seconds, args.seed, random_generator(args.target))
     except AssertionError as exc:
         print(f"target {args.target}: FAILED after {time.monotonic() - t0:.1f} s\n{exc}")
+        print("  failures    1")
         return 1
     elapsed = time.monotonic() - t0
     print(f"target {args.target}, engine {args.engine}: no failure")
     print(f"  elapsed     {elapsed:.1f} s")
     for k, v in stats.items():
         print(f"  {k:<11} {v}")
+    print(f"  examples/s  {stats['examples'] / elapsed:.0f}")
     print(f"  datagrams/s {stats['datagrams'] / elapsed:.0f}")
+    print("  failures    0")
     return 0
 
 
