@@ -30,7 +30,7 @@ from companion.telemetry.config import TelemetryConfig
 from companion.telemetry.recorder import Recorder, read_mcap
 from companion.trajectories import SquareWaves
 from mavlink_defs import load_dialect
-from mavlink_defs.signing import SigningConfig, now_timestamp
+from mavlink_defs.signing import SigningConfig, now_timestamp, read_timestamp_file
 from sitl_plant import cli as sitl_cli
 from sitl_plant.plant import PlantConfig
 from sitl_plant.server import PlantServer, ServerConfig
@@ -189,6 +189,9 @@ def test_c_forged_far_future_packets_mid_run_are_counted_and_the_loop_keeps_runn
     assert plant.server.signing.counters.rejected_bad_signature == 1
     assert plant.server.signing.counters.rejected_replay == 0
     assert plant.server.counters.accepted >= 750
+    # both ends closed their policies at shutdown: the final own timestamps, not reservations, persisted
+    for ts_file in ("link.key.ts-1-1", "link.key.ts-1-191"):
+        assert read_timestamp_file(key_file.parent / ts_file) <= now_timestamp()
     # ... and it reached the telemetry and the MCAP recording
     assert summary.invalid == 0
     back = read_mcap(mcap)

@@ -19,7 +19,7 @@ from companion.runtime.config import LinkConfig
 from companion.runtime.link import REJECTION_REASONS, MavlinkLink
 from companion.runtime.plant_process import free_udp_port
 from mavlink_defs import load_dialect
-from mavlink_defs.signing import REJECT_PREFIX, SigningConfig, SigningPolicy, now_timestamp
+from mavlink_defs.signing import REJECT_PREFIX, SigningConfig, SigningPolicy, now_timestamp, read_timestamp_file
 from sitl_plant.protocol import IGNORED, REJECTED, Command, PeerMessage, Rejected, RxPolicy, StampWindow, receive
 
 pytestmark = pytest.mark.timeout(30)
@@ -150,10 +150,13 @@ def test_required_signing_counts_unsigned_and_forged_apart_from_foreign(tmp_path
         assert [f.time_usec for f in r.frames] == [12000]
         sc = r.link.signing.counters
         assert (sc.rejected_unsigned, sc.rejected_bad_signature, sc.accepted_signed) == (3, 3, 6)
+        ts_file = tmp_path / "link.key.ts-1-191"
+        assert read_timestamp_file(ts_file) > now_timestamp()  # while open: a reservation ahead of the clock
     finally:
         r.close()
-    assert r.link.signing is None  # closed with the link (final timestamp persisted)
-    assert (tmp_path / "link.key.ts-1-191").exists()
+    assert r.link.signing is None
+    # closed with the link: the final own timestamp (the last one used, not the reservation) is on disk
+    assert read_timestamp_file(ts_file) <= now_timestamp()
 
 
 def test_rejection_events_at_most_once_per_second_per_reason(rig: _Rig) -> None:
