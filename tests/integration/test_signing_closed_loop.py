@@ -140,6 +140,22 @@ def test_b_plant_with_key_rejects_every_unsigned_packet_and_the_companion_gets_n
         plant.stop()
 
 
+def test_b_optional_mode_plant_serves_an_unsigned_companion(key_file: Path) -> None:
+    plant = _PlantThread(SigningConfig(key_file=key_file, mode="optional"))
+    try:
+        loop, link = _loop(f"udpout:127.0.0.1:{plant.port}", 1.0, signing=None)
+        try:
+            res = loop.run()
+        finally:
+            link.close()
+    finally:
+        plant.stop()
+    assert res.summary["loop"]["steps"] == 251 and res.summary["failsafe_events"] == 0
+    sc = plant.server.signing.counters
+    assert sc.rejected == 0 and sc.accepted_unsigned >= 251 and sc.accepted_signed == 0
+    assert plant.server.counters.rejected_signing == 0
+
+
 def test_c_forged_far_future_packets_mid_run_are_counted_and_the_loop_keeps_running(
         key_file: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     caplog.set_level("DEBUG")
