@@ -123,7 +123,8 @@ def test_trirotor_lockstep_with_thrust_uncertainty_is_bit_identical() -> None:
 
     def config(uncertainty: UncertaintySpec | None) -> PlantConfig:
         return PlantConfig(vehicle="trirotor", uncertainty=uncertainty, seed=5,
-                           disturbance=DisturbanceSpec(tuple(0.02 * a for a in spec.paper_disturbance), hold_s=0.1))
+                           disturbance=DisturbanceSpec(tuple(0.02 * a for a in spec.paper_disturbance), hold_s=0.1,
+                                                       relative=True))
 
     paper = UncertaintySpec.paper("trirotor")
     a, _, _ = run_lockstep(config(paper), 0.4, lambda f: trim)
