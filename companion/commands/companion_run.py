@@ -15,8 +15,10 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from companion.commands.config_file import add_config_argument
 from companion.runtime.config import FailsafeConfig, LinkConfig, LoopConfig
 from companion.runtime.link import LinkError
+from companion.runtime.realtime import RealtimeError, apply_realtime_priority
 from companion.runtime.session import Session
 from companion.runtime.summary import format_table
 from companion.trajectories import WaypointFileError, default_trajectory_name, make_trajectory
@@ -61,6 +63,9 @@ def add_loop_arguments(p: argparse.ArgumentParser, duration_default: float | Non
     p.add_argument("--signing-mode", choices=("required", "optional"), default=None,
                    help="with a key: required (default) rejects unsigned packets; optional accepts them but "
                         "still rejects forged and replayed ones")
+    p.add_argument("--realtime-priority", type=int, default=None, metavar="N",
+                   help="run the control loop under SCHED_FIFO priority N (1-99; needs root or CAP_SYS_NICE): "
+                        "shorter tail latency on a busy computer (default: the normal scheduler)")
     p.add_argument("--json", metavar="PATH", help="write the run summary as JSON")
     p.add_argument("--no-telemetry", action="store_true", help="do not publish telemetry on Zenoh")
     p.add_argument("--vehicle-id", default=None, help="telemetry vehicle id (default <vehicle>-1)")
@@ -70,6 +75,16 @@ def add_loop_arguments(p: argparse.ArgumentParser, duration_default: float | Non
         tel_config.add_arguments(p)
     except Exception:  # telemetry not installed: the options are simply absent
         pass
+    add_config_argument(p)
+
+
+def realtime_priority(args: argparse.Namespace) -> None:
+    """Apply ``--realtime-priority`` to this process (children started later inherit it).
+
+    Raises ``ValueError`` (bad number) or :class:`RealtimeError` (no privilege), before anything starts.
+    """
+    if args.realtime_priority is not None:
+        apply_realtime_priority(args.realtime_priority)
 
 
 def signing_config(args: argparse.Namespace) -> SigningConfig | None:
@@ -153,13 +168,16 @@ def write_json(path: str, summary: dict) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     try:
+        if not args.mavlink:
+            raise ValueError("--mavlink CONNECTION is required (or `mavlink = \"...\"` in the --config file)")
         cfg = loop_config(args)
         traj = make_trajectory(args.trajectory or default_trajectory_name(args.vehicle), args.vehicle)
         output = args.output or ("hil" if args.profile == "sitl" else "set_actuator_control_target")
         link = LinkConfig(connection=args.mavlink, target_system=args.target_system,
                           target_component=args.target_component, profile=args.profile, output=output,
                           require_position=args.vehicle == "trirotor", signing=signing_config(args))
-    except (ValueError, WaypointFileError) as exc:
+        realtime_priority(args)
+    except (ValueError, WaypointFileError, RealtimeError) as exc:
         print(f"ffb companion: error: {exc}")
         return 2
     try:
@@ -189,9 +207,9 @@ def register(sub: "argparse._SubParsersAction") -> None:
                     "a router such as MAVProxy, or an autopilot link. Stops cleanly on Ctrl-C or at --duration.",
     )
     add_loop_arguments(p, duration_default=None)
-    p.add_argument("--mavlink", required=True, metavar="CONNECTION",
+    p.add_argument("--mavlink", metavar="CONNECTION",
                    help="pymavlink connection string, e.g. udpout:127.0.0.1:14560, udpin:127.0.0.1:14550, "
-                        "tcp:127.0.0.1:5760, /dev/ttyACM0")
+                        "tcp:127.0.0.1:5760, /dev/ttyACM0 (required, here or in the --config file)")
     p.add_argument("--profile", choices=("sitl", "autopilot"), default="sitl",
                    help="sitl: HIL_ACTUATOR_CONTROLS + FFB_ACTUATOR_STATE (default); autopilot: request "
                         "ATTITUDE/LOCAL_POSITION_NED at the loop rate and send actuator outputs")

@@ -19,6 +19,7 @@ from companion.commands.companion_run import (
     Telemetry,
     add_loop_arguments,
     loop_config,
+    realtime_priority,
     signing_config,
     stop_on_signals,
     write_json,
@@ -26,6 +27,7 @@ from companion.commands.companion_run import (
 from companion.runtime.config import LinkConfig, LoopConfig
 from companion.runtime.link import LinkError
 from companion.runtime.plant_process import PlantOptions, PlantProcess
+from companion.runtime.realtime import RealtimeError
 from companion.runtime.session import Session
 from companion.runtime.summary import format_table
 from companion.trajectories import DEFAULT_START, default_trajectory_name, make_trajectory
@@ -58,6 +60,12 @@ def _demo(args: argparse.Namespace) -> int:
         signing = signing_config(args)  # a bad key file stops here, before the plant starts
         tel = Telemetry(args, args.vehicle, record=args.record)
     except Exception as exc:
+        print(f"ffb demo: error: {exc}")
+        return 2
+    try:
+        realtime_priority(args)  # after the telemetry threads exist: only the loop and the plant child get it
+    except (ValueError, RealtimeError) as exc:
+        tel.close()
         print(f"ffb demo: error: {exc}")
         return 2
     label = "nominal"

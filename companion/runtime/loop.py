@@ -299,11 +299,12 @@ class Loop:
                 at all for ``lost_link_abort_s`` (after the failsafe output was sent).
         """
         cfg = self.cfg
+        # before the first state: a collection after it would let frames queue up (counted as misses)
+        gc.collect()
+        gc.freeze()  # the set-up objects never need scanning again: shorter collector pauses in the loop
         if self.link.cfg.profile == "autopilot":
             self.link.request_streams(cfg.rate_hz)
         first = self._wait_first()
-        gc.collect()
-        gc.freeze()  # the set-up objects never need scanning again: shorter collector pauses in the loop
         self._t0_us = first.time_usec
         self.law.reset(first)
         self._last_frame_wall = self.clock()

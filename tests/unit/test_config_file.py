@@ -77,3 +77,27 @@ def test_missing_file(tmp_path):
     _, p = _parser()
     with pytest.raises(ConfigFileError, match="no such configuration file"):
         load_config_defaults(tmp_path / "absent.toml", p)
+
+
+def test_ffb_demo_with_a_bad_file_exits_2_before_starting_anything(tmp_path, monkeypatch, capsys):
+    from companion.cli import main
+    from companion.commands import demo
+
+    def no_plant(*a, **k):
+        raise AssertionError("the plant must not start with a bad configuration file")
+
+    monkeypatch.setattr(demo, "PlantProcess", no_plant)
+    f = _write(tmp_path, 'vehicle = "quadrotor"\nstate-timeout-ms = 0\n')
+    assert main(["demo", "--config", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert "c.toml: key 'state-timeout-ms': must be positive, got 0" in err
+
+
+def test_ffb_companion_takes_mavlink_from_the_file_and_reports_its_absence(tmp_path, capsys):
+    from companion.cli import main
+
+    assert main(["companion", "--no-telemetry"]) == 2
+    assert "--mavlink CONNECTION is required" in capsys.readouterr().out
+    f = _write(tmp_path, 'mavlink = "udpout:127.0.0.1:9"\nrate-hz = 0.5\nsigning-key-file = "absent.key"\n')
+    assert main(["companion", "--no-telemetry", "--config", str(f)]) == 2  # the key file is checked first
+    assert "signing key file absent.key: no such file" in capsys.readouterr().out
