@@ -29,6 +29,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -42,6 +43,11 @@ _log = logging.getLogger(__name__)
 
 MAV_COMP_ID_AUTOPILOT1 = 1
 MAV_MODE_FLAG_SAFETY_ARMED = 128
+#: STATUSTEXT messages kept between two control steps (more are counted as dropped).
+VEHICLE_TEXT_QUEUE = 32
+#: FFB_PLANT_STATUS fields forwarded to telemetry (topic ``vehicle``).
+VEHICLE_STATUS_FIELDS = ("time_usec", "commands_accepted", "commands_rejected", "commands_clamped",
+                         "packets_malformed", "failsafe_entries", "flags")
 
 
 class LinkError(RuntimeError):
@@ -124,9 +130,14 @@ class LinkCounters:
         tx_messages: messages sent.
         frames: state frames completed.
         frames_inconsistent: frames whose messages carried different time stamps.
+        vehicle_texts: STATUSTEXT messages received from the vehicle.
+        vehicle_texts_dropped: of those, dropped because more than
+            :data:`VEHICLE_TEXT_QUEUE` arrived between two control steps.
     """
 
     rx_messages: int = 0
+    vehicle_texts: int = 0
+    vehicle_texts_dropped: int = 0
     rx_foreign: int = 0
     rx_other_target: int = 0
     rx_echo: int = 0
@@ -174,6 +185,8 @@ class MavlinkLink:
         self._reported: dict[str, int] = {}
         self._reported_at: dict[str, float] = {}
         self._reported_total = 0
+        self._vehicle_status: dict[str, int] | None = None
+        self._vehicle_texts: deque[tuple[int, str]] = deque(maxlen=VEHICLE_TEXT_QUEUE)
 
     # -- connection -------------------------------------------------------------------------
     def open(self) -> None:
@@ -292,7 +305,7 @@ class MavlinkLink:
             got_any = False
             while True:
                 try:
-                    msg = conn.recv_msg()
+                    msg = self._recv_msg(conn)
                 except (OSError, ValueError) as exc:
                     self.counters.bad_data += 1
                     _log.debug("receive error: %s", exc)
@@ -313,6 +326,27 @@ class MavlinkLink:
                     conn.select(remaining)
                 except (OSError, ValueError):  # pragma: no cover - select on a closed fd
                     time.sleep(min(remaining, 0.001))
+
+    def _recv_msg(self, conn):
+        """The next message, or ``None``. On UDP a datagram is parsed on its own.
+
+        pymavlink's UDP connection keeps one parse buffer across datagrams, so
+        the partial frame of a junk datagram would swallow the start of the next
+        one (a lost state frame). A frame never spans datagrams on UDP: the rest
+        of the datagram read last is parsed first, and a partial frame left at
+        its end is dropped and counted in ``bad_data`` (docs/hardening.md).
+        """
+        from pymavlink import mavutil
+
+        mav = conn.mav
+        if isinstance(conn, mavutil.mavudp) and mav.buf_len() > 0:
+            msg = mav.parse_char(b"")
+            if msg is not None:
+                conn.post_message(msg)
+                return msg
+            self.counters.bad_data += 1
+            mav.buf, mav.buf_index = bytearray(), 0
+        return conn.recv_msg()
 
     def _handle(self, msg, clock) -> StateFrame | None:
         mtype = msg.get_type()
@@ -347,7 +381,23 @@ class MavlinkLink:
             self._pos = msg
         elif mtype == "FFB_ACTUATOR_STATE" and self.cfg.profile == "sitl":
             return self._frame(msg, clock)
+        elif mtype == "FFB_PLANT_STATUS":
+            self._vehicle_status = {name: int(getattr(msg, name)) for name in VEHICLE_STATUS_FIELDS}
+        elif mtype == "STATUSTEXT":
+            if len(self._vehicle_texts) == self._vehicle_texts.maxlen:
+                c.vehicle_texts_dropped += 1
+            text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("ascii", "replace")
+            self._vehicle_texts.append((int(msg.severity), text.split("\0", 1)[0]))
+            c.vehicle_texts += 1
         return None
+
+    def take_vehicle_reports(self) -> tuple[dict[str, int] | None, list[tuple[int, str]]]:
+        """The vehicle's newest ``FFB_PLANT_STATUS`` counters (``None`` if none arrived since the
+        last call) and its ``STATUSTEXT`` messages since the last call as ``(severity, text)``."""
+        status, self._vehicle_status = self._vehicle_status, None
+        texts = list(self._vehicle_texts)
+        self._vehicle_texts.clear()
+        return status, texts
 
     def _frame(self, act, clock) -> StateFrame | None:
         if self._att is None:

@@ -113,6 +113,10 @@ class Loop:
         self.rec = _Recorder()
         self.events: list[Transition] = []
         self.saturated_steps = 0
+        self.saturation_episodes = 0  # unsaturated -> saturated transitions
+        self._saturated_before = False
+        self._saturation_unreported = False  # an episode began since the last saturation event
+        self._saturation_event_at = -np.inf
         self.deadline_misses = 0
         self.steps = 0
         self._t0_us: int | None = None
@@ -215,8 +219,13 @@ class Loop:
         self._last_cmd_norm = norm
         self._last_us = frame.time_usec
         self.steps += 1
-        if np.any(sat):
+        saturated = bool(np.any(sat))
+        if saturated:
             self.saturated_steps += 1
+            if not self._saturated_before:
+                self.saturation_episodes += 1
+                self._saturation_unreported = True
+        self._saturated_before = saturated
         step_us = (computed - start) * 1e6
         latency_us = (sent - frame.rx_time) * 1e6
         period_us = (start - self._last_step_start) * 1e6 if self._last_step_start is not None else 0.0
@@ -260,6 +269,24 @@ class Loop:
                     tx_messages=c.tx_messages, failsafe=self.failsafe.active, **c.rejections())
         for reason, count in self.link.rejection_events(self.clock()):  # at most 1/s per reason
             tel.publish("events", t, kind="packet_rejected", detail=reason, count=count)
+        if self._saturation_unreported and self.clock() - self._saturation_event_at >= 1.0:  # at most 1/s
+            self._saturation_unreported = False
+            self._saturation_event_at = self.clock()
+            names = [n for n, s in zip(self.law.actuator_names, sat) if s] or ["none now"]
+            tel.publish("events", t, kind="saturation",
+                        detail=f"at a limit: {', '.join(names)}; {self.saturated_steps} saturated steps so far",
+                        count=self.saturation_episodes)
+        self._forward_vehicle_reports(t)
+
+    def _forward_vehicle_reports(self, t: float) -> None:
+        """The vehicle's FFB_PLANT_STATUS (topic ``vehicle``) and STATUSTEXTs (``vehicle_statustext`` events)."""
+        status, texts = self.link.take_vehicle_reports()
+        if status is not None:
+            self.tel.publish("vehicle", t, **status)
+        for severity, text in texts:
+            _log.log(logging.WARNING if severity <= 4 else logging.INFO, "vehicle says: %s", text)
+            self.tel.publish("events", t, kind="vehicle_statustext", detail=f"severity {severity}: {text}",
+                             count=self.link.counters.vehicle_texts)
 
     def _no_state(self, now: float) -> None:
         """No fresh frame this poll: timeout check and the failsafe output at the loop rate."""
@@ -267,6 +294,7 @@ class Loop:
         was = fs.active
         tr = fs.tick(now)
         t = (self._last_us - self._t0_us) / 1e6 if self._t0_us is not None else 0.0
+        self._forward_vehicle_reports(t)
         if tr is not None and not was:
             self._event(tr, t)
             self.tel.publish("events", t, kind="link_lost", detail=tr.reason, count=fs.entries)
@@ -384,7 +412,9 @@ class Loop:
                             deadline_misses=self.deadline_misses, failsafe_events=self.failsafe.entries,
                             link=c.rejections())
         counters = {"rx_messages": c.rx_messages, "tx_messages": c.tx_messages, "rx_echo": c.rx_echo,
-                    "frames": c.frames, "frames_inconsistent": c.frames_inconsistent, **c.rejections()}
+                    "frames": c.frames, "frames_inconsistent": c.frames_inconsistent, **c.rejections(),
+                    "vehicle_texts": c.vehicle_texts, "vehicle_texts_dropped": c.vehicle_texts_dropped,
+                    "saturated_steps": self.saturated_steps, "saturation_episodes": self.saturation_episodes}
         if self.link.signing is not None:
             counters.update({f"signing_{k}": v for k, v in self.link.signing.counters.as_dict().items()})
         return RunResult(summary, log, step_us, np.array(rec.latency_us), list(self.events), counters)

@@ -187,6 +187,21 @@ TOPICS: dict[str, Topic] = {
             "loop health: timing, link counters, failsafe (10 Hz by default)",
         ),
         Topic(
+            "vehicle",
+            None,
+            (
+                Field("time_usec", "int", "us", "-", "the vehicle's (plant's) time of its report"),
+                Field("commands_accepted", "int", "-", "-", "actuator commands the vehicle applied so far"),
+                Field("commands_rejected", "int", "-", "-",
+                      "actuator commands it rejected (non-finite, stamp, sender, length, signing)"),
+                Field("commands_clamped", "int", "-", "-", "commands with an entry clamped to its limit"),
+                Field("packets_malformed", "int", "-", "-", "received bytes that did not parse"),
+                Field("failsafe_entries", "int", "-", "-", "times the vehicle's actuator failsafe engaged"),
+                Field("flags", "int", "-", "-", "FFB_PLANT_FLAGS bitmask (mavlink_defs/ffb.xml)"),
+            ),
+            "the vehicle's own counters (FFB_PLANT_STATUS, 1 Hz and on change), forwarded as received",
+        ),
+        Topic(
             "events",
             None,
             (
@@ -195,7 +210,8 @@ TOPICS: dict[str, Topic] = {
                     "str",
                     "-",
                     "-",
-                    "failsafe_enter, failsafe_leave, saturation, link_lost, link_restored or packet_rejected",
+                    "failsafe_enter, failsafe_leave, saturation, link_lost, link_restored, packet_rejected, "
+                    "plant_restart or vehicle_statustext",
                 ),
                 Field("detail", "str", "-", "-", "human-readable detail"),
                 Field("count", "int", "-", "-", "occurrences of this kind so far"),
@@ -206,7 +222,8 @@ TOPICS: dict[str, Topic] = {
 }
 
 #: Known event kinds (``events.kind``).
-EVENT_KINDS = ("failsafe_enter", "failsafe_leave", "saturation", "link_lost", "link_restored", "packet_rejected")
+EVENT_KINDS = ("failsafe_enter", "failsafe_leave", "saturation", "link_lost", "link_restored", "packet_rejected",
+               "plant_restart", "vehicle_statustext")
 
 #: Keys of the design summary served on ``ffb/<id>/design`` that ``ffb plot``
 #: and ``ffb monitor`` use, with their units; the companion may add any other

@@ -36,12 +36,15 @@ EXAMPLES = {
         rx_messages=3000, rx_rejected=1, rx_foreign=1, rx_other_target=0, rx_rejected_signing=0, bad_data=0,
         tx_messages=1000, failsafe=False,
     ),
+    "vehicle": dict(time_usec=12_000_000, commands_accepted=2990, commands_rejected=3, commands_clamped=0,
+                    packets_malformed=1, failsafe_entries=0, flags=0),
     "events": dict(kind="failsafe_enter", detail="link lost for 0.5 s", count=1),
 }
 
 
 def test_examples_cover_every_topic() -> None:
-    assert set(EXAMPLES) == set(schema.TOPICS) == {"state", "reference", "error", "actuators", "loop", "events"}
+    assert set(EXAMPLES) == set(schema.TOPICS) == {"state", "reference", "error", "actuators", "loop", "vehicle",
+                                                         "events"}
     for name, fields in EXAMPLES.items():
         assert set(fields) == set(schema.TOPICS[name].field_names)
 
