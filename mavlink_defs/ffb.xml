@@ -46,7 +46,7 @@
       <description>Plant health counters, sent at 1 Hz and whenever a counter changes in lockstep.</description>
       <field type="uint64_t" name="time_usec" units="us">Plant time.</field>
       <field type="uint32_t" name="commands_accepted">Actuator commands applied.</field>
-      <field type="uint32_t" name="commands_rejected">Actuator commands rejected (non-finite, wrong time stamp, wrong sender, wrong length).</field>
+      <field type="uint32_t" name="commands_rejected">Actuator commands rejected (non-finite, wrong time stamp, wrong sender, wrong length), and any packet rejected by MAVLink 2 signing.</field>
       <field type="uint32_t" name="commands_clamped">Actuator commands with at least one entry clamped to its limit.</field>
       <field type="uint32_t" name="packets_malformed">Received bytes that did not parse as MAVLink (bad CRC, truncated, unknown id).</field>
       <field type="uint32_t" name="failsafe_entries">Times the plant's actuator failsafe engaged.</field>
