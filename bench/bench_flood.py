@@ -56,6 +56,8 @@ class FloodConfig:
     mix: tuple[tuple[str, float], ...] = (("foreign", 0.4), ("foreign_target", 0.2), ("junk", 0.4))
     seed: int = 0
     pool_size: int = 3000
+    burst: int = 1
+    """Datagrams sent back to back per wake-up (same average rate; fewer wake-ups, less sender CPU)."""
 
     def __post_init__(self) -> None:
         require_loopback((self.host, self.port), "flood destination")
@@ -72,6 +74,8 @@ class FloodConfig:
         for kind, weight in self.mix:
             if kind not in KINDS or weight < 0:
                 raise ValueError(f"mix entry {kind}={weight}: kinds are {', '.join(KINDS)}, weights >= 0")
+        if not 1 <= self.burst <= 100:
+            raise ValueError(f"burst {self.burst}: expected 1-100 datagrams")
         if sum(w for _, w in self.mix) <= 0:
             raise ValueError("mix: at least one positive weight")
 
@@ -114,29 +118,36 @@ def build_pool(cfg: FloodConfig) -> list[tuple[str, bytes]]:
     return pool
 
 
-def stream_parse_counts(cfg: FloodConfig, passes: int = 2) -> dict[str, int]:
-    """What one receiver's pymavlink parser makes of the pool sent back to back, ``passes`` times.
+def stream_parse_counts(cfg: FloodConfig, per_datagram: bool = True, passes: int = 2) -> dict[str, int]:
+    """What a receiver's pymavlink parser makes of the pool, in the order :func:`flood` sends it.
 
-    A reference for a receiver that, like pymavlink's UDP connections, keeps
-    one parse buffer across datagrams: a truncated or over-long junk frame
-    then swallows the start of the next datagram, so fewer well-formed frames
-    come out than were sent. Feeds the datagrams, in the order :func:`flood`
-    sends them, to a fresh robust ``ffb`` parser and returns ``sent_foreign``
-    (foreign frames sent), ``parsed_foreign`` (messages parsed from systems
-    other than ``own_system``) and ``bad_data``.
+    A reference for the receiver's counters, computed with pymavlink's robust
+    ``ffb`` parser alone. ``per_datagram``: a fresh parser per datagram (a
+    receiver that never lets a frame span datagrams); otherwise one parser for
+    the whole sequence, as pymavlink's own UDP connections do, where a
+    truncated or over-long junk frame swallows the start of the next datagram.
+    Returns ``sent_foreign`` (foreign frames sent), ``parsed_foreign``
+    (well-formed messages from systems other than ``own_system``; a few junk
+    datagrams, e.g. random bytes, happen to hold one) and ``bad_data``.
     """
     from mavlink_defs import load_dialect
 
     d = load_dialect()
-    mav = d.MAVLink(None, srcSystem=cfg.own_system, srcComponent=191)
-    mav.robust_parsing = True
+
+    def parser():
+        mav = d.MAVLink(None, srcSystem=cfg.own_system, srcComponent=191)
+        mav.robust_parsing = True
+        return mav
+
+    mav = parser()
     out = {"sent_foreign": 0, "parsed_foreign": 0, "bad_data": 0}
     pool = build_pool(cfg)
     for _ in range(passes):
         for kind, frame in pool:
             out["sent_foreign"] += kind == "foreign"
-            msgs = mav.parse_buffer(frame) or []
-            for m in msgs:
+            if per_datagram:
+                mav = parser()
+            for m in mav.parse_buffer(frame) or []:
                 if m.get_type() == "BAD_DATA":
                     out["bad_data"] += 1
                 elif m.get_srcSystem() != cfg.own_system:
@@ -155,7 +166,7 @@ def flood(cfg: FloodConfig, stop: threading.Event | None = None) -> FloodReport:
         sock.bind(("127.0.0.1", 0))
         start = time.perf_counter()
         end = start + cfg.max_seconds
-        due = start
+        due = start  # when the next burst is due; a burst of n advances it by n periods
         i = 0
         while report.sent + report.send_errors < cfg.max_count:
             now = time.perf_counter()
@@ -164,16 +175,17 @@ def flood(cfg: FloodConfig, stop: threading.Event | None = None) -> FloodReport:
             if due > now:
                 time.sleep(min(due - now, 0.002))
                 continue
-            kind, frame = pool[i % len(pool)]
-            i += 1
-            try:
-                sock.sendto(frame, dest)
-                report.sent += 1
-                report.bytes_sent += len(frame)
-                counts[kind] += 1
-            except OSError:  # e.g. ECONNREFUSED from an earlier ICMP, ENOBUFS
-                report.send_errors += 1
-            due += period
+            for _ in range(min(cfg.burst, cfg.max_count - report.sent - report.send_errors)):
+                kind, frame = pool[i % len(pool)]
+                i += 1
+                try:
+                    sock.sendto(frame, dest)
+                    report.sent += 1
+                    report.bytes_sent += len(frame)
+                    counts[kind] += 1
+                except OSError:  # e.g. ECONNREFUSED from an earlier ICMP, ENOBUFS
+                    report.send_errors += 1
+                due += period
         report.elapsed_s = time.perf_counter() - start
     report.by_kind = dict(counts)
     return report
@@ -229,6 +241,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--own-system", type=int, default=1, help="the system id the receiver listens to")
     ap.add_argument("--mix", default="foreign=0.4,foreign_target=0.2,junk=0.4")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--burst", type=int, default=1, help="datagrams sent back to back per wake-up (1-100)")
     ap.add_argument("--self-test", action="store_true", help="flood a local sink instead of --port")
     ap.add_argument("--json", action="store_true", help="print one JSON line")
     args = ap.parse_args(argv)
@@ -238,7 +251,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = FloodConfig(
             port=args.port or 9, host=args.host, base_rate_hz=args.base_rate, multiple=args.multiple,
             max_seconds=args.seconds, max_count=args.max_count, own_system=args.own_system,
-            mix=_parse_mix(args.mix), seed=args.seed,
+            mix=_parse_mix(args.mix), seed=args.seed, burst=args.burst,
         )
     except ValueError as exc:
         ap.error(str(exc))

@@ -1,6 +1,6 @@
 """The real-time closed loop under a flood of foreign and junk MAVLink (bounded, loopback only).
 
-Run: ``python bench/bench_load.py [--vehicle trirotor|quadrotor|both] [--seconds 30] [--multiple 10]``
+Run: ``python bench/bench_load.py [--vehicle trirotor|quadrotor|both] [--seconds 30] [--multiple 10] [--burst 1]``
 
 For each vehicle it runs the real-time closed loop against the bundled plant
 (``ffb-sitl`` child process, 250 Hz) twice: unloaded, and with
@@ -96,10 +96,11 @@ class LoadRun:
         return float(np.percentile(self.latency_us, q)) if len(self.latency_us) else float("nan")
 
 
-def start_flood(port: int, multiple: float, seconds: float, seed: int = 0) -> subprocess.Popen:
+def start_flood(port: int, multiple: float, seconds: float, seed: int = 0, burst: int = 1) -> subprocess.Popen:
     """Start ``bench_flood.py`` in its own process against 127.0.0.1:``port`` (``--json`` on stdout)."""
     args = [sys.executable, str(FLOOD_SCRIPT), "--port", str(port), "--multiple", f"{multiple:g}",
-            "--seconds", f"{seconds:g}", "--seed", str(seed), "--json"]
+            "--seconds", f"{seconds:g}", "--max-count", str(int(multiple * 750 * seconds) + 1000),
+            "--seed", str(seed), "--burst", str(burst), "--json"]
     return subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -115,7 +116,7 @@ def wait_for_traffic(port: int, timeout_s: float = 20.0) -> bool:
     return False
 
 
-def run_loaded(vehicle: str, seconds: float, multiple: float = 10.0, seed: int = 0) -> LoadRun:
+def run_loaded(vehicle: str, seconds: float, multiple: float = 10.0, seed: int = 0, burst: int = 1) -> LoadRun:
     """Run the real-time loop for ``seconds`` against a fresh plant, flooded at ``multiple`` x (0: unloaded).
 
     Order: the companion's link opens (its socket gets its ephemeral port), the
@@ -139,7 +140,7 @@ def run_loaded(vehicle: str, seconds: float, multiple: float = 10.0, seed: int =
     port = int(link._conn.port.getsockname()[1])  # udpout: the socket's ephemeral local port
     try:
         if multiple > 0:
-            flood_proc = start_flood(port, multiple, max(1.0, seconds - 1.0), seed)
+            flood_proc = start_flood(port, multiple, max(1.0, seconds - 1.0), seed, burst)
             if not wait_for_traffic(port):
                 raise RuntimeError("the flood generator sent nothing within 20 s")
         plant.start()
@@ -166,7 +167,8 @@ def _describe(r: LoadRun) -> str:
     return (f"{r.vehicle:>9} {flood}\n"
             f"           deadline misses {r.deadline_misses} ({r.miss_pct:.2f} %), steps {r.steps}/{r.frames_expected}, "
             f"latency p50 {r.latency_pct(50):.0f} us p99 {r.latency_pct(99):.0f} us, "
-            f"failsafe entries {r.failsafe_entries}\n"
+            f"failsafe entries {r.failsafe_entries}, frames lost before the loop "
+            f"{max(0, r.frames_expected - r.counters.get('frames', 0))} (inconsistent {r.counters.get('frames_inconsistent')})\n"
             f"           link {r.counters}, socket drops {r.socket_drops}")
 
 
@@ -176,6 +178,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=30.0, help="each run's length, s (<= 120)")
     ap.add_argument("--multiple", type=float, default=10.0, help="flood rate, multiple of 750 datagrams/s (<= 50)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--burst", type=int, default=1, help="flood datagrams back to back per wake-up (bench_flood.py)")
     ap.add_argument("--json", action="store_true", help="one JSON line per vehicle")
     args = ap.parse_args(argv)
     if not 0 < args.seconds <= 120:
@@ -185,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
     vehicles = ("trirotor", "quadrotor") if args.vehicle == "both" else (args.vehicle,)
     for vehicle in vehicles:
         base = run_loaded(vehicle, args.seconds, 0.0, args.seed)
-        loaded = run_loaded(vehicle, args.seconds, args.multiple, args.seed)
+        loaded = run_loaded(vehicle, args.seconds, args.multiple, args.seed, args.burst)
         ratio = loaded.latency_pct(99) / base.latency_pct(99)
         if args.json:
             print(json.dumps({
