@@ -11,20 +11,22 @@ The oracle, per datagram:
 
 * no exception escapes ``poll()``;
 * every frame comes from an ATTITUDE the vehicle (system 1, component 1)
-  sent (found by a second parser over the same bytes);
+  sent (found by a second parser, fresh per datagram, over the same bytes);
 * every frame ``validate()`` accepts is finite and inside the
   :class:`FailsafeConfig` envelope (|roll|, |pitch| <= max tilt, body rates,
   speed, distance), checked here independently: nothing non-finite reaches the
   controller;
-* accounting (pymavlink parses a UDP link as a byte stream, so a datagram
-  ending in an incomplete frame is held until more bytes arrive): every
-  non-empty datagram either grows ``rx_messages + bad_data`` (plus
-  ``rx_rejected_signing`` where it exists) or leaves bytes in the parser's
-  buffer; a final flush datagram empties the buffer and is counted. Exact
+* accounting (a partial frame at the end of a datagram stays in the parser's
+  buffer until the link reads the next datagram, then it is dropped and
+  counted once in ``bad_data``): every non-empty datagram either grows
+  ``rx_messages + bad_data`` (plus ``rx_rejected_signing`` where it exists)
+  or leaves bytes in the buffer; a final flush datagram empties the buffer
+  and is counted. Exact
   counts for crafted inputs: ``k`` well-formed frames in one datagram are ``k``
   ``rx_messages``; a valid frame from a foreign system is exactly one
   ``rx_rejected`` (one ``rx_foreign``); a wrong-CRC frame or random bytes
-  without a start marker is exactly one ``bad_data``; junk produces no frame.
+  without a start marker is exactly one ``bad_data``; junk produces no frame,
+  and does not cost the next datagram's frame.
 
 Hypothesis is bounded (``max_examples``), derandomised and database-less.
 ``bench/fuzz_campaign.py --target companion`` runs it for longer
@@ -124,10 +126,7 @@ class Harness:
         self.failsafe = Failsafe(ENVELOPE, "trirotor")
         self.frames: list[StateFrame] = []
         self.refused: list[str] = []
-        # a second parser over the same bytes: which ATTITUDEs the vehicle really sent
-        self._mirror = D.MAVLink(None, 0, 0)
-        self._mirror.robust_parsing = True
-        self._vehicle_attitudes: set[tuple] = set()
+        self._vehicle_attitudes: set[tuple] = set()  # what the vehicle really sent
 
     def __enter__(self) -> Harness:
         return self
@@ -151,7 +150,9 @@ class Harness:
         self.tx.sendto(datagram, self.addr)
         ready, _, _ = select.select([self.link._conn.port], [], [], 2.0)
         assert ready, "loopback datagram did not arrive within 2 s"
-        for m in self._mirror.parse_buffer(datagram) or []:
+        mirror = D.MAVLink(None, 0, 0)  # a second parser, fresh per datagram, over the same bytes
+        mirror.robust_parsing = True
+        for m in mirror.parse_buffer(datagram) or []:
             if m.get_type() == "ATTITUDE" and (m.get_srcSystem(), m.get_srcComponent()) == VEHICLE:
                 self._vehicle_attitudes.add(_key([m.roll, -m.pitch, -m.yaw, m.rollspeed, -m.pitchspeed, -m.yawspeed]))
         accepted = []
@@ -421,11 +422,30 @@ def test_random_engine_generator_runs() -> None:
     assert accepted > 0
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known gap, reported: mavutil's UDP recv_msg parses the link as one byte stream, so the partial "
-    "frame of one junk datagram swallows the start of the next datagram (the plant parses per datagram)"))
-def test_a_truncated_junk_datagram_does_not_cost_the_next_state_frame() -> None:
+def test_a_partial_frame_costs_one_bad_data_and_not_the_next_state_frame() -> None:
+    """On UDP each datagram is parsed on its own: a truncated frame cannot swallow the next datagram.
+
+    (pymavlink's UDP connection alone keeps one buffer across datagrams: the
+    next state frame was then lost every time.)
+    """
+    f = FrameFactory(seed=5)
+    for k in range(40):
+        with Harness() as h:
+            c = h.link.counters
+            h.feed(b"\xfd\xff" if k == 0 else f.junk("truncated"))  # k = 0: a marker and a length only
+            assert (c.bad_data, h.held > 0) == (0, True)
+            got = [fr for d in _state(4_000, NOMINAL_ATT, NOMINAL_POS, NOMINAL_ACT) for fr in h.feed(d)]
+            assert len(got) == 1 and (c.frames, c.frames_inconsistent, c.bad_data, c.rx_messages) == (1, 0, 1, 3)
+
+
+def test_state_frames_survive_junk_and_foreign_traffic_between_them() -> None:
+    """Ten junk or foreign datagrams before each of 60 state frames: every frame whole, none inconsistent."""
+    f = FrameFactory(seed=8)
     with Harness() as h:
-        h.feed(b"\xfd\xff")  # a start marker and a length: 266 more bytes expected
-        got = [f for d in _state(4_000, NOMINAL_ATT, NOMINAL_POS, NOMINAL_ACT) for f in h.feed(d)]
-    assert len(got) == 1
+        c = h.link.counters
+        got = 0
+        for i in range(60):
+            for _ in range(10):
+                h.feed(f.junk() if f.rng.random() < 0.6 else f.valid(source_system=f.rng.randint(2, 255)))
+            got += sum(len(h.feed(d)) for d in _state(4_000 * (i + 1), NOMINAL_ATT, NOMINAL_POS, NOMINAL_ACT))
+    assert got == 60 and (c.frames, c.frames_inconsistent) == (60, 0)
