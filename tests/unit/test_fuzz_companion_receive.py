@@ -54,6 +54,7 @@ from mavlink_defs import load_dialect
 from tests.utils.mavlink_fuzz import (
     HOSTILE_FLOATS,
     STATE_NAMES,
+    VEHICLE_REPORT_NAMES,
     FrameFactory,
     assert_receive_path_survives,
     datagram_sequences,
@@ -127,6 +128,7 @@ class Harness:
         self.frames: list[StateFrame] = []
         self.refused: list[str] = []
         self._vehicle_attitudes: set[tuple] = set()  # what the vehicle really sent
+        self.reports = 0  # FFB_PLANT_STATUS and STATUSTEXT taken from the link
 
     def __enter__(self) -> Harness:
         return self
@@ -169,6 +171,11 @@ class Harness:
                 self.refused.append(reason)
         if datagram:
             assert seen(c) > before or self.held > 0, f"datagram {datagram[:32].hex()} neither counted nor held"
+        if hasattr(self.link, "take_vehicle_reports"):  # what the loop forwards to telemetry each step
+            status, texts = self.link.take_vehicle_reports()
+            assert status is None or all(isinstance(v, int) for v in status.values())
+            assert all(isinstance(sev, int) and isinstance(text, str) for sev, text in texts)
+            self.reports += len(texts) + (status is not None)
         return accepted
 
     def flush(self) -> None:
@@ -245,6 +252,7 @@ def fuzz_datagrams(max_size: int = 8) -> st.SearchStrategy[list[bytes]]:
         _single(valid_frames(source_systems=SOURCE_SYSTEMS, source_components=SOURCE_COMPONENTS)),
         _single(hostile_value_frames(STATE_NAMES, SOURCE_SYSTEMS, SOURCE_COMPONENTS)),
         _single(foreign_target_frames(own_system=1)),
+        _single(valid_frames(VEHICLE_REPORT_NAMES, SOURCE_SYSTEMS, source_components=SOURCE_COMPONENTS)),
         _single(junk_datagrams()),
         datagram_sequences(max_size=4),
     )
@@ -322,6 +330,19 @@ def test_unused_actuator_entries_are_not_read() -> None:
         (frame,) = [f for d in _state(4_000, NOMINAL_ATT, NOMINAL_POS, NOMINAL_ACT + [math.nan, math.inf])
                     for f in h.feed(d)]
     assert len(frame.actuators) == 6
+
+
+@FUZZ
+@given(st.lists(valid_frames(VEHICLE_REPORT_NAMES, st.just(1), source_components=st.just(1)), min_size=1,
+                max_size=4))
+def test_vehicle_reports_with_any_text_or_counters_are_taken_not_crashing(frames: list[bytes]) -> None:
+    """STATUSTEXT with arbitrary bytes and FFB_PLANT_STATUS with any counters, from the vehicle."""
+    with Harness() as h:
+        for f in frames:
+            assert h.feed(f) == []
+        assert h.link.counters.rx_messages == len(frames)
+        if hasattr(h.link, "take_vehicle_reports"):
+            assert h.reports == len(frames)  # one status or one text per frame
 
 
 @pytest.mark.parametrize("system", [2, 255])

@@ -123,7 +123,8 @@ def build_values(
 ) -> list[Any]:
     """Constructor arguments for ``msgtype``.
 
-    ``draw_int(lo, hi)`` and ``draw_float()`` supply values; if ``poison`` is
+    ``draw_int(lo, hi)`` and ``draw_float()`` supply values (a ``char`` field
+    gets 0 to its length arbitrary bytes); if ``poison`` is
     given, ``poison(n)`` picks one of the ``n`` float slots (scalars and array
     entries), which gets a value from :data:`HOSTILE_FLOATS` (chosen with
     ``poison(len(HOSTILE_FLOATS))``).
@@ -131,6 +132,9 @@ def build_values(
     specs = field_specs(msgtype)
     values: list[Any] = []
     for s in specs:
+        if s.ctype == "char":  # a string field: 0 to length arbitrary bytes
+            values.append(bytes(draw_int(0, 255) for _ in range(draw_int(0, s.length))))
+            continue
         if s.is_float:
             items = [draw_float() for _ in range(s.length)]
         else:
@@ -275,6 +279,8 @@ def hostile_value_frames(
     return valid_frames(with_floats, source_systems, hostile=True, source_components=source_components)
 
 
+VEHICLE_REPORT_NAMES: tuple[str, ...] = ("FFB_PLANT_STATUS", "STATUSTEXT")
+"""What the plant reports besides state frames (counters, text: any bytes in ``text``)."""
 COMMAND_NAMES: tuple[str, ...] = ("HIL_ACTUATOR_CONTROLS", "SET_ACTUATOR_CONTROL_TARGET")
 STATE_NAMES: tuple[str, ...] = ("ATTITUDE", "LOCAL_POSITION_NED", "FFB_ACTUATOR_STATE")
 
