@@ -105,8 +105,11 @@ def decode_datagram(data: bytes, dialect: ModuleType | None = None) -> list[Any]
     """Parse one datagram into MAVLink messages and :class:`Rejected` (malformed) entries.
 
     A fresh parser per datagram: a truncated packet cannot swallow the next
-    datagram's bytes. Unknown message ids and bad CRCs come back as rejections.
+    datagram's bytes. Unknown message ids, bad CRCs and an empty datagram come
+    back as rejections, so every datagram yields at least one entry.
     """
+    if not data:  # a zero-length datagram carries nothing, but it is input: count it
+        return [Rejected(MALFORMED, "empty datagram")]
     d = dialect or load_dialect()
     parser = d.MAVLink(None, 0, 0)
     parser.robust_parsing = True

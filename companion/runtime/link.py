@@ -26,6 +26,7 @@ someone else are used. Everything else is counted by reason in
 
 from __future__ import annotations
 
+import errno
 import logging
 import math
 import time
@@ -43,6 +44,8 @@ _log = logging.getLogger(__name__)
 
 MAV_COMP_ID_AUTOPILOT1 = 1
 MAV_MODE_FLAG_SAFETY_ARMED = 128
+#: ``udpin``: peers pymavlink may write to before the vehicle is heard (newest kept).
+UDPIN_MAX_PEERS = 8
 #: STATUSTEXT messages kept between two control steps (more are counted as dropped).
 VEHICLE_TEXT_QUEUE = 32
 #: FFB_PLANT_STATUS fields forwarded to telemetry (topic ``vehicle``).
@@ -181,6 +184,8 @@ class MavlinkLink:
         self._last_hb = -math.inf
         self._mav = None
         self._vehicle_heard = False
+        self._vehicle_address: tuple | None = None  # udpin: the vehicle's address, once heard
+        self._datagram_sender: tuple | None = None  # udpin: sender of the datagram being parsed
         self._signing: SigningPolicy | None = None
         self._reported: dict[str, int] = {}
         self._reported_at: dict[str, float] = {}
@@ -211,6 +216,8 @@ class MavlinkLink:
             except ValueError as exc:
                 conn.close()
                 raise LinkError(str(exc)) from None
+        if getattr(conn, "udp_server", False):
+            conn.recv = self._udp_server_recv  # knows each datagram's sender (see _pin_vehicle_address)
         self._conn, self._signing = conn, signing
         self._mav = conn.mav
         self.heartbeat_if_due(time.monotonic())
@@ -346,7 +353,56 @@ class MavlinkLink:
                 return msg
             self.counters.bad_data += 1
             mav.buf, mav.buf_index = bytearray(), 0
-        return conn.recv_msg()
+        msg = conn.recv_msg()
+        if self._vehicle_address is None and len(getattr(conn, "clients", ())) > UDPIN_MAX_PEERS:
+            self._forget_oldest_peers(conn)
+        return msg
+
+    def _forget_oldest_peers(self, conn) -> None:
+        """``udpin`` before the vehicle is heard: keep only the newest peers pymavlink writes to."""
+        alive = conn.clients_last_alive
+        newest = sorted(conn.clients, key=lambda a: alive.get(a, 0.0))[-UDPIN_MAX_PEERS:]
+        conn.clients = set(newest)
+        conn.clients_last_alive = {a: alive.get(a, 0.0) for a in newest}
+
+    def _udp_server_recv(self, n: int | None = None) -> bytes:
+        """pymavlink's ``mavudp.recv`` for ``udpin``, remembering the datagram's sender.
+
+        Same behaviour (one datagram, the sender added to the peers pymavlink
+        writes to, ``b""`` when nothing is waiting), plus the sender in
+        ``_datagram_sender`` and, once the vehicle is known, only the vehicle
+        kept as a peer.
+        """
+        conn = self._conn
+        try:
+            data, addr = conn.port.recvfrom(65535)
+        except OSError as exc:
+            if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK, errno.ECONNREFUSED):
+                return b""
+            raise
+        self._datagram_sender = addr
+        if self._vehicle_address is None or addr == self._vehicle_address:
+            conn.clients.add(addr)
+            conn.clients_last_alive[addr] = time.time()
+        return data
+
+    def _pin_vehicle_address(self) -> None:
+        """``udpin``: from now on write only to the address the vehicle's last message came from.
+
+        pymavlink's UDP server writes every packet to every address it ever
+        heard from, so any sender on the port (junk, a flood, a stranger)
+        would get copies of the actuator commands and grow that set without
+        bound. Called for each accepted vehicle message (after the sender
+        filter and signing), so a vehicle that moves to a new port is followed.
+        """
+        addr = self._datagram_sender
+        if addr is None or addr == self._vehicle_address:
+            return
+        conn = self._conn
+        self._vehicle_address = addr
+        conn.clients = {addr}
+        conn.clients_last_alive = {addr: time.time()}
+        _log.info("udpin: writing to the vehicle at %s:%d only", *addr[:2])
 
     def _handle(self, msg, clock) -> StateFrame | None:
         mtype = msg.get_type()
@@ -371,6 +427,7 @@ class MavlinkLink:
             c.rx_other_target += 1
             return None
         self._vehicle_heard = True
+        self._pin_vehicle_address()
         if mtype == "ATTITUDE":
             self._att = msg
             if self.cfg.profile == "autopilot":

@@ -5,7 +5,7 @@ The oracle, for every datagram:
 * no exception escapes;
 * every :class:`Command` holds only finite controls, one per used channel,
   each within the :class:`RxPolicy` limits, and a stamp inside the window;
-* every non-empty datagram is accounted for: it yields at least one event (a
+* every datagram is accounted for: it yields at least one event (a
   :class:`Command`, a :class:`PeerMessage` or a :class:`Rejected` with one of
   the three counters), and a datagram made of ``k`` well-formed frames yields
   exactly ``k`` events, each classified as docs/CONTRACTS.md says (the
@@ -322,16 +322,12 @@ def test_sequences_of_datagrams(datagrams: list[bytes]) -> None:
     survive(datagrams, LOCK_POLICY, LOCK)
 
 
-def test_every_non_empty_datagram_without_a_frame_is_one_malformed_event() -> None:
-    """The accounting's edge: one byte, a lone start marker, a bare header each give one MALFORMED.
-
-    The zero-length datagram is the one input that yields no event (pinned by
-    ``test_sitl_protocol.py::test_empty_datagram_gives_nothing``; it carries no byte to reject).
-    """
-    for data in (b"\x00", b"\xfd", b"\xfe", bytes(10), b"\xfd" + bytes(9)):
+def test_every_datagram_without_a_frame_is_one_malformed_event() -> None:
+    """The accounting's edge: an empty datagram, one byte, a lone start marker, a bare header each give
+    one MALFORMED."""
+    for data in (b"", b"\x00", b"\xfd", b"\xfe", bytes(10), b"\xfd" + bytes(9)):
         (events,) = survive([data])
         assert len(events) == 1 and _kind(events[0]) == (Rejected, MALFORMED), (data, events)
-    assert survive([b""]) == [[]]
 
 
 def test_hostile_float_values_in_every_control_slot_never_command() -> None:

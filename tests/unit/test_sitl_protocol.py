@@ -138,8 +138,8 @@ def test_unknown_message_id_is_malformed() -> None:
     assert isinstance(ev, Rejected) and ev.counter == MALFORMED
 
 
-def test_empty_datagram_gives_nothing() -> None:
-    assert receive(b"", TRI, LOCK, D) == []
+def test_empty_datagram_is_counted_as_malformed() -> None:
+    assert receive(b"", TRI, LOCK, D) == [Rejected(MALFORMED, "empty datagram")]
 
 
 @settings(max_examples=200, deadline=None)
