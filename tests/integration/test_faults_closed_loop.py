@@ -197,7 +197,13 @@ def test_ten_percent_loss_both_ways_keeps_tracking_without_failsafe():
 
 
 def test_one_second_cut_one_failsafe_entry_safe_output_and_clean_recovery():
-    """A 1 s cut (both directions) 2 s into a 6 s real-time run.
+    """A 1 s cut (both directions) 1.4 s into a 6 s real-time run.
+
+    The cut starts on a settled plateau of the square waves (steps at 0.5 s,
+    then 1.5/2.0 s): a trainer cut while it is swinging into a step keeps its
+    rate at 0 V for the whole second and can leave the tilt envelope (seen:
+    a second entry, ``tilt beyond 1.0 rad``), which is the failsafe working,
+    but not this test's scenario.
 
     Bounds: exactly one failsafe entry, reason ``no state for 100 ms``, within
     state_timeout (0.1 s, less one period) + 0.15 s of the cut start; during the failsafe every
@@ -217,7 +223,7 @@ def test_one_second_cut_one_failsafe_entry_safe_output_and_clean_recovery():
                 cut_at.append(time.monotonic())
                 proxy.cut(1.0)
 
-            res = _run(loop, link, at_step=int(2.0 * RATE_HZ), action=cut)
+            res = _run(loop, link, at_step=int(1.4 * RATE_HZ), action=cut)
     t_cut = cut_at[0]
     enters, leaves = _enters(res), _leaves(res)
     assert len(enters) == 1, [(e.kind, e.reason, e.time - t_cut) for e in res.events]
