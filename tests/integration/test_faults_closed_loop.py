@@ -200,10 +200,10 @@ def test_one_second_cut_one_failsafe_entry_safe_output_and_clean_recovery():
     """A 1 s cut (both directions) 1.4 s into a 6 s real-time run.
 
     The cut starts on a settled plateau of the square waves (steps at 0.5 s,
-    then 1.5/2.0 s): a trainer cut while it is swinging into a step keeps its
-    rate at 0 V for the whole second and can leave the tilt envelope (seen:
-    a second entry, ``tilt beyond 1.0 rad``), which is the failsafe working,
-    but not this test's scenario.
+    then 1.5/2.0 s): a trainer cut while it swings into a step goes on moving
+    at 0 V for the whole second (seen: roll from -0.014 to +0.097 rad over the
+    cut) and once left the tilt envelope (a second entry, ``tilt beyond 1.0
+    rad``): the failsafe working, but not this test's scenario.
 
     Bounds: exactly one failsafe entry, reason ``no state for 100 ms``, within
     state_timeout (0.1 s, less one period) + 0.15 s of the cut start; during the failsafe every
