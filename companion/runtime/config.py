@@ -30,6 +30,9 @@ class LinkConfig:
         heartbeat_period_s: HEARTBEAT period, s.
         require_position: autopilot profile: emit frames only once a
             LOCAL_POSITION_NED has arrived (the tri-rotor needs position).
+        drain_after_frame_s: once a state frame is complete, how long (s) the link
+            keeps reading queued input before handing the frame over (a newer
+            frame behind it is returned too); bounds the delay other traffic adds.
         signing: MAVLink 2 signing (key file, ``required``/``optional``), or ``None``
             for an unsigned link. The key itself never appears in the config.
     """
@@ -42,9 +45,12 @@ class LinkConfig:
     output: str = "hil"
     heartbeat_period_s: float = 1.0
     require_position: bool = False
+    drain_after_frame_s: float = 0.0002
     signing: SigningConfig | None = None
 
     def __post_init__(self) -> None:
+        if not 0 <= self.drain_after_frame_s <= 0.01:
+            raise ValueError(f"drain_after_frame_s must be in [0, 0.01] s, got {self.drain_after_frame_s}")
         if self.profile not in PROFILES:
             raise ValueError(f"unknown profile {self.profile!r} (one of {', '.join(PROFILES)})")
         if self.output not in OUTPUTS:

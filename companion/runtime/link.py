@@ -302,15 +302,25 @@ class MavlinkLink:
 
     # -- receive ----------------------------------------------------------------------------
     def poll(self, timeout: float, clock=time.monotonic) -> list[StateFrame]:
-        """Wait up to ``timeout`` s for data; return every state frame completed meanwhile (oldest first)."""
+        """Wait up to ``timeout`` s for data; return the state frames completed meanwhile (oldest first).
+
+        Once a frame is complete, input still queued is read for at most
+        ``cfg.drain_after_frame_s`` more (a newer frame queued behind it, after a
+        stall, is returned too, so the loop can take the newest); the rest waits
+        for the next call, so a flood of other traffic cannot delay the answer.
+        """
         frames: list[StateFrame] = []
         conn = self._conn
         if conn is None:
             raise LinkError("link is not open")
         deadline = clock() + max(0.0, timeout)
+        drain_s = self.cfg.drain_after_frame_s
+        first_done = 0.0
         while True:
             got_any = False
             while True:
+                if frames and clock() - first_done >= drain_s:
+                    break
                 try:
                     msg = self._recv_msg(conn)
                 except (OSError, ValueError) as exc:
@@ -322,6 +332,8 @@ class MavlinkLink:
                 got_any = True
                 frame = self._handle(msg, clock)
                 if frame is not None:
+                    if not frames:
+                        first_done = frame.rx_time
                     frames.append(frame)
             if frames:
                 return frames
