@@ -5,6 +5,7 @@ Shared by ``ffb companion`` (any MAVLink endpoint) and ``ffb demo`` (the bundled
 
 from __future__ import annotations
 
+import gc
 import logging
 import threading
 from dataclasses import dataclass
@@ -45,6 +46,10 @@ class Session:
                                      cfg.actuator_source)
         tel = self.telemetry if self.telemetry is not None else null_telemetry()
         tel.serve_design(self.design_summary(law_summary, law))
+        # collect the design's garbage before the plant hears us: a pause after the first HEARTBEAT would
+        # leave the real-time plant without commands (its actuator failsafe) while frames queue up
+        gc.collect()
+        gc.freeze()
         link = MavlinkLink(self.link_cfg)
         link.open()
         try:
