@@ -54,6 +54,8 @@ def topic_fields(k: int, n_ch: int = 3) -> dict[str, dict[str, Any]]:
         "loop": dict(steps=k, step_us=80.0, period_us=2000.0, jitter_us=3.0, deadline_misses=0,
                      rx_messages=3 * k, rx_rejected=0, rx_foreign=0, rx_other_target=0, rx_rejected_signing=0,
                      bad_data=0, tx_messages=k, failsafe=False),
+        "vehicle": dict(time_usec=4000 * k, commands_accepted=k, commands_rejected=0, commands_clamped=0,
+                        packets_malformed=0, failsafe_entries=0, flags=0),
         "events": dict(kind="saturation", detail=f"step {k}", count=k),
     }
 
