@@ -110,6 +110,13 @@ class MonitorView:
             for name, cmd, nrm, sat in zip(ac.get("names", []), ac.get("command", []), ac.get("normalized", []), ac.get("saturated", [])):
                 cells.append(f"{name} {cmd:.4g} ({abs(nrm) * 100:3.0f}%{' SAT' if sat else ''})")
             out.append("  actuators     " + "  ".join(cells) + f"   saturated steps {ac.get('saturated_steps', 0)}")
+        vs = v.latest.get("vehicle")
+        if vs:
+            out.append(
+                f"  vehicle says  accepted {vs.get('commands_accepted', 0)}   rejected {vs.get('commands_rejected', 0)}   "
+                f"clamped {vs.get('commands_clamped', 0)}   malformed {vs.get('packets_malformed', 0)}   "
+                f"failsafe entries {vs.get('failsafe_entries', 0)}   flags 0x{vs.get('flags', 0):02x}"
+            )
         ev = v.latest.get("events")
         if ev:
             out.append(f"  last event    {ev.get('kind')} ({ev.get('count')}x) at t={ev.get('t', 0.0):.3f} s: {ev.get('detail', '')}")

@@ -168,6 +168,9 @@ def test_monitor_view_renders_every_vehicle() -> None:
         view.add("tri-1", "error", schema.make_payload(seq, 1.0, 0.0, err), 100.0)
     view.add("tri-1", "actuators", schema.make_payload(0, 1.0, 0.0, act), 100.0)
     view.add("tri-1", "loop", schema.make_payload(0, 1.0, 0.0, lp), 100.0)
+    plant = dict(time_usec=1_000_000, commands_accepted=250, commands_rejected=4, commands_clamped=1,
+                 packets_malformed=2, failsafe_entries=1, flags=3)
+    view.add("tri-1", "vehicle", schema.make_payload(0, 1.0, 0.0, plant), 100.0)
     view.add("quad-2", "events", schema.make_payload(0, 2.0, 0.0, dict(kind="link_lost", detail="no state", count=1)), 100.0)
     text = view.render(100.5)
     assert "2 vehicle(s)" in text
@@ -178,6 +181,7 @@ def test_monitor_view_renders_every_vehicle() -> None:
     assert "gaps: 2 missing" in tri_block
     assert "500.0 Hz" in tri_block and "failsafe ACTIVE" in tri_block and "deadline misses 2" in tri_block
     assert "motor1 1047 (100% SAT)" in tri_block and "servo1 0.1 (  6%)" in tri_block
+    assert "vehicle says  accepted 250   rejected 4   clamped 1   malformed 2   failsafe entries 1   flags 0x03" in tri_block
     assert "link_lost (1x)" in text[quad:tri]
     assert "STALE" not in text
     assert "STALE" in view.render(103.0)
