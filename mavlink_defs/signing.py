@@ -252,6 +252,22 @@ class SigningConfig:
         _validate(self.mode, self.link_id, self.persist_interval_s)
 
 
+def config_from_options(key_file: str | os.PathLike[str] | None, mode: str | None) -> SigningConfig | None:
+    """The :class:`SigningConfig` of the ``--signing-key-file``/``--signing-mode`` options, or ``None``.
+
+    The key file is read now, so a bad one stops a command before anything
+    starts; ``mode`` defaults to ``"required"`` when a key is given. Raises
+    ``ValueError`` naming the file and the problem (never its content), or a
+    mode given without a key.
+    """
+    if key_file is None:
+        if mode is not None:
+            raise ValueError("--signing-mode needs --signing-key-file")
+        return None
+    load_key_file(key_file)
+    return SigningConfig(key_file=key_file, mode=mode or "required")  # type: ignore[arg-type]
+
+
 def _validate(mode: str, link_id: int, persist_interval_s: float) -> None:
     if mode not in _MODES:
         raise ValueError(f"signing mode {mode!r}: expected one of {', '.join(_MODES)}")

@@ -14,7 +14,7 @@ import sys
 import threading
 from collections.abc import Sequence
 
-from mavlink_defs.signing import SigningConfig, load_key_file
+from mavlink_defs.signing import config_from_options
 from sitl_plant.plant import PlantConfig
 from sitl_plant.server import PlantServer, ServerConfig
 from sitl_plant.uncertainty import DisturbanceSpec, SensorNoiseSpec, parse_uncertainty
@@ -165,21 +165,8 @@ def configs_from_args(args: argparse.Namespace) -> tuple[PlantConfig, ServerConf
         connection=args.mavlink, lockstep=args.lockstep, control_rate_hz=args.control_rate_hz,
         duration_s=args.duration, command_timeout_s=timeout,
         companion_system=args.companion_system, companion_component=args.companion_component,
-        frame_datagram=args.frame_datagram, signing=signing_from_args(args))
+        frame_datagram=args.frame_datagram, signing=config_from_options(args.signing_key_file, args.signing_mode))
     return plant, server
-
-
-def signing_from_args(args: argparse.Namespace) -> SigningConfig | None:
-    """The :class:`SigningConfig` of ``--signing-key-file``/``--signing-mode``, key file checked now.
-
-    Raises ``ValueError`` naming the file and the problem (never its content).
-    """
-    if args.signing_key_file is None:
-        if args.signing_mode is not None:
-            raise ValueError("--signing-mode needs --signing-key-file")
-        return None
-    load_key_file(args.signing_key_file)  # fail before anything starts
-    return SigningConfig(key_file=args.signing_key_file, mode=args.signing_mode or "required")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

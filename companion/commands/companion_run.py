@@ -22,7 +22,7 @@ from companion.runtime.realtime import RealtimeError, apply_realtime_priority
 from companion.runtime.session import Session
 from companion.runtime.summary import format_table
 from companion.trajectories import WaypointFileError, default_trajectory_name, make_trajectory
-from mavlink_defs.signing import SigningConfig, load_key_file
+from mavlink_defs.signing import SigningConfig, config_from_options
 
 _log = logging.getLogger(__name__)
 
@@ -88,17 +88,8 @@ def realtime_priority(args: argparse.Namespace) -> None:
 
 
 def signing_config(args: argparse.Namespace) -> SigningConfig | None:
-    """The :class:`SigningConfig` of ``--signing-key-file``/``--signing-mode``; the key file is read now.
-
-    Raises ``ValueError`` naming the file and the problem (never its content),
-    so a bad key stops the command before anything starts.
-    """
-    if args.signing_key_file is None:
-        if args.signing_mode is not None:
-            raise ValueError("--signing-mode needs --signing-key-file")
-        return None
-    load_key_file(args.signing_key_file)
-    return SigningConfig(key_file=args.signing_key_file, mode=args.signing_mode or "required")
+    """The :class:`SigningConfig` of ``--signing-key-file``/``--signing-mode`` (the key file is read now)."""
+    return config_from_options(args.signing_key_file, args.signing_mode)
 
 
 def loop_config(args: argparse.Namespace) -> LoopConfig:
