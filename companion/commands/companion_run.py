@@ -78,13 +78,22 @@ def add_loop_arguments(p: argparse.ArgumentParser, duration_default: float | Non
     add_config_argument(p)
 
 
-def realtime_priority(args: argparse.Namespace) -> None:
-    """Apply ``--realtime-priority`` to this process (children started later inherit it).
+def realtime_priority(args: argparse.Namespace, telemetry: "Telemetry") -> None:
+    """Apply ``--realtime-priority`` to this process, once ``telemetry`` exists.
 
-    Raises ``ValueError`` (bad number) or :class:`RealtimeError` (no privilege), before anything starts.
+    Threads and child processes started afterwards inherit the policy (the loop,
+    the signing thread, ``ffb demo``'s plant); Zenoh's threads, started with the
+    telemetry, keep the normal scheduler. Raises ``ValueError`` (bad number) or
+    :class:`RealtimeError` (no privilege) after closing ``telemetry``, before
+    anything else starts.
     """
-    if args.realtime_priority is not None:
+    if args.realtime_priority is None:
+        return
+    try:
         apply_realtime_priority(args.realtime_priority)
+    except (ValueError, RealtimeError):
+        telemetry.close()
+        raise
 
 
 def signing_config(args: argparse.Namespace) -> SigningConfig | None:
@@ -167,14 +176,18 @@ def _run(args: argparse.Namespace) -> int:
         link = LinkConfig(connection=args.mavlink, target_system=args.target_system,
                           target_component=args.target_component, profile=args.profile, output=output,
                           require_position=args.vehicle == "trirotor", signing=signing_config(args))
-        realtime_priority(args)
-    except (ValueError, WaypointFileError, RealtimeError) as exc:
+    except (ValueError, WaypointFileError) as exc:
         print(f"ffb companion: error: {exc}")
         return 2
     try:
         tel = Telemetry(args, args.vehicle)
     except Exception as exc:
         print(f"ffb companion: error: telemetry: {exc}")
+        return 2
+    try:
+        realtime_priority(args, tel)
+    except (ValueError, RealtimeError) as exc:
+        print(f"ffb companion: error: {exc}")
         return 2
     try:
         with stop_on_signals() as stop:

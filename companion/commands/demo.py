@@ -63,9 +63,8 @@ def _demo(args: argparse.Namespace) -> int:
         print(f"ffb demo: error: {exc}")
         return 2
     try:
-        realtime_priority(args)  # after the telemetry threads exist: only the loop and the plant child get it
+        realtime_priority(args, tel)  # after the telemetry threads exist: only the loop and the plant child get it
     except (ValueError, RealtimeError) as exc:
-        tel.close()
         print(f"ffb demo: error: {exc}")
         return 2
     label = "nominal"

@@ -40,3 +40,12 @@ def test_a_process_runs_under_sched_fifo_after_the_call():
     finally:
         child.kill()
         child.wait()
+
+
+@pytest.mark.parametrize("command", [["companion", "--mavlink", "udpout:127.0.0.1:9"], ["demo"]])
+def test_the_commands_refuse_a_bad_priority_before_anything_starts(command, capsys):
+    from companion.cli import main
+
+    assert main([*command, "--no-telemetry", "--realtime-priority", "200"]) == 2
+    assert "real-time priority must be an integer in 1..99, got 200" in capsys.readouterr().out
+    assert current_policy() == ("SCHED_OTHER", 0)  # this (test) process was left alone
