@@ -34,6 +34,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
+from pymavlink import mavutil
 
 from companion.runtime.config import LinkConfig
 from mavlink_defs import connect
@@ -186,6 +187,7 @@ class MavlinkLink:
         self._vehicle_heard = False
         self._vehicle_address: tuple | None = None  # udpin: the vehicle's address, once heard
         self._datagram_sender: tuple | None = None  # udpin: sender of the datagram being parsed
+        self._datagram_link = False  # a UDP connection (set by open)
         self._signing: SigningPolicy | None = None
         self._reported: dict[str, int] = {}
         self._reported_at: dict[str, float] = {}
@@ -216,6 +218,7 @@ class MavlinkLink:
             except ValueError as exc:
                 conn.close()
                 raise LinkError(str(exc)) from None
+        self._datagram_link = isinstance(conn, mavutil.mavudp)  # frames never span datagrams (see _recv_msg)
         if getattr(conn, "udp_server", False):
             conn.recv = self._udp_server_recv  # knows each datagram's sender (see _pin_vehicle_address)
         self._conn, self._signing = conn, signing
@@ -355,10 +358,8 @@ class MavlinkLink:
         of the datagram read last is parsed first, and a partial frame left at
         its end is dropped and counted in ``bad_data`` (docs/hardening.md).
         """
-        from pymavlink import mavutil
-
         mav = conn.mav
-        if isinstance(conn, mavutil.mavudp) and mav.buf_len() > 0:
+        if self._datagram_link and mav.buf_len() > 0:
             msg = mav.parse_char(b"")
             if msg is not None:
                 conn.post_message(msg)
