@@ -212,26 +212,29 @@ def make_rhs(
                 c_m * m1 + k_m * u[0], c_m * m2 + k_m * u[1], c_m * m3 + k_m * u[2],
                 c_s * a1 + k_s * u[3], c_s * a2 + k_s * u[4], c_s * a3 + k_s * u[5]]
 
+    rho_trim = thrust_trim(p)
+    drive = body  # the rigid body driven by the rho it is given
     if rho_gain is not None:
         if len(rho_gain) != N_RHO:
             raise ValueError(f"rho_gain needs {N_RHO} entries (one per component of rho), got {len(rho_gain)}")
         gain = rho_gain
-        undisturbed = body
-        t1, t2, t3, t4, t5, t6 = thrust_trim(p)
+        t1, t2, t3, t4, t5, t6 = rho_trim
 
-        def body(x: Sequence[float], u: Sequence[float], h1: float, h2: float, h3: float,  # noqa: F811
-                 c1: float, c2: float, c3: float) -> list[float]:
+        def disturbed_body(x: Sequence[float], u: Sequence[float], h1: float, h2: float, h3: float,
+                           c1: float, c2: float, c3: float) -> list[float]:
+            """:func:`body` with each component of rho's deviation from trim scaled by ``gain``."""
             g1, g2, g3, g4, g5, g6 = gain
-            return undisturbed(x, u, t1 + g1 * (h1 - t1), t2 + g2 * (h2 - t2), t3 + g3 * (h3 - t3),
-                               t4 + g4 * (c1 - t4), t5 + g5 * (c2 - t5), t6 + g6 * (c3 - t6))
+            return body(x, u, t1 + g1 * (h1 - t1), t2 + g2 * (h2 - t2), t3 + g3 * (h3 - t3),
+                        t4 + g4 * (c1 - t4), t5 + g5 * (c2 - t5), t6 + g6 * (c3 - t6))
+
+        drive = disturbed_body
 
     if rho_filter is None:
         def rhs(x: Sequence[float], u: Sequence[float]) -> list[float]:
-            return body(x, u, *thrust(x))
+            return drive(x, u, *thrust(x))
 
         return rhs
 
-    rho_trim = thrust_trim(p)
     fa, fc, fd, n = rho_filter.a, rho_filter.c, rho_filter.d, rho_filter.order
 
     if n == 2:  # every Delta^2 = (1 + a/(s+b))^2: unrolled (hot path)
@@ -243,7 +246,7 @@ def make_rhs(
                 e = r - r0
                 applied.append(r0 + f1 * z1 + f2 * z2 + fd * e)
                 dz += (e - a1 * z1 - a2 * z2, z1)
-            out = body(x, u, *applied)
+            out = drive(x, u, *applied)
             out += dz
             return out
 
@@ -264,7 +267,7 @@ def make_rhs(
             applied.append(r0 + y)
             dz.append(z1dot)
             dz.extend(z[:-1])
-        out = body(x, u, *applied)
+        out = drive(x, u, *applied)
         out.extend(dz)
         return out
 
