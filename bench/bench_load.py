@@ -42,8 +42,8 @@ from companion.trajectories import DEFAULT_START, default_trajectory_name, make_
 FLOOD_SCRIPT = ROOT / "bench" / "bench_flood.py"
 
 
-def udp_drops(port: int) -> int | None:
-    """Datagrams the kernel dropped on the IPv4 UDP socket bound to local ``port`` (None off Linux)."""
+def udp_socket_row(port: int) -> list[str] | None:
+    """The ``/proc/net/udp`` fields of the IPv4 UDP socket bound to local ``port`` (None if absent or off Linux)."""
     try:
         lines = Path("/proc/net/udp").read_text().splitlines()[1:]
     except OSError:
@@ -51,8 +51,14 @@ def udp_drops(port: int) -> int | None:
     for line in lines:
         f = line.split()
         if int(f[1].split(":")[1], 16) == port:
-            return int(f[-1])
+            return f
     return None
+
+
+def udp_drops(port: int) -> int | None:
+    """Datagrams the kernel dropped on the IPv4 UDP socket bound to local ``port`` (None off Linux)."""
+    row = udp_socket_row(port)
+    return int(row[-1]) if row is not None else None
 
 
 @dataclasses.dataclass
@@ -108,10 +114,9 @@ def wait_for_traffic(port: int, timeout_s: float = 20.0) -> bool:
     """Wait until datagrams are queued on the local UDP ``port`` (the flood is running); False on timeout."""
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
-        for line in Path("/proc/net/udp").read_text().splitlines()[1:]:
-            f = line.split()
-            if int(f[1].split(":")[1], 16) == port and int(f[4].split(":")[1], 16) > 0:
-                return True
+        row = udp_socket_row(port)
+        if row is not None and int(row[4].split(":")[1], 16) > 0:  # rx_queue
+            return True
         time.sleep(0.02)
     return False
 
@@ -137,7 +142,7 @@ def run_loaded(vehicle: str, seconds: float, multiple: float = 10.0, seed: int =
     flood_out = None
     link = MavlinkLink(LinkConfig(connection=plant.connection))
     link.open()  # the HEARTBEAT to a port nobody listens on yet is lost; the loop repeats it at 1 Hz
-    port = int(link._conn.port.getsockname()[1])  # udpout: the socket's ephemeral local port
+    port = int(link.local_address()[1])  # udpout: the socket's ephemeral local port
     try:
         if multiple > 0:
             flood_proc = start_flood(port, multiple, max(1.0, seconds - 1.0), seed, burst)

@@ -311,7 +311,7 @@ def test_companion_restarted_mid_run_plant_failsafe_then_new_companion_takes_ove
         res_a = _run(loop_a, link_a)
         time.sleep(0.5)
         loop_b, link_b, _ = _make_loop(plant.connection, 4.0)
-        port_b = link_b._conn.port.getsockname()[1]
+        port_b = link_b.local_address()[1]
         res_b = _run(loop_b, link_b)
     text = log_path.read_text()
     assert _enters(res_a) == [] and _enters(res_b) == []

@@ -121,7 +121,7 @@ class Harness:
         output = "hil" if profile == "sitl" else "set_actuator_control_target"
         self.link = MavlinkLink(LinkConfig(connection="udpin:127.0.0.1:0", profile=profile, output=output))
         self.link.open()
-        self.addr = self.link._conn.port.getsockname()
+        self.addr = self.link.local_address()
         self.tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.tx.bind(("127.0.0.1", 0))
         self.failsafe = Failsafe(ENVELOPE, "trirotor")
