@@ -12,14 +12,13 @@ Times of failsafe transitions (``Transition.time``) and of the faults are both
 
 from __future__ import annotations
 
-import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from closed_loop_helpers import run_loop_with_action
 from companion.runtime.config import FailsafeConfig, LinkConfig, LoopConfig
 from companion.runtime.controller import build_law
 from companion.runtime.link import MavlinkLink
@@ -77,27 +76,6 @@ def _make_loop(connection: str, duration_s: float, tel: _Telemetry | None = None
     link.send_actuators = send  # type: ignore[method-assign]
     link.open()
     return Loop(cfg, link, law, TRAJ, telemetry=tel), link, sends
-
-
-def _run(loop: Loop, link: MavlinkLink, at_step: int | None = None, action: Callable[[], None] | None = None,
-         ) -> RunResult:
-    """Run ``loop`` (closing its link), calling ``action()`` in a thread once it made ``at_step`` steps."""
-    th = None
-    if action is not None:
-        def body():
-            t_end = time.monotonic() + 30.0
-            while loop.steps < at_step and time.monotonic() < t_end:
-                time.sleep(0.002)
-            action()
-
-        th = threading.Thread(target=body, daemon=True)
-        th.start()
-    try:
-        return loop.run()
-    finally:
-        if th is not None:
-            th.join(10)
-        link.close()
 
 
 def _rms_error(res: RunResult, after_s: float = 0.5) -> float:
@@ -179,7 +157,7 @@ def test_ten_percent_loss_both_ways_keeps_tracking_without_failsafe():
             with FaultProxy(upstream=("127.0.0.1", plant.port), to_upstream=FaultConfig(drop=drop),
                             seed=6, max_duration_s=30.0) as proxy:
                 loop, link, _ = _make_loop(f"udpout:127.0.0.1:{proxy.address[1]}", 5.0)
-                res = _run(loop, link)
+                res = run_loop_with_action(loop, link)
                 counters = proxy.counters
         results[name] = (res, counters)
     clean, loss = results["clean"][0], results["loss"][0]
@@ -223,7 +201,7 @@ def test_one_second_cut_one_failsafe_entry_safe_output_and_clean_recovery():
                 cut_at.append(time.monotonic())
                 proxy.cut(1.0)
 
-            res = _run(loop, link, at_step=int(1.4 * RATE_HZ), action=cut)
+            res = run_loop_with_action(loop, link, at_step=int(1.4 * RATE_HZ), action=cut)
     t_cut = cut_at[0]
     enters, leaves = _enters(res), _leaves(res)
     assert len(enters) == 1, [(e.kind, e.reason, e.time - t_cut) for e in res.events]
@@ -279,7 +257,7 @@ def test_plant_restarted_mid_run_companion_recovers_by_itself(tmp_path: Path):
             second.start()
             times["start"] = time.monotonic()
 
-        res = _run(loop, link, at_step=int(2.5 * RATE_HZ), action=restart)
+        res = run_loop_with_action(loop, link, at_step=int(2.5 * RATE_HZ), action=restart)
     finally:
         first.stop()
         second.stop()
@@ -308,11 +286,11 @@ def test_companion_restarted_mid_run_plant_failsafe_then_new_companion_takes_ove
     opts = PlantOptions(vehicle="quadrotor", lockstep=False, extra=["--log-level", "INFO"])
     with PlantProcess(opts, log_path=str(log_path)) as plant:
         loop_a, link_a, _ = _make_loop(plant.connection, 3.0)
-        res_a = _run(loop_a, link_a)
+        res_a = run_loop_with_action(loop_a, link_a)
         time.sleep(0.5)
         loop_b, link_b, _ = _make_loop(plant.connection, 4.0)
         port_b = link_b.local_address()[1]
-        res_b = _run(loop_b, link_b)
+        res_b = run_loop_with_action(loop_b, link_b)
     text = log_path.read_text()
     assert _enters(res_a) == [] and _enters(res_b) == []
     assert text.count("actuator failsafe cleared") == 1, text

@@ -11,13 +11,11 @@ command timeout is 0.1 s). The recording is compared with the run's own counts.
 
 from __future__ import annotations
 
-import socket
-import threading
-import time
 from pathlib import Path
 
 import pytest
 
+from closed_loop_helpers import free_tcp_port, run_loop_with_action
 from companion.runtime.config import FailsafeConfig, LinkConfig, LoopConfig
 from companion.runtime.controller import build_law
 from companion.runtime.link import MavlinkLink
@@ -33,14 +31,8 @@ pytestmark = pytest.mark.timeout(90)
 VID = "lost-1"
 
 
-def _free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_failsafe_saturation_and_vehicle_reports_are_all_in_the_recording(tmp_path: Path) -> None:
-    bus = TelemetryBus(VID, TelemetryConfig.loopback(_free_tcp_port(), listen=True))
+    bus = TelemetryBus(VID, TelemetryConfig.loopback(free_tcp_port(), listen=True))
     mcap = tmp_path / "run.mcap"
     rec = Recorder(mcap, session=bus.session).start()
     try:
@@ -52,20 +44,7 @@ def test_failsafe_saturation_and_vehicle_reports_are_all_in_the_recording(tmp_pa
             link = MavlinkLink(LinkConfig(connection=f"udpout:127.0.0.1:{proxy.address[1]}"))
             link.open()
             loop = Loop(cfg, link, law, make_trajectory("square", "quadrotor"), telemetry=bus)
-
-            def cut() -> None:
-                t_end = time.monotonic() + 30.0
-                while loop.steps < 375 and time.monotonic() < t_end:  # 1.5 s in
-                    time.sleep(0.002)
-                proxy.cut(0.5)
-
-            th = threading.Thread(target=cut, daemon=True)
-            th.start()
-            try:
-                res = loop.run()
-            finally:
-                th.join(10)
-                link.close()
+            res = run_loop_with_action(loop, link, at_step=375, action=lambda: proxy.cut(0.5))  # 1.5 s in
     finally:
         bus.close()
         summary = rec.stop(design_wait_s=0.1)

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import pytest
 
+from closed_loop_helpers import free_tcp_port, run_loop_with_action
 from companion import cli as ffb_cli
 from companion.commands import demo
 from companion.runtime.config import FailsafeConfig, LinkConfig, LoopConfig
@@ -161,7 +162,7 @@ def test_c_forged_far_future_packets_mid_run_are_counted_and_the_loop_keeps_runn
     caplog.set_level("DEBUG")
     signing = SigningConfig(key_file=key_file)
     plant = _PlantThread(signing)
-    zport = _free_tcp_port()
+    zport = free_tcp_port()
     bus = TelemetryBus("sig-1", TelemetryConfig.loopback(zport, listen=True))
     mcap = tmp_path / "run.mcap"
     rec = Recorder(mcap, session=bus.session).start()
@@ -172,9 +173,6 @@ def test_c_forged_far_future_packets_mid_run_are_counted_and_the_loop_keeps_runn
         companion_port = link.local_address()[1]
 
         def inject() -> None:
-            t_end = time.monotonic() + 30.0
-            while loop.steps < 250 and time.monotonic() < t_end:  # 1 s into the run
-                time.sleep(0.002)
             vehicle = _forger(1, 1)  # the plant's ids and stream: stock pymavlink would be poisoned by it
             t_us = 1_004_000
             for m in (D.MAVLink_attitude_message(t_us // 1000, 1.0, 1.0, 1.0, 0, 0, 0),
@@ -184,13 +182,7 @@ def test_c_forged_far_future_packets_mid_run_are_counted_and_the_loop_keeps_runn
             cmd = D.MAVLink_hil_actuator_controls_message(t_us, [1.0] * 16, 128, 0)
             tx.sendto(cmd.pack(_forger(1, 191)), ("127.0.0.1", plant.port))
 
-        th = threading.Thread(target=inject, daemon=True)
-        th.start()
-        try:
-            res = loop.run()
-        finally:
-            th.join(10)
-            link.close()
+        res = run_loop_with_action(loop, link, at_step=250, action=inject)  # 1 s into the run
     finally:
         tx.close()
         plant.stop()
@@ -222,12 +214,6 @@ def test_c_forged_far_future_packets_mid_run_are_counted_and_the_loop_keeps_runn
     # the key is never logged nor published
     assert KEY_HEX.encode() not in mcap.read_bytes() and bytes.fromhex(KEY_HEX) not in mcap.read_bytes()
     assert KEY_HEX not in caplog.text
-
-
-def _free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_d_bad_key_file_stops_every_command_before_anything_starts(tmp_path: Path, monkeypatch, capsys) -> None:
