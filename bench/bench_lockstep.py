@@ -8,10 +8,12 @@ campaign, so that a pause of a loaded machine is not a failsafe). Prints per run
 and as the median of ``--repeat`` runs:
 
 * the plant's CPU per frame (its own log line: 4 RK4 physics steps, receive, send);
-* the companion's CPU per control step (its whole session, the controller
-  design included, divided by the steps);
-* per core: simulated s per CPU s of plant + companion together (the figure a
-  campaign scales with: one run per core);
+* the companion's CPU per control step: of its loop alone (``Loop.run``), and of
+  its whole session (imports of the design library, the controller design and
+  the link's opening included), divided by the steps;
+* per core: simulated s per CPU s of the plant's loop + the companion's loop
+  together (the figure a campaign scales with: one run per core, the start-up
+  paid once per worker), and the same with the companion's whole session;
 * wall speed: simulated s per wall s (start-up included; both processes take turns).
 
 Target: >= 20x real time per core (tri-rotor, paper uncertainty). Asserts nothing.
@@ -38,6 +40,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from companion.runtime.config import FailsafeConfig, LinkConfig, LoopConfig  # noqa: E402
+from companion.runtime.loop import Loop  # noqa: E402
 from companion.runtime.plant_process import PlantOptions, PlantProcess  # noqa: E402
 from companion.runtime.run import CompanionRun  # noqa: E402
 from companion.trajectories import (  # noqa: E402
@@ -45,6 +48,21 @@ from companion.trajectories import (  # noqa: E402
     default_trajectory_name,
     make_trajectory,
 )
+
+_LOOP_CPU: list[float] = []
+_loop_run = Loop.run
+
+
+def _timed_loop_run(self: Loop):
+    """``Loop.run`` with its CPU time appended to ``_LOOP_CPU``."""
+    c0 = time.process_time()
+    try:
+        return _loop_run(self)
+    finally:
+        _LOOP_CPU.append(time.process_time() - c0)
+
+
+Loop.run = _timed_loop_run  # type: ignore[method-assign]
 
 
 def one_run(
@@ -83,6 +101,7 @@ def one_run(
         "steps": steps,
         "sim_s": steps / cfg.rate_hz,
         "companion_cpu_us": companion_cpu / max(steps, 1) * 1e6,
+        "companion_loop_us": _LOOP_CPU[-1] / max(steps, 1) * 1e6,
         "plant_cpu_us": plant_us,
         "frames": frames,
     }
@@ -107,25 +126,28 @@ def bench_vehicle(args: argparse.Namespace, vehicle: str) -> None:
     results = []
     for _ in range(args.repeat):
         r = timed_run(vehicle, args.seconds, args.uncertainty, args.disturbance, extra)
-        r["frame_cpu_us"] = r["plant_cpu_us"] + r["companion_cpu_us"]
+        r["frame_cpu_us"] = r["plant_cpu_us"] + r["companion_loop_us"]
         r["per_core"] = 1e6 / (250.0 * r["frame_cpu_us"])
+        r["per_core_session"] = 1e6 / (250.0 * (r["plant_cpu_us"] + r["companion_cpu_us"]))
         r["wall_x"] = r["sim_s"] / r["wall_s"]
         results.append(r)
         print(
             f"  run: {r['sim_s']:.1f} s simulated in {r['wall_s']:.2f} s wall "
             f"({r['wall_x']:.1f}x, start-up and design included); plant {r['plant_cpu_us']:.0f} us "
-            f"+ companion {r['companion_cpu_us']:.0f} us CPU per frame "
-            f"= {r['per_core']:.1f}x real time per core"
+            f"+ companion loop {r['companion_loop_us']:.0f} us CPU per frame "
+            f"= {r['per_core']:.1f}x real time per core (companion session "
+            f"{r['companion_cpu_us']:.0f} us: {r['per_core_session']:.1f}x)"
         )
 
     def med(key: str) -> float:
         return statistics.median(r[key] for r in results)
 
     print(
-        f"median of {len(results)}: plant {med('plant_cpu_us'):.0f} us + companion "
-        f"{med('companion_cpu_us'):.0f} us = {med('frame_cpu_us'):.0f} us CPU per frame, "
-        f"{med('per_core'):.1f}x real time per core (target >= 20x), {med('wall_x'):.1f}x wall; "
-        f"load average {os.getloadavg()[0]:.2f}"
+        f"median of {len(results)}: plant {med('plant_cpu_us'):.0f} us + companion loop "
+        f"{med('companion_loop_us'):.0f} us = {med('frame_cpu_us'):.0f} us CPU per frame, "
+        f"{med('per_core'):.1f}x real time per core (target >= 20x); with the companion's "
+        f"whole session ({med('companion_cpu_us'):.0f} us per frame) {med('per_core_session'):.1f}x; "
+        f"{med('wall_x'):.1f}x wall; load average {os.getloadavg()[0]:.2f}"
     )
 
 

@@ -1,6 +1,7 @@
 """One campaign run: ``run(spec, index) -> row``, a pure function of the spec and the index.
 
-Each run is an ``ffb demo --lockstep`` flight: the bundled plant (``ffb-sitl``)
+Each run is an ``ffb demo --lockstep`` flight: the bundled plant (``ffb-sitl``,
+forked from the thread's warm :class:`~companion.runtime.plant_launcher.PlantLauncher`)
 as a child process on 127.0.0.1 and the companion's own run (CompanionRun) against it over
 MAVLink, the product's wire path (the companion never imports the plant). The
 run is built *from* the ``ffb demo`` command line that :func:`replay_command`
@@ -16,6 +17,7 @@ from __future__ import annotations
 import logging
 import math
 import shlex
+import threading
 import time
 import traceback
 from typing import Any
@@ -169,7 +171,26 @@ def _fly(spec: CampaignSpec, argv: list[str]):
         plant_extra=tuple(extra),
         initial_position=start,
         die_with_parent=True,  # a killed worker leaves no lockstep plant behind
+        launcher=_thread_launcher(),
     )
+
+
+_LAUNCHERS = threading.local()
+
+
+def _thread_launcher():
+    """This thread's warm plant launcher (started on first use, restarted if it died).
+
+    Every run's plant is forked from it: the same ``ffb-sitl`` main and options
+    without a Python start-up per run. It dies with the thread (and its plants with it).
+    """
+    from companion.runtime.plant_launcher import PlantLauncher
+
+    launcher = getattr(_LAUNCHERS, "launcher", None)
+    if launcher is None or not launcher.alive:
+        launcher = PlantLauncher(die_with_parent=True)
+        _LAUNCHERS.launcher = launcher
+    return launcher
 
 
 def parameter_columns(spec: CampaignSpec, index: int, p: RunParams | None = None) -> dict[str, Any]:

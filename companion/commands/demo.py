@@ -62,6 +62,7 @@ def run_scenario(
     initial_position: tuple[float, float, float] = DEFAULT_START,
     plant_vehicle_file: str | None = None,
     die_with_parent: bool = False,
+    launcher=None,
 ):
     """One plant child + one CompanionRun against it; the child is always stopped. Returns the RunResult.
 
@@ -70,7 +71,9 @@ def run_scenario(
     ``ffb-sitl`` options (:func:`plant_model_options`); ``initial_position`` is the
     tri-rotor's start (earth NWU, m). The plant simulates ``plant_vehicle_file``
     when given, else the companion's vehicle file; ``die_with_parent`` ends the
-    plant child if the calling thread dies (see :class:`PlantProcess`).
+    plant child if the calling thread dies (see :class:`PlantProcess`); with a
+    ``launcher`` (:class:`companion.runtime.plant_launcher.PlantLauncher`) the plant is
+    forked from it instead of started as ``ffb-sitl``.
     """
     traj = trajectory or make_trajectory(default_trajectory_name(cfg.vehicle), cfg.vehicle)
     opts = PlantOptions(
@@ -86,7 +89,7 @@ def run_scenario(
         signing_mode=signing.mode if signing else "required",
         extra=list(plant_extra),
     )
-    with PlantProcess(opts, die_with_parent=die_with_parent) as plant:
+    with PlantProcess(opts, die_with_parent=die_with_parent, launcher=launcher) as plant:
         link = LinkConfig(connection=plant.connection, signing=signing)
         return CompanionRun(cfg, link, traj, telemetry=telemetry, label=label).run(stop_event=stop)
 

@@ -17,7 +17,10 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO
+from typing import IO, TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from companion.runtime.plant_launcher import LaunchedPlant, PlantLauncher
 
 _log = logging.getLogger(__name__)
 
@@ -101,7 +104,17 @@ class PlantOptions:
 
 
 class PlantProcess:
-    """``with PlantProcess(opts) as plant: ...``; ``plant.connection`` is the companion's string."""
+    """``with PlantProcess(opts) as plant: ...``; ``plant.connection`` is the companion's string.
+
+    Args:
+        opts: the plant's options.
+        port: the plant's UDP port on 127.0.0.1 (default: a free one).
+        log_path: file for the plant's stdout and stderr (default: discarded).
+        die_with_parent: SIGTERM the plant when the starting thread dies (Linux).
+        launcher: fork the plant from this warm launcher instead of starting
+            ``ffb-sitl`` (the same ``main`` and options, without a Python start-up);
+            such a plant always ends with its launcher.
+    """
 
     def __init__(
         self,
@@ -109,13 +122,15 @@ class PlantProcess:
         port: int | None = None,
         log_path: str | None = None,
         die_with_parent: bool = False,
+        launcher: PlantLauncher | None = None,
     ) -> None:
         self.opts = opts
+        self.launcher = launcher
         self.die_with_parent = die_with_parent and _PRCTL is not None
         self.port = port or free_udp_port()
         self.connection = f"udpout:127.0.0.1:{self.port}"
         self._log_path = log_path
-        self.proc: subprocess.Popen | None = None
+        self.proc: subprocess.Popen | LaunchedPlant | None = None
         self._log_file: IO[bytes] | None = None
 
     def args(self) -> list[str]:
@@ -149,10 +164,22 @@ class PlantProcess:
 
     def start(self) -> PlantProcess:
         """Start the child (its stderr goes to ``log_path`` or is discarded)."""
+        if self.launcher is not None:
+            self.proc = self.launcher.start(self.args()[len(sitl_command()) :], self._log_path)
+        else:
+            self.proc = self._popen()
+        time.sleep(0.05)
+        if self.proc.poll() is not None:
+            raise RuntimeError(
+                f"ffb-sitl exited at once with code {self.proc.returncode}: {' '.join(self.args())}"
+            )
+        return self
+
+    def _popen(self) -> subprocess.Popen:
         self._log_file = open(self._log_path, "wb") if self._log_path else None
         out = self._log_file if self._log_file is not None else subprocess.DEVNULL
         env = dict(os.environ)
-        self.proc = subprocess.Popen(
+        return subprocess.Popen(
             self.args(),
             stdin=subprocess.DEVNULL,
             stdout=out,
@@ -160,12 +187,6 @@ class PlantProcess:
             env=env,
             preexec_fn=_die_with_parent if self.die_with_parent else None,
         )
-        time.sleep(0.05)
-        if self.proc.poll() is not None:
-            raise RuntimeError(
-                f"ffb-sitl exited at once with code {self.proc.returncode}: {' '.join(self.args())}"
-            )
-        return self
 
     def stop(self, timeout: float = 5.0) -> int | None:
         """SIGTERM, wait up to ``timeout`` s, then SIGKILL. Returns the exit code."""
