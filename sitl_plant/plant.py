@@ -27,6 +27,7 @@ import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from sitl_plant.dynamics.integrate import rk4_step
 from sitl_plant.uncertainty import (
@@ -39,6 +40,9 @@ from sitl_plant.uncertainty import (
     rng_streams,
 )
 from sitl_plant.vehicles import VehicleSpec, clamp, is_finite, vehicle_spec
+
+if TYPE_CHECKING:
+    from sitl_plant.dynamics.trirotor_kernel import TrirotorKernel
 
 _log = logging.getLogger(__name__)
 #: |cos(theta)| below this counts as the Euler singularity (state frozen, reported).
@@ -91,9 +95,17 @@ class PlantConfig:
 
 
 class Plant:
-    """The simulated vehicle. Call :meth:`step` once per physics step."""
+    """The simulated vehicle. Call :meth:`step` once per physics step, or :meth:`advance`
+    for several steps with a held command.
 
-    def __init__(self, config: PlantConfig) -> None:
+    With ``compiled`` (default) a vehicle with a compiled model
+    (:attr:`VehicleSpec.model_kernel`: the tri-rotor, nominal or with a second-order
+    ``Delta^2`` and/or the disturbance on rho) runs its physics in numba kernels, compiled
+    (or loaded from numba's disk cache) here; the states are bit-identical to the Python
+    model's. ``compiled=False``, or any other model, runs the Python model.
+    """
+
+    def __init__(self, config: PlantConfig, compiled: bool = True) -> None:
         self.config = config
         self.spec: VehicleSpec = vehicle_spec(
             config.vehicle, config.vehicle_file, dict(config.vehicle_scale)
@@ -145,6 +157,16 @@ class Plant:
         self._noise = SensorNoise(config.noise, noise_rng) if config.noise.enabled else None
         self._trim = self.spec.u_trim
         self._lo, self._hi = self.spec.u_min, self.spec.u_max
+        self._kernel: TrirotorKernel | None = None
+        if compiled and self.spec.model_kernel is not None and self._filter is None:
+            self._kernel = self.spec.model_kernel(form, self.rho_gain is not None)
+            if self._kernel is not None:
+                self._kernel.warm_up()
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the physics runs in compiled kernels (see the class docstring)."""
+        return self._kernel is not None
 
     @property
     def time_s(self) -> float:
@@ -175,8 +197,60 @@ class Plant:
         u, self.saturated = clamp(u, self._lo, self._hi)
         return u
 
+    def advance(self, u_cmd: Sequence[float], n: int) -> bool:
+        """Advance ``n`` physics steps (``n dt`` s) holding command ``u_cmd`` (physical units):
+        the same as ``n`` calls of :meth:`step`, in one kernel call per disturbance segment
+        when compiled. Returns whether any step's applied input hit a limit
+        (:attr:`saturated` is the last step's)."""
+        kernel = self._kernel
+        if kernel is None:
+            sat = False
+            for _ in range(n):
+                self.step(u_cmd)
+                sat = sat or self.saturated
+            return sat
+        if n <= 0:
+            return False
+        kernel.u_cmd[:] = u_cmd
+        n_body = self.spec.n_states
+        any_sat = False
+        left = n
+        while left > 0:
+            m = left
+            if self._disturbance is not None:  # the gain of this segment, for its steps
+                assert self.rho_gain is not None
+                offsets = self._disturbance.at_step(self.steps)
+                self.rho_gain[:] = [1.0 + d for d in offsets]
+                kernel.gain[:] = self.rho_gain
+                m = min(m, self._disturbance.steps_left(self.steps))
+            left -= m
+            if self.crash_reason is not None:  # frozen: only the applied input is computed
+                _, _, sat = kernel.advance(0, self.dt)
+                self.steps += m
+            else:
+                kernel.x[:n_body] = self.x
+                kernel.x[n_body:] = self.x_filter
+                accepted, outcome, sat = kernel.advance(m, self.dt)
+                self.steps += accepted
+                if accepted:
+                    xs = kernel.x.tolist()
+                    self.x, self.x_filter = xs[:n_body], xs[n_body:]
+                if (
+                    outcome != kernel.OK
+                ):  # the rejected step counts, the rest of the segment is frozen
+                    self.steps += 1
+                    self._reject(kernel.x_new.tolist()[:n_body], ground=outcome == kernel.GROUND)
+                    self.steps += m - accepted - 1
+            any_sat = any_sat or sat
+        self.u_applied = kernel.u_applied.tolist()
+        self.saturated = sat
+        return any_sat
+
     def step(self, u_cmd: Sequence[float]) -> None:
         """Advance one physics step (``dt`` s) holding command ``u_cmd`` (physical units)."""
+        if self._kernel is not None:
+            self.advance(u_cmd, 1)
+            return
         u = self.applied_input(u_cmd)
         self.u_applied = u
         self.steps += 1
@@ -191,17 +265,25 @@ class Plant:
             x_new = rk4_step(self._rhs, self.x, u, self.dt)
             finite = is_finite(x_new)
         if not finite or abs(math.cos(x_new[7 if self.spec.has_ground else 1])) < _COS_THETA_MIN:
-            self.crash_reason = "diverged (non-finite state or pitch at +-90 deg)"
-            self._freeze(self.x)
+            self._reject(x_new, ground=False)
         elif self.spec.has_ground and x_new[11] < 0.0:
+            self._reject(x_new, ground=True)
+        else:
+            self.x, self.x_filter = x_new, x_filter
+
+    def _reject(self, x_new: list[float], ground: bool) -> None:
+        """The step to ``x_new`` failed its checks (from :attr:`x`; :attr:`steps` already
+        counts it): record the crash and freeze the vehicle, on the ground at z = 0 when
+        ``ground``, else where it was."""
+        if ground:
             self.crash_reason = (
                 f"hit the ground at {self.time_s:.3f} s (vertical speed {self._vz(self.x):.2f} m/s)"
             )
             x_new[11] = 0.0
             self._freeze(x_new)
         else:
-            self.x, self.x_filter = x_new, x_filter
-            return
+            self.crash_reason = "diverged (non-finite state or pitch at +-90 deg)"
+            self._freeze(self.x)
         _log.warning("plant %s: %s; state frozen", self.spec.name, self.crash_reason)
 
     def _freeze(self, x: list[float]) -> None:

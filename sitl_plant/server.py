@@ -602,8 +602,9 @@ class PlantServer:
         return 0
 
     def _advance(self, u_phys: Sequence[float]) -> None:
-        """One control period holding ``u_phys`` for every physics step."""
-        self._advance_each([u_phys] * self.substeps)
+        """One control period holding ``u_phys`` for every physics step (one plant call)."""
+        sat = self.plant.advance(u_phys, self.substeps)
+        self.saturated = self.saturated or sat
 
     def _advance_each(self, inputs: Sequence[Sequence[float]]) -> None:
         """One control period with one setpoint per physics step (``substeps`` of them)."""

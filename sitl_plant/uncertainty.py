@@ -241,6 +241,11 @@ class InputDisturbance:
             self._segment += 1
         return self._value
 
+    def steps_left(self, k: int) -> int:
+        """Physics steps from step ``k`` (included) to the next redraw: the steps
+        ``k .. k + steps_left(k) - 1`` share the offsets of :meth:`at_step` ``(k)``."""
+        return self._steps_per_segment - k % self._steps_per_segment
+
 
 @dataclass(frozen=True)
 class SensorNoiseSpec:

@@ -11,11 +11,15 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from sitl_plant.dynamics import quadrotor, trirotor
 from sitl_plant.uncertainty import CompanionForm
 from vehicle_defs import FAMILIES, VehicleFile, resolve
 from vehicle_defs.scaling import scaled
+
+if TYPE_CHECKING:
+    from sitl_plant.dynamics.trirotor_kernel import TrirotorKernel
 
 Rhs = Callable[[Sequence[float], Sequence[float]], list[float]]
 
@@ -49,6 +53,10 @@ class VehicleSpec:
             disturbance ``rho_gain`` (``n_rho`` factors, a list the plant updates in
             place); None when both act on the inputs (trainer).
         n_rho: number of channels of ``model_rhs`` (0 when None).
+        model_kernel: ``model_kernel(form, disturbed)``: the compiled model
+            (:class:`sitl_plant.dynamics.trirotor_kernel.TrirotorKernel`) of
+            ``model_rhs(form, gain)`` with the setpoint clamp, or None when it does not
+            cover ``form``; None for a vehicle without one (the plant uses ``rhs``).
     """
 
     name: str
@@ -67,6 +75,7 @@ class VehicleSpec:
     model_rhs: Callable[[CompanionForm | None, list[float] | None], Rhs] | None = None
     n_rho: int = 0
     paper_disturbance_relative: bool = False
+    model_kernel: Callable[[CompanionForm | None, bool], TrirotorKernel | None] | None = None
 
     @property
     def norm_min(self) -> tuple[float, ...]:
@@ -140,6 +149,7 @@ def _trirotor_spec(vehicle: VehicleFile) -> VehicleSpec:
         ),
         model_rhs=lambda form, gain: trirotor.make_rhs(p, rho_filter=form, rho_gain=gain),
         n_rho=trirotor.N_RHO,
+        model_kernel=lambda form, disturbed: trirotor.make_kernel(p, form, disturbed),
     )
 
 

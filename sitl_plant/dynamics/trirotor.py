@@ -47,6 +47,7 @@ from vehicle_defs import bundled
 from vehicle_defs.params import TrirotorFields
 
 if TYPE_CHECKING:
+    from sitl_plant.dynamics.trirotor_kernel import TrirotorKernel
     from sitl_plant.uncertainty import CompanionForm
 
 N_STATES = 18
@@ -138,6 +139,53 @@ def thrust_trim(p: TrirotorParams) -> tuple[float, ...]:
     return (q * math.sin(trim.alpha),) * 3 + (q * math.cos(trim.alpha),) * 3
 
 
+def model_constants(p: TrirotorParams) -> tuple[float, ...]:
+    """``(g, kf / M, l kf, kt, ix, iy, iz, c_m, k_m, c_s, k_s)`` (SI units): the constants
+    of the flat forms (:mod:`sitl_plant.dynamics.trirotor_fused`, the compiled kernel)."""
+    return (p.g, p.kf / p.mass, p.arm * p.kf, p.kt, *p.inertia, p.c_m, p.k_m, p.c_s, p.k_s)
+
+
+def filter2_coefficients(
+    rho_filter: CompanionForm | None,
+) -> tuple[float, float, float, float, float] | None:
+    """``(a_1, a_2, c_1, c_2, d)`` of a second-order ``Delta^2``; None for the nominal model.
+
+    Raises:
+        ValueError: ``rho_filter`` is not of order 2.
+    """
+    if rho_filter is None:
+        return None
+    if rho_filter.order != 2:
+        raise ValueError(
+            f"the flat forms cover a second-order Delta^2, got order {rho_filter.order}"
+        )
+    (fa1, fa2), (fc1, fc2) = rho_filter.a, rho_filter.c
+    return (fa1, fa2, fc1, fc2, rho_filter.d)
+
+
+def make_kernel(
+    p: TrirotorParams, rho_filter: CompanionForm | None, disturbed: bool
+) -> TrirotorKernel | None:
+    """The compiled model (:class:`sitl_plant.dynamics.trirotor_kernel.TrirotorKernel`,
+    bit-identical to :func:`make_rhs`) with ``Delta^2`` ``rho_filter`` on rho and, when
+    ``disturbed``, the relative disturbance gain; None for filter orders it does not cover.
+
+    Imports numba on the first call (not when this module is imported).
+    """
+    if rho_filter is not None and rho_filter.order != 2:
+        return None
+    from sitl_plant.dynamics.trirotor_kernel import TrirotorKernel
+
+    return TrirotorKernel(
+        model_constants(p),
+        thrust_trim(p),
+        filter2_coefficients(rho_filter),
+        disturbed,
+        p.input_min,
+        p.input_max,
+    )
+
+
 def make_rhs(
     p: TrirotorParams,
     rho_filter: CompanionForm | None = None,
@@ -175,22 +223,8 @@ def make_rhs(
             f"rho_gain needs {N_RHO} entries (one per component of rho), got {len(rho_gain)}"
         )
     if fused and (rho_filter is None or rho_filter.order == 2):
-        filter2 = None
-        if rho_filter is not None:
-            (fa1, fa2), (fc1, fc2) = rho_filter.a, rho_filter.c
-            filter2 = (fa1, fa2, fc1, fc2, rho_filter.d)
-        constants = (
-            p.g,
-            p.kf / p.mass,
-            p.arm * p.kf,
-            p.kt,
-            *p.inertia,
-            p.c_m,
-            p.k_m,
-            p.c_s,
-            p.k_s,
-        )
-        return make_fused_rhs(constants, thrust_trim(p), filter2, rho_gain)
+        filter2 = filter2_coefficients(rho_filter)
+        return make_fused_rhs(model_constants(p), thrust_trim(p), filter2, rho_gain)
     g = p.g
     kf_m = p.kf / p.mass
     lkf = p.arm * p.kf

@@ -1,0 +1,183 @@
+"""The compiled tri-rotor (numba kernels) against the composed Python reference model.
+
+The kernels are claimed bit-identical to the composed model of
+sitl_plant.dynamics.trirotor (same expressions, same order, no fastmath), so the
+comparisons are exact (==). The first test in a process with an empty numba cache
+compiles the kernels (several seconds); later ones load them from the disk cache.
+"""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from sitl_plant.dynamics import trirotor
+from sitl_plant.dynamics.integrate import rk4_step
+from sitl_plant.plant import Plant, PlantConfig
+from sitl_plant.uncertainty import DisturbanceSpec, UncertaintySpec
+
+P = trirotor.nominal_params()
+COMBINATIONS = [(False, False), (True, False), (False, True), (True, True)]
+DT = 1e-3
+
+
+def _random_state(rng: np.random.Generator, uncertain: bool) -> list[float]:
+    """A state anywhere in the flight envelope (and beyond): SI units, state order of trirotor."""
+    return (
+        list(rng.uniform(-3, 3, 6))
+        + list(rng.uniform(-1.4, 1.4, 3))
+        + list(rng.uniform(-5, 5, 3))
+        + list(rng.uniform(0, 900, 3))
+        + list(rng.uniform(-1.5, 1.5, 3))
+        + (list(rng.uniform(-50, 50, 12)) if uncertain else [])
+    )
+
+
+def _random_input(rng: np.random.Generator) -> list[float]:
+    return list(rng.uniform(0, 1000, 3)) + list(rng.uniform(-1.5, 1.5, 3))
+
+
+def _kernel(uncertain: bool, disturbed: bool):  # type: ignore[no-untyped-def]
+    form = UncertaintySpec.paper("trirotor").companion_form() if uncertain else None
+    kernel = trirotor.make_kernel(P, form, disturbed)
+    assert kernel is not None
+    return form, kernel
+
+
+@pytest.mark.parametrize(("uncertain", "disturbed"), COMBINATIONS)
+def test_kernel_rhs_and_rk4_equal_the_composed_model(uncertain: bool, disturbed: bool) -> None:
+    """Right-hand side and one RK4 step, on random states, inputs, gains and filter states."""
+    from sitl_plant.dynamics.trirotor_kernel import rhs_into, rk4_into
+
+    form, kernel = _kernel(uncertain, disturbed)
+    rng = np.random.default_rng(11 + 2 * uncertain + disturbed)
+    gain = [1.0] * 6
+    composed = trirotor.make_rhs(
+        P, rho_filter=form, rho_gain=gain if disturbed else None, fused=False
+    )
+    n = 30 if uncertain else 18
+    out, x_next, work = np.zeros(n), np.zeros(n), np.zeros((5, n))
+    for _ in range(200):
+        x, u = _random_state(rng, uncertain), _random_input(rng)
+        gain[:] = list(1.0 + rng.uniform(-0.2, 0.2, 6))
+        kernel.gain[:] = gain
+        xa, ua = np.array(x), np.array(u)
+        rhs_into(xa, ua, kernel.par, kernel.gain, disturbed, out)
+        assert out.tolist() == composed(x, u)
+        rk4_into(xa, ua, DT, kernel.par, kernel.gain, disturbed, work, x_next)
+        assert x_next.tolist() == rk4_step(composed, x, u, DT)
+
+
+def _configs() -> list[PlantConfig]:
+    """Every combination, with a disturbance redrawn every 10 steps (segments end inside
+    the 4-step periods) and a start attitude away from level."""
+    out = []
+    for uncertain, disturbed in COMBINATIONS:
+        out.append(
+            PlantConfig(
+                uncertainty=UncertaintySpec.paper("trirotor") if uncertain else None,
+                disturbance=DisturbanceSpec((0.1,) * 6, hold_s=0.010, relative=True)
+                if disturbed
+                else None,
+                seed=5,
+                initial_attitude=(0.1, -0.05, 0.3),
+            )
+        )
+    return out
+
+
+def _assert_same(a: Plant, b: Plant) -> None:
+    assert a.x == b.x
+    assert a.x_filter == b.x_filter
+    assert a.steps == b.steps
+    assert a.u_applied == b.u_applied
+    assert a.saturated == b.saturated
+    assert a.rho_gain == b.rho_gain
+    assert a.crash_reason == b.crash_reason
+
+
+@pytest.mark.parametrize("cfg", _configs(), ids=["nominal", "delta2", "dist", "delta2+dist"])
+def test_plant_advance_equals_repeated_python_steps(cfg: PlantConfig) -> None:
+    """Plant.advance(u, 4) (compiled) against 4 Plant.step(u) of the Python model, over a
+    flight with varying and saturating commands (0.4 s), segment boundaries included."""
+    fast, ref = Plant(cfg), Plant(cfg, compiled=False)
+    assert fast.compiled and not ref.compiled
+    rng = np.random.default_rng(3)
+    trim = np.array(fast.spec.u_trim)
+    for period in range(100):
+        u = (trim * (1.0 + rng.uniform(-0.03, 0.03, 6))).tolist()
+        if period % 25 == 7:
+            u[0] = 5000.0  # beyond the motor limit: clamped
+        sat = fast.advance(u, 4)
+        ref_sat = False
+        for _ in range(4):
+            ref.step(u)
+            ref_sat = ref_sat or ref.saturated
+        assert sat == ref_sat
+        _assert_same(fast, ref)
+    assert not fast.crashed and fast.time_s == pytest.approx(0.4)
+    # Plant.step uses the kernel too
+    fast.step(list(trim))
+    ref.step(list(trim))
+    _assert_same(fast, ref)
+
+
+@pytest.mark.parametrize("cfg", _configs()[1:2] + _configs()[3:], ids=["delta2", "delta2+dist"])
+def test_plant_advance_crash_on_the_ground_equals_python_steps(cfg: PlantConfig) -> None:
+    """Motor cut at 0.3 m: the ground is hit inside a 7-step advance; the crash message,
+    the frozen state and the steps after it are those of the Python model."""
+    cfg = PlantConfig(
+        uncertainty=cfg.uncertainty,
+        disturbance=cfg.disturbance,
+        seed=cfg.seed,
+        initial_position=(0.0, 0.0, 0.3),
+    )
+    fast, ref = Plant(cfg), Plant(cfg, compiled=False)
+    cut = [0.0] * 6
+    for _ in range(80):
+        fast.advance(cut, 7)
+        for _ in range(7):
+            ref.step(cut)
+        _assert_same(fast, ref)
+    assert fast.crashed and "ground" in (fast.crash_reason or "")
+    assert fast.x[11] == 0.0 and fast.x[0:6] == [0.0] * 6
+
+
+def test_plant_advance_divergence_equals_python_steps() -> None:
+    """A NaN command: the first step diverges, the state stays finite and frozen."""
+    cfg = PlantConfig(uncertainty=UncertaintySpec.paper("trirotor"))
+    fast, ref = Plant(cfg), Plant(cfg, compiled=False)
+    fast.advance([math.nan] * 6, 4)
+    for _ in range(4):
+        ref.step([math.nan] * 6)
+    assert fast.crashed and "diverged" in (fast.crash_reason or "")
+    assert all(map(math.isfinite, fast.x))
+    assert fast.x == ref.x and fast.steps == ref.steps == 4
+    assert fast.crash_reason == ref.crash_reason and fast.saturated is ref.saturated is False
+
+
+def test_models_without_a_kernel_run_in_python() -> None:
+    """A third-order Delta^2 and the trainer have no kernel: the plant uses the Python model."""
+    paper = UncertaintySpec.paper("trirotor")
+    third = UncertaintySpec(
+        tuple(np.polymul(paper.num, [1.0, 1.0])), tuple(np.polymul(paper.den, [1.0, 1.0]))
+    )
+    assert not Plant(PlantConfig(uncertainty=third)).compiled
+    trainer = Plant(PlantConfig(vehicle="quadrotor"))
+    assert not trainer.compiled
+    assert trainer.advance([30.0, 0.0, 0.0, 0.0], 3) and trainer.steps == 3
+
+
+def test_importing_the_plant_does_not_import_numba() -> None:
+    """numba is imported (and the kernels compiled or loaded) only when a Plant is built."""
+    code = (
+        "import sys, sitl_plant.plant, sitl_plant.server, sitl_plant.vehicles;"
+        "assert 'numba' not in sys.modules, 'numba imported';"
+        "sitl_plant.plant.Plant(sitl_plant.plant.PlantConfig(vehicle='quadrotor'));"
+        "assert 'numba' not in sys.modules, 'numba imported by the trainer'"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
