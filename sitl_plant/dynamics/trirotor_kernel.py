@@ -241,7 +241,8 @@ def advance(
             return k, DIVERGED, saturated
         if x_new[11] < 0.0:
             return k, GROUND, saturated
-        x[:] = x_new
+        for i in range(m):  # a loop, not x[:] = x_new (whose shape check costs seconds to compile)
+            x[i] = x_new[i]
     return n, OK, saturated
 
 
