@@ -29,6 +29,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+from sitl_plant.dynamics.compiled import GROUND, OK
 from sitl_plant.dynamics.integrate import rk4_step
 from sitl_plant.uncertainty import (
     DisturbanceSpec,
@@ -42,7 +43,7 @@ from sitl_plant.uncertainty import (
 from sitl_plant.vehicles import VehicleSpec, clamp, is_finite, vehicle_spec
 
 if TYPE_CHECKING:
-    from sitl_plant.dynamics.trirotor_kernel import TrirotorKernel
+    from sitl_plant.dynamics.compiled import PlantKernel
 
 _log = logging.getLogger(__name__)
 #: |cos(theta)| below this counts as the Euler singularity (state frozen, reported).
@@ -98,11 +99,12 @@ class Plant:
     """The simulated vehicle. Call :meth:`step` once per physics step, or :meth:`advance`
     for several steps with a held command.
 
-    With ``compiled`` (default) a vehicle with a compiled model
-    (:attr:`VehicleSpec.model_kernel`: the tri-rotor, nominal or with a second-order
-    ``Delta^2`` and/or the disturbance on rho) runs its physics in numba kernels, compiled
-    (or loaded from numba's disk cache) here; the states are bit-identical to the Python
-    model's. ``compiled=False``, or any other model, runs the Python model.
+    With ``compiled`` (default) the physics and the per-step input pipeline run in numba
+    kernels (:attr:`VehicleSpec.model_kernel`: both vehicles, with or without a
+    second-order ``Delta^2`` and the disturbance), compiled or loaded from numba's disk
+    cache here (the first build in a process with an empty cache takes a few seconds);
+    every state is bit-identical to the Python model's. ``compiled=False``, or a
+    ``Delta^2`` of another order, runs the Python model.
     """
 
     def __init__(self, config: PlantConfig, compiled: bool = True) -> None:
@@ -157,9 +159,9 @@ class Plant:
         self._noise = SensorNoise(config.noise, noise_rng) if config.noise.enabled else None
         self._trim = self.spec.u_trim
         self._lo, self._hi = self.spec.u_min, self.spec.u_max
-        self._kernel: TrirotorKernel | None = None
-        if compiled and self.spec.model_kernel is not None and self._filter is None:
-            self._kernel = self.spec.model_kernel(form, self.rho_gain is not None)
+        self._kernel: PlantKernel | None = None
+        if compiled and self.spec.model_kernel is not None:
+            self._kernel = self.spec.model_kernel(form, self._filter, config.disturbance)
             if self._kernel is not None:
                 self._kernel.warm_up()
 
@@ -212,36 +214,32 @@ class Plant:
         if n <= 0:
             return False
         kernel.u_cmd[:] = u_cmd
-        n_body = self.spec.n_states
-        any_sat = False
+        kernel.load(self.x, self.x_filter)
+        any_sat = sat = False
         left = n
         while left > 0:
             m = left
-            if self._disturbance is not None:  # the gain of this segment, for its steps
-                assert self.rho_gain is not None
+            if self._disturbance is not None:  # the offsets of this segment, for its steps
                 offsets = self._disturbance.at_step(self.steps)
-                self.rho_gain[:] = [1.0 + d for d in offsets]
-                kernel.gain[:] = self.rho_gain
+                if self.rho_gain is not None:
+                    self.rho_gain[:] = [1.0 + d for d in offsets]
+                kernel.set_disturbance(offsets)
                 m = min(m, self._disturbance.steps_left(self.steps))
             left -= m
-            if self.crash_reason is not None:  # frozen: only the applied input is computed
-                _, _, sat = kernel.advance(0, self.dt)
+            frozen = self.crash_reason is not None  # then only the inputs advance
+            accepted, outcome, seg_sat, sat = kernel.advance(m, self.dt, frozen)
+            any_sat = any_sat or seg_sat
+            x, x_filter = kernel.store()
+            if frozen:
                 self.steps += m
-            else:
-                kernel.x[:n_body] = self.x
-                kernel.x[n_body:] = self.x_filter
-                accepted, outcome, sat = kernel.advance(m, self.dt)
-                self.steps += accepted
-                if accepted:
-                    xs = kernel.x.tolist()
-                    self.x, self.x_filter = xs[:n_body], xs[n_body:]
-                if (
-                    outcome != kernel.OK
-                ):  # the rejected step counts, the rest of the segment is frozen
-                    self.steps += 1
-                    self._reject(kernel.x_new.tolist()[:n_body], ground=outcome == kernel.GROUND)
-                    self.steps += m - accepted - 1
-            any_sat = any_sat or sat
+                continue
+            self.x, self.x_filter = x, x_filter
+            if outcome == OK:
+                self.steps += m
+            else:  # the rejected step counts, the rest of the segment is frozen
+                self.steps += accepted + 1
+                self._reject(kernel.rejected(), ground=outcome == GROUND)
+                self.steps += m - accepted - 1
         self.u_applied = kernel.u_applied.tolist()
         self.saturated = sat
         return any_sat

@@ -180,6 +180,28 @@ class InputFilter:
             self._x0 = [0.0] * channels
             self._x1 = [0.0] * channels
 
+    def unrolled(
+        self,
+    ) -> tuple[tuple[float, ...], tuple[list[float], list[float]]] | None:
+        """The second-order form, for a compiled copy of :meth:`step`:
+        ``((a00, a01, a10, a11, b0, b1, c0, c1, d), (x0, x1))``, the discrete
+        coefficients and the two state lists (one entry per channel, updated in place
+        by :meth:`step`); None for other orders."""
+        if self._n != 2:
+            return None
+        coefficients = (
+            self._a00,
+            self._a01,
+            self._a10,
+            self._a11,
+            self._b0,
+            self._b1,
+            self._c0,
+            self._c1,
+            self._d,
+        )
+        return coefficients, (self._x0, self._x1)
+
     def step(self, e: Sequence[float]) -> list[float]:
         """Filter one step: ``y = C x + D e``, then ``x <- A x + B e`` per channel."""
         if self._n != 2:

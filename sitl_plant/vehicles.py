@@ -14,12 +14,12 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from sitl_plant.dynamics import quadrotor, trirotor
-from sitl_plant.uncertainty import CompanionForm
+from sitl_plant.uncertainty import CompanionForm, DisturbanceSpec, InputFilter
 from vehicle_defs import FAMILIES, VehicleFile, resolve
 from vehicle_defs.scaling import scaled
 
 if TYPE_CHECKING:
-    from sitl_plant.dynamics.trirotor_kernel import TrirotorKernel
+    from sitl_plant.dynamics.compiled import PlantKernel
 
 Rhs = Callable[[Sequence[float], Sequence[float]], list[float]]
 
@@ -53,10 +53,13 @@ class VehicleSpec:
             disturbance ``rho_gain`` (``n_rho`` factors, a list the plant updates in
             place); None when both act on the inputs (trainer).
         n_rho: number of channels of ``model_rhs`` (0 when None).
-        model_kernel: ``model_kernel(form, disturbed)``: the compiled model
-            (:class:`sitl_plant.dynamics.trirotor_kernel.TrirotorKernel`) of
-            ``model_rhs(form, gain)`` with the setpoint clamp, or None when it does not
-            cover ``form``; None for a vehicle without one (the plant uses ``rhs``).
+        model_kernel: ``model_kernel(form, input_filter, disturbance)``: the compiled
+            model (:class:`sitl_plant.dynamics.compiled.PlantKernel`) with the plant's
+            per-step input pipeline: tri-rotor ``model_rhs(form, gain)`` (the gain when
+            ``disturbance`` is given) and the setpoint clamp; trainer ``rhs`` with
+            ``input_filter`` and ``disturbance`` on the voltages and the clamp. It
+            returns None for a filter order it does not cover (the plant uses the
+            Python model).
     """
 
     name: str
@@ -75,7 +78,12 @@ class VehicleSpec:
     model_rhs: Callable[[CompanionForm | None, list[float] | None], Rhs] | None = None
     n_rho: int = 0
     paper_disturbance_relative: bool = False
-    model_kernel: Callable[[CompanionForm | None, bool], TrirotorKernel | None] | None = None
+    model_kernel: (
+        Callable[
+            [CompanionForm | None, InputFilter | None, DisturbanceSpec | None], PlantKernel | None
+        ]
+        | None
+    ) = None
 
     @property
     def norm_min(self) -> tuple[float, ...]:
@@ -149,12 +157,15 @@ def _trirotor_spec(vehicle: VehicleFile) -> VehicleSpec:
         ),
         model_rhs=lambda form, gain: trirotor.make_rhs(p, rho_filter=form, rho_gain=gain),
         n_rho=trirotor.N_RHO,
-        model_kernel=lambda form, disturbed: trirotor.make_kernel(p, form, disturbed),
+        model_kernel=lambda form, _filter, disturbance: trirotor.make_kernel(
+            p, form, disturbance is not None
+        ),
     )
 
 
 def _quadrotor_spec(vehicle: VehicleFile) -> VehicleSpec:
     p = quadrotor.QuadrotorParams.from_vehicle(vehicle)
+    trim = (0.0,) * quadrotor.N_INPUTS
     return VehicleSpec(
         name="quadrotor",
         params=p,
@@ -164,11 +175,14 @@ def _quadrotor_spec(vehicle: VehicleFile) -> VehicleSpec:
         n_inputs=quadrotor.N_INPUTS,
         u_min=p.input_min,
         u_max=p.input_max,
-        u_trim=(0.0,) * 4,
+        u_trim=trim,
         scale=(p.voltage_max,) * 4,
         paper_disturbance=(1.0,) * 4,
         has_ground=False,
         input_names=("V1 [V]", "V2 [V]", "V3 [V]", "V4 [V]"),
+        model_kernel=lambda _form, input_filter, disturbance: quadrotor.make_kernel(
+            p, trim, input_filter, disturbance
+        ),
     )
 
 

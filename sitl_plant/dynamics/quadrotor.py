@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -30,6 +31,10 @@ from sitl_plant.dynamics.integrate import evaluate_numpy
 from sitl_plant.dynamics.kinematics import euler_rates
 from vehicle_defs import bundled
 from vehicle_defs.params import QuadrotorFields
+
+if TYPE_CHECKING:
+    from sitl_plant.dynamics.quadrotor_kernel import QuadrotorKernel
+    from sitl_plant.uncertainty import DisturbanceSpec, InputFilter
 
 N_STATES = 6
 N_INPUTS = 4
@@ -91,6 +96,43 @@ def make_rhs(p: QuadrotorParams) -> Callable[[Sequence[float], Sequence[float]],
         ]
 
     return rhs
+
+
+def make_kernel(
+    p: QuadrotorParams,
+    u_trim: Sequence[float],
+    input_filter: InputFilter | None,
+    disturbance: DisturbanceSpec | None,
+) -> QuadrotorKernel | None:
+    """The compiled trainer (:class:`sitl_plant.dynamics.quadrotor_kernel.QuadrotorKernel`,
+    bit-identical to :func:`make_rhs` with the plant's input pipeline): ``Delta^2``
+    ``input_filter`` on the voltages (sharing its states), ``disturbance`` added (or
+    relative), the voltage clamp; ``Delta^2`` acts on the voltages relative to ``u_trim``
+    (V). None for filter orders it does not cover.
+
+    Imports numba on the first call (not when this module is imported).
+    """
+    unrolled = input_filter.unrolled() if input_filter is not None else None
+    if input_filter is not None and unrolled is None:
+        return None
+    from sitl_plant.dynamics import quadrotor_kernel as qk
+
+    mode = (
+        qk.NO_DISTURBANCE
+        if disturbance is None
+        else qk.RELATIVE
+        if disturbance.relative
+        else qk.ADDITIVE
+    )
+    return qk.QuadrotorKernel(
+        (p.arm * p.kf, p.kt, *p.inertia),
+        u_trim,
+        p.input_min,
+        p.input_max,
+        unrolled[0] if unrolled is not None else None,
+        unrolled[1] if unrolled is not None else None,
+        mode,
+    )
 
 
 def rhs(x: np.ndarray, u: np.ndarray, params: QuadrotorParams | None = None) -> np.ndarray:

@@ -36,17 +36,18 @@ from collections.abc import Sequence
 import numba
 import numpy as np
 
+from sitl_plant.dynamics import compiled
+
 #: sqrt(3)/2, the rotor arms' lateral direction cosine (as in the Python forms).
 _S32 = math.sqrt(3.0) / 2.0
 #: |cos(theta)| below this counts as the Euler singularity (as in :mod:`sitl_plant.plant`).
 COS_THETA_MIN = 1e-6
+OK, DIVERGED, GROUND = compiled.OK, compiled.DIVERGED, compiled.GROUND
 #: Length of ``par``.
 N_PAR = 22
 #: Rigid-body and actuator states; each component of rho adds two with ``Delta^2``.
 N_BODY = 18
 N_FILTERED = 30
-#: Outcome of :func:`advance`.
-OK, DIVERGED, GROUND = 0, 1, 2
 
 
 def pack_params(
@@ -247,14 +248,8 @@ def advance(
 
 
 class TrirotorKernel:
-    """The compiled tri-rotor of one plant: parameters, disturbance gain and scratch arrays.
-
-    ``gain`` (six factors, dimensionless) is read by every step when the model
-    is disturbed; the caller writes it before :meth:`advance`.
-    """
-
-    #: Outcomes of :meth:`advance`.
-    OK, DIVERGED, GROUND = OK, DIVERGED, GROUND
+    """The compiled tri-rotor of one plant (:class:`sitl_plant.dynamics.compiled.PlantKernel`):
+    parameters, the disturbance gain on rho, states and scratch arrays."""
 
     def __init__(
         self,
@@ -267,6 +262,7 @@ class TrirotorKernel:
     ) -> None:
         self.par = pack_params(constants, rho_trim, filter2)
         self.n_states = N_BODY if filter2 is None else N_FILTERED
+        #: the disturbance's factors on rho's deviation from trim (1 + d), read when disturbed
         self.gain = np.ones(6)
         self.disturbed = disturbed
         self.u_min = np.array(u_min, dtype=np.float64)
@@ -277,12 +273,21 @@ class TrirotorKernel:
         self.x_new = np.zeros(self.n_states)
         self._work = np.zeros((5, self.n_states))
 
-    def advance(self, n: int, h: float) -> tuple[int, int, bool]:
-        """:func:`advance` on ``self.x`` with command ``self.u_cmd`` (both written by the caller)."""
-        return advance(  # type: ignore[no-any-return]
+    def load(self, x: Sequence[float], x_filter: Sequence[float]) -> None:
+        """Take the 18 model states and the ``Delta^2`` states (12, or none)."""
+        self.x[:N_BODY] = x
+        self.x[N_BODY:] = x_filter
+
+    def set_disturbance(self, offsets: Sequence[float]) -> None:
+        """The relative disturbance ``d`` on each component of rho: gain ``1 + d``."""
+        self.gain[:] = [1.0 + d for d in offsets]
+
+    def advance(self, n: int, h: float, frozen: bool) -> tuple[int, int, bool, bool]:
+        """:func:`advance` on the loaded state with the command ``u_cmd``; frozen: clamp only."""
+        accepted, outcome, sat = advance(
             self.x,
             self.u_cmd,
-            n,
+            0 if frozen else n,
             h,
             self.par,
             self.gain,
@@ -293,7 +298,17 @@ class TrirotorKernel:
             self._work,
             self.x_new,
         )
+        return accepted, outcome, sat, sat
+
+    def store(self) -> tuple[list[float], list[float]]:
+        """The 18 model states and the ``Delta^2`` states after the accepted steps."""
+        xs = self.x.tolist()
+        return xs[:N_BODY], xs[N_BODY:]
+
+    def rejected(self) -> list[float]:
+        """The 18 model states of the rejected step."""
+        return self.x_new[:N_BODY].tolist()  # type: ignore[no-any-return]
 
     def warm_up(self) -> None:
         """Compile :func:`advance` for these argument types (or load it from the disk cache)."""
-        self.advance(0, 1e-3)
+        self.advance(0, 1e-3, True)

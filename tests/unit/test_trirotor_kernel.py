@@ -160,24 +160,28 @@ def test_plant_advance_divergence_equals_python_steps() -> None:
     assert fast.crash_reason == ref.crash_reason and fast.saturated is ref.saturated is False
 
 
-def test_models_without_a_kernel_run_in_python() -> None:
-    """A third-order Delta^2 and the trainer have no kernel: the plant uses the Python model."""
-    paper = UncertaintySpec.paper("trirotor")
-    third = UncertaintySpec(
-        tuple(np.polymul(paper.num, [1.0, 1.0])), tuple(np.polymul(paper.den, [1.0, 1.0]))
-    )
-    assert not Plant(PlantConfig(uncertainty=third)).compiled
-    trainer = Plant(PlantConfig(vehicle="quadrotor"))
-    assert not trainer.compiled
-    assert trainer.advance([30.0, 0.0, 0.0, 0.0], 3) and trainer.steps == 3
+def test_filters_of_other_orders_run_in_python() -> None:
+    """A third-order Delta^2 has no kernel (either vehicle): the plant uses the Python model."""
+    for vehicle in ("trirotor", "quadrotor"):
+        paper = UncertaintySpec.paper(vehicle)
+        third = UncertaintySpec(
+            tuple(np.polymul(paper.num, [1.0, 1.0])), tuple(np.polymul(paper.den, [1.0, 1.0]))
+        )
+        plant = Plant(PlantConfig(vehicle=vehicle, uncertainty=third))
+        assert not plant.compiled
+        assert Plant(PlantConfig(vehicle=vehicle)).compiled
+        u = [1e9] * plant.spec.n_inputs
+        assert (
+            plant.advance(u, 3) and plant.steps == 3 and plant.u_applied == list(plant.spec.u_max)
+        )
 
 
 def test_importing_the_plant_does_not_import_numba() -> None:
-    """numba is imported (and the kernels compiled or loaded) only when a Plant is built."""
+    """numba is imported (and the kernels compiled or loaded) only when a compiled Plant is built."""
     code = (
         "import sys, sitl_plant.plant, sitl_plant.server, sitl_plant.vehicles;"
         "assert 'numba' not in sys.modules, 'numba imported';"
-        "sitl_plant.plant.Plant(sitl_plant.plant.PlantConfig(vehicle='quadrotor'));"
-        "assert 'numba' not in sys.modules, 'numba imported by the trainer'"
+        "sitl_plant.plant.Plant(sitl_plant.plant.PlantConfig(), compiled=False);"
+        "assert 'numba' not in sys.modules, 'numba imported by a Python plant'"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
