@@ -1,7 +1,8 @@
 """Benchmark of the SITL plant: simulated seconds per wall second.
 
-1. Physics alone at 1 kHz (RK4 of the bare model, and the full plant step with
-   the paper's uncertainty and disturbance), both vehicles.
+1. Physics alone at 1 kHz (RK4 of the bare Python model, and the full plant step
+   with the paper's uncertainty, compiled, as the Python model, and as one
+   ``Plant.advance`` per 250 Hz control period), both vehicles.
 2. Lockstep over loopback UDP at 250 Hz: ``ffb-sitl --lockstep`` as a child
    process, a pymavlink client here answering every state frame.
 
@@ -37,8 +38,12 @@ def bench_rk4(vehicle: str, seconds: float) -> float:
     return seconds / (time.perf_counter() - t0)
 
 
-def bench_plant(vehicle: str, seconds: float, model_error: bool) -> float:
-    """Full plant step (uncertainty filter, saturation, RK4, ground check) holding trim.
+def bench_plant(
+    vehicle: str, seconds: float, model_error: bool, per_call: int = 1, compiled: bool = True
+) -> float:
+    """Full plant step (uncertainty filter, saturation, RK4, ground check) holding trim,
+    ``per_call`` steps per call (1: ``Plant.step``, else ``Plant.advance``, as the server's
+    control period), compiled kernels or the Python model.
 
     The paper's uncertainty acts on the trim-relative input, so holding trim
     keeps the vehicle flying (a disturbance would make the open-loop
@@ -50,11 +55,15 @@ def bench_plant(vehicle: str, seconds: float, model_error: bool) -> float:
         physics_rate_hz=1000,
         uncertainty=UncertaintySpec.paper(vehicle) if model_error else None,
     )
-    plant = Plant(cfg)
+    plant = Plant(cfg, compiled=compiled)
     u, n = list(spec.u_trim), round(seconds * 1000)
     t0 = time.perf_counter()
-    for _ in range(n):
-        plant.step(u)
+    if per_call == 1:
+        for _ in range(n):
+            plant.step(u)
+    else:
+        for _ in range(n // per_call):
+            plant.advance(u, per_call)
     wall = time.perf_counter() - t0
     assert not plant.crashed
     return seconds / wall
@@ -166,6 +175,11 @@ def main() -> None:
             f"  physics 1 kHz {vehicle:9s}: bare RK4 {bench_rk4(vehicle, s):6.1f}x, "
             f"plant step {bench_plant(vehicle, s, False):6.1f}x, "
             f"with paper uncertainty {bench_plant(vehicle, s, True):6.1f}x  (target >= {target}x)"
+        )
+        print(
+            f"    {vehicle:9s} with paper uncertainty: Python model "
+            f"{bench_plant(vehicle, s, True, compiled=False):6.1f}x, compiled advance of 4 steps "
+            f"(one control period) {bench_plant(vehicle, s, True, per_call=4):7.1f}x"
         )
     for vehicle in ("quadrotor", "trirotor"):
         for batched in (False, True):
