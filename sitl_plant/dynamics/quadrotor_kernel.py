@@ -32,11 +32,11 @@ from collections.abc import Sequence
 import numba
 import numpy as np
 
-from sitl_plant.dynamics import compiled
-
 #: |cos(theta)| below this counts as the Euler singularity (as in :mod:`sitl_plant.plant`).
 COS_THETA_MIN = 1e-6
-OK, DIVERGED = compiled.OK, compiled.DIVERGED
+#: Outcomes (the values of :mod:`sitl_plant.dynamics.compiled`, written out: numba's cache
+#: of this module would not see a change there).
+OK, DIVERGED = 0, 1
 N_STATES = 6
 N_INPUTS = 4
 #: Disturbance modes of :func:`advance`.

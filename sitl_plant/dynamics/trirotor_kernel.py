@@ -36,13 +36,13 @@ from collections.abc import Sequence
 import numba
 import numpy as np
 
-from sitl_plant.dynamics import compiled
-
 #: sqrt(3)/2, the rotor arms' lateral direction cosine (as in the Python forms).
 _S32 = math.sqrt(3.0) / 2.0
 #: |cos(theta)| below this counts as the Euler singularity (as in :mod:`sitl_plant.plant`).
 COS_THETA_MIN = 1e-6
-OK, DIVERGED, GROUND = compiled.OK, compiled.DIVERGED, compiled.GROUND
+#: Outcomes (the values of :mod:`sitl_plant.dynamics.compiled`, written out: numba's cache
+#: of this module would not see a change there).
+OK, DIVERGED, GROUND = 0, 1, 2
 #: Length of ``par``.
 N_PAR = 22
 #: Rigid-body and actuator states; each component of rho adds two with ``Delta^2``.

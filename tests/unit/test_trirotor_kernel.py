@@ -185,3 +185,16 @@ def test_importing_the_plant_does_not_import_numba() -> None:
         "assert 'numba' not in sys.modules, 'numba imported by a Python plant'"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+def test_kernel_outcome_codes_are_the_protocol_s() -> None:
+    """The kernels write the outcome codes out (their disk cache would not see an edit of
+    sitl_plant.dynamics.compiled); they must be the protocol's."""
+    from sitl_plant.dynamics import compiled, quadrotor_kernel, trirotor_kernel
+
+    assert (trirotor_kernel.OK, trirotor_kernel.DIVERGED, trirotor_kernel.GROUND) == (
+        compiled.OK,
+        compiled.DIVERGED,
+        compiled.GROUND,
+    )
+    assert (quadrotor_kernel.OK, quadrotor_kernel.DIVERGED) == (compiled.OK, compiled.DIVERGED)
