@@ -1,7 +1,8 @@
 """The simulated vehicle with its model error: one object, no I/O, no clock.
 
-:class:`Plant` advances one physics step at a time with a held actuator
-command (physical units, already within limits), through
+:class:`Plant` advances one physics step (:meth:`Plant.step`), or the steps of
+a control period (:meth:`Plant.advance`), with a held actuator command
+(physical units, already within limits), through
 
     command -> [trainer: Delta^2 on the trim-relative part] -> [trainer: + disturbance offset] -> saturation
             -> RK4 of the vehicle model [tri-rotor: Delta^2 on the thrust vector rho, then rho (1 + d)]
@@ -19,6 +20,8 @@ the same reason: on the setpoints, the cancellation turns it into a step of
 
 and publishes its state in the paper's frames (optionally with sensor noise).
 Plant time is an integer count of physics steps, so time stamps are exact.
+The whole path per step runs in compiled kernels (numba) where the vehicle
+has them, bit-identical to the Python model (:class:`Plant`).
 """
 
 from __future__ import annotations

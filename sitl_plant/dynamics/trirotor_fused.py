@@ -1,4 +1,4 @@
-"""The tri-rotor right-hand side in one function: the plant's hot path.
+"""The tri-rotor right-hand side in one function: the Python plant's hot path.
 
 :func:`sitl_plant.dynamics.trirotor.make_rhs` composes the model from small
 closures (thrust map, uncertainty filter, disturbance gain, rigid body,
@@ -8,6 +8,9 @@ of that composition cost more than the arithmetic. :func:`make_fused_rhs`
 returns the same function written out flat: the same expressions in the same
 order, so every result is bit-identical to the composed form (checked by
 tests/unit/test_sitl_dynamics.py); only the interpreter overhead is gone.
+The compiled plant (:mod:`sitl_plant.dynamics.trirotor_kernel`) writes the
+same expressions once more as numba kernels; this form serves
+``Plant(config, compiled=False)`` and ``VehicleSpec.rhs``.
 
 Covered: the nominal model, the paper's second-order ``Delta^2`` on ``rho``
 (``rho_filter.order == 2``) and the relative disturbance gain on ``rho``, in
