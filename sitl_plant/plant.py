@@ -1,7 +1,8 @@
 """The simulated vehicle with its model error: one object, no I/O, no clock.
 
-:class:`Plant` advances one physics step at a time with a held actuator
-command (physical units, already within limits), through
+:class:`Plant` advances one physics step (:meth:`Plant.step`), or the steps of
+a control period (:meth:`Plant.advance`), with a held actuator command
+(physical units, already within limits), through
 
     command -> [trainer: Delta^2 on the trim-relative part] -> [trainer: + disturbance offset] -> saturation
             -> RK4 of the vehicle model [tri-rotor: Delta^2 on the thrust vector rho, then rho (1 + d)]
@@ -19,6 +20,8 @@ the same reason: on the setpoints, the cancellation turns it into a step of
 
 and publishes its state in the paper's frames (optionally with sensor noise).
 Plant time is an integer count of physics steps, so time stamps are exact.
+The whole path per step runs in compiled kernels (numba) where the vehicle
+has them, bit-identical to the Python model (:class:`Plant`).
 """
 
 from __future__ import annotations
@@ -27,7 +30,9 @@ import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
+from sitl_plant.dynamics.compiled import GROUND, OK
 from sitl_plant.dynamics.integrate import rk4_step
 from sitl_plant.uncertainty import (
     DisturbanceSpec,
@@ -39,6 +44,9 @@ from sitl_plant.uncertainty import (
     rng_streams,
 )
 from sitl_plant.vehicles import VehicleSpec, clamp, is_finite, vehicle_spec
+
+if TYPE_CHECKING:
+    from sitl_plant.dynamics.compiled import PlantKernel
 
 _log = logging.getLogger(__name__)
 #: |cos(theta)| below this counts as the Euler singularity (state frozen, reported).
@@ -91,9 +99,18 @@ class PlantConfig:
 
 
 class Plant:
-    """The simulated vehicle. Call :meth:`step` once per physics step."""
+    """The simulated vehicle. Call :meth:`step` once per physics step, or :meth:`advance`
+    for several steps with a held command.
 
-    def __init__(self, config: PlantConfig) -> None:
+    With ``compiled`` (default) the physics and the per-step input pipeline run in numba
+    kernels (:attr:`VehicleSpec.model_kernel`: both vehicles, with or without a
+    second-order ``Delta^2`` and the disturbance), compiled or loaded from numba's disk
+    cache here (the first build in a process with an empty cache takes a few seconds);
+    every state is bit-identical to the Python model's. ``compiled=False``, or a
+    ``Delta^2`` of another order, runs the Python model.
+    """
+
+    def __init__(self, config: PlantConfig, compiled: bool = True) -> None:
         self.config = config
         self.spec: VehicleSpec = vehicle_spec(
             config.vehicle, config.vehicle_file, dict(config.vehicle_scale)
@@ -145,6 +162,16 @@ class Plant:
         self._noise = SensorNoise(config.noise, noise_rng) if config.noise.enabled else None
         self._trim = self.spec.u_trim
         self._lo, self._hi = self.spec.u_min, self.spec.u_max
+        self._kernel: PlantKernel | None = None
+        if compiled and self.spec.model_kernel is not None:
+            self._kernel = self.spec.model_kernel(form, self._filter, config.disturbance)
+            if self._kernel is not None:
+                self._kernel.warm_up()
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the physics runs in compiled kernels (see the class docstring)."""
+        return self._kernel is not None
 
     @property
     def time_s(self) -> float:
@@ -175,8 +202,56 @@ class Plant:
         u, self.saturated = clamp(u, self._lo, self._hi)
         return u
 
+    def advance(self, u_cmd: Sequence[float], n: int) -> bool:
+        """Advance ``n`` physics steps (``n dt`` s) holding command ``u_cmd`` (physical units):
+        the same as ``n`` calls of :meth:`step`, in one kernel call per disturbance segment
+        when compiled. Returns whether any step's applied input hit a limit
+        (:attr:`saturated` is the last step's)."""
+        kernel = self._kernel
+        if kernel is None:
+            sat = False
+            for _ in range(n):
+                self.step(u_cmd)
+                sat = sat or self.saturated
+            return sat
+        if n <= 0:
+            return False
+        kernel.u_cmd[:] = u_cmd
+        kernel.load(self.x, self.x_filter)
+        any_sat = sat = False
+        left = n
+        while left > 0:
+            m = left
+            if self._disturbance is not None:  # the offsets of this segment, for its steps
+                offsets = self._disturbance.at_step(self.steps)
+                if self.rho_gain is not None:
+                    self.rho_gain[:] = [1.0 + d for d in offsets]
+                kernel.set_disturbance(offsets)
+                m = min(m, self._disturbance.steps_left(self.steps))
+            left -= m
+            frozen = self.crash_reason is not None  # then only the inputs advance
+            accepted, outcome, seg_sat, sat = kernel.advance(m, self.dt, frozen)
+            any_sat = any_sat or seg_sat
+            x, x_filter = kernel.store()
+            if frozen:
+                self.steps += m
+                continue
+            self.x, self.x_filter = x, x_filter
+            if outcome == OK:
+                self.steps += m
+            else:  # the rejected step counts, the rest of the segment is frozen
+                self.steps += accepted + 1
+                self._reject(kernel.rejected(), ground=outcome == GROUND)
+                self.steps += m - accepted - 1
+        self.u_applied = kernel.u_applied.tolist()
+        self.saturated = sat
+        return any_sat
+
     def step(self, u_cmd: Sequence[float]) -> None:
         """Advance one physics step (``dt`` s) holding command ``u_cmd`` (physical units)."""
+        if self._kernel is not None:
+            self.advance(u_cmd, 1)
+            return
         u = self.applied_input(u_cmd)
         self.u_applied = u
         self.steps += 1
@@ -191,17 +266,25 @@ class Plant:
             x_new = rk4_step(self._rhs, self.x, u, self.dt)
             finite = is_finite(x_new)
         if not finite or abs(math.cos(x_new[7 if self.spec.has_ground else 1])) < _COS_THETA_MIN:
-            self.crash_reason = "diverged (non-finite state or pitch at +-90 deg)"
-            self._freeze(self.x)
+            self._reject(x_new, ground=False)
         elif self.spec.has_ground and x_new[11] < 0.0:
+            self._reject(x_new, ground=True)
+        else:
+            self.x, self.x_filter = x_new, x_filter
+
+    def _reject(self, x_new: list[float], ground: bool) -> None:
+        """The step to ``x_new`` failed its checks (from :attr:`x`; :attr:`steps` already
+        counts it): record the crash and freeze the vehicle, on the ground at z = 0 when
+        ``ground``, else where it was."""
+        if ground:
             self.crash_reason = (
                 f"hit the ground at {self.time_s:.3f} s (vertical speed {self._vz(self.x):.2f} m/s)"
             )
             x_new[11] = 0.0
             self._freeze(x_new)
         else:
-            self.x, self.x_filter = x_new, x_filter
-            return
+            self.crash_reason = "diverged (non-finite state or pitch at +-90 deg)"
+            self._freeze(self.x)
         _log.warning("plant %s: %s; state frozen", self.spec.name, self.crash_reason)
 
     def _freeze(self, x: list[float]) -> None:
