@@ -25,9 +25,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import lru_cache
+from types import ModuleType
 
 import numpy as np
-from scipy.linalg import lapack
 
 from companion.vehicles.law_template import ControlLawError
 from vehicle_defs import bundled
@@ -257,9 +257,9 @@ def output_derivative_terms(x: np.ndarray, p: TriRotorParams = NOMINAL, motor_fl
     Motor speeds below ``motor_floor`` are raised to it in ``J(x_a)`` (not in
     ``rho``). Returns ``(beta, drift, floored)``.
 
-    The chain rule of docs/method.md section 5 written on plain floats (the loop's
-    hot path: about four times faster than the same algebra on 3x3 numpy
-    arrays). Notation: ``Psi`` and its partial derivatives act on a body-rate
+    The chain rule of docs/method.md section 5 written on plain floats: the
+    readable reference of the compiled kernel :func:`feedback_linearise` runs
+    (:mod:`companion.vehicles.trirotor_kernel`, the same algebra). Notation: ``Psi`` and its partial derivatives act on a body-rate
     vector ``a`` only through ``P = sin(phi) a_y + cos(phi) a_z`` and
     ``Q = cos(phi) a_y - sin(phi) a_z``; the position part uses
     ``R_dd v + 2 R_d v' + R v'' = R (w x (w x v) + w' x v + 2 w x v' + v'')``
@@ -408,6 +408,38 @@ def _derivative_terms(xl: list[float], p: TriRotorParams, motor_floor: float):
     return beta, drift, floored
 
 
+def _kernel() -> ModuleType:
+    """The compiled law (:mod:`companion.vehicles.trirotor_kernel`), imported on first use:
+    importing this module (the design library, the CLI) does not import numba."""
+    global _KERNEL
+    if _KERNEL is None:
+        from companion.vehicles import trirotor_kernel
+
+        _KERNEL = trirotor_kernel
+    return _KERNEL
+
+
+_KERNEL: ModuleType | None = None
+
+
+@lru_cache(maxsize=8)
+def _kernel_constants(p: TriRotorParams) -> np.ndarray:
+    """The kernel's constants vector of ``p`` (computed once per parameter set)."""
+    return _kernel().model_constants(p)
+
+
+def refusal_message(status: int, x: np.ndarray, sv: np.ndarray, cfg: FLConfig) -> str:
+    """The :class:`FeedbackLinearisationError` message of a kernel status (not OK)."""
+    tk = _kernel()
+    if status == tk.NON_FINITE:
+        return "non-finite state or virtual input"
+    if status == tk.TILT:
+        return f"tilt (roll {x[6]:.3f}, pitch {x[7]:.3f} rad) beyond the law's bound {cfg.max_tilt} rad"
+    if status == tk.ILL_CONDITIONED:
+        return f"beta ill-conditioned (singular values {sv[0]:.3g} .. {sv[-1]:.3g})"
+    return "non-finite actuator setpoints"
+
+
 def feedback_linearise(
     x: np.ndarray, nu: np.ndarray, p: TriRotorParams = NOMINAL, cfg: FLConfig = FLConfig()
 ) -> FLResult:
@@ -421,30 +453,29 @@ def feedback_linearise(
         FeedbackLinearisationError: non-finite state or input, |roll| or |pitch|
             beyond ``cfg.max_tilt``, or an ill-conditioned ``beta``.
     """
-    x = np.asarray(x, dtype=float)
-    nu = np.asarray(nu, dtype=float)
+    x = np.ascontiguousarray(x, dtype=float)
+    nu = np.ascontiguousarray(nu, dtype=float)
     if x.shape != (18,) or nu.shape != (6,):
         raise ValueError(
             f"feedback_linearise needs x (18,) and nu (6,), got {x.shape} and {nu.shape}"
         )
-    xl = x.tolist()  # the checks and the chain rule on floats (every control step)
-    if not (all(map(math.isfinite, xl)) and all(map(math.isfinite, nu.tolist()))):
-        raise FeedbackLinearisationError("non-finite state or virtual input")
-    if abs(xl[6]) > cfg.max_tilt or abs(xl[7]) > cfg.max_tilt:
-        raise FeedbackLinearisationError(
-            f"tilt (roll {xl[6]:.3f}, pitch {xl[7]:.3f} rad) beyond the law's bound {cfg.max_tilt} rad"
-        )
-    beta, drift, floored = _derivative_terms(xl, p, cfg.motor_floor)
-    # LAPACK's dgesdd and dgesv called directly: what np.linalg.svd and solve call, without
-    # their generic wrappers (about 10 us of every control step on this 6x6 system)
-    _, sv, _, info = lapack.dgesdd(beta, compute_uv=0)
-    if info != 0 or not (sv[-1] > 0 and sv[0] / sv[-1] <= cfg.max_cond):
-        raise FeedbackLinearisationError(
-            f"beta ill-conditioned (singular values {sv[0]:.3g} .. {sv[-1]:.3g})"
-        )
-    _, _, u_a, info = lapack.dgesv(beta, nu - drift)
-    if info != 0 or not np.isfinite(u_a).all():
-        raise FeedbackLinearisationError("non-finite actuator setpoints")
+    tk = _kernel()
+    beta, drift = np.empty((6, 6)), np.empty(6)
+    sv, u_a = np.empty(6), np.empty(6)
+    status, floored = tk.feedback_linearise(
+        x,
+        nu,
+        _kernel_constants(p),
+        cfg.motor_floor,
+        cfg.max_tilt,
+        cfg.max_cond,
+        beta,
+        drift,
+        sv,
+        u_a,
+    )
+    if status != tk.OK:
+        raise FeedbackLinearisationError(refusal_message(status, x, sv, cfg))
     return FLResult(u_a=u_a, beta=beta, drift=drift, floored=floored)
 
 
@@ -458,6 +489,12 @@ def actuator_estimate_step(
     """
     e, gain = _actuator_discrete(p, dt)
     return e * xa + gain * u_a
+
+
+def actuator_discretisation(p: TriRotorParams, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(e, gain)`` of :func:`actuator_estimate_step`: ``xa' = e xa + gain u_a`` per actuator."""
+    e, gain = _actuator_discrete(p, dt)
+    return e.copy(), gain.copy()
 
 
 @lru_cache(maxsize=8)
