@@ -98,7 +98,16 @@ class FfFbCore:
         if self.offset is None:
             self.offset = np.zeros(p)
         self._e = np.zeros(2 * p)
+        self._rd = self._e[:p]  # the reference's deviation, a view: the nominal model's input
         self._last: StepResult | None = None
+        # the compiled updates (numba, imported here: not on the design CLI's path); the
+        # correction's gain with no columns when anti-windup is off
+        from companion.runtime import controller_kernel
+
+        self._kernel = controller_kernel
+        n = self.controller.A.shape[0]
+        use_l = self.L is not None and self.antiwindup_gain > 0
+        self._L_kernel = np.ascontiguousarray(self.L) if use_l else np.zeros((n, 0))
 
     @property
     def p(self) -> int:
@@ -120,9 +129,8 @@ class FfFbCore:
     def compute(self, r: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Controller output ``u`` for reference ``r`` and measured ``y``."""
         self._settle()
-        self._rd = r - self.offset
-        self._e = np.concatenate([self._rd, y - self.offset])
-        return self.controller.output(self._e)
+        c = self.controller
+        return self._kernel.controller_output(c.C, c.D, c.x, r, y, self.offset, self._e)
 
     def nominal(self) -> np.ndarray:
         """Advance the nominal model on this step's reference; its output (physical units).
@@ -130,7 +138,10 @@ class FfFbCore:
         A law passes this method to :class:`StepResult`, which calls it on first read
         (after the command is sent: off the state-to-actuator path).
         """
-        return self.nominal_model.step(self._rd) + self.offset
+        n = self.nominal_model
+        y = self._kernel.state_space_step(n.A, n.B, n.C, n.D, n.x, self._rd)
+        y += self.offset
+        return y
 
     def result(
         self,
@@ -146,12 +157,8 @@ class FfFbCore:
 
     def commit(self, u: np.ndarray, u_achieved: np.ndarray) -> None:
         """Advance the controller state with the back-calculation correction."""
-        corr = None
-        if self.L is not None and self.antiwindup_gain > 0:
-            d = u_achieved - u
-            if d.any():
-                corr = self.L @ d
-        self.controller.advance(self._e, corr)
+        c = self.controller
+        self._kernel.controller_advance(c.A, c.B, c.x, self._e, self._L_kernel, u, u_achieved)
 
 
 def continuous_design(

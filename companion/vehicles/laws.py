@@ -103,30 +103,45 @@ class TriRotorLaw:
         self.xa_estimate = self.params.hover_actuators()
         self.actuator_source = actuator_source
         self.used_estimate_steps = 0
+        # the compiled law (numba, imported here: not on the design CLI's path) and its inputs
+        from companion.vehicles import trirotor_kernel
+
+        self._kernel = trirotor_kernel
+        self._constants = trirotor_kernel.model_constants(self.params)
+        self._act_e, self._act_gain = tr.actuator_discretisation(self.params, dt)
+        self._work = np.zeros((9, 6))
+        self.lower = np.ascontiguousarray(self.lower, dtype=float)
+        self.upper = np.ascontiguousarray(self.upper, dtype=float)
+        self._scale = np.asarray(profile.scale, dtype=float)
 
     def measured_output(self, frame) -> np.ndarray:
         """``y = (phi, theta, psi, x, y, z)`` (rad, m)."""
         return np.concatenate([frame.attitude, frame.position])
 
-    def full_state(self, frame) -> np.ndarray:
-        """The 18-state of the nominal model from a frame: body velocity ``R^T v_earth``."""
-        v_body = tr.earth_to_body(frame.attitude, frame.velocity)
+    def _actuator_states(self, frame) -> np.ndarray:
+        """The actuator states the law uses this step (measured, or the estimate)."""
         if (
             self.actuator_source == "measured"
             and frame.actuators is not None
             and len(frame.actuators) >= 6
         ):
-            xa = np.asarray(frame.actuators[:6], dtype=float)
-        else:
-            xa = self.xa_estimate
-            self.used_estimate_steps += 1
-        # one array from one list of floats: cheaper than concatenating five arrays
-        return np.array(
-            v_body
-            + frame.rates.tolist()
-            + frame.attitude.tolist()
-            + frame.position.tolist()
-            + xa.tolist()
+            return np.ascontiguousarray(frame.actuators[:6], dtype=float)
+        self.used_estimate_steps += 1
+        return self.xa_estimate
+
+    def full_state(self, frame, yaw: float | None = None) -> np.ndarray:
+        """The 18-state of the nominal model from a frame: body velocity ``R^T v_earth``.
+
+        ``yaw`` (rad) replaces the frame's yaw (the step passes it unwrapped to the reference).
+        """
+        att = frame.attitude
+        return self._kernel.state_vector(
+            att,
+            frame.rates,
+            frame.position,
+            frame.velocity,
+            self._actuator_states(frame),
+            float(att[2]) if yaw is None else yaw,
         )
 
     def reset(self, frame) -> None:
@@ -142,18 +157,23 @@ class TriRotorLaw:
             FeedbackLinearisationError: the law refused (the loop enters failsafe);
                 the controller state is not advanced.
         """
-        x = self.full_state(frame)
         r_psi = float(r[2])
-        x[8] = r_psi + math.remainder(float(x[8]) - r_psi, 2 * math.pi)
-        y = tr.outputs(x)
+        yaw = r_psi + math.remainder(float(frame.attitude[2]) - r_psi, 2 * math.pi)
+        x = self.full_state(frame, yaw)
+        y = x[6:12].copy()
         nu = self.core.compute(r, y)
-        res = tr.feedback_linearise(x, nu, self.params, self.fl)
-        cmd = np.minimum(np.maximum(res.u_a, self.lower), self.upper)  # np.clip, cheaper
-        sat = cmd != res.u_a
-        nu_achieved = res.beta @ cmd + res.drift if sat.any() else nu
+        fl = self.fl
+        status, _, cmd, sat, nu_achieved, xa_next = self._kernel.actuate(
+            x, nu, self._constants, fl.motor_floor, fl.max_tilt, fl.max_cond,
+            self.lower, self.upper, self._act_e, self._act_gain, self._work,
+        )  # fmt: skip
+        if status != self._kernel.OK:
+            raise tr.FeedbackLinearisationError(
+                tr.refusal_message(status, x, self._work[7], self.fl)
+            )
         self.core.commit(nu, nu_achieved)
-        self.xa_estimate = tr.actuator_estimate_step(x[12:18], cmd, self.dt, self.params)
-        return self.core.result(cmd, self.normalise(cmd), sat, y, nu)
+        self.xa_estimate = xa_next
+        return self.core.result(cmd, cmd / self._scale, sat, y, nu)
 
     def normalise(self, command: np.ndarray) -> np.ndarray:
         """Motor speed / its limit in [0, 1]; servo angle / its limit in [-1, 1]."""

@@ -1,0 +1,188 @@
+"""The compiled control step agrees with the numpy form of the same step on recorded-like runs.
+
+The reference is written here with :class:`DiscreteStateSpace`'s numpy
+``output``/``advance`` and the tri-rotor law's readable float algebra
+(:func:`companion.vehicles.trirotor.output_derivative_terms`) solved by
+``numpy.linalg.solve``: deviation coordinates, back-calculation anti-windup
+``x <- A x + B e + L (u_sat - u)``, clamping, the actuator estimate. Both run the
+same sequence of references and frames (noisy, saturating, with and without
+measured actuator states) and must agree step by step.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import numpy as np
+
+from companion.design.discretise import DiscreteStateSpace
+from companion.runtime.controller import FfFbCore, QuadrotorLaw, TriRotorLaw
+from companion.runtime.link import StateFrame
+from companion.vehicles import trirotor as tr
+from companion.vehicles.profile import load_profile
+
+DT = 1 / 250
+TRI = load_profile("trirotor")
+QUAD = load_profile("quadrotor")
+
+
+def _random_stable(rng, n: int, m: int, q: int, radius: float = 0.98) -> DiscreteStateSpace:
+    """A random discrete system with spectral radius ``radius``."""
+    A = rng.standard_normal((n, n))
+    A *= radius / np.max(np.abs(np.linalg.eigvals(A)))
+    return DiscreteStateSpace(
+        A, rng.standard_normal((n, q)), rng.standard_normal((m, n)), rng.standard_normal((m, q)), DT
+    )
+
+
+class _ReferenceCore:
+    """The Ff/Fb core on numpy (what :class:`FfFbCore` computes)."""
+
+    def __init__(self, controller: DiscreteStateSpace, nominal: DiscreteStateSpace, L):
+        self.c, self.n, self.L = copy.deepcopy(controller), copy.deepcopy(nominal), L
+        self.offset = np.zeros(nominal.noutputs)
+
+    def reset(self, y0):
+        self.c.reset()
+        self.n.reset()
+        self.offset = np.array(y0, dtype=float)
+
+    def compute(self, r, y):
+        self.rd = r - self.offset
+        self.e = np.concatenate([self.rd, y - self.offset])
+        return self.c.output(self.e)
+
+    def commit(self, u, u_achieved):
+        d = u_achieved - u
+        self.c.advance(self.e, self.L @ d if d.any() else None)
+
+    def nominal(self):
+        return self.n.step(self.rd) + self.offset
+
+
+def _core_pair(rng, p: int, m: int, n: int = 24, n_nominal: int = 9, gain: float = 1.0):
+    ctrl = _random_stable(rng, n, m, 2 * p)
+    ctrl.C *= gain
+    ctrl.D *= gain
+    nominal = _random_stable(rng, n_nominal, p, p)
+    core = FfFbCore(copy.deepcopy(ctrl), copy.deepcopy(nominal), antiwindup_gain=0.7)
+    return core, _ReferenceCore(ctrl, nominal, core.L)
+
+
+def _close(a, b, tol=1e-12):
+    scale = max(1.0, float(np.max(np.abs(b))))
+    assert float(np.max(np.abs(np.asarray(a) - b))) <= tol * scale, (a, b)
+
+
+def test_core_matches_the_numpy_state_space_updates():
+    rng = np.random.default_rng(10)
+    core, ref = _core_pair(rng, p=3, m=4)
+    y0 = rng.standard_normal(3)
+    core.reset(y0)
+    ref.reset(y0)
+    n_corrected = 0
+    for k in range(1500):
+        r = y0 + np.sin(0.01 * k) + 0.1 * rng.standard_normal(3)
+        y = y0 + 0.1 * rng.standard_normal(3)
+        u, u_ref = core.compute(r, y), ref.compute(r, y)
+        _close(u, u_ref)
+        u_sat = np.clip(u, -4.0, 4.0)  # the same achieved output for both
+        n_corrected += bool((u_sat != u).any())
+        core.commit(u, u_sat)
+        ref.commit(u, u_sat)
+        _close(core.nominal(), ref.nominal())
+        _close(core.controller.x, ref.c.x)
+    assert 100 < n_corrected < 1400
+
+
+def test_core_without_antiwindup_and_without_states():
+    rng = np.random.default_rng(11)
+    ctrl = _random_stable(rng, 5, 2, 4)
+    static = DiscreteStateSpace(np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((2, 0)), np.eye(2), DT)
+    core = FfFbCore(copy.deepcopy(ctrl), copy.deepcopy(static), antiwindup_gain=0.0)
+    ref = _ReferenceCore(ctrl, static, np.zeros((5, 2)))
+    for _ in range(200):
+        r, y = rng.standard_normal(2), rng.standard_normal(2)
+        u = core.compute(r, y)
+        _close(u, ref.compute(r, y))
+        core.commit(u, np.zeros(2))  # would correct if anti-windup were on
+        ref.commit(u, u)
+        _close(core.nominal(), ref.nominal())
+        _close(core.controller.x, ref.c.x)
+
+
+def _frame(rng, hover, measured: bool) -> StateFrame:
+    return StateFrame(
+        0,
+        rng.uniform([-0.3, -0.3, -3.0], [0.3, 0.3, 3.0]),
+        0.3 * rng.standard_normal(3),
+        rng.uniform(-5, 5, 3),
+        rng.standard_normal(3),
+        hover * rng.uniform(0.8, 1.2, 6) if measured else None,
+        0.0,
+    )
+
+
+def _reference_tri_step(ref: _ReferenceCore, xa_est, r, f: StateFrame, params, cfg):
+    """The tri-rotor step on numpy and the float-algebra law; returns its figures."""
+    xa = np.asarray(f.actuators, dtype=float) if f.actuators is not None else xa_est
+    x = np.concatenate(
+        [tr.earth_to_body(f.attitude, f.velocity), f.rates, f.attitude, f.position, xa]
+    )
+    x[8] = r[2] + math.remainder(x[8] - r[2], 2 * math.pi)
+    y = x[6:12].copy()
+    nu = ref.compute(r, y)
+    beta, drift, _ = tr.output_derivative_terms(x, params, cfg.motor_floor)
+    u_a = np.linalg.solve(beta, nu - drift)
+    cmd = np.clip(u_a, params.lower, params.upper)
+    sat = cmd != u_a
+    ref.commit(nu, beta @ cmd + drift if sat.any() else nu)
+    return cmd, sat, y, nu, tr.actuator_estimate_step(x[12:18], cmd, DT, params)
+
+
+def test_trirotor_step_matches_the_numpy_law_on_a_recorded_like_run():
+    rng = np.random.default_rng(12)
+    core, ref = _core_pair(rng, p=6, m=6, gain=8.0)
+    law = TriRotorLaw(core, DT, TRI)
+    hover = TRI.params.hover_actuators()
+    start = StateFrame(0, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), hover.copy(), 0.0)
+    law.reset(start)
+    ref.reset(law.measured_output(start))
+    xa_est = hover.copy()
+    n_sat = 0
+    for k in range(600):
+        f = _frame(rng, hover, measured=k % 3 != 0)
+        r = np.array([0.0, 0.0, 2.0 * math.sin(0.02 * k), 1.0, -1.0, 0.5 * k * DT])
+        res = law.step(r, f)
+        cmd, sat, y, nu, xa_est = _reference_tri_step(ref, xa_est, r, f, TRI.params, law.fl)
+        _close(res.virtual, nu)
+        _close(res.command, cmd, 1e-10)
+        _close(res.normalised, TRI.normalise(cmd), 1e-10)
+        np.testing.assert_array_equal(res.saturated, sat)
+        np.testing.assert_array_equal(res.output, y)
+        _close(res.nominal, ref.nominal())
+        _close(law.xa_estimate, xa_est, 1e-10)
+        n_sat += bool(sat.any())
+    assert law.used_estimate_steps == 200
+    assert 30 < n_sat < 570
+
+
+def test_trainer_step_matches_the_numpy_core():
+    rng = np.random.default_rng(13)
+    core, ref = _core_pair(rng, p=3, m=4)
+    law = QuadrotorLaw(core, QUAD)
+    start = StateFrame(0, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(4), 0.0)
+    law.reset(start)
+    ref.reset(np.zeros(3))
+    for k in range(500):
+        att = 0.2 * rng.standard_normal(3)
+        f = StateFrame(0, att, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(4), 0.0)
+        r = np.array([0.3 * math.sin(0.01 * k), 0.0, 1.0])
+        res = law.step(r, f)
+        u = ref.compute(r, res.output)
+        cmd = np.clip(u, QUAD.lower, QUAD.upper)
+        ref.commit(u, cmd)
+        _close(res.virtual, u)
+        _close(res.command, cmd)
+        _close(res.nominal, ref.nominal())
