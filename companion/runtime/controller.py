@@ -108,6 +108,16 @@ class FfFbCore:
         n = self.controller.A.shape[0]
         use_l = self.L is not None and self.antiwindup_gain > 0
         self._L_kernel = np.ascontiguousarray(self.L) if use_l else np.zeros((n, 0))
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Run the compiled updates once on scratch states: numba compiles them (or loads
+        them from its cache) now, when the law is built, not in the first control step."""
+        c, nm, k, p = self.controller, self.nominal_model, self._kernel, self.p
+        zp, e, u = np.zeros(p), np.zeros(2 * p), np.zeros(c.C.shape[0])
+        k.controller_output(c.C, c.D, c.x.copy(), zp, zp, zp, e, u)
+        k.controller_advance(c.A, c.B, c.x.copy(), e, self._L_kernel, u, u)
+        k.state_space_step(nm.A, nm.B, nm.C, nm.D, nm.x.copy(), zp, np.zeros(p))
 
     @property
     def p(self) -> int:
@@ -130,7 +140,9 @@ class FfFbCore:
         """Controller output ``u`` for reference ``r`` and measured ``y``."""
         self._settle()
         c = self.controller
-        return self._kernel.controller_output(c.C, c.D, c.x, r, y, self.offset, self._e)
+        u = np.empty(c.C.shape[0])
+        self._kernel.controller_output(c.C, c.D, c.x, r, y, self.offset, self._e, u)
+        return u
 
     def nominal(self) -> np.ndarray:
         """Advance the nominal model on this step's reference; its output (physical units).
@@ -139,7 +151,8 @@ class FfFbCore:
         (after the command is sent: off the state-to-actuator path).
         """
         n = self.nominal_model
-        y = self._kernel.state_space_step(n.A, n.B, n.C, n.D, n.x, self._rd)
+        y = np.empty(n.C.shape[0])
+        self._kernel.state_space_step(n.A, n.B, n.C, n.D, n.x, self._rd, y)
         y += self.offset
         return y
 

@@ -23,17 +23,16 @@ _REASSOCIATE = {"reassoc", "contract"}
 
 
 @numba.njit(cache=True, fastmath=_REASSOCIATE)
-def controller_output(C, D, x, r, y, offset, e):
-    """``u = C x + D e`` with ``e = [r - offset; y - offset]`` (``e`` written in place).
+def controller_output(C, D, x, r, y, offset, e, u):
+    """``u = C x + D e`` with ``e = [r - offset; y - offset]`` (``e`` and ``u`` written in place).
 
-    ``r``, ``y``, ``offset`` have ``p`` entries, ``e`` has ``2 p``; returns ``u``.
+    ``r``, ``y``, ``offset`` have ``p`` entries, ``e`` has ``2 p``.
     """
     p = r.shape[0]
     for i in range(p):
         e[i] = r[i] - offset[i]
         e[p + i] = y[i] - offset[i]
     m, n, q = C.shape[0], C.shape[1], D.shape[1]
-    u = np.empty(m)
     for i in range(m):
         s = 0.0
         for j in range(n):
@@ -41,7 +40,6 @@ def controller_output(C, D, x, r, y, offset, e):
         for j in range(q):
             s += D[i, j] * e[j]
         u[i] = s
-    return u
 
 
 @numba.njit(cache=True, fastmath=_REASSOCIATE)
@@ -76,10 +74,9 @@ def controller_advance(A, B, x, e, L, u, u_achieved):
 
 
 @numba.njit(cache=True, fastmath=_REASSOCIATE)
-def state_space_step(A, B, C, D, x, u):
-    """``y = C x + D u``, then ``x <- A x + B u`` in place; returns ``y``."""
+def state_space_step(A, B, C, D, x, u, y):
+    """``y = C x + D u``, then ``x <- A x + B u``; ``x`` and ``y`` written in place."""
     n, q, m = A.shape[0], B.shape[1], C.shape[0]
-    y = np.empty(m)
     for i in range(m):
         s = 0.0
         for j in range(n):
@@ -97,4 +94,3 @@ def state_space_step(A, B, C, D, x, u):
         xn[i] = s
     for i in range(n):
         x[i] = xn[i]
-    return y

@@ -113,6 +113,19 @@ class TriRotorLaw:
         self.lower = np.ascontiguousarray(self.lower, dtype=float)
         self.upper = np.ascontiguousarray(self.upper, dtype=float)
         self._scale = np.asarray(profile.scale, dtype=float)
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Run the compiled law once at hover (numba compiles it, or loads it from its
+        cache, now: not in the first control step)."""
+        z3, x = np.zeros(3), np.empty(18)
+        self._kernel.state_vector(z3, z3, z3, z3, self.xa_estimate, 0.0, x)
+        fl = self.fl
+        self._kernel.actuate(
+            x, np.zeros(6), self._constants, fl.motor_floor, fl.max_tilt, fl.max_cond,
+            self.lower, self.upper, self._act_e, self._act_gain, np.zeros((9, 6)),
+            np.empty((3, 6)), np.empty(6, dtype=bool),
+        )  # fmt: skip
 
     def measured_output(self, frame) -> np.ndarray:
         """``y = (phi, theta, psi, x, y, z)`` (rad, m)."""
@@ -135,14 +148,17 @@ class TriRotorLaw:
         ``yaw`` (rad) replaces the frame's yaw (the step passes it unwrapped to the reference).
         """
         att = frame.attitude
-        return self._kernel.state_vector(
+        x = np.empty(18)
+        self._kernel.state_vector(
             att,
             frame.rates,
             frame.position,
             frame.velocity,
             self._actuator_states(frame),
             float(att[2]) if yaw is None else yaw,
+            x,
         )
+        return x
 
     def reset(self, frame) -> None:
         """Restart the controller at the frame's output."""
@@ -163,16 +179,17 @@ class TriRotorLaw:
         y = x[6:12].copy()
         nu = self.core.compute(r, y)
         fl = self.fl
-        status, _, cmd, sat, nu_achieved, xa_next = self._kernel.actuate(
+        out, sat = np.empty((3, 6)), np.empty(6, dtype=bool)  # rows: cmd, nu achieved, xa next
+        status, _ = self._kernel.actuate(
             x, nu, self._constants, fl.motor_floor, fl.max_tilt, fl.max_cond,
-            self.lower, self.upper, self._act_e, self._act_gain, self._work,
+            self.lower, self.upper, self._act_e, self._act_gain, self._work, out, sat,
         )  # fmt: skip
         if status != self._kernel.OK:
             raise tr.FeedbackLinearisationError(
                 tr.refusal_message(status, x, self._work[7], self.fl)
             )
+        cmd, nu_achieved, self.xa_estimate = out
         self.core.commit(nu, nu_achieved)
-        self.xa_estimate = xa_next
         return self.core.result(cmd, cmd / self._scale, sat, y, nu)
 
     def normalise(self, command: np.ndarray) -> np.ndarray:

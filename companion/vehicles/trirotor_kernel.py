@@ -3,9 +3,12 @@
 The same chain rule as :func:`companion.vehicles.trirotor.output_derivative_terms`
 (docs/method.md section 5; frames and state layout as in
 :mod:`companion.vehicles.trirotor`), on float64 numpy arrays, with the law's
-guards, the conditioning check (singular values of ``beta`` by one-sided
-Jacobi rotations) and the 6x6 solve (Gaussian elimination with partial
-pivoting) in the same compiled call: one call per control step.
+guards, the conditioning check and the 6x6 solve (Gaussian elimination with
+partial pivoting) in the same compiled call: one call per control step. The
+check is exact: ``sigma_max / sigma_min <= max_cond``, decided by the cheap
+upper bound ``||beta||_F ||beta^-1||_F`` (from the LU factors) when that is
+already within the limit, and otherwise by the singular values (one-sided
+Jacobi rotations).
 
 This module imports numba; import it only where a law is built (the design
 library and the CLI's start-up never import it). ``cache=True`` keeps the
@@ -54,14 +57,15 @@ def model_constants(p: TriRotorParams) -> np.ndarray:
 
 @numba.njit(cache=True)
 def _g_times(k, off, v):
-    """``G @ v`` for the 3x6 ``G`` stored row-major at ``k[off:off + 18]``."""
-    out = np.empty(3)
-    for i in range(3):
-        s = 0.0
-        for j in range(6):
-            s += k[off + 6 * i + j] * v[j]
-        out[i] = s
-    return out
+    """``G @ v`` (a 3-tuple) for the 3x6 ``G`` stored row-major at ``k[off:off + 18]``."""
+    s0 = 0.0
+    s1 = 0.0
+    s2 = 0.0
+    for j in range(6):
+        s0 += k[off + j] * v[j]
+        s1 += k[off + 6 + j] * v[j]
+        s2 += k[off + 12 + j] * v[j]
+    return s0, s1, s2
 
 
 @numba.njit(cache=True)
@@ -253,6 +257,61 @@ def singular_values(a, sv):
 
 
 @numba.njit(cache=True)
+def lu_factor(a, lu, piv):
+    """LU factors of the square ``a`` with partial pivoting, into ``lu`` and ``piv``.
+
+    ``lu`` holds ``L`` (unit diagonal, below) and ``U``; row ``i`` was swapped with
+    row ``piv[i]`` at step ``i`` (LAPACK's dgetf2). Returns False if a pivot is
+    exactly zero (``a`` singular); ``a`` is not changed.
+    """
+    n = a.shape[0]
+    for i in range(n):
+        for j in range(n):
+            lu[i, j] = a[i, j]
+    for col in range(n):
+        p = col
+        big = abs(lu[col, col])
+        for i in range(col + 1, n):
+            if abs(lu[i, col]) > big:
+                big, p = abs(lu[i, col]), i
+        piv[col] = p
+        if big == 0.0:
+            return False
+        if p != col:
+            for j in range(n):
+                lu[col, j], lu[p, j] = lu[p, j], lu[col, j]
+        for i in range(col + 1, n):
+            f = lu[i, col] / lu[col, col]
+            lu[i, col] = f
+            if f != 0.0:
+                for j in range(col + 1, n):
+                    lu[i, j] -= f * lu[col, j]
+    return True
+
+
+@numba.njit(cache=True)
+def lu_solve(lu, piv, b, out):
+    """``out = a^-1 b`` from :func:`lu_factor`'s factors of ``a`` (``b`` is not changed)."""
+    n = lu.shape[0]
+    for i in range(n):
+        out[i] = b[i]
+    for i in range(n):
+        p = piv[i]
+        if p != i:
+            out[i], out[p] = out[p], out[i]
+    for i in range(n):
+        s = out[i]
+        for j in range(i):
+            s -= lu[i, j] * out[j]
+        out[i] = s
+    for i in range(n - 1, -1, -1):
+        s = out[i]
+        for j in range(i + 1, n):
+            s -= lu[i, j] * out[j]
+        out[i] = s / lu[i, i]
+
+
+@numba.njit(cache=True)
 def solve(a, b, out):
     """``out = a^-1 b`` for a square ``a`` (Gaussian elimination, partial pivoting).
 
@@ -260,40 +319,45 @@ def solve(a, b, out):
     are not changed.
     """
     n = a.shape[0]
-    m = a.copy()
-    y = b.copy()
-    for col in range(n):
-        piv = col
-        big = abs(m[col, col])
-        for i in range(col + 1, n):
-            if abs(m[i, col]) > big:
-                big, piv = abs(m[i, col]), i
-        if big == 0.0:
-            return False
-        if piv != col:
-            for j in range(n):
-                m[col, j], m[piv, j] = m[piv, j], m[col, j]
-            y[col], y[piv] = y[piv], y[col]
-        for i in range(col + 1, n):
-            f = m[i, col] / m[col, col]
-            if f != 0.0:
-                for j in range(col + 1, n):
-                    m[i, j] -= f * m[col, j]
-                y[i] -= f * y[col]
-    for i in range(n - 1, -1, -1):
-        s = y[i]
-        for j in range(i + 1, n):
-            s -= m[i, j] * out[j]
-        out[i] = s / m[i, i]
+    lu = np.empty((n, n))
+    piv = np.empty(n, dtype=np.int64)
+    if not lu_factor(a, lu, piv):
+        return False
+    lu_solve(lu, piv, b, out)
     return True
+
+
+@numba.njit(cache=True)
+def condition_bound(a, lu, piv):
+    """``||a||_F ||a^-1||_F`` from :func:`lu_factor`'s factors of ``a``.
+
+    An upper bound of the 2-norm condition number ``sigma_max / sigma_min``, at
+    most ``n`` times it (both Frobenius norms are within ``sqrt(n)`` of the 2-norms).
+    """
+    n = a.shape[0]
+    fa = 0.0
+    for i in range(n):
+        for j in range(n):
+            fa += a[i, j] * a[i, j]
+    e = np.zeros(n)
+    col = np.empty(n)
+    fi = 0.0
+    for j in range(n):
+        e[j] = 1.0
+        lu_solve(lu, piv, e, col)
+        e[j] = 0.0
+        for i in range(n):
+            fi += col[i] * col[i]
+    return math.sqrt(fa) * math.sqrt(fi)
 
 
 @numba.njit(cache=True)
 def feedback_linearise(x, nu, k, motor_floor, max_tilt, max_cond, beta, drift, sv, u_a):
     """The law at state ``x`` for virtual input ``nu``: ``u_a`` with ``beta u_a + drift = nu``.
 
-    Writes ``beta``, ``drift``, the singular values ``sv`` of ``beta`` and ``u_a``
-    in place (only as far as the law got). Returns ``(status, floored)``;
+    Writes ``beta``, ``drift`` and ``u_a`` in place (only as far as the law got),
+    and the singular values ``sv`` of ``beta`` when its condition number had to be
+    computed (always when the law refuses ``beta`` as ill-conditioned). Returns ``(status, floored)``;
     ``status`` is :data:`OK` or the guard that refused: :data:`NON_FINITE` (state or
     ``nu``), :data:`TILT` (|roll| or |pitch| above ``max_tilt`` rad),
     :data:`ILL_CONDITIONED` (``sigma_max / sigma_min > max_cond``), or
@@ -308,14 +372,21 @@ def feedback_linearise(x, nu, k, motor_floor, max_tilt, max_cond, beta, drift, s
     if abs(x[6]) > max_tilt or abs(x[7]) > max_tilt:
         return TILT, False
     floored = derivative_terms(x, k, motor_floor, beta, drift)
-    singular_values(beta, sv)
-    if not (sv[5] > 0.0 and sv[0] / sv[5] <= max_cond):
-        return ILL_CONDITIONED, floored
+    # conditioning: the cheap bound ||beta||_F ||beta^-1||_F >= sigma_max / sigma_min
+    # accepts the usual well-conditioned beta; otherwise the singular values decide
+    lu = np.empty((6, 6))
+    piv = np.empty(6, dtype=np.int64)
+    factored = lu_factor(beta, lu, piv)
+    if not (factored and condition_bound(beta, lu, piv) <= max_cond):
+        singular_values(beta, sv)
+        if not (sv[5] > 0.0 and sv[0] / sv[5] <= max_cond):
+            return ILL_CONDITIONED, floored
+        if not factored:
+            return BAD_SETPOINTS, floored
     rhs = np.empty(6)
     for i in range(6):
         rhs[i] = nu[i] - drift[i]
-    if not solve(beta, rhs, u_a):
-        return BAD_SETPOINTS, floored
+    lu_solve(lu, piv, rhs, u_a)
     for i in range(6):
         if not math.isfinite(u_a[i]):
             return BAD_SETPOINTS, floored
@@ -323,14 +394,13 @@ def feedback_linearise(x, nu, k, motor_floor, max_tilt, max_cond, beta, drift, s
 
 
 @numba.njit(cache=True)
-def state_vector(attitude, rates, position, velocity_earth, xa, yaw):
-    """The 18-state of the nominal model from a state frame.
+def state_vector(attitude, rates, position, velocity_earth, xa, yaw, x):
+    """The 18-state ``x`` (written in place) of the nominal model from a state frame.
 
     Body velocity ``R(eta)^T v`` (FLU) from the earth-frame (NWU) velocity; the
     attitude's yaw is replaced by ``yaw`` (rad, the caller's unwrapped value) in
     the state and in ``R``. ``xa``: the actuator states (measured or estimated).
     """
-    x = np.empty(18)
     phi, theta = attitude[0], attitude[1]
     sf, cf = math.sin(phi), math.cos(phi)
     st, ct = math.sin(theta), math.cos(theta)
@@ -346,11 +416,12 @@ def state_vector(attitude, rates, position, velocity_earth, xa, yaw):
     x[6], x[7], x[8] = phi, theta, yaw
     for i in range(6):
         x[12 + i] = xa[i]
-    return x
 
 
 @numba.njit(cache=True)
-def actuate(x, nu, k, motor_floor, max_tilt, max_cond, lower, upper, act_e, act_gain, ws):
+def actuate(
+    x, nu, k, motor_floor, max_tilt, max_cond, lower, upper, act_e, act_gain, ws, out, saturated
+):
     """The law's step after the controller: setpoints, clamping, what the clamp achieves.
 
     :func:`feedback_linearise` at ``(x, nu)``, then the setpoints clamped to
@@ -358,28 +429,25 @@ def actuate(x, nu, k, motor_floor, max_tilt, max_cond, lower, upper, act_e, act_
     itself when nothing is clamped) and the actuator estimate advanced over one
     step with ``cmd`` held (``xa' = act_e xa + act_gain cmd``, per actuator).
     ``ws`` is a (9, 6) work array (rows 0-5 ``beta``, 6 ``drift``, 7 the singular
-    values, 8 ``u_a``).
+    values, 8 ``u_a``); the results go to ``out`` (3, 6): rows ``cmd``,
+    ``nu_achieved``, ``xa_next``, and to the boolean ``saturated`` (6).
 
-    Returns ``(status, floored, cmd, saturated, nu_achieved, xa_next)``; when
-    ``status`` is not :data:`OK` the arrays are unset.
+    Returns ``(status, floored)``; when ``status`` is not :data:`OK` the results
+    are unset.
     """
     beta, drift, sv, u_a = ws[0:6], ws[6], ws[7], ws[8]
-    cmd = np.empty(6)
-    sat = np.zeros(6, dtype=np.bool_)
-    nu_achieved = np.empty(6)
-    xa_next = np.empty(6)
+    cmd, nu_achieved, xa_next = out[0], out[1], out[2]
     status, floored = feedback_linearise(
         x, nu, k, motor_floor, max_tilt, max_cond, beta, drift, sv, u_a
     )
     if status != OK:
-        return status, floored, cmd, sat, nu_achieved, xa_next
+        return status, floored
     any_sat = False
     for i in range(6):
         c = min(max(u_a[i], lower[i]), upper[i])
         cmd[i] = c
-        if c != u_a[i]:
-            sat[i] = True
-            any_sat = True
+        saturated[i] = c != u_a[i]
+        any_sat = any_sat or saturated[i]
     for i in range(6):
         if any_sat:
             s = 0.0
@@ -389,4 +457,4 @@ def actuate(x, nu, k, motor_floor, max_tilt, max_cond, lower, upper, act_e, act_
         else:
             nu_achieved[i] = nu[i]
         xa_next[i] = act_e[i] * x[12 + i] + act_gain[i] * cmd[i]
-    return status, floored, cmd, sat, nu_achieved, xa_next
+    return status, floored

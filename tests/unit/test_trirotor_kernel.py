@@ -81,6 +81,17 @@ def test_solve_matches_lapack_and_reports_a_zero_pivot():
     assert not tk.solve(singular, np.ones(6), np.empty(6))
 
 
+def test_condition_bound_brackets_the_condition_number():
+    rng = np.random.default_rng(7)
+    for _ in range(100):
+        a = rng.standard_normal((6, 6)) @ np.diag(np.logspace(0, rng.uniform(0, 9), 6))
+        lu, piv = np.empty((6, 6)), np.empty(6, dtype=np.int64)
+        assert tk.lu_factor(a, lu, piv)
+        cond = np.linalg.cond(a)
+        bound = tk.condition_bound(a, lu, piv)
+        assert cond * (1 - 1e-9) <= bound <= 6.0 * cond * (1 + 1e-9)
+
+
 def test_law_matches_lapack_on_random_states():
     rng = np.random.default_rng(4)
     for _ in range(300):
@@ -139,7 +150,8 @@ def test_state_vector_is_the_body_velocity_and_the_frame():
         rates, pos, vel = rng.standard_normal(3), rng.standard_normal(3), rng.standard_normal(3)
         xa = rng.uniform(0, 800, 6)
         yaw = att[2] + 2 * math.pi
-        x = tk.state_vector(att, rates, pos, vel, xa, yaw)
+        x = np.empty(18)
+        tk.state_vector(att, rates, pos, vel, xa, yaw, x)
         eta = np.array([att[0], att[1], yaw])
         np.testing.assert_allclose(x[0:3], tr.rotation(eta).T @ vel, rtol=1e-13, atol=1e-14)
         np.testing.assert_array_equal(x[3:], np.concatenate([rates, eta, pos, xa]))
@@ -154,11 +166,10 @@ def test_actuate_clamps_and_reports_what_the_clamp_achieves():
         x = _random_state(rng)
         x[12:15] = rng.uniform(300, 800, 3)
         nu = rng.uniform(-200, 200, 6)
-        ws = np.zeros((9, 6))
-        status, floored, cmd, sat, nu_ach, xa_next = tk.actuate(
-            x, nu, K, 100.0, 1.2, 1e8, p.lower, p.upper, e, gain, ws
-        )
+        ws, out, sat = np.zeros((9, 6)), np.empty((3, 6)), np.empty(6, dtype=bool)
+        status, _ = tk.actuate(x, nu, K, 100.0, 1.2, 1e8, p.lower, p.upper, e, gain, ws, out, sat)
         assert status == tk.OK
+        cmd, nu_ach, xa_next = out
         beta, drift, _ = tr.output_derivative_terms(x, p, 100.0)
         u = np.linalg.solve(beta, nu - drift)
         ref_cmd = np.clip(u, p.lower, p.upper)
