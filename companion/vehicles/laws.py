@@ -57,7 +57,7 @@ class QuadrotorLaw:
         """One control step on a valid frame."""
         y = _unwrap_yaw(self.measured_output(frame), r, 2)
         u = self.core.compute(r, y)
-        cmd = np.clip(u, self.lower, self.upper)
+        cmd = np.minimum(np.maximum(u, self.lower), self.upper)  # np.clip, cheaper
         sat = cmd != u
         self.core.commit(u, cmd)
         return self.core.result(cmd, self.normalise(cmd), sat, y, u)

@@ -138,7 +138,8 @@ def _rotation_rows(
 def earth_to_body(eta: np.ndarray, v: np.ndarray) -> list[float]:
     """``R(eta)^T v``: an earth-frame (NWU) vector in body FLU, on floats.
 
-    The law's hot path, where a 3x3 numpy product costs more than its arithmetic.
+    The readable form of the body velocity the law's compiled
+    :func:`companion.vehicles.trirotor_kernel.state_vector` computes.
     """
     phi, theta, psi = eta.tolist()
     r0, r1, r2 = _rotation_rows(
