@@ -157,12 +157,12 @@ def test_trirotor_step_matches_the_numpy_law_on_a_recorded_like_run():
         res = law.step(r, f)
         cmd, sat, y, nu, xa_est = _reference_tri_step(ref, xa_est, r, f, TRI.params, law.fl)
         _close(res.virtual, nu)
-        _close(res.command, cmd, 1e-10)
-        _close(res.normalised, TRI.normalise(cmd), 1e-10)
+        _close(res.command, cmd)
+        _close(res.normalised, TRI.normalise(cmd))
         np.testing.assert_array_equal(res.saturated, sat)
         np.testing.assert_array_equal(res.output, y)
         _close(res.nominal, ref.nominal())
-        _close(law.xa_estimate, xa_est, 1e-10)
+        _close(law.xa_estimate, xa_est)
         n_sat += bool(sat.any())
     assert law.used_estimate_steps == 200
     assert 30 < n_sat < 570

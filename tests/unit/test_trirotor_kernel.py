@@ -101,9 +101,9 @@ def test_law_matches_lapack_on_random_states():
         u_ref = np.linalg.solve(beta_ref, nu - drift_ref)
         res = tr.feedback_linearise(x, nu)
         assert res.floored == floored_ref
-        assert _rel(res.u_a, u_ref) < 1e-10
+        assert _rel(res.u_a, u_ref) < 1e-12
         # the solution solves the reference system
-        assert _rel(beta_ref @ res.u_a + drift_ref, nu) < 1e-9
+        assert _rel(beta_ref @ res.u_a + drift_ref, nu) < 1e-11
 
 
 @pytest.mark.parametrize(
@@ -173,12 +173,12 @@ def test_actuate_clamps_and_reports_what_the_clamp_achieves():
         beta, drift, _ = tr.output_derivative_terms(x, p, 100.0)
         u = np.linalg.solve(beta, nu - drift)
         ref_cmd = np.clip(u, p.lower, p.upper)
-        assert _rel(cmd, ref_cmd) < 1e-10
+        assert _rel(cmd, ref_cmd) < 1e-12
         np.testing.assert_array_equal(sat, ref_cmd != u)
         n_sat += sat.any()
         ref_ach = beta @ ref_cmd + drift if sat.any() else nu
-        assert _rel(nu_ach, ref_ach) < 1e-9
+        assert _rel(nu_ach, ref_ach) < 1e-12
         np.testing.assert_allclose(
-            xa_next, tr.actuator_estimate_step(x[12:18], ref_cmd, 0.004, p), rtol=1e-10
+            xa_next, tr.actuator_estimate_step(x[12:18], ref_cmd, 0.004, p), rtol=1e-12
         )
     assert 20 < n_sat < 190
