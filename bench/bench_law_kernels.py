@@ -2,7 +2,7 @@
 
 Prints numbers; asserts nothing. Usage::
 
-    python bench/bench_kernels.py [--cold] [--calls 20000]
+    python bench/bench_law_kernels.py [--cold] [--calls 20000]
 
 * start-up, in a fresh process: ``import numba``, then the first Ff/Fb core and
   the first tri-rotor law (their kernels run once when built: numba compiles
