@@ -56,20 +56,31 @@ __all__ = [
 _log = logging.getLogger(__name__)
 
 
+#: The observer gains ``L_o`` computed in this process, by the bytes of ``(A, C)``: a
+#: campaign worker builds the same controller for hundreds of runs (the DARE is about
+#: half of a tri-rotor law's build time). Bounded: the oldest is dropped past 16.
+_OBSERVER_GAINS: dict[bytes, np.ndarray] = {}
+
+
 def antiwindup_gain_matrix(ctrl: DiscreteStateSpace, kappa: float) -> np.ndarray | None:
     """``L = kappa L_o`` with ``A - L C`` Schur stable (see the module docstring).
+
+    ``L_o`` is computed once per ``(A, C)`` in a process and reused.
 
     Raises:
         ValueError: if ``A - L C`` is not stable for this ``kappa``.
     """
-    from scipy.linalg import solve_discrete_are
-
     A, C = ctrl.A, ctrl.C
     n, m = A.shape[0], C.shape[0]
     if n == 0 or kappa == 0:
         return None
-    P = solve_discrete_are(A.T, C.T, np.eye(n), np.eye(m))
-    L_o = A @ P @ C.T @ np.linalg.inv(C @ P @ C.T + np.eye(m))
+    key = A.tobytes() + C.tobytes() + bytes(str(A.shape + C.shape), "ascii")
+    L_o = _OBSERVER_GAINS.get(key)
+    if L_o is None:
+        L_o = _observer_gain(A, C)
+        if len(_OBSERVER_GAINS) >= 16:
+            _OBSERVER_GAINS.pop(next(iter(_OBSERVER_GAINS)))
+        _OBSERVER_GAINS[key] = L_o
     L = kappa * L_o
     rho = float(np.max(np.abs(np.linalg.eigvals(A - L @ C))))
     if rho >= 1.0:
@@ -77,6 +88,15 @@ def antiwindup_gain_matrix(ctrl: DiscreteStateSpace, kappa: float) -> np.ndarray
             f"anti-windup gain {kappa} leaves A - L C unstable (spectral radius {rho:.4f})"
         )
     return L
+
+
+def _observer_gain(A: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """``L_o = A P C^T (C P C^T + I)^-1`` of the DARE's stabilising ``P`` (unit weights)."""
+    from scipy.linalg import solve_discrete_are
+
+    n, m = A.shape[0], C.shape[0]
+    P = solve_discrete_are(A.T, C.T, np.eye(n), np.eye(m))
+    return A @ P @ C.T @ np.linalg.inv(C @ P @ C.T + np.eye(m))
 
 
 @dataclass
@@ -174,6 +194,24 @@ class FfFbCore:
         self._kernel.controller_advance(c.A, c.B, c.x, self._e, self._L_kernel, u, u_achieved)
 
 
+#: Designs synthesised in this process, by (vehicle file hash, mode): the same vehicle file
+#: gives the same design, and a campaign worker flies it for hundreds of runs.
+_SYNTHESISED: dict[tuple[str, str], tuple[ct.StateSpace, ct.StateSpace, dict[str, float]]] = {}
+
+
+def _synthesise(
+    profile: VehicleProfile, mode: str
+) -> tuple[ct.StateSpace, ct.StateSpace, dict[str, float]]:
+    """Loop-shaping synthesis with the paper's weights: (controller, nominal response, figures)."""
+    from companion.design import ffb_controller, loopshape
+
+    W1, W2 = profile.paper_weights()
+    ls = loopshape(profile.design_plant(), W1, W2)
+    ctrl = ffb_controller(ls, mode="ffb" if mode == "ffb" else "fb")
+    figures = {k: float(getattr(ls, k)) for k in ("gamma", "gamma_min", "b_max")}
+    return ctrl.controller_physical(), ctrl.nominal_response(), figures
+
+
 def continuous_design(
     profile: VehicleProfile, mode: str, design: SavedDesign | None = None
 ) -> tuple[ct.StateSpace, ct.StateSpace, dict[str, float], str]:
@@ -181,25 +219,23 @@ def continuous_design(
 
     Without ``design`` the controller is synthesised with the paper's weights of the
     vehicle's family; with a saved design its controller is used as saved, after
-    checking it was made for this vehicle file. Returns ``(controller [r; y] -> u,
+    checking it was made for this vehicle file. A synthesised design is kept for the
+    process's later calls with the same vehicle file and mode. Returns ``(controller [r; y] -> u,
     nominal response r -> y, figures (gamma, gamma_min, b_max), where it came from)``.
 
     Raises:
         ValueError: a saved design made for another vehicle file.
     """
     if design is None:
-        from companion.design import ffb_controller, loopshape
-
-        W1, W2 = profile.paper_weights()
-        ls = loopshape(profile.design_plant(), W1, W2)
-        ctrl = ffb_controller(ls, mode="ffb" if mode == "ffb" else "fb")
-        figures = {k: float(getattr(ls, k)) for k in ("gamma", "gamma_min", "b_max")}
-        return (
-            ctrl.controller_physical(),
-            ctrl.nominal_response(),
-            figures,
-            "synthesised at start-up (the paper's weights)",
-        )
+        key = (profile.vehicle.sha256, mode)
+        found = _SYNTHESISED.get(key)
+        if found is None:
+            found = _synthesise(profile, mode)
+            if len(_SYNTHESISED) >= 8:
+                _SYNTHESISED.pop(next(iter(_SYNTHESISED)))
+            _SYNTHESISED[key] = found
+        C, N, figures = found
+        return C, N, dict(figures), "synthesised at start-up (the paper's weights)"
     design.check_vehicle(profile.vehicle)
     return (
         design.controller(mode),
