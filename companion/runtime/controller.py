@@ -71,7 +71,7 @@ def antiwindup_gain_matrix(ctrl: DiscreteStateSpace, kappa: float) -> np.ndarray
         ValueError: if ``A - L C`` is not stable for this ``kappa``.
     """
     A, C = ctrl.A, ctrl.C
-    n, m = A.shape[0], C.shape[0]
+    n = A.shape[0]
     if n == 0 or kappa == 0:
         return None
     key = A.tobytes() + C.tobytes() + bytes(str(A.shape + C.shape), "ascii")
