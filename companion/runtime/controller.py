@@ -30,8 +30,9 @@ correction is zero and the designed controller runs unchanged.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeVar
 
 import numpy as np
 
@@ -54,6 +55,18 @@ __all__ = [
 ]
 
 _log = logging.getLogger(__name__)
+K = TypeVar("K")
+V = TypeVar("V")
+
+
+def _remembered(cache: dict[K, V], key: K, compute: Callable[[], V], limit: int) -> V:
+    """``cache[key]``, computed on first use; past ``limit`` entries the oldest is dropped."""
+    if key not in cache:
+        value = compute()
+        if len(cache) >= limit:
+            cache.pop(next(iter(cache)))
+        cache[key] = value
+    return cache[key]
 
 
 #: The observer gains ``L_o`` computed in this process, by the bytes of ``(A, C)``: a
@@ -75,13 +88,7 @@ def antiwindup_gain_matrix(ctrl: DiscreteStateSpace, kappa: float) -> np.ndarray
     if n == 0 or kappa == 0:
         return None
     key = A.tobytes() + C.tobytes() + bytes(str(A.shape + C.shape), "ascii")
-    L_o = _OBSERVER_GAINS.get(key)
-    if L_o is None:
-        L_o = _observer_gain(A, C)
-        if len(_OBSERVER_GAINS) >= 16:
-            _OBSERVER_GAINS.pop(next(iter(_OBSERVER_GAINS)))
-        _OBSERVER_GAINS[key] = L_o
-    L = kappa * L_o
+    L = kappa * _remembered(_OBSERVER_GAINS, key, lambda: _observer_gain(A, C), 16)
     rho = float(np.max(np.abs(np.linalg.eigvals(A - L @ C))))
     if rho >= 1.0:
         raise ValueError(
@@ -228,13 +235,7 @@ def continuous_design(
     """
     if design is None:
         key = (profile.vehicle.sha256, mode)
-        found = _SYNTHESISED.get(key)
-        if found is None:
-            found = _synthesise(profile, mode)
-            if len(_SYNTHESISED) >= 8:
-                _SYNTHESISED.pop(next(iter(_SYNTHESISED)))
-            _SYNTHESISED[key] = found
-        C, N, figures = found
+        C, N, figures = _remembered(_SYNTHESISED, key, lambda: _synthesise(profile, mode), 8)
         return C, N, dict(figures), "synthesised at start-up (the paper's weights)"
     design.check_vehicle(profile.vehicle)
     return (
