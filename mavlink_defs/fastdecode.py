@@ -53,6 +53,40 @@ class FastDecoder:
                 plan = [(sum(lengths[:order]), lengths[order]) for order in cls.orders]
             self._types[cls.id] = (cls, bytes((cls.crc_extra,)), cls.unpacker, plan)
 
+    def _take(self, data: bytes, i: int, n: int) -> tuple | None:
+        """The frame at ``data[i:]`` if this decoder takes it: ``(end, msg_id, incompat,
+        compat, plen, seq, system, component, crc, cls, values)``, else ``None``.
+
+        ``values`` are the payload's numbers in wire order (``cls.unpacker``).
+        """
+        if n - i < _MIN_FRAME or data[i] != _MAGIC_V2:
+            return None
+        _, plen, incompat, compat, seq, sysid, compid, id_lo, id_hi = _HEADER.unpack_from(data, i)
+        end = i + _HEADER_LEN + plen + 2
+        msg_id = id_lo | id_hi << 16
+        kind = self._types.get(msg_id)
+        if incompat != 0 or end > n or kind is None:
+            return None
+        cls, crc_extra, unpacker, _plan = kind
+        crc16 = self._crc
+        body = data[i + 1 : end - 2]
+        crc = crc16(crc_extra, crc16(body))
+        if crc != data[end - 2] | data[end - 1] << 8:
+            return None
+        payload = body[_HEADER_LEN - 1 :]
+        size = unpacker.size
+        if plen < size:  # MAVLink 2 drops trailing zero bytes
+            payload += bytes(size - plen)
+        values = unpacker.unpack(payload[:size])
+        return end, msg_id, incompat, compat, plen, seq, sysid, compid, crc, cls, values
+
+    def _fields(self, msg_id: int, values: tuple) -> tuple | list:
+        """Wire-order ``values`` in the message's field order (arrays as lists)."""
+        plan = self._types[msg_id][3]
+        if plan is None:
+            return values
+        return [values[tip] if k == 1 else list(values[tip : tip + k]) for tip, k in plan]
+
     def split(self, data: bytes) -> tuple[list[Any], int]:
         """The messages decoded from the start of ``data`` and the number of bytes they used.
 
@@ -60,32 +94,13 @@ class FastDecoder:
         """
         out: list[Any] = []
         i, n = 0, len(data)
-        types, crc16, header_cls = self._types, self._crc, self._header_cls
-        while n - i >= _MIN_FRAME and data[i] == _MAGIC_V2:
-            _, plen, incompat, compat, seq, sysid, compid, id_lo, id_hi = _HEADER.unpack_from(
-                data, i
-            )
-            end = i + _HEADER_LEN + plen + 2
-            msg_id = id_lo | id_hi << 16
-            kind = types.get(msg_id)
-            if incompat != 0 or end > n or kind is None:
+        header_cls = self._header_cls
+        while True:
+            got = self._take(data, i, n)
+            if got is None:
                 break
-            cls, crc_extra, unpacker, plan = kind
-            body = data[i + 1 : end - 2]
-            crc = crc16(crc_extra, crc16(body))
-            if crc != data[end - 2] | data[end - 1] << 8:
-                break
-            payload = body[_HEADER_LEN - 1 :]
-            size = unpacker.size
-            if plen < size:  # MAVLink 2 drops trailing zero bytes
-                payload += bytes(size - plen)
-            values = unpacker.unpack(payload[:size])
-            if plan is None:
-                msg = cls(*values)
-            else:
-                msg = cls(
-                    *[values[tip] if k == 1 else list(values[tip : tip + k]) for tip, k in plan]
-                )
+            end, msg_id, incompat, compat, plen, seq, sysid, compid, crc, cls, values = got
+            msg = cls(*self._fields(msg_id, values))
             msgbuf = bytearray(data[i:end])
             msg._signed = False
             msg._msgbuf = msgbuf
@@ -95,6 +110,23 @@ class FastDecoder:
             out.append(msg)
             i = end
         return out, i
+
+    def fields(self, data: bytes) -> list[tuple[int, int, int, tuple | list]] | None:
+        """``(msg_id, system, component, field values)`` of each frame of ``data``, or ``None``.
+
+        ``None`` unless :meth:`split` would decode every byte of ``data``. The values
+        are those of ``split``'s messages in their field order (arrays as lists); no
+        message object is built.
+        """
+        out = []
+        i, n = 0, len(data)
+        while i < n:
+            got = self._take(data, i, n)
+            if got is None:
+                return None
+            i, msg_id = got[0], got[1]
+            out.append((msg_id, got[6], got[7], self._fields(msg_id, got[10])))
+        return out
 
 
 __all__ = ["FastDecoder"]

@@ -37,7 +37,7 @@ import sys
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from pymavlink import mavutil
@@ -77,6 +77,43 @@ class LinkError(RuntimeError):
     """The MAVLink connection could not be opened or used."""
 
 
+class _AttitudeFields(NamedTuple):
+    """The fields of an ATTITUDE decoded without its message object (read as a message's)."""
+
+    time_boot_ms: int
+    roll: float
+    pitch: float
+    yaw: float
+    rollspeed: float
+    pitchspeed: float
+    yawspeed: float
+
+
+class _PositionFields(NamedTuple):
+    """The fields of a LOCAL_POSITION_NED decoded without its message object."""
+
+    time_boot_ms: int
+    x: float
+    y: float
+    z: float
+    vx: float
+    vy: float
+    vz: float
+
+
+class _ActuatorFields:
+    """The fields of an FFB_ACTUATOR_STATE decoded without its message object."""
+
+    __slots__ = ("time_usec", "values", "vehicle", "count", "flags")
+
+    def __init__(self, time_usec: int, values: list[float], vehicle: int, count: int, flags: int):
+        self.time_usec = time_usec
+        self.values = values
+        self.vehicle = vehicle
+        self.count = count
+        self.flags = flags
+
+
 @dataclass
 class StateFrame:
     """One measured state in the paper's frames.
@@ -101,10 +138,15 @@ class StateFrame:
 
     def is_finite(self) -> bool:
         """True if every number in the frame is finite."""
-        parts = [self.attitude, self.rates, self.position, self.velocity]
+        values = (
+            self.attitude.tolist()
+            + self.rates.tolist()
+            + self.position.tolist()
+            + self.velocity.tolist()
+        )
         if self.actuators is not None:
-            parts.append(self.actuators)
-        return all(all(map(math.isfinite, p.tolist())) for p in parts)
+            values += self.actuators.tolist()
+        return all(map(math.isfinite, values))  # one pass over plain floats
 
 
 def state_from_mavlink(attitude_msg, position_msg, actuator_msg, rx_time: float) -> StateFrame:
@@ -201,8 +243,8 @@ class MavlinkLink:
 
     def __post_init__(self) -> None:
         self._conn: Any = None  # the pymavlink connection once open
-        self._att = None
-        self._pos = None
+        self._att: Any = None  # the newest ATTITUDE (a message or its decoded fields)
+        self._pos: Any = None  # the newest LOCAL_POSITION_NED, likewise
         self._last_hb = -math.inf
         self._mav: Any = None  # its MAVLink encoder
         self._vehicle_heard = False
@@ -219,6 +261,9 @@ class MavlinkLink:
             )
         self._fast: FastDecoder | None = None  # unsigned UDP: the state messages (set by open)
         self._fast_queue: deque[Any] = deque()
+        # sitl profile on the fast path: (ATTITUDE, LOCAL_POSITION_NED, FFB_ACTUATOR_STATE) ids,
+        # a datagram of exactly these three becomes a StateFrame directly (set by open)
+        self._frame_ids: tuple[int, int, int] | None = None
         self._hil_codec: MessageCodec | None = None  # unsigned: commands packed directly
         self._route_reported = False
         self._do_set_actuator_refused = False
@@ -274,6 +319,11 @@ class MavlinkLink:
             return
         if self._datagram_link and mav.callback is None:
             self._fast = FastDecoder(dialect, STATE_MESSAGES)
+            if self.cfg.profile == "sitl" and self.session is None:
+                self._frame_ids = tuple(  # type: ignore[assignment]
+                    getattr(dialect, f"MAVLink_{name.lower()}_message").id
+                    for name in STATE_MESSAGES
+                )
         if mav.send_callback is None and float(dialect.WIRE_PROTOCOL_VERSION) == 2.0:
             self._hil_codec = MessageCodec.of(dialect, "HIL_ACTUATOR_CONTROLS")
 
@@ -435,13 +485,15 @@ class MavlinkLink:
         deadline = clock() + max(0.0, timeout)
         drain_s = self.cfg.drain_after_frame_s
         first_done = 0.0
+        if self._nothing_buffered(conn):
+            self._wait(conn, deadline - clock())  # no receive that could only come back empty
         while True:
             got_any = False
             while True:
                 if frames and clock() - first_done >= drain_s:
                     break
                 try:
-                    msg = self._recv_msg(conn)
+                    msg = self._recv_msg(conn, clock)
                 except (OSError, ValueError) as exc:
                     self.counters.bad_data += 1
                     _log.debug("receive error: %s", exc)
@@ -449,7 +501,7 @@ class MavlinkLink:
                 if msg is None:
                     break
                 got_any = True
-                frame = self._handle(msg, clock)
+                frame = msg if type(msg) is StateFrame else self._handle(msg, clock)
                 if frame is not None:
                     if not frames:
                         first_done = frame.rx_time
@@ -460,13 +512,23 @@ class MavlinkLink:
             if remaining <= 0:
                 return frames
             if not got_any:
-                try:
-                    conn.select(remaining)
-                except (OSError, ValueError):  # pragma: no cover - select on a closed fd
-                    time.sleep(min(remaining, 0.001))
+                self._wait(conn, remaining)
 
-    def _recv_msg(self, conn):
-        """The next message, or ``None``. On UDP a datagram is parsed on its own.
+    def _nothing_buffered(self, conn) -> bool:
+        """On UDP: no message is waiting outside the socket (decoded or in pymavlink's buffer)."""
+        return self._datagram_link and not self._fast_queue and conn.mav.buf_len() == 0
+
+    @staticmethod
+    def _wait(conn, timeout: float) -> None:
+        """Wait up to ``timeout`` s for the socket to become readable."""
+        try:
+            conn.select(max(0.0, timeout))
+        except (OSError, ValueError):  # pragma: no cover - select on a closed fd
+            time.sleep(min(max(0.0, timeout), 0.001))
+
+    def _recv_msg(self, conn, clock=time.monotonic):
+        """The next message (or a whole :class:`StateFrame`), or ``None``. On UDP a datagram
+        is parsed on its own.
 
         pymavlink's UDP connection keeps one parse buffer across datagrams, so
         the partial frame of a junk datagram would swallow the start of the next
@@ -486,14 +548,16 @@ class MavlinkLink:
             mav.buf, mav.buf_index = bytearray(), 0
         if self._fast is None:
             return conn.recv_msg()
-        return self._recv_datagram(conn, self._fast)
+        return self._recv_datagram(conn, self._fast, clock)
 
-    def _recv_datagram(self, conn, fast: FastDecoder):
+    def _recv_datagram(self, conn, fast: FastDecoder, clock=time.monotonic):
         """:meth:`_recv_msg` on an unsigned UDP link: one datagram, its state messages fast.
 
-        The frames :class:`FastDecoder` takes are queued (they skip pymavlink's
-        per-connection message cache, which the companion never reads); the rest
-        of the datagram goes through pymavlink as on any other link.
+        A datagram that is one whole state frame from the vehicle comes back as its
+        :class:`StateFrame` (:meth:`_whole_frame`). Otherwise the frames
+        :class:`FastDecoder` takes are queued (they skip pymavlink's per-connection
+        message cache, which the companion never reads); the rest of the datagram
+        goes through pymavlink as on any other link.
         """
         data = conn.recv()
         if not data:
@@ -501,6 +565,12 @@ class MavlinkLink:
         if conn.first_byte:
             conn.auto_mavlink_version(data)
         mav = conn.mav
+        if self._frame_ids is not None:
+            frame = self._whole_frame(fast, data, clock)
+            if frame is not None:
+                mav.total_bytes_received += len(data)
+                mav.total_packets_received += 3
+                return frame
         msgs, used = fast.split(data)
         mav.total_bytes_received += used
         mav.total_packets_received += len(msgs)
@@ -511,6 +581,47 @@ class MavlinkLink:
                 conn.post_message(msg)
                 self._fast_queue.append(msg)
         return self._fast_queue.popleft() if self._fast_queue else None
+
+    def _whole_frame(self, fast: FastDecoder, data: bytes, clock) -> StateFrame | None:
+        """``data`` as one state frame (sitl profile), or ``None`` if it is anything else.
+
+        Taken only when the datagram is exactly ATTITUDE, LOCAL_POSITION_NED and
+        FFB_ACTUATOR_STATE from the vehicle with one time stamp; then the frame,
+        the counters and the link's state are those :meth:`_handle` gives the three
+        messages, without building them. Anything else (``None``) goes that way.
+        """
+        got = fast.fields(data)
+        if got is None or len(got) != 3:
+            return None
+        (a_id, a_sys, a_comp, att), (p_id, p_sys, p_comp, pos), (s_id, s_sys, s_comp, act) = got
+        if (a_id, p_id, s_id) != self._frame_ids:
+            return None
+        if not (
+            self._is_vehicle(a_sys, a_comp)
+            and self._is_vehicle(p_sys, p_comp)
+            and self._is_vehicle(s_sys, s_comp)
+        ):
+            return None
+        t_ms = int(act[0]) // 1000
+        if att[0] != t_ms or pos[0] != t_ms:
+            return None  # inconsistent: counted on the usual way
+        self.counters.rx_messages += 3
+        self._vehicle_heard = True
+        if self.udp_peers is not None:
+            self.udp_peers.pin()
+        self._att = _AttitudeFields._make(att)
+        self._pos = _PositionFields._make(pos)
+        self.counters.frames += 1
+        return state_from_mavlink(self._att, self._pos, _ActuatorFields(*act), clock())
+
+    def _is_vehicle(self, src_sys: int, src_comp: int) -> bool:
+        """A message from these ids passes :meth:`_handle`'s sender filter (not an echo)."""
+        cfg = self.cfg
+        return (
+            src_sys == cfg.target_system
+            and src_comp != cfg.source_component
+            and (not cfg.target_component or src_comp == cfg.target_component)
+        )
 
     def _handle(self, msg, clock) -> StateFrame | None:
         mtype = msg.get_type()
@@ -606,7 +717,7 @@ class MavlinkLink:
         if not self.may_send_actuators:
             self.counters.tx_gated += 1
             return
-        controls = [float(v) for v in normalised]
+        controls = np.asarray(normalised, dtype=float).tolist()
         out = self.cfg.output
         if out == "hil":
             padded = controls + [0.0] * (16 - len(controls))
