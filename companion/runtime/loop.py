@@ -26,7 +26,7 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -68,8 +68,7 @@ class RunResult:
     stats: RunStatistics | None = None
 
 
-@dataclass(frozen=True)
-class _Output:
+class _Output(NamedTuple):
     """What goes to the actuators this step: physical units, normalised, clamped flags."""
 
     command: np.ndarray
@@ -77,8 +76,7 @@ class _Output:
     saturated: np.ndarray
 
 
-@dataclass(frozen=True)
-class _Timing:
+class _Timing(NamedTuple):
     """One step's timing, us: compute cost, state-to-command latency, time since the last step."""
 
     step_us: float
@@ -276,7 +274,7 @@ class Loop:
 
     def _count_saturation(self, saturated: np.ndarray) -> None:
         """Saturated steps and episodes (unsaturated -> saturated transitions)."""
-        now_saturated = bool(saturated.any())
+        now_saturated = any(saturated.tolist())  # plain bools: cheaper than ndarray.any
         if now_saturated:
             self.saturated_steps += 1
             if not self._saturated_before:
