@@ -194,7 +194,8 @@ def validate_message(msg: Any, policy: RxPolicy, window: StampWindow) -> RxEvent
             f"cmd rejected: stamp {stamp} not in [{window.last_accepted}, {window.newest}] us",
         )
     used = controls[:n]
-    clamped = [min(max(v, lo), hi) for v, lo, hi in zip(used, policy.norm_min, policy.norm_max)]
+    # min(max(v, lo), hi) per channel, without a Python-level loop
+    clamped = list(map(min, map(max, used, policy.norm_min), policy.norm_max))
     return Command(stamp, tuple(clamped), clamped != used, name)
 
 

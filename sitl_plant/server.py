@@ -491,16 +491,14 @@ class PlantServer:
             return commands
         if not ready:
             return commands
+        window = self._stamp_window()
         for _ in range(64):  # drain, bounded so a flood cannot starve the loop
             got = self.link.recv()
             if got is None:
                 break
             data, addr = got
-            window = StampWindow(
-                awaited=self.t_us if self.sc.lockstep else None,
-                newest=self.t_us,
-                last_accepted=self._last_accepted_us,
-            )
+            if window.last_accepted != self._last_accepted_us:  # a command was applied
+                window = self._stamp_window()
             for event in receive(data, self.policy, window, self.dialect, self.signing):
                 if isinstance(event, Rejected):
                     self._count_rejection(event)
@@ -526,6 +524,14 @@ class PlantServer:
             if commands and self.sc.lockstep:
                 break  # the awaited answer has arrived; later datagrams wait for the next poll
         return commands
+
+    def _stamp_window(self) -> StampWindow:
+        """The stamps a command may carry now (lockstep: the frame just published)."""
+        return StampWindow(
+            awaited=self.t_us if self.sc.lockstep else None,
+            newest=self.t_us,
+            last_accepted=self._last_accepted_us,
+        )
 
     def _count_rejection(self, event: Rejected) -> None:
         if event.counter == MALFORMED:
