@@ -95,7 +95,7 @@ class FastDecoder:
         out: list[Any] = []
         i, n = 0, len(data)
         header_cls = self._header_cls
-        while True:
+        while n - i >= _MIN_FRAME:
             got = self._take(data, i, n)
             if got is None:
                 break

@@ -79,8 +79,9 @@ class RunStatistics:
         if t >= self.settle_s:
             self._settled += 1
             np.maximum(self._model_match, np.abs(y - s.y_nominal), out=self._model_match)
+        y_values = y.tolist()  # plain floats, as float(y[j])
         for ov in self._overshoot:
-            ov.add(t, float(y[ov.channel]))
+            ov.add(t, y_values[ov.channel])
 
     @property
     def actuator_peak(self) -> np.ndarray:
