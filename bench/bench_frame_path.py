@@ -2,7 +2,7 @@
 
 Each side's work for one state frame, measured in one process over real UDP
 sockets on 127.0.0.1 (the other side is a bare socket), CPU time per frame
-(``time.process_time``):
+(``time.process_time``, the median frame: robust to other processes' load):
 
 * companion ``poll``: one state-frame datagram (ATTITUDE, LOCAL_POSITION_NED,
   FFB_ACTUATOR_STATE) received, decoded, filtered, converted to a
@@ -69,6 +69,11 @@ class _StoredStep:
         return self._res
 
 
+def _median_us(cpu_s: list[float]) -> float:
+    """The median of per-frame CPU times (s) in us: robust to the other processes' load."""
+    return statistics.median(cpu_s) * 1e6
+
+
 def _bound_socket() -> socket.socket:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))
@@ -88,7 +93,8 @@ def bench_companion(frames: int) -> tuple[float, float]:
     link.open()
     _, addr = plant.recvfrom(65535)  # the first HEARTBEAT
     mav = dialect.MAVLink(None, 1, 1)
-    poll_cpu = step_cpu = 0.0
+    poll_cpu: list[float] = []
+    step_cpu: list[float] = []
     loop = None
     for k in range(frames + 1):
         mav.seq = (3 * k) % 256
@@ -108,11 +114,11 @@ def bench_companion(frames: int) -> tuple[float, float]:
         loop._process(frame)
         c3 = time.process_time()
         plant.recvfrom(65535)  # the command
-        poll_cpu += c1 - c0
-        step_cpu += c3 - c2
+        poll_cpu.append(c1 - c0)
+        step_cpu.append(c3 - c2)
     link.close()
     plant.close()
-    return poll_cpu / frames * 1e6, step_cpu / frames * 1e6
+    return _median_us(poll_cpu), _median_us(step_cpu)
 
 
 def bench_plant(frames: int) -> tuple[float, float]:
@@ -129,7 +135,8 @@ def bench_plant(frames: int) -> tuple[float, float]:
     companion.connect(("127.0.0.1", port))
     codec = MessageCodec.of(dialect, "HIL_ACTUATOR_CONTROLS")
     controls = [0.5, 0.5, 0.5, 0.0, 0.0, 0.0] + [0.0] * 10
-    poll_cpu = publish_cpu = 0.0
+    poll_cpu: list[float] = []
+    publish_cpu: list[float] = []
     for k in range(frames + 1):
         payload = codec.payload.pack(k * PERIOD_US, 0, *controls, 128)
         companion.send(pack_v2(codec, payload, k % 256, 1, 191))
@@ -150,11 +157,11 @@ def bench_plant(frames: int) -> tuple[float, float]:
             if k == 0:
                 break
         if k:
-            poll_cpu += c1 - c0
-            publish_cpu += c2 - c1
+            poll_cpu.append(c1 - c0)
+            publish_cpu.append(c2 - c1)
     companion.close()
     server.link.close()
-    return poll_cpu / frames * 1e6, publish_cpu / frames * 1e6
+    return _median_us(poll_cpu), _median_us(publish_cpu)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -171,7 +178,10 @@ def main(argv: list[str] | None = None) -> int:
         return statistics.median(r[i] for r in rows)
 
     cp, cs, pp, pb = med(comp, 0), med(comp, 1), med(plant, 0), med(plant, 1)
-    print(f"per-frame plumbing, CPU us per frame (median of {args.repeat} x {args.frames} frames)")
+    print(
+        f"per-frame plumbing, CPU us per frame (median frame; median of {args.repeat} runs "
+        f"of {args.frames} frames)"
+    )
     print(f"  companion: poll {cp:6.1f} + step {cs:6.1f} = {cp + cs:6.1f} us (law excluded)")
     print(f"  plant:     poll {pp:6.1f} + publish {pb:6.1f} = {pp + pb:6.1f} us (physics excluded)")
     print(f"  total {cp + cs + pp + pb:6.1f} us")
