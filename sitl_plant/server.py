@@ -337,6 +337,7 @@ class PlantServer:
             and self.autopilot is None
             and float(self.dialect.WIRE_PROTOCOL_VERSION) == 2.0
         )
+        self._rx_fds = [self.link.fileno()]  # what poll waits on
         self.k = 0  # control step index: plant time t_k = k * period
         self.failsafe = False
         self.saturated = False  # a clamp happened in the last control period
@@ -486,7 +487,7 @@ class PlantServer:
         """
         commands: list[Command] = []
         try:
-            ready, _, _ = select.select([self.link.fileno()], [], [], max(0.0, timeout))
+            ready, _, _ = select.select(self._rx_fds, [], [], max(0.0, timeout))
         except InterruptedError:  # pragma: no cover - PEP 475 retries select
             return commands
         if not ready:

@@ -490,7 +490,7 @@ class MavlinkLink:
         while True:
             got_any = False
             while True:
-                if frames and clock() - first_done >= drain_s:
+                if frames and (clock() - first_done >= drain_s or not self._more_queued(conn)):
                     break
                 try:
                     msg = self._recv_msg(conn, clock)
@@ -517,6 +517,16 @@ class MavlinkLink:
     def _nothing_buffered(self, conn) -> bool:
         """On UDP: no message is waiting outside the socket (decoded or in pymavlink's buffer)."""
         return self._datagram_link and not self._fast_queue and conn.mav.buf_len() == 0
+
+    def _more_queued(self, conn) -> bool:
+        """Whether a receive now could return something (on UDP: asked of the socket, which
+        is cheaper than a receive that comes back empty)."""
+        if not self._nothing_buffered(conn):
+            return True
+        try:
+            return bool(conn.select(0.0))
+        except (OSError, ValueError):  # pragma: no cover - select on a closed fd
+            return True  # the receive reports it
 
     @staticmethod
     def _wait(conn, timeout: float) -> None:
