@@ -142,6 +142,40 @@ def decode_datagram(data: bytes, dialect: ModuleType | None = None) -> list[Any]
     return out
 
 
+class _Decoded:
+    """A message decoded without pymavlink's message object: its fields by name, its type
+    and sender (``get_type``, ``get_srcSystem``, ``get_srcComponent``), which is all
+    :func:`validate_message` reads of a command."""
+
+    def __init__(self, name: str, system: int, component: int, fields: dict[str, Any]) -> None:
+        self.__dict__.update(fields)
+        self._name, self._system, self._component = name, system, component
+
+    def get_type(self) -> str:
+        return self._name
+
+    def get_srcSystem(self) -> int:  # noqa: N802 (pymavlink's name)
+        return self._system
+
+    def get_srcComponent(self) -> int:  # noqa: N802 (pymavlink's name)
+        return self._component
+
+
+def _decoded_commands(data: bytes, dialect: ModuleType) -> list[_Decoded] | None:
+    """The commands of a datagram made of command frames only (no message objects built),
+    or ``None`` for any other datagram (then :func:`decode_datagram` reads it)."""
+    if not data:
+        return None
+    got = _command_decoder(dialect).fields(bytes(data))
+    if got is None:
+        return None
+    out = []
+    for msg_id, system, component, values in got:
+        cls = dialect.mavlink_map[msg_id]
+        out.append(_Decoded(cls.msgname, system, component, dict(zip(cls.fieldnames, values))))
+    return out
+
+
 @lru_cache(maxsize=4)
 def _command_decoder(dialect: ModuleType) -> FastDecoder:
     """The :class:`FastDecoder` of the actuator command messages of ``dialect``."""
@@ -213,6 +247,10 @@ def receive(
     stream table only for an accepted, correctly signed frame); one it does not
     accept becomes ``Rejected(REJECTED, "signing: <verdict> ...")``.
     """
+    if signing is None:  # the companion's commands, one datagram each: the short way
+        commands = _decoded_commands(data, dialect or load_dialect())
+        if commands is not None:
+            return [validate_message(m, policy, window) for m in commands]
     out: list[RxEvent] = []
     for m in decode_datagram(data, dialect):
         if isinstance(m, Rejected):

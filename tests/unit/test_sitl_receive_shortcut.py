@@ -1,0 +1,86 @@
+"""The plant's short receive path for command datagrams gives what the message path gives.
+
+:func:`sitl_plant.protocol.receive` reads a datagram made only of command frames
+(HIL_ACTUATOR_CONTROLS, SET_ACTUATOR_CONTROL_TARGET) without building pymavlink
+message objects. The reference is the message path itself: every message of
+:func:`decode_datagram` through :func:`validate_message`. The events (commands with
+their clamped controls, rejections with their reasons) must be equal for accepted,
+clamped and rejected commands, for several commands in one datagram and for
+datagrams the short path must leave alone. Datagrams are packed by pymavlink.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from mavlink_defs import load_dialect
+from sitl_plant import protocol
+from sitl_plant.protocol import (
+    Command,
+    Rejected,
+    RxPolicy,
+    StampWindow,
+    decode_datagram,
+    receive,
+    validate_message,
+)
+
+D = load_dialect()
+TRI = RxPolicy(norm_min=(0.0,) * 3 + (-1.0,) * 3, norm_max=(1.0,) * 6, lockstep=True)
+LOCK = StampWindow(awaited=4000, newest=4000)
+
+
+def _hil(controls, stamp=4000, system=1, component=191) -> bytes:
+    c = list(controls) + [0.0] * (16 - len(controls))
+    mav = D.MAVLink(None, system, component)
+    return D.MAVLink_hil_actuator_controls_message(stamp, c, 128, 0).pack(mav)
+
+
+def _sact(controls, stamp=4000, group=0, target=1) -> bytes:
+    c = list(controls) + [0.0] * (8 - len(controls))
+    mav = D.MAVLink(None, 1, 191)
+    return D.MAVLink_set_actuator_control_target_message(stamp, group, target, 1, c).pack(mav)
+
+
+OK = [0.5, 0.25, 0.75, -0.5, 0.0, 0.5]
+CASES = [
+    _hil(OK),
+    _hil([1.5, -0.5, 0.5, -2.0, 2.0, 0.0]),  # clamped
+    _hil(OK, stamp=8000),  # not the awaited stamp
+    _hil(OK, system=2),  # foreign
+    _hil([math.nan, *OK[1:]]),  # non-finite
+    _hil([*OK, math.inf]),  # non-finite in an unused channel
+    _sact(OK),
+    _sact(OK, group=1),
+    _sact(OK, target=3),
+    _hil(OK) + _hil(OK, stamp=8000),  # two commands in one datagram
+    _hil(OK) + D.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3).pack(D.MAVLink(None, 1, 191)),
+    _hil(OK)[:-3],  # truncated
+    b"",
+]
+
+
+def _message_path(data: bytes) -> list:
+    return [
+        m if isinstance(m, Rejected) else validate_message(m, TRI, LOCK)
+        for m in decode_datagram(data, D)
+    ]
+
+
+@pytest.mark.parametrize("data", CASES)
+def test_short_path_gives_the_message_path_events(data: bytes) -> None:
+    assert receive(data, TRI, LOCK, D) == _message_path(data)
+
+
+def test_short_path_is_taken_for_command_datagrams_only() -> None:
+    taken = [protocol._decoded_commands(d, D) is not None for d in CASES]
+    assert taken == [True] * 10 + [False] * 3
+
+
+def test_accepted_command_is_the_sent_one() -> None:
+    (event,) = receive(_hil([1.5, -0.5, 0.5, -2.0, 2.0, 0.0]), TRI, LOCK, D)
+    assert isinstance(event, Command)
+    assert event.time_usec == 4000 and event.clamped and event.source == "HIL_ACTUATOR_CONTROLS"
+    assert event.controls == (1.0, 0.0, 0.5, -1.0, 1.0, 0.0)
