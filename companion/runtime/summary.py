@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from companion.runlog import Sample
-from companion.runtime.stats import KahanSum, LogHistogram, StepLike, StepOvershoot
+from companion.runtime.stats import KahanSum, LogHistogram, StepLike, StepOvershoot, max_abs_into
 
 #: JSON channel order per vehicle (angles in rad, positions in m).
 SUMMARY_CHANNELS = {
@@ -52,10 +52,11 @@ class RunStatistics:
         self.last_t: float | None = None
         self._ok = 0  # samples outside failsafe
         self._settled = 0  # ... and at or after settle_s
+        # plain floats: a step's few numbers cost less as a Python list than as numpy calls
         self._sq_error = KahanSum(p)
-        self._max_error = np.zeros(p)
-        self._model_match = np.zeros(p)
-        self._peak = np.zeros(len(self.actuator_limits))
+        self._max_error = [0.0] * p
+        self._model_match = [0.0] * p
+        self._peak = [0.0] * len(self.actuator_limits)
         self._overshoot = [StepOvershoot(steps, j) for j in range(p)]
         self.step_us = LogHistogram()
         """Control step cost (state in to command computed), us."""
@@ -63,30 +64,33 @@ class RunStatistics:
         """State received to command sent, us."""
 
     def add(self, s: Sample) -> None:
-        """One control step (its ``saturated`` and ``actuator_state`` are not used here)."""
+        """One control step (its ``saturated`` and ``actuator_state`` are not used here).
+
+        The vectors are float64 arrays; the arithmetic is numpy's, element by element
+        on Python floats (the same IEEE double operations).
+        """
         self.steps += 1
         self.last_t = t = s.t
-        np.maximum(self._peak, np.abs(s.command), out=self._peak)
+        max_abs_into(self._peak, s.command.tolist())
         self.step_us.add(s.step_us)
         self.latency_us.add(s.latency_us)
         if s.failsafe:
             return
         self._ok += 1
-        y = s.y
-        e = s.r - y
-        self._sq_error.add(e * e)
-        np.maximum(self._max_error, np.abs(e), out=self._max_error)
+        y = s.y.tolist()
+        e = [a - b for a, b in zip(s.r.tolist(), y)]
+        self._sq_error.add([v * v for v in e])
+        max_abs_into(self._max_error, e)
         if t >= self.settle_s:
             self._settled += 1
-            np.maximum(self._model_match, np.abs(y - s.y_nominal), out=self._model_match)
-        y_values = y.tolist()  # plain floats, as float(y[j])
+            max_abs_into(self._model_match, [a - b for a, b in zip(y, s.y_nominal.tolist())])
         for ov in self._overshoot:
-            ov.add(t, y_values[ov.channel])
+            ov.add(t, y[ov.channel])
 
     @property
     def actuator_peak(self) -> np.ndarray:
         """Largest ``|command|`` of each actuator so far (physical units)."""
-        return self._peak.copy()
+        return np.array(self._peak)
 
     def channel(self, name: str, duration_s: float) -> dict[str, float | None]:
         """The figures of channel ``name``: overshoot %, rms and max error, model match."""

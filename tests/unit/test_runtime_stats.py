@@ -88,3 +88,33 @@ def test_overshoot_follows_each_step_window_and_holds_only_pending_steps():
     assert ov.result(5.0) == pytest.approx(5.0)
     assert len(ov._pending) <= 60  # the block ahead, not the whole run
     assert StepOvershoot(lambda h: [], 0).result(5.0) is None
+
+
+def test_max_abs_into_is_numpy_maximum_of_abs_nan_included() -> None:
+    from companion.runtime.stats import max_abs_into
+
+    rng = np.random.default_rng(7)
+    special = [np.nan, np.inf, -np.inf, -0.0, 0.0, 1e-300, -1e300]
+    acc_np = np.zeros(6)
+    acc = [0.0] * 6
+    for _ in range(400):
+        x = rng.normal(0.0, 3.0, 6)
+        if rng.random() < 0.2:
+            x[rng.integers(6)] = special[rng.integers(len(special))]
+        acc_np = np.maximum(acc_np, np.abs(x))
+        max_abs_into(acc, x.tolist())
+        assert np.array(acc).tobytes() == acc_np.tobytes()
+
+
+def test_kahan_sum_is_the_vector_recurrence_bit_for_bit() -> None:
+    rng = np.random.default_rng(8)
+    s = KahanSum(3)
+    total, comp = np.zeros(3), np.zeros(3)
+    for _ in range(2000):
+        x = rng.normal(0.0, 1.0, 3) * 10.0 ** rng.integers(-8, 8)
+        y = x - comp  # the compensated sum written with numpy vectors
+        t = total + y
+        comp = (t - total) - y
+        total = t
+        s.add(x)
+    assert s.total.tobytes() == total.tobytes()
