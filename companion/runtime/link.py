@@ -704,6 +704,8 @@ class MavlinkLink:
         """The vehicle's newest ``FFB_PLANT_STATUS`` counters (``None`` if none arrived since the
         last call) and its ``STATUSTEXT`` messages since the last call as ``(severity, text)``."""
         status, self._vehicle_status = self._vehicle_status, None
+        if not self._vehicle_texts:  # the usual step: nothing said
+            return status, []
         texts = list(self._vehicle_texts)
         self._vehicle_texts.clear()
         return status, texts
