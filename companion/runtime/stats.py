@@ -195,6 +195,9 @@ class StepOvershoot:
         self._current: StepLike | None = None
         self._max_past = -math.inf  # in the current step's window
         self._worst = 0.0
+        self.quiet_until = -math.inf
+        """A sample at ``t <= quiet_until`` changes nothing (no step in force, none due by then):
+        the caller may skip :meth:`add` for it."""
 
     def _mine(self, horizon: float) -> list[StepLike]:
         return [
@@ -223,10 +226,18 @@ class StepOvershoot:
             self._current = pending.pop(0)
         s = self._current
         if s is None:
+            self._note_quiet()
             return
         past = (y - s.after) * math.copysign(1.0, s.after - s.before)
         if past > self._max_past:
             self._max_past = past
+
+    def _note_quiet(self) -> None:
+        """No step in force: samples change nothing up to the horizon or just before the next step."""
+        quiet = self._horizon
+        if self._pending:
+            quiet = min(quiet, math.nextafter(self._pending[0].t, -math.inf))
+        self.quiet_until = quiet
 
     def result(self, duration_s: float) -> float | None:
         """The overshoot so far, %, or ``None`` if the channel has no step in ``[0, duration_s]``."""

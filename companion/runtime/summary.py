@@ -85,7 +85,8 @@ class RunStatistics:
             self._settled += 1
             max_abs_into(self._model_match, [a - b for a, b in zip(y, s.y_nominal.tolist())])
         for ov in self._overshoot:
-            ov.add(t, y[ov.channel])
+            if t > ov.quiet_until:
+                ov.add(t, y[ov.channel])
 
     @property
     def actuator_peak(self) -> np.ndarray:

@@ -118,3 +118,34 @@ def test_kahan_sum_is_the_vector_recurrence_bit_for_bit() -> None:
         total = t
         s.add(x)
     assert s.total.tobytes() == total.tobytes()
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_samples_skipped_while_quiet_change_no_overshoot(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    times = np.sort(rng.uniform(0.5, 150.0, 12)).tolist()  # sparse steps, some beyond the horizon
+    table = [_Step(t, 0, 0.0, float(rng.choice([-1.0, 1.0]))) for t in times]
+
+    def steps(horizon: float) -> list[_Step]:
+        return [s for s in table if s.t <= horizon]
+
+    every, skipping = StepOvershoot(steps, 0), StepOvershoot(steps, 0)
+    skipped = 0
+    sample_times = [*np.arange(0.0, 200.0, 0.05).tolist(), *times]  # samples at the steps too
+    at_step = {s.t: s.after for s in table}
+    for t in sorted(sample_times):
+        # the largest overshoot of each window is the sample at its step: skipping it would show
+        y = 3.0 * at_step[t] if t in at_step else float(rng.normal(0.0, 0.5))
+        every.add(t, y)
+        if t > skipping.quiet_until:
+            skipping.add(t, y)
+        else:
+            skipped += 1
+        assert skipping.result(t) == every.result(t), t  # the window in force included
+    assert skipped > 0 or times[0] < 0.05
+
+
+def test_a_channel_without_steps_is_quiet_after_its_first_sample() -> None:
+    ov = StepOvershoot(lambda h: [], 0)
+    ov.add(0.0, 1.0)
+    assert ov.quiet_until >= 60.0  # the horizon fetched a block ahead
