@@ -228,8 +228,10 @@ def validate_message(msg: Any, policy: RxPolicy, window: StampWindow) -> RxEvent
             f"cmd rejected: stamp {stamp} not in [{window.last_accepted}, {window.newest}] us",
         )
     used = controls[:n]
-    # min(max(v, lo), hi) per channel, without a Python-level loop
-    clamped = list(map(min, map(max, used, policy.norm_min), policy.norm_max))
+    clamped = []
+    for v, lo, hi in zip(used, policy.norm_min, policy.norm_max):
+        x = lo if lo > v else v  # max(v, lo), written out: the builtins cost more than the test
+        clamped.append(hi if hi < x else x)  # min(x, hi)
     return Command(stamp, tuple(clamped), clamped != used, name)
 
 
