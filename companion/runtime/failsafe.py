@@ -64,6 +64,15 @@ class Transition:
     cause: FailsafeCause
 
 
+def _beyond(values: list[float], limit: float) -> bool:
+    """``max(|v|) > limit`` for finite ``values``, by comparisons (cheaper than the builtins
+    for a few numbers)."""
+    for v in values:
+        if v > limit or -v > limit:
+            return True
+    return False
+
+
 class Failsafe:
     """The failsafe state machine for one vehicle (its profile, or a bundled vehicle's name)."""
 
@@ -94,14 +103,13 @@ class Failsafe:
             return "non-finite state"
         # every frame passes here: plain floats (3-vectors), cheaper than numpy reductions
         c = self.cfg
-        att = frame.attitude.tolist()
-        if max(abs(att[0]), abs(att[1])) > c.max_tilt_rad:
+        if _beyond(frame.attitude.tolist()[:2], c.max_tilt_rad):  # roll, pitch
             return f"tilt beyond {c.max_tilt_rad} rad"
-        if max(map(abs, frame.rates.tolist())) > c.max_rate_rad_s:
+        if _beyond(frame.rates.tolist(), c.max_rate_rad_s):
             return f"body rate beyond {c.max_rate_rad_s} rad/s"
-        if max(map(abs, frame.velocity.tolist())) > c.max_speed_m_s:
+        if _beyond(frame.velocity.tolist(), c.max_speed_m_s):
             return f"speed beyond {c.max_speed_m_s} m/s"
-        if max(map(abs, frame.position.tolist())) > c.max_distance_m:
+        if _beyond(frame.position.tolist(), c.max_distance_m):
             return f"position beyond {c.max_distance_m} m"
         return None
 

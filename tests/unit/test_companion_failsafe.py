@@ -85,3 +85,37 @@ def test_bad_config_refused():
         FailsafeConfig(state_timeout_s=0)
     with pytest.raises(ValueError, match="descent"):
         FailsafeConfig(descent_thrust_fraction=1.5)
+
+
+def test_envelope_is_the_largest_magnitude_against_each_limit_at_the_boundaries():
+    cfg = FailsafeConfig()
+    fs = Failsafe(cfg, "trirotor")
+    rng = np.random.default_rng(3)
+    limits = [cfg.max_tilt_rad, cfg.max_rate_rad_s, cfg.max_speed_m_s, cfg.max_distance_m]
+    for _ in range(3000):
+        # each vector near its limit: exactly at it, an ulp either side, or anywhere
+        parts = []
+        for lim in limits:
+            near = [
+                lim,
+                math.nextafter(lim, math.inf),
+                math.nextafter(lim, 0.0),
+                lim * rng.random(),
+            ]
+            parts.append([float(rng.choice([-1.0, 1.0])) * near[rng.integers(4)] for _ in range(3)])
+        att, rates, vel, pos = parts
+        f = frame(att=att, rates=rates, pos=pos, vel=vel)
+        expected = None  # the definition: the first vector whose largest |component| exceeds
+        if max(abs(att[0]), abs(att[1])) > cfg.max_tilt_rad:
+            expected = "tilt"
+        elif max(abs(v) for v in rates) > cfg.max_rate_rad_s:
+            expected = "rate"
+        elif max(abs(v) for v in vel) > cfg.max_speed_m_s:
+            expected = "speed"
+        elif max(abs(v) for v in pos) > cfg.max_distance_m:
+            expected = "position"
+        got = fs.validate(f)
+        assert (got is None) == (expected is None) and (got is None or expected in got), (
+            parts,
+            got,
+        )
