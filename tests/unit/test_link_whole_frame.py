@@ -77,7 +77,7 @@ def _run(whole_frames: bool, datagrams: list[bytes]) -> tuple[list[StateFrame], 
         for d in datagrams:
             tx.sendto(d, ("127.0.0.1", port))
             time.sleep(0.002)
-            frames += link.poll(0.5)
+            frames += link.poll(0.02)  # the datagram is queued already
         frames += link.poll(0.05)
     finally:
         tx.close()
