@@ -337,6 +337,7 @@ class PlantServer:
             and self.autopilot is None
             and float(self.dialect.WIRE_PROTOCOL_VERSION) == 2.0
         )
+        self._rx_fds = [self.link.fileno()]  # what poll waits on
         self.k = 0  # control step index: plant time t_k = k * period
         self.failsafe = False
         self.saturated = False  # a clamp happened in the last control period
@@ -486,21 +487,19 @@ class PlantServer:
         """
         commands: list[Command] = []
         try:
-            ready, _, _ = select.select([self.link.fileno()], [], [], max(0.0, timeout))
+            ready, _, _ = select.select(self._rx_fds, [], [], max(0.0, timeout))
         except InterruptedError:  # pragma: no cover - PEP 475 retries select
             return commands
         if not ready:
             return commands
+        window = self._stamp_window()
         for _ in range(64):  # drain, bounded so a flood cannot starve the loop
             got = self.link.recv()
             if got is None:
                 break
             data, addr = got
-            window = StampWindow(
-                awaited=self.t_us if self.sc.lockstep else None,
-                newest=self.t_us,
-                last_accepted=self._last_accepted_us,
-            )
+            if window.last_accepted != self._last_accepted_us:  # a command was applied
+                window = self._stamp_window()
             for event in receive(data, self.policy, window, self.dialect, self.signing):
                 if isinstance(event, Rejected):
                     self._count_rejection(event)
@@ -526,6 +525,14 @@ class PlantServer:
             if commands and self.sc.lockstep:
                 break  # the awaited answer has arrived; later datagrams wait for the next poll
         return commands
+
+    def _stamp_window(self) -> StampWindow:
+        """The stamps a command may carry now (lockstep: the frame just published)."""
+        return StampWindow(
+            awaited=self.t_us if self.sc.lockstep else None,
+            newest=self.t_us,
+            last_accepted=self._last_accepted_us,
+        )
 
     def _count_rejection(self, event: Rejected) -> None:
         if event.counter == MALFORMED:

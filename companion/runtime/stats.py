@@ -138,18 +138,42 @@ class LogHistogram:
 
 
 class KahanSum:
-    """Compensated running sum of equal-length vectors (error independent of the sample count)."""
+    """Compensated running sum of equal-length vectors (error independent of the sample count).
+
+    Kept as Python floats (a few numbers per sample: cheaper than numpy calls); the
+    arithmetic is the same IEEE double arithmetic, element by element.
+    """
 
     def __init__(self, width: int) -> None:
-        self.total = np.zeros(width)
-        self._c = np.zeros(width)
+        self._total = [0.0] * width
+        self._c = [0.0] * width
 
-    def add(self, x: np.ndarray) -> None:
-        """Add the vector ``x``."""
-        y = x - self._c
-        t = self.total + y
-        self._c = (t - self.total) - y
-        self.total = t
+    @property
+    def total(self) -> np.ndarray:
+        """The sum so far."""
+        return np.array(self._total)
+
+    def add(self, x: Sequence[float] | np.ndarray) -> None:
+        """Add the vector ``x`` (its length is the width)."""
+        values = x.tolist() if isinstance(x, np.ndarray) else x
+        total, comp = self._total, self._c
+        for j, v in enumerate(values):
+            y = v - comp[j]
+            t = total[j] + y
+            comp[j] = (t - total[j]) - y
+            total[j] = t
+
+
+def max_abs_into(acc: list[float], values: Sequence[float]) -> None:
+    """``acc = numpy.maximum(acc, numpy.abs(values))`` on Python floats, in place.
+
+    As numpy's maximum, a NaN on either side wins (and stays).
+    """
+    for j, v in enumerate(values):
+        v = abs(v)
+        m = acc[j]
+        if v > m or (v != v and m == m):
+            acc[j] = v
 
 
 class StepOvershoot:
@@ -171,6 +195,9 @@ class StepOvershoot:
         self._current: StepLike | None = None
         self._max_past = -math.inf  # in the current step's window
         self._worst = 0.0
+        self.quiet_until = -math.inf
+        """A sample at ``t <= quiet_until`` changes nothing (no step in force, none due by then):
+        the caller may skip :meth:`add` for it."""
 
     def _mine(self, horizon: float) -> list[StepLike]:
         return [
@@ -199,10 +226,18 @@ class StepOvershoot:
             self._current = pending.pop(0)
         s = self._current
         if s is None:
+            self._note_quiet()
             return
         past = (y - s.after) * math.copysign(1.0, s.after - s.before)
         if past > self._max_past:
             self._max_past = past
+
+    def _note_quiet(self) -> None:
+        """No step in force: samples change nothing up to the horizon or just before the next step."""
+        quiet = self._horizon
+        if self._pending:
+            quiet = min(quiet, math.nextafter(self._pending[0].t, -math.inf))
+        self.quiet_until = quiet
 
     def result(self, duration_s: float) -> float | None:
         """The overshoot so far, %, or ``None`` if the channel has no step in ``[0, duration_s]``."""
