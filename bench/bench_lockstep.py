@@ -38,6 +38,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the ffb CLI: before numpy loads BLAS
 
 from companion.runtime.config import FailsafeConfig, LinkConfig, LoopConfig  # noqa: E402
 from companion.runtime.loop import Loop  # noqa: E402
