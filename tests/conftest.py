@@ -54,3 +54,22 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(pytest.mark.slow)
             group = "wall-clock" if item.path.name in _WALL_CLOCK_FILES else "lockstep"
             item.add_marker(pytest.mark.xdist_group(group))
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """Compile (or load) the numba kernels once, before any test or xdist worker starts.
+
+    On a fresh checkout the plant's and the companion's kernels take about 15 s
+    of CPU to compile. Done here, in the controlling process, the workers load
+    them from numba's cache instead of compiling them twice, in the middle of
+    tests whose timing bounds assume an otherwise quiet machine.
+    """
+    if hasattr(session.config, "workerinput"):  # an xdist worker: the controller did it
+        return
+    from companion.runtime.controller import build_law
+    from sitl_plant.launcher import warm
+
+    warm()  # every bundled vehicle's plant, nominal and with the paper's model error
+    for vehicle in ("trirotor", "quadrotor"):
+        for mode in ("ffb", "fb"):
+            build_law(vehicle, mode, 1 / 250)
