@@ -23,6 +23,19 @@ _REASSOCIATE = {"reassoc", "contract"}
 
 
 @numba.njit(cache=True, fastmath=_REASSOCIATE)
+def _affine(M, x, N, v, out):
+    """``out = M x + N v``, row by row (``out`` written in place, not aliasing ``x`` or ``v``)."""
+    m, n, q = M.shape[0], M.shape[1], N.shape[1]
+    for i in range(m):
+        s = 0.0
+        for j in range(n):
+            s += M[i, j] * x[j]
+        for j in range(q):
+            s += N[i, j] * v[j]
+        out[i] = s
+
+
+@numba.njit(cache=True, fastmath=_REASSOCIATE)
 def controller_output(C, D, x, r, y, offset, e, u):
     """``u = C x + D e`` with ``e = [r - offset; y - offset]`` (``e`` and ``u`` written in place).
 
@@ -32,14 +45,7 @@ def controller_output(C, D, x, r, y, offset, e, u):
     for i in range(p):
         e[i] = r[i] - offset[i]
         e[p + i] = y[i] - offset[i]
-    m, n, q = C.shape[0], C.shape[1], D.shape[1]
-    for i in range(m):
-        s = 0.0
-        for j in range(n):
-            s += C[i, j] * x[j]
-        for j in range(q):
-            s += D[i, j] * e[j]
-        u[i] = s
+    _affine(C, x, D, e, u)
 
 
 @numba.njit(cache=True, fastmath=_REASSOCIATE)
@@ -49,20 +55,14 @@ def controller_advance(A, B, x, e, L, u, u_achieved):
     ``L`` has as many columns as ``u``, or none (no anti-windup). The correction is
     skipped when ``u_achieved == u`` (no saturation: the designed update unchanged).
     """
-    n, q = A.shape[0], B.shape[1]
+    n = A.shape[0]
     nl = L.shape[1]
     saturated = False
     for i in range(nl):
         if u_achieved[i] != u[i]:
             saturated = True
     xn = np.empty(n)
-    for i in range(n):
-        s = 0.0
-        for j in range(n):
-            s += A[i, j] * x[j]
-        for j in range(q):
-            s += B[i, j] * e[j]
-        xn[i] = s
+    _affine(A, x, B, e, xn)
     if saturated:
         for i in range(n):
             c = 0.0
@@ -76,21 +76,9 @@ def controller_advance(A, B, x, e, L, u, u_achieved):
 @numba.njit(cache=True, fastmath=_REASSOCIATE)
 def state_space_step(A, B, C, D, x, u, y):
     """``y = C x + D u``, then ``x <- A x + B u``; ``x`` and ``y`` written in place."""
-    n, q, m = A.shape[0], B.shape[1], C.shape[0]
-    for i in range(m):
-        s = 0.0
-        for j in range(n):
-            s += C[i, j] * x[j]
-        for j in range(q):
-            s += D[i, j] * u[j]
-        y[i] = s
+    _affine(C, x, D, u, y)
+    n = A.shape[0]
     xn = np.empty(n)
-    for i in range(n):
-        s = 0.0
-        for j in range(n):
-            s += A[i, j] * x[j]
-        for j in range(q):
-            s += B[i, j] * u[j]
-        xn[i] = s
+    _affine(A, x, B, u, xn)
     for i in range(n):
         x[i] = xn[i]
