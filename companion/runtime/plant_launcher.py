@@ -11,7 +11,6 @@ part of :class:`subprocess.Popen` that :class:`PlantProcess` uses.
 from __future__ import annotations
 
 import json
-import logging
 import os
 import signal
 import subprocess
@@ -20,7 +19,7 @@ import threading
 import time
 from typing import Any
 
-_log = logging.getLogger(__name__)
+from companion.runtime.plant_process import _die_with_parent, wait_or_kill
 
 #: How long (s) the launcher may take to import and warm up before it counts as failed
 #: (seconds on an idle machine; a loaded one can take much longer).
@@ -81,7 +80,6 @@ class PlantLauncher:
     """
 
     def __init__(self, die_with_parent: bool = False) -> None:
-        from companion.runtime.plant_process import _die_with_parent
 
         env = dict(os.environ)
         env.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -159,12 +157,7 @@ class PlantLauncher:
                 p.stdin.close()
             except OSError:
                 pass
-        try:
-            p.wait(timeout)
-        except subprocess.TimeoutExpired:
-            _log.warning("plant launcher did not exit; killing it")
-            p.kill()
-            p.wait(timeout)
+        wait_or_kill(p, timeout, "plant launcher did not exit")
         if p.stdout is not None:
             p.stdout.close()
 

@@ -51,6 +51,16 @@ def _load_prctl():
 _PRCTL = _load_prctl()
 
 
+def wait_or_kill(proc: subprocess.Popen | LaunchedPlant, timeout: float, why: str) -> None:
+    """Wait up to ``timeout`` s for ``proc`` to exit; past it, log ``why``, SIGKILL and reap it."""
+    try:
+        proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        _log.warning("%s; killing it", why)
+        proc.kill()
+        proc.wait(timeout)
+
+
 def free_udp_port() -> int:
     """A UDP port on 127.0.0.1 that is free right now."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
@@ -195,12 +205,7 @@ class PlantProcess:
             return None
         if p.poll() is None:
             p.terminate()
-            try:
-                p.wait(timeout)
-            except subprocess.TimeoutExpired:
-                _log.warning("ffb-sitl did not stop on SIGTERM; killing it")
-                p.kill()
-                p.wait(timeout)
+            wait_or_kill(p, timeout, "ffb-sitl did not stop on SIGTERM")
         if self._log_file is not None:
             self._log_file.close()
             self._log_file = None
