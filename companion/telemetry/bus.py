@@ -126,6 +126,7 @@ class TelemetryBus:
         self._closing = False
         self._closed = False
         self._enqueued = self._decimated = self._dropped = self._sent = self._errors = 0
+        self._last_sent: dict[str, int] = {}  # topic -> sequence number of its last put
         self._warned: set[str] = set()
         self._design: bytes | None = None
         self._queryable: Any = None
@@ -226,6 +227,7 @@ class TelemetryBus:
                     data = schema.encode(schema.make_payload(seq, t, wall, fields))
                     self._publishers[topic].put(data)
                     self._sent += 1
+                    self._last_sent[topic] = seq
                 except Exception as exc:
                     self._fail(topic, f"encoding or sending seq {seq} failed: {exc!r}")
             if self._closing and not q:
@@ -269,9 +271,18 @@ class TelemetryBus:
         )
 
     def close(self, timeout_s: float = 2.0) -> None:
-        """Send what is queued (for at most ``timeout_s``), then undeclare and close."""
+        """Send what is queued, wait for the recorders to have it, then undeclare and close.
+
+        Both waits together take at most ``timeout_s`` (s). A message put to
+        Zenoh can still be on its way when the session closes, and closing
+        drops it; with reliable transport the bus therefore asks every
+        recorder (:data:`schema.FLUSH_TOPIC`) with the last sequence number
+        it sent on each topic, and closes once each has answered, which a
+        recorder does when it has recorded up to those numbers.
+        """
         if self._closed:
             return
+        deadline = time.monotonic() + timeout_s
         self._closing = True
         self._wake.set()  # only close() sets it: ends the poll wait at once
         self._thread.join(timeout_s)
@@ -281,6 +292,8 @@ class TelemetryBus:
                 self.vehicle_id,
                 timeout_s,
             )
+        elif self.config.reliable:
+            self._await_recorders(deadline - time.monotonic())
         self._closed = True
         for ent in (*self._publishers.values(), self._queryable):
             if ent is not None:
@@ -299,6 +312,40 @@ class TelemetryBus:
             st.decimated,
             st.errors,
         )
+
+    def _await_recorders(self, timeout_s: float) -> None:
+        """Ask every recorder of this vehicle to confirm; wait at most ``timeout_s`` (s)."""
+        if self.session is None or not self._last_sent:
+            return
+        timeout_s = max(timeout_s, 0.05)
+        request = schema.encode_flush_request(dict(self._last_sent), wait_s=0.9 * timeout_s)
+        try:
+            replies = self.session.get(
+                schema.key(self.vehicle_id, schema.FLUSH_TOPIC),
+                target=zenoh.QueryTarget.ALL,
+                consolidation=zenoh.ConsolidationMode.NONE,
+                payload=request,
+                timeout=timeout_s,
+            )
+            failed = []
+            for reply in replies:
+                if reply.err is not None:
+                    failed.append(reply.err.payload.to_string())
+                elif reply.ok is not None:
+                    answer = schema.decode_flush_reply(reply.ok.payload.to_bytes())
+                    if not answer["complete"]:
+                        failed.append(f"it has {answer['received']} messages, not all")
+        except Exception as exc:  # a session closed under us
+            log.warning("telemetry %s: recorders not asked to confirm: %r", self.vehicle_id, exc)
+            return
+        if failed:
+            log.warning(
+                "telemetry %s: a recorder did not confirm within %.1f s (%s); "
+                "the end of this run may be missing from its recording",
+                self.vehicle_id,
+                timeout_s,
+                ", ".join(failed),
+            )
 
     def __enter__(self) -> TelemetryBus:
         return self

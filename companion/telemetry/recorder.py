@@ -271,6 +271,7 @@ class Recorder:
         self._chunk_size = chunk_size
         self._writer: McapTelemetryWriter | None = None
         self._sub: Any = None
+        self._flush: Any = None
         self._gaps = GapTracker()
         self._designs: dict[str, dict[str, Any]] = {}
         self._asked: set[str] = set()
@@ -293,6 +294,9 @@ class Recorder:
         )
         self._sub = self._session.declare_subscriber(
             schema.subscription_key(self.vehicle), self._on_sample
+        )
+        self._flush = self._session.declare_queryable(
+            schema.subscription_key(self.vehicle, schema.FLUSH_TOPIC), self._on_flush
         )
         self._t0 = time.time()
         self._query_design(self.vehicle)
@@ -378,6 +382,51 @@ class Recorder:
         if new_vehicle:
             self._query_design(vid)
 
+    def _on_flush(self, query: zenoh.Query) -> None:
+        """Answer a closing bus once this recorder has all it sent, or its wait is over.
+
+        The request names the last sequence number the bus sent on each topic
+        (:func:`schema.decode_flush_request`); this waits, at most the
+        request's ``wait_s``, until every one of them has been recorded. A
+        recording that has reached its duration answers at once.
+        """
+        try:
+            vid, _ = schema.parse_key(str(query.key_expr))
+            payload = query.payload
+            last, wait_s = schema.decode_flush_request(
+                payload.to_bytes() if payload is not None else b""
+            )
+        except ValueError as exc:
+            log.debug("recorder: flush query not answered: %s", exc)
+            return
+        deadline = time.monotonic() + wait_s
+        while True:
+            complete, received = self._has_up_to(vid, last)
+            if complete or time.monotonic() >= min(deadline, self._end) or self._sub is None:
+                break
+            time.sleep(0.005)
+        try:
+            query.reply(
+                str(query.key_expr),
+                schema.encode_flush_reply(complete, received),
+                encoding=zenoh.Encoding(schema.DESIGN_ENCODING),
+            )
+        except Exception as exc:  # a closing session
+            log.debug("recorder: flush reply not sent: %s", exc)
+
+    def _has_up_to(self, vehicle: str, last: dict[str, int]) -> tuple[bool, int]:
+        """Whether every topic's ``last`` sequence number was recorded; the vehicle's count."""
+        with self._lock:
+            tracks = self._gaps.tracks
+            complete = all(
+                (tr := tracks.get((vehicle, topic))) is not None
+                and tr.last is not None
+                and tr.last >= seq
+                for topic, seq in last.items()
+            )
+            received = sum(tr.count for (v, _t), tr in tracks.items() if v == vehicle)
+        return complete, received
+
     def _query_design(self, vehicle: str | None) -> None:
         """Ask asynchronously; replies are written as they come."""
         if self._session is None:
@@ -428,12 +477,13 @@ class Recorder:
                     if all(v in self._designs for v in missing):
                         break
                 time.sleep(0.02)
-        if self._sub is not None:
-            try:
-                self._sub.undeclare()
-            except Exception:  # the shared session was closed first (bus.close())
-                pass
-            self._sub = None
+        for entity in (self._sub, self._flush):
+            if entity is not None:
+                try:
+                    entity.undeclare()
+                except Exception:  # the shared session was closed first (bus.close())
+                    pass
+        self._sub = self._flush = None
         if self._given_session is None and self._session is not None:
             self._session.close()
         self._session = None

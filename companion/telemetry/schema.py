@@ -48,6 +48,13 @@ DESIGN_ENCODING = "application/json"
 #: Name of the design-summary queryable's last key segment.
 DESIGN_TOPIC = "design"
 
+#: Name of the recorders' delivery-barrier queryable's last key segment. A
+#: closing bus queries ``ffb/<vehicle_id>/flush`` with the last sequence number
+#: it sent on each topic (:func:`encode_flush_request`); a recorder answers
+#: once it has recorded up to those numbers, or when the wait the request
+#: allows is over (:func:`encode_flush_reply` says which).
+FLUSH_TOPIC = "flush"
+
 # Characters Zenoh reserves in key expressions (plus the separator).
 _FORBIDDEN_IN_ID = set("/*$?#@ \t\n")
 
@@ -382,10 +389,11 @@ def validate_vehicle_id(vehicle_id: str) -> str:
 
 
 def key(vehicle_id: str, topic: str) -> str:
-    """Key expression ``ffb/<vehicle_id>/<topic>`` (topic may be ``"design"``)."""
-    if topic not in TOPICS and topic != DESIGN_TOPIC:
+    """Key expression ``ffb/<vehicle_id>/<topic>`` (topic may be ``"design"`` or ``"flush"``)."""
+    if topic not in TOPICS and topic not in (DESIGN_TOPIC, FLUSH_TOPIC):
         raise ValueError(
-            f"unknown telemetry topic {topic!r}; known: {sorted(TOPICS)} and {DESIGN_TOPIC!r}"
+            f"unknown telemetry topic {topic!r}; known: {sorted(TOPICS)}, "
+            f"{DESIGN_TOPIC!r} and {FLUSH_TOPIC!r}"
         )
     return f"{KEY_PREFIX}/{validate_vehicle_id(vehicle_id)}/{topic}"
 
@@ -563,3 +571,46 @@ def markdown_table() -> str:
             )
     head = "| topic | field | kind | unit | frame | meaning |\n|---|---|---|---|---|---|\n"
     return head + "\n".join(lines) + "\n"
+
+
+# ------------------------------------------------------------ flush barrier
+
+
+def encode_flush_request(last_sent: dict[str, int], wait_s: float) -> bytes:
+    """JSON request of a closing bus: ``{"last": {topic: seq}, "wait_s": s}``."""
+    return json.dumps({"last": dict(last_sent), "wait_s": float(wait_s)}).encode()
+
+
+def decode_flush_request(data: bytes) -> tuple[dict[str, int], float]:
+    """``(last sequence number per topic, longest wait in s)`` of a flush request.
+
+    Raises:
+        ValueError: not a flush request.
+    """
+    try:
+        obj = json.loads(data)
+        last = {str(t): int(n) for t, n in obj["last"].items()}
+        wait_s = float(obj["wait_s"])
+    except (ValueError, TypeError, KeyError, AttributeError) as exc:
+        raise ValueError(f"not a flush request: {exc}") from exc
+    if not math.isfinite(wait_s) or wait_s < 0:
+        raise ValueError(f"flush request: wait_s must be finite and >= 0, got {wait_s}")
+    return last, wait_s
+
+
+def encode_flush_reply(complete: bool, received: int) -> bytes:
+    """JSON reply of a recorder: whether it has all asked for, and its count of the vehicle."""
+    return json.dumps({"complete": bool(complete), "received": int(received)}).encode()
+
+
+def decode_flush_reply(data: bytes) -> dict[str, Any]:
+    """``{"complete": bool, "received": int}``.
+
+    Raises:
+        ValueError: not a flush reply.
+    """
+    try:
+        obj = json.loads(data)
+        return {"complete": bool(obj["complete"]), "received": int(obj["received"])}
+    except (ValueError, TypeError, KeyError) as exc:
+        raise ValueError(f"not a flush reply: {exc}") from exc

@@ -595,3 +595,60 @@ def test_record_cli_killed_mid_run_leaves_readable_file(port: int, tmp_path: Pat
     assert len(seqs) > 1000
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))  # gap-free prefix
     assert all(schema.validate("state", m.payload) == [] for m in rec.messages)
+
+
+def slowed_recorder(path: Path, port: int, per_message_s: float) -> Recorder:
+    """A listening recorder whose every write takes ``per_message_s`` longer (a slow disk)."""
+    rec = Recorder(path, TelemetryConfig.loopback(port, listen=True))
+    write = rec._write
+
+    def slow_write(*args: Any, **kwargs: Any) -> None:
+        time.sleep(per_message_s)
+        write(*args, **kwargs)
+
+    rec._write = slow_write  # type: ignore[method-assign]
+    return rec.start()
+
+
+def test_close_returns_once_a_slow_recorder_has_every_message(port: int, tmp_path: Path) -> None:
+    """Closing right after the last publish loses nothing: close waits for the recorder's answer.
+
+    The recorder needs about 1.5 s for the 3000 messages, long after the bus
+    has put the last one to Zenoh; without the barrier the tail is still in
+    flight (or dropped by the closing session) when close returns (measured:
+    2746 of 3000 recorded).
+    """
+    rec = slowed_recorder(tmp_path / "slow.mcap", port, 0.0005)
+    bus = TelemetryBus("tri-5", TelemetryConfig.loopback(port, listen=False))
+    try:
+        assert wait_subscribed(bus.session, schema.key("tri-5", "state"))
+        f = topic_fields(1)["state"]
+        for k in range(3000):
+            bus.publish("state", k * 0.002, **f)
+        bus.close(timeout_s=30)
+        track = rec.snapshot().gaps.tracks[("tri-5", "state")]
+        assert (track.count, track.first, track.last, track.gaps) == (3000, 0, 2999, [])
+    finally:
+        bus.close()
+        rec.stop(design_wait_s=0.1)
+
+
+def test_close_warns_when_a_recorder_does_not_confirm_in_time(
+    port: int, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    rec = slowed_recorder(tmp_path / "stalled.mcap", port, 0.02)
+    bus = TelemetryBus("tri-6", TelemetryConfig.loopback(port, listen=False))
+    try:
+        assert wait_subscribed(bus.session, schema.key("tri-6", "state"))
+        f = topic_fields(1)["state"]
+        for k in range(200):  # about 4 s of the recorder's time
+            bus.publish("state", k * 0.002, **f)
+        t0 = time.monotonic()
+        with caplog.at_level("WARNING", logger="companion.telemetry.bus"):
+            bus.close(timeout_s=0.5)
+        assert time.monotonic() - t0 < 2.0
+        assert "a recorder did not confirm within 0.5 s (it has" in caplog.text
+        assert "messages, not all)" in caplog.text
+    finally:
+        bus.close()
+        rec.stop(design_wait_s=0.1)

@@ -219,3 +219,32 @@ def test_seq_track_exact_gaps() -> None:
     g.add("b", "state", 0)
     assert g.vehicles() == ["a", "b"] and g.total == 3 and g.total_missing == 1
     assert "1 missing: 1" in g.report()
+
+
+def test_flush_request_and_reply_round_trip() -> None:
+    data = schema.encode_flush_request({"state": 24999, "loop": 499}, wait_s=1.5)
+    assert schema.decode_flush_request(data) == ({"state": 24999, "loop": 499}, 1.5)
+    reply = schema.decode_flush_reply(schema.encode_flush_reply(False, 1234))
+    assert reply == {"complete": False, "received": 1234}
+    assert schema.key("tri-1", schema.FLUSH_TOPIC) == "ffb/tri-1/flush"
+
+
+@pytest.mark.parametrize(
+    "data, problem",
+    [
+        (b"", "not a flush request"),
+        (b'{"last": {"state": 3}}', "not a flush request"),
+        (b'{"last": [1, 2], "wait_s": 1}', "not a flush request"),
+        (b'{"last": {"state": "x"}, "wait_s": 1}', "not a flush request"),
+        (b'{"last": {}, "wait_s": -1}', "wait_s must be finite and >= 0"),
+        (b'{"last": {}, "wait_s": NaN}', "wait_s must be finite and >= 0"),
+    ],
+)
+def test_bad_flush_request_is_named(data: bytes, problem: str) -> None:
+    with pytest.raises(ValueError, match=problem):
+        schema.decode_flush_request(data)
+
+
+def test_bad_flush_reply_is_named() -> None:
+    with pytest.raises(ValueError, match="not a flush reply"):
+        schema.decode_flush_reply(b'{"complete": true}')
