@@ -141,11 +141,19 @@ def connect(connection: str, source_system: int, source_component: int, **kwargs
     """Open a pymavlink connection speaking the ``ffb`` dialect (MAVLink 2).
 
     ``connection`` is any pymavlink connection string (``udpin:127.0.0.1:14560``,
-    ``udpout:127.0.0.1:14560``, ``tcp:127.0.0.1:5760``, ``/dev/ttyACM0``...).
-    Extra keyword arguments go to ``mavutil.mavlink_connection``.
+    ``udpout:127.0.0.1:14560``, ``tcp:127.0.0.1:5760``, ``/dev/ttyACM0``...),
+    or an end of an in-process pipe (``memin:NAME``, ``memout:NAME``: see
+    :mod:`mavlink_defs.memory`). Extra keyword arguments go to
+    ``mavutil.mavlink_connection``.
     """
     load_dialect()
     from pymavlink import mavutil
+
+    from mavlink_defs import memory
+
+    if memory.is_memory(connection):
+        mavutil.set_dialect(DIALECT_NAME)
+        return memory.MemoryConnection(connection, source_system, source_component)
 
     return mavutil.mavlink_connection(
         connection,
