@@ -485,13 +485,21 @@ class PlantServer:
         Every datagram goes through :func:`receive`; rejections are counted and
         reported, messages from the companion fix its address.
         """
-        commands: list[Command] = []
         try:
             ready, _, _ = select.select(self._rx_fds, [], [], max(0.0, timeout))
         except InterruptedError:  # pragma: no cover - PEP 475 retries select
-            return commands
+            return []
         if not ready:
-            return commands
+            return []
+        return self.receive_waiting()
+
+    def receive_waiting(self) -> list[Command]:
+        """Read what is waiting on the link now (at most 64 datagrams); return its valid commands.
+
+        :meth:`poll` without the wait: an in-process host whose link has no
+        file descriptor calls it when a datagram has arrived.
+        """
+        commands: list[Command] = []
         window = self._stamp_window()
         for _ in range(64):  # drain, bounded so a flood cannot starve the loop
             got = self.link.recv()
@@ -548,7 +556,8 @@ class PlantServer:
             return
         self.report_bad_input(event.reason)
 
-    def _done(self) -> bool:
+    def done(self) -> bool:
+        """Whether the run is over: stopped, or the plant time reached ``duration_s``."""
         d = self.sc.duration_s
         return self.stop.is_set() or (d is not None and self.t_us >= round(d * 1e6))
 
@@ -581,32 +590,36 @@ class PlantServer:
             else:
                 self._run_realtime()
         finally:
-            c = self.counters
-            _log.info(
-                "plant stopped at t=%.3f s: %d frames, %d accepted, %d rejected (%d signing), %d clamped, "
-                "%d malformed, %d ignored, %d failsafe entries, %d deadline misses; %.0f us CPU per frame",
-                self.t_us / 1e6,
-                c.frames,
-                c.accepted,
-                c.rejected,
-                c.rejected_signing,
-                c.clamped,
-                c.malformed,
-                c.ignored,
-                c.failsafe_entries,
-                c.deadline_misses,
-                (time.process_time() - cpu0) / max(c.frames, 1) * 1e6,
-            )
-            if self.impairment is not None:
-                _log.info(
-                    "link impairment: %d state frames and %d commands lost",
-                    self.impairment.states_lost,
-                    self.impairment.commands_lost,
-                )
-            self.link.close()
-            if self.signing is not None:
-                self.signing.close()  # after the last send: persists the own timestamp
+            self.finish(time.process_time() - cpu0)
         return 0
+
+    def finish(self, cpu_s: float) -> None:
+        """Log the run's counters (``cpu_s``: the loop's CPU time, s), close the link and signing."""
+        c = self.counters
+        _log.info(
+            "plant stopped at t=%.3f s: %d frames, %d accepted, %d rejected (%d signing), %d clamped, "
+            "%d malformed, %d ignored, %d failsafe entries, %d deadline misses; %.0f us CPU per frame",
+            self.t_us / 1e6,
+            c.frames,
+            c.accepted,
+            c.rejected,
+            c.rejected_signing,
+            c.clamped,
+            c.malformed,
+            c.ignored,
+            c.failsafe_entries,
+            c.deadline_misses,
+            cpu_s / max(c.frames, 1) * 1e6,
+        )
+        if self.impairment is not None:
+            _log.info(
+                "link impairment: %d state frames and %d commands lost",
+                self.impairment.states_lost,
+                self.impairment.commands_lost,
+            )
+        self.link.close()
+        if self.signing is not None:
+            self.signing.close()  # after the last send: persists the own timestamp
 
     def _advance(self, u_phys: Sequence[float]) -> None:
         """One control period holding ``u_phys`` for every physics step (one plant call)."""
@@ -623,19 +636,9 @@ class PlantServer:
         self.saturated = self.saturated or sat
 
     def _run_lockstep(self) -> None:
-        imp = self.impairment
-        self.publish_frame()
-        self.housekeeping(force_status=True)
+        self.lockstep_begin()
         last_sent = self.clock()
-        while not self._done():
-            if self._frame_lost:  # no answer can come: hold for this period (link_impairment)
-                assert imp is not None
-                self._advance_each(imp.period_inputs(None))
-                self.k += 1
-                self.publish_frame()
-                self.housekeeping(force_status=True)
-                last_sent = self.clock()
-                continue
+        while not self.done():
             commands = self.poll(min(0.1, max(0.0, last_sent + self.sc.resend_s - self.clock())))
             self.housekeeping()
             if not commands:
@@ -643,15 +646,37 @@ class PlantServer:
                     self.publish_frame()
                     last_sent = self.clock()
                 continue
-            u = self.to_physical(commands[-1].controls)
-            if imp is None:
-                self._advance(u)
-            else:
-                self._advance_each(imp.period_inputs(None if imp.command_lost(self.k) else u))
+            self.lockstep_answer(commands[-1])
+            last_sent = self.clock()
+
+    def lockstep_begin(self) -> None:
+        """Lockstep: publish the first state frame (and any the link loses after it)."""
+        self.publish_frame()
+        self.housekeeping(force_status=True)
+        self._hold_lost_frames()
+
+    def lockstep_answer(self, command: Command) -> None:
+        """Lockstep: advance one control period on ``command``, publish the next frame."""
+        imp = self.impairment
+        u = self.to_physical(command.controls)
+        if imp is None:
+            self._advance(u)
+        else:
+            self._advance_each(imp.period_inputs(None if imp.command_lost(self.k) else u))
+        self.k += 1
+        self.publish_frame()
+        self.housekeeping(force_status=True)
+        self._hold_lost_frames()
+
+    def _hold_lost_frames(self) -> None:
+        """While the published frame was lost (link_impairment) no answer can come: hold the
+        last command for that period and publish the next."""
+        while self._frame_lost and not self.done():
+            assert self.impairment is not None
+            self._advance_each(self.impairment.period_inputs(None))
             self.k += 1
             self.publish_frame()
             self.housekeeping(force_status=True)
-            last_sent = self.clock()
 
     def _run_realtime(self) -> None:
         period = self.period_us / 1e6
@@ -667,7 +692,7 @@ class PlantServer:
         t0 = self.clock()
         self.publish_frame()
         self.housekeeping()
-        while not self._done():
+        while not self.done():
             deadline = t0 + (self.k + 1) * period
             while True:
                 now = self.clock()
