@@ -63,6 +63,7 @@ def run_scenario(
     plant_vehicle_file: str | None = None,
     die_with_parent: bool = False,
     launcher=None,
+    in_process: bool = False,
 ):
     """One plant child + one CompanionRun against it; the child is always stopped. Returns the RunResult.
 
@@ -73,7 +74,8 @@ def run_scenario(
     when given, else the companion's vehicle file; ``die_with_parent`` ends the
     plant child if the calling thread dies (see :class:`PlantProcess`); with a
     ``launcher`` (:class:`companion.runtime.plant_launcher.PlantLauncher`) the plant is
-    forked from it instead of started as ``ffb-sitl``.
+    forked from it instead of started as ``ffb-sitl``; ``in_process`` (lockstep only)
+    hosts it in this process behind an in-memory MAVLink pipe instead.
     """
     traj = trajectory or make_trajectory(default_trajectory_name(cfg.vehicle), cfg.vehicle)
     opts = PlantOptions(
@@ -89,7 +91,9 @@ def run_scenario(
         signing_mode=signing.mode if signing else "required",
         extra=list(plant_extra),
     )
-    with PlantProcess(opts, die_with_parent=die_with_parent, launcher=launcher) as plant:
+    with PlantProcess(
+        opts, die_with_parent=die_with_parent, launcher=launcher, in_process=in_process
+    ) as plant:
         link = LinkConfig(connection=plant.connection, signing=signing)
         return CompanionRun(cfg, link, traj, telemetry=telemetry, label=label).run(stop_event=stop)
 
@@ -173,6 +177,8 @@ def _demo(args: argparse.Namespace) -> int:
         plant_vehicle = resolve(cfg.vehicle, args.plant_vehicle_file or cfg.vehicle_file)
         scaled(plant_vehicle, parse_scales(args.plant_scale))  # a bad plant file/scale stops here
         signing = signing_config(args)  # a bad key file stops here, before the plant starts
+        if args.in_process and not args.lockstep:
+            raise ValueError("--in-process needs --lockstep (an in-process plant only answers)")
         if args.compare and args.preview:
             raise ValueError("--compare already runs Ff/Fb with preview: drop --preview")
         if args.compare and args.mode != "ffb":
@@ -236,6 +242,7 @@ def _single(args, cfg: LoopConfig, traj, tel: Telemetry, signing, model) -> int:
                 plant_extra=tuple(plant_extra),
                 initial_position=start,
                 plant_vehicle_file=args.plant_vehicle_file,
+                in_process=args.in_process,
             )
             results.append(main)
             if args.plots and not stop.is_set():
@@ -256,6 +263,7 @@ def _single(args, cfg: LoopConfig, traj, tel: Telemetry, signing, model) -> int:
                             signing=signing,
                             trajectory=traj,
                             plant_vehicle_file=args.plant_vehicle_file,
+                            in_process=args.in_process,
                         )
                     )
     except (LinkError, RuntimeError) as exc:
@@ -322,6 +330,7 @@ def _compare(args, cfg: LoopConfig, traj, tel: Telemetry, signing, model) -> int
                     plant_extra=tuple(plant_extra),
                     initial_position=start,
                     plant_vehicle_file=args.plant_vehicle_file,
+                    in_process=args.in_process,
                 )
                 results[key] = res
     except (LinkError, RuntimeError) as exc:
@@ -365,6 +374,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "waves) with the Ff/Fb controller, stop both, print the summary.",
     )
     add_loop_arguments(p, duration_default=DEFAULT_DURATION_S)
+    p.add_argument(
+        "--in-process",
+        action="store_true",
+        help="with --lockstep: host the plant in this process behind an in-memory MAVLink pipe "
+        "instead of an ffb-sitl child over UDP (the same frames and commands, about twice as fast)",
+    )
     p.add_argument(
         "--uncertainty",
         default="none",

@@ -2,7 +2,9 @@
 
 Used by ``ffb demo``, the integration tests and the benchmark. The plant binds
 ``udpin:127.0.0.1:PORT`` on a free port; the companion connects with
-``udpout:127.0.0.1:PORT``.
+``udpout:127.0.0.1:PORT``. A lockstep plant can instead be hosted in this
+process on an in-memory pipe (``memin:NAME`` / ``memout:NAME``), found by its
+entry point (:mod:`companion.runtime.plant_host`).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, TYPE_CHECKING
+from typing import IO, TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from companion.runtime.plant_launcher import LaunchedPlant, PlantLauncher
@@ -124,6 +126,9 @@ class PlantProcess:
         launcher: fork the plant from this warm launcher instead of starting
             ``ffb-sitl`` (the same ``main`` and options, without a Python start-up);
             such a plant always ends with its launcher.
+        in_process: host the plant in this process behind an in-memory MAVLink pipe
+            (lockstep only; :mod:`companion.runtime.plant_host`): the same options,
+            bytes and plant, no child process and no sockets.
     """
 
     def __init__(
@@ -133,14 +138,30 @@ class PlantProcess:
         log_path: str | None = None,
         die_with_parent: bool = False,
         launcher: PlantLauncher | None = None,
+        in_process: bool = False,
     ) -> None:
+        if in_process and not opts.lockstep:
+            raise ValueError("an in-process plant runs in lockstep only")
+        if in_process and launcher is not None:
+            raise ValueError("give a launcher or in_process, not both")
         self.opts = opts
         self.launcher = launcher
+        self.in_process = in_process
         self.die_with_parent = die_with_parent and _PRCTL is not None
-        self.port = port or free_udp_port()
-        self.connection = f"udpout:127.0.0.1:{self.port}"
+        if in_process:
+            from mavlink_defs import memory  # pymavlink: only when a pipe is used
+
+            name = memory.new_pipe_name()
+            self.port = 0
+            self._endpoint = memory.LISTEN_PREFIX + name
+            self.connection = memory.CONNECT_PREFIX + name
+        else:
+            self.port = port or free_udp_port()
+            self._endpoint = f"udpin:127.0.0.1:{self.port}"
+            self.connection = f"udpout:127.0.0.1:{self.port}"
         self._log_path = log_path
         self.proc: subprocess.Popen | LaunchedPlant | None = None
+        self.hosted: Any = None  # the in-process plant host once started
         self._log_file: IO[bytes] | None = None
 
     def args(self) -> list[str]:
@@ -150,7 +171,7 @@ class PlantProcess:
             "--vehicle",
             o.vehicle,
             "--mavlink",
-            f"udpin:127.0.0.1:{self.port}",
+            self._endpoint,
             "--control-rate-hz",
             str(rate),
             "--uncertainty",
@@ -173,7 +194,17 @@ class PlantProcess:
         return a + list(o.extra)
 
     def start(self) -> PlantProcess:
-        """Start the child (its stderr goes to ``log_path`` or is discarded)."""
+        """Start the child (its stderr goes to ``log_path`` or is discarded), or the host.
+
+        Raises:
+            RuntimeError: the child exited at once (its options were refused).
+            ValueError: the in-process host refused the options.
+        """
+        if self.in_process:
+            from companion.runtime.plant_host import plant_host
+
+            self.hosted = plant_host("memory")(self.args()[len(sitl_command()) :])
+            return self
         if self.launcher is not None:
             self.proc = self.launcher.start(self.args()[len(sitl_command()) :], self._log_path)
         else:
@@ -199,7 +230,10 @@ class PlantProcess:
         )
 
     def stop(self, timeout: float = 5.0) -> int | None:
-        """SIGTERM, wait up to ``timeout`` s, then SIGKILL. Returns the exit code."""
+        """SIGTERM, wait up to ``timeout`` s, then SIGKILL. Returns the exit code (0 in process)."""
+        if self.hosted is not None:
+            self.hosted.close()
+            return 0
         p = self.proc
         if p is None:
             return None
