@@ -1,27 +1,34 @@
 """Benchmark of one lockstep closed loop, link included: real-time factor per core, CPU per frame.
 
 The tri-rotor helix (or the trainer's square waves) at 250 Hz control and 1 kHz
-physics, ``ffb-sitl --lockstep --frame-datagram`` as a child process and the
-companion's session here, over MAVLink on 127.0.0.1, as ``ffb demo --lockstep
---no-telemetry`` and every campaign run fly (the state timeout is 5 s, as in a
-campaign, so that a pause of a loaded machine is not a failsafe). Prints per run
-and as the median of ``--repeat`` runs:
+physics, with ``ffb-sitl --lockstep --frame-datagram``'s options, as
+``ffb demo --lockstep --no-telemetry`` and every campaign run fly (the state
+timeout is 5 s, as in a campaign, so that a pause of a loaded machine is not a
+failsafe). The plant is hosted either way (``--plant-host``):
 
-* the plant's CPU per frame (its own log line: 4 RK4 physics steps, receive, send);
-* the companion's CPU per control step: of its loop alone (``Loop.run``), and of
-  its whole session (imports of the design library, the controller design and
-  the link's opening included), divided by the steps;
-* per core: simulated s per CPU s of the plant's loop + the companion's loop
-  together (the figure a campaign scales with: one run per core, the start-up
-  paid once per worker), and the same with the companion's whole session;
-* wall speed: simulated s per wall s (start-up included; both processes take turns).
+* ``memory`` (a campaign's default): in this process, behind the in-memory
+  MAVLink pipe; one thread runs both sides, so the loop's CPU is the frame's.
+  The plant's part is the time spent in its answers.
+* ``process``: ``ffb-sitl`` as a child process over UDP on 127.0.0.1; the
+  plant's CPU per frame is its own log line, the companion's is its loop's.
+
+Prints per run and as the median of ``--repeat`` runs (the first run of a
+process pays the kernels' loading and is reported, not counted, with
+``memory``):
+
+* the plant's and the companion's CPU per frame (4 RK4 physics steps, receive,
+  send; the control step, receive, send);
+* per core: simulated s per CPU s of both loops together (the figure a campaign
+  scales with: one run per core, the start-up paid once per worker), and the
+  same with the companion's whole session (design and link opening included);
+* wall speed: simulated s per wall s (start-up included).
 
 Target: >= 20x real time per core (tri-rotor, paper uncertainty). Asserts nothing.
-CPU times are taken with ``time.process_time`` (companion) and the plant's own
-``time.process_time`` per frame; the load average is printed, since a loaded
-machine inflates both.
+CPU times are ``time.process_time``; the load average is printed, since a
+loaded machine inflates them.
 
     python bench/bench_lockstep.py [--seconds 25] [--vehicle trirotor|quadrotor|both]
+                                   [--plant-host memory|process|both]
                                    [--uncertainty paper] [--repeat 3]
 """
 
@@ -67,7 +74,12 @@ Loop.run = _timed_loop_run  # type: ignore[method-assign]
 
 
 def one_run(
-    vehicle: str, seconds: float, uncertainty: str, disturbance: str, extra: list[str]
+    vehicle: str,
+    seconds: float,
+    uncertainty: str,
+    disturbance: str,
+    extra: list[str],
+    in_process: bool,
 ) -> dict[str, float]:
     """One lockstep run; returns wall and CPU figures."""
     cfg = LoopConfig(
@@ -88,45 +100,59 @@ def one_run(
         extra=["--log-level", "INFO", *extra],
     )
     try:
-        with PlantProcess(opts, log_path=log_path) as plant:
+        with PlantProcess(opts, log_path=log_path, in_process=in_process) as plant:
             cpu0 = time.process_time()
             res = CompanionRun(cfg, LinkConfig(connection=plant.connection), traj).run()
-            companion_cpu = time.process_time() - cpu0
-        text = Path(log_path).read_text()
+            session_cpu = time.process_time() - cpu0
+            hosted = plant.hosted
+        text = "" if in_process else Path(log_path).read_text()
     finally:
         os.unlink(log_path)
-    m = re.search(r"(\d+) frames.*?; (\d+) us CPU per frame", text)
-    frames, plant_us = (int(m.group(1)), float(m.group(2))) if m else (0, float("nan"))
     steps = res.summary["loop"]["steps"]
+    loop_cpu = _LOOP_CPU[-1]
+    if hosted is not None:  # one thread runs both: the plant's part is its answers' time
+        frames, plant_s = hosted.frames, hosted.busy_s
+        plant_us = plant_s / max(frames, 1) * 1e6
+        loop_cpu -= plant_s
+        session_cpu -= plant_s
+    else:
+        m = re.search(r"(\d+) frames.*?; (\d+) us CPU per frame", text)
+        frames, plant_us = (int(m.group(1)), float(m.group(2))) if m else (0, float("nan"))
     return {
         "steps": steps,
         "sim_s": steps / cfg.rate_hz,
-        "companion_cpu_us": companion_cpu / max(steps, 1) * 1e6,
-        "companion_loop_us": _LOOP_CPU[-1] / max(steps, 1) * 1e6,
+        "companion_cpu_us": session_cpu / max(steps, 1) * 1e6,
+        "companion_loop_us": loop_cpu / max(steps, 1) * 1e6,
         "plant_cpu_us": plant_us,
         "frames": frames,
     }
 
 
-def timed_run(
-    vehicle: str, seconds: float, uncertainty: str, disturbance: str, extra: list[str]
-) -> dict[str, float]:
+def timed_run(args: argparse.Namespace, vehicle: str, in_process: bool) -> dict[str, float]:
+    extra = [] if args.one_datagram_per_message else ["--frame-datagram"]
     t0 = time.monotonic()
-    r = one_run(vehicle, seconds, uncertainty, disturbance, extra)
+    r = one_run(vehicle, args.seconds, args.uncertainty, args.disturbance, extra, in_process)
     r["wall_s"] = time.monotonic() - t0
     return r
 
 
-def bench_vehicle(args: argparse.Namespace, vehicle: str) -> None:
+def bench_vehicle(args: argparse.Namespace, vehicle: str, host: str) -> None:
     """``--repeat`` runs of one vehicle: each run's figures, then the medians."""
+    in_process = host == "memory"
     print(
-        f"lockstep {vehicle}, {args.seconds:g} s, 250 Hz control / 1 kHz physics, "
-        f"uncertainty {args.uncertainty}, disturbance {args.disturbance}"
+        f"lockstep {vehicle}, plant host {host}, {args.seconds:g} s, 250 Hz control / 1 kHz "
+        f"physics, uncertainty {args.uncertainty}, disturbance {args.disturbance}"
     )
-    extra = [] if args.one_datagram_per_message else ["--frame-datagram"]
+    if in_process and not _WARMED.get(vehicle):
+        r = timed_run(args, vehicle, in_process)
+        _WARMED[vehicle] = True
+        print(
+            f"  first run in this process: {r['wall_s']:.2f} s wall (loading the compiled "
+            "kernels included; not counted)"
+        )
     results = []
     for _ in range(args.repeat):
-        r = timed_run(vehicle, args.seconds, args.uncertainty, args.disturbance, extra)
+        r = timed_run(args, vehicle, in_process)
         r["frame_cpu_us"] = r["plant_cpu_us"] + r["companion_loop_us"]
         r["per_core"] = 1e6 / (250.0 * r["frame_cpu_us"])
         r["per_core_session"] = 1e6 / (250.0 * (r["plant_cpu_us"] + r["companion_cpu_us"]))
@@ -152,6 +178,9 @@ def bench_vehicle(args: argparse.Namespace, vehicle: str) -> None:
     )
 
 
+_WARMED: dict[str, bool] = {}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -164,6 +193,12 @@ def main(argv: list[str] | None = None) -> int:
         "--repeat", type=int, default=3, help="runs per vehicle; the median is reported"
     )
     ap.add_argument(
+        "--plant-host",
+        choices=("memory", "process", "both"),
+        default="both",
+        help="the plant in this process behind the in-memory pipe, as a child over UDP, or both",
+    )
+    ap.add_argument(
         "--one-datagram-per-message",
         action="store_true",
         help="plant sends one UDP datagram per message (default: one per frame, as ffb demo)",
@@ -171,8 +206,10 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     vehicles = ("trirotor", "quadrotor") if args.vehicle == "both" else (args.vehicle,)
+    hosts = ("memory", "process") if args.plant_host == "both" else (args.plant_host,)
     for vehicle in vehicles:
-        bench_vehicle(args, vehicle)
+        for host in hosts:
+            bench_vehicle(args, vehicle, host)
     return 0
 
 

@@ -2,9 +2,9 @@
 
 Default cluster: a ``distributed.LocalCluster`` on 127.0.0.1, one worker
 process per core, one thread each, every socket (scheduler, nannies,
-workers, their HTTP servers) on 127.0.0.1 with free ports (every run is two processes
-taking turns in lockstep, the companion in the worker and the plant its child,
-so one worker per core keeps every core busy). With ``scheduler`` the same runs
+workers, their HTTP servers) on 127.0.0.1 with free ports (a run is one thread:
+the companion and, behind an in-memory MAVLink pipe, the plant, taking turns in
+lockstep; so one worker per core keeps every core busy). With ``scheduler`` the same runs
 go to an existing cluster (``tcp://HOST:8786``); the workers there need this
 package installed.
 
@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from companion.campaign.dataset import done_indices, part_files, write_row
-from companion.campaign.run import parameter_columns, run
+from companion.campaign.run import PLANT_HOSTS, parameter_columns, run
 from companion.campaign.spec import CampaignSpec
 
 _log = logging.getLogger(__name__)
@@ -138,6 +138,7 @@ def run_campaign(
     resume: bool = False,
     stream: TextIO | None = None,
     on_row: Callable[[dict[str, Any], Any], None] | None = None,
+    plant_host: str = "memory",
 ) -> Outcome:
     """Run the campaign's missing runs and write their rows under ``out``.
 
@@ -151,10 +152,14 @@ def run_campaign(
             hold no results yet.
         stream: where the progress line goes (default stderr).
         on_row: called as ``on_row(row, client)`` after each row is written.
+        plant_host: ``memory`` (the plant in the worker, behind an in-memory MAVLink
+            pipe) or ``process`` (a child process over UDP); the rows are the same.
 
     Raises:
         ValueError: ``out`` already holds results and ``resume`` is not set.
     """
+    if plant_host not in PLANT_HOSTS:
+        raise ValueError(f"--plant-host must be one of {PLANT_HOSTS}, got {plant_host!r}")
     n = spec.runs if runs is None else runs
     if not (isinstance(n, int) and n > 0):
         raise ValueError(f"--runs must be a positive integer, got {n!r}")
@@ -176,6 +181,7 @@ def run_campaign(
             run,
             [spec] * len(todo),
             todo,
+            plant_host=plant_host,
             key=[f"ffb-run-{spec.name}-{i}" for i in todo],
             pure=False,
         )

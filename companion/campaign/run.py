@@ -1,9 +1,12 @@
 """One campaign run: ``run(spec, index) -> row``, a pure function of the spec and the index.
 
-Each run is an ``ffb demo --lockstep`` flight: the bundled plant (``ffb-sitl``,
-forked from the thread's warm :class:`~companion.runtime.plant_launcher.PlantLauncher`)
-as a child process on 127.0.0.1 and the companion's own run (CompanionRun) against it over
-MAVLink, the product's wire path (the companion never imports the plant). The
+Each run is an ``ffb demo --lockstep`` flight: the companion's own run
+(CompanionRun) against the bundled plant over MAVLink, the product's link code
+on both sides. By default the plant is hosted in the worker behind an in-memory
+MAVLink pipe (found by its entry point: the companion never imports the plant);
+``plant_host="process"`` runs it as ``ffb-sitl``, forked from the thread's warm
+:class:`~companion.runtime.plant_launcher.PlantLauncher`, over UDP on 127.0.0.1.
+Both give the same frames and commands (tested). The
 run is built *from* the ``ffb demo`` command line that :func:`replay_command`
 prints, parsed by the ``ffb`` parser itself, so the printed command replays the
 run exactly.
@@ -153,7 +156,12 @@ def _trace(log, channels: tuple[str, ...]) -> dict[str, Any]:
     }
 
 
-def _fly(spec: CampaignSpec, argv: list[str]):
+#: How a run hosts its plant: ``memory`` (in the worker, behind an in-memory MAVLink pipe;
+#: the default) or ``process`` (a child process forked from the thread's warm launcher, over UDP).
+PLANT_HOSTS = ("memory", "process")
+
+
+def _fly(spec: CampaignSpec, argv: list[str], plant_host: str = "memory"):
     """Fly ``ffb demo`` ``argv`` and return the RunResult (the demo's own pieces, no printing)."""
     from companion.cli import build_parser
     from companion.commands.companion_run import loop_config
@@ -171,7 +179,8 @@ def _fly(spec: CampaignSpec, argv: list[str]):
         plant_extra=tuple(extra),
         initial_position=start,
         die_with_parent=True,  # a killed worker leaves no lockstep plant behind
-        launcher=_thread_launcher(),
+        launcher=_thread_launcher() if plant_host == "process" else None,
+        in_process=plant_host == "memory",
     )
 
 
@@ -210,17 +219,21 @@ def parameter_columns(spec: CampaignSpec, index: int, p: RunParams | None = None
     }
 
 
-def run(spec: CampaignSpec, index: int) -> dict[str, Any]:
+def run(spec: CampaignSpec, index: int, plant_host: str = "memory") -> dict[str, Any]:
     """Fly run ``index`` of ``spec`` and return its row (see :mod:`companion.campaign.dataset`).
 
-    Never raises for a failed flight: errors become a row with ``status = "error"``.
+    ``plant_host`` (:data:`PLANT_HOSTS`) changes where the plant runs, not the row:
+    both give the same frames and commands. Never raises for a failed flight: errors
+    become a row with ``status = "error"``.
     """
+    if plant_host not in PLANT_HOSTS:
+        raise ValueError(f"plant_host must be one of {PLANT_HOSTS}, got {plant_host!r}")
     p = run_params(spec, index)
     row = parameter_columns(spec, index, p)
     argv = demo_arguments(spec, p)
     t0, c0 = time.monotonic(), time.process_time()
     try:
-        result = _fly(spec, argv)
+        result = _fly(spec, argv, plant_host)
         s = result.summary
         row.update(_flatten(s))
         row.update(_trace(result.log, SUMMARY_CHANNELS[spec.vehicle]))

@@ -64,7 +64,13 @@ def _campaign(args: argparse.Namespace) -> int:
     )
     try:
         outcome = run_campaign(
-            spec, out, runs=runs, scheduler=args.scheduler, workers=args.workers, resume=args.resume
+            spec,
+            out,
+            runs=runs,
+            scheduler=args.scheduler,
+            workers=args.workers,
+            resume=args.resume,
+            plant_host=args.plant_host,
         )
     except ValueError as exc:
         print(f"ffb campaign: error: {exc}", file=sys.stderr)
@@ -162,6 +168,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="results directory, a Parquet dataset of part files (default NAME.parquet)",
     )
     p.add_argument("--resume", action="store_true", help="run only the indices missing from --out")
+    p.add_argument(
+        "--plant-host",
+        choices=("memory", "process"),
+        default="memory",
+        help="where each run's plant runs: in the worker behind an in-memory MAVLink pipe "
+        "(memory, default, fastest) or as an ffb-sitl child process over UDP (process); "
+        "the rows are the same",
+    )
     p.add_argument("--figures", metavar="DIR", help="report: write the figures (PNG) into DIR")
     p.add_argument("--json", metavar="PATH", help="report: also write the analysis as JSON")
     p.set_defaults(func=_campaign)
