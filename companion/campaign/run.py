@@ -17,6 +17,7 @@ row with ``status = "error"`` and the error text, never a missing row.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import shlex
@@ -202,6 +203,28 @@ def _thread_launcher():
     return launcher
 
 
+#: Loggers of the flight itself: its failsafes, the vehicle's STATUSTEXTs, the plant's reports.
+RUN_LOGGERS = ("companion", "sitl_plant", "mavlink_defs")
+
+
+@contextlib.contextmanager
+def _run_logs_quiet():
+    """Errors only from the flight's loggers while a run flies (their levels restored after).
+
+    What a run's warnings say (failsafes, a crashed plant) is in its row; printed,
+    hundreds of them would bury the campaign's progress line.
+    """
+    loggers = [logging.getLogger(name) for name in RUN_LOGGERS]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(max(logging.ERROR, lg.getEffectiveLevel()))
+    try:
+        yield
+    finally:
+        for lg, level in zip(loggers, levels):
+            lg.setLevel(level)
+
+
 def parameter_columns(spec: CampaignSpec, index: int, p: RunParams | None = None) -> dict[str, Any]:
     """The columns of run ``index`` that its spec alone decides: index, seed, factors, replay."""
     p = p if p is not None else run_params(spec, index)
@@ -233,7 +256,8 @@ def run(spec: CampaignSpec, index: int, plant_host: str = "memory") -> dict[str,
     argv = demo_arguments(spec, p)
     t0, c0 = time.monotonic(), time.process_time()
     try:
-        result = _fly(spec, argv, plant_host)
+        with _run_logs_quiet():
+            result = _fly(spec, argv, plant_host)
         s = result.summary
         row.update(_flatten(s))
         row.update(_trace(result.log, SUMMARY_CHANNELS[spec.vehicle]))

@@ -116,3 +116,29 @@ def test_report_prints_intervals_and_writes_figures(first, tmp_path, capsys):
     assert "cdf_model_match_max_x.png" in names
     assert any(n.startswith("pass_rate_") for n in names)
     assert all((figs / n).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for n in names)
+
+
+def test_a_run_hosted_in_the_worker_gives_the_row_of_a_plant_child(caplog):
+    import logging
+
+    from companion.campaign.run import RUN_LOGGERS, run
+
+    levels = [logging.getLogger(n).level for n in RUN_LOGGERS]
+    with caplog.at_level(logging.DEBUG):
+        in_memory = run(SPEC, 5, plant_host="memory")
+        child = run(SPEC, 5, plant_host="process")
+    assert in_memory["status"] == child["status"] == "ok"
+
+    def same(row: dict) -> dict:  # NaN (no overshoot figure) equal to NaN
+        return {k: "nan" if v != v else v for k, v in flight_columns(row).items()}
+
+    assert same(in_memory) == same(child)
+    # the flight's own warnings stay out of the campaign's terminal (the row has them) ...
+    assert not [
+        r
+        for r in caplog.records
+        if r.name.split(".")[0] in RUN_LOGGERS and r.levelno < logging.ERROR
+    ]
+    assert [logging.getLogger(n).level for n in RUN_LOGGERS] == levels  # ... and only meanwhile
+    with pytest.raises(ValueError, match="plant_host must be one of"):
+        run(SPEC, 5, plant_host="thread")
