@@ -19,6 +19,11 @@ is the vehicle profile's (:meth:`companion.vehicles.profile.VehicleProfile.safe_
   motors at hover speed) for ``hover_hold_s``, then a descent with
   ``descent_thrust_fraction`` of the hover thrust. It is open loop on purpose: it
   must not depend on the state or the law that just failed.
+
+Clocks: ``now`` is the companion's monotonic time (s), which the state timeout
+counts in. The safe output's schedule counts from ``output_t`` (default
+``now``); in lockstep the loop passes plant time there, so the hover hold and
+the descent fall on the same frames in every run of the same flight.
 """
 
 from __future__ import annotations
@@ -84,6 +89,7 @@ class Failsafe:
         self.reason = ""
         self._cause = FailsafeCause.INVALID_STATE  # of the current (or last) episode
         self._entered_at = -math.inf
+        self._output_from = -math.inf  # the safe output's schedule starts here (output_t)
         self._last_valid: float | None = None
 
     @property
@@ -114,11 +120,16 @@ class Failsafe:
         return None
 
     def enter(
-        self, now: float, reason: str, cause: FailsafeCause = FailsafeCause.INVALID_STATE
+        self,
+        now: float,
+        reason: str,
+        cause: FailsafeCause = FailsafeCause.INVALID_STATE,
+        output_t: float | None = None,
     ) -> Transition | None:
         """Enter failsafe (no-op if already in it) for ``cause``, ``reason`` saying the detail.
 
-        Returns the transition, if any.
+        ``output_t`` (s, default ``now``) starts the safe output's schedule
+        (:meth:`safe_output` then takes the same clock). Returns the transition, if any.
         """
         if self.active:
             return None
@@ -127,6 +138,7 @@ class Failsafe:
         self.reason = reason
         self._cause = cause
         self._entered_at = now
+        self._output_from = now if output_t is None else output_t
         _log.warning("failsafe entered: %s", reason)
         return Transition("failsafe_enter", reason, now, cause)
 
@@ -144,17 +156,24 @@ class Failsafe:
         """A valid state arrived at ``now`` (monotonic s): restarts the timeout."""
         self._last_valid = now
 
-    def tick(self, now: float) -> Transition | None:
-        """Check the state timeout at ``now``; the clock starts at the first valid state."""
+    def tick(self, now: float, output_t: float | None = None) -> Transition | None:
+        """Check the state timeout at ``now``; the clock starts at the first valid state.
+
+        ``output_t``: as for :meth:`enter`, if the timeout enters failsafe.
+        """
         if self._last_valid is None or self.active:
             return None
         if now - self._last_valid > self.cfg.state_timeout_s:
             return self.enter(
-                now, f"no state for {1e3 * self.cfg.state_timeout_s:.0f} ms", FailsafeCause.NO_STATE
+                now,
+                f"no state for {1e3 * self.cfg.state_timeout_s:.0f} ms",
+                FailsafeCause.NO_STATE,
+                output_t,
             )
         return None
 
     # -- output -----------------------------------------------------------------------------
-    def safe_output(self, now: float) -> np.ndarray:
-        """The safe actuator setpoints (physical units) at ``now``."""
-        return self.profile.safe_output(now - self._entered_at, self.cfg)
+    def safe_output(self, output_t: float) -> np.ndarray:
+        """The safe actuator setpoints (physical units) at ``output_t`` (the clock given to
+        :meth:`enter`: monotonic s by default, plant s in lockstep)."""
+        return self.profile.safe_output(output_t - self._output_from, self.cfg)

@@ -151,6 +151,14 @@ class Loop:
         assert self._t0_us is not None, "plant time before the first frame"
         return (frame.time_usec - self._t0_us) / 1e6
 
+    def _output_clock(self, now: float, time_usec: int) -> float:
+        """The clock of the failsafe's safe-output schedule: plant time (s) of the frame
+        ``time_usec`` in lockstep (so a run's commands do not depend on the machine's
+        speed), else ``now`` (monotonic s)."""
+        if self.cfg.lockstep and self._t0_us is not None and time_usec >= 0:
+            return (time_usec - self._t0_us) / 1e6
+        return now
+
     def _event(self, transition: Transition | None, plant_t: float) -> None:
         if transition is None:
             return
@@ -215,7 +223,7 @@ class Loop:
         r_fed = self.traj.reference(t)
         r = self._desired(t) if self._desired is not None else r_fed
         res, transition = self._control(frame, r_fed, start)
-        out = self._output(res, start)
+        out = self._output(res, self._output_clock(start, frame.time_usec))
         computed = self.clock()
         self._send(out, frame)
         sent = self.clock()
@@ -235,8 +243,9 @@ class Loop:
         """
         fs = self.failsafe
         reason = fs.validate(frame)
+        at = self._output_clock(now, frame.time_usec)
         if reason is not None:
-            return None, fs.enter(now, reason, FailsafeCause.INVALID_STATE)
+            return None, fs.enter(now, reason, FailsafeCause.INVALID_STATE, at)
         fs.mark_fresh(now)
         if fs.active and not self._resumable(frame):
             self.law.reset(frame)  # restart from this state; the reference resumes through N
@@ -244,15 +253,16 @@ class Loop:
             res = self.law.step(r, frame)
         except ControlLawError as exc:
             reason = f"control law refused: {exc}"
-            return None, fs.enter(now, reason, FailsafeCause.CONTROL_FAILED)
+            return None, fs.enter(now, reason, FailsafeCause.CONTROL_FAILED, at)
         self._last_ctrl_us = frame.time_usec
         return res, fs.leave(now)
 
-    def _output(self, res: StepResult | None, now: float) -> _Output:
-        """The law's command, or the failsafe's safe output when there is no result."""
+    def _output(self, res: StepResult | None, output_t: float) -> _Output:
+        """The law's command, or the failsafe's safe output at ``output_t`` when there is
+        no result (:meth:`_output_clock`)."""
         if res is not None:
             return _Output(res.command, res.normalised, res.saturated)
-        cmd = self.failsafe.safe_output(now)
+        cmd = self.failsafe.safe_output(output_t)
         return _Output(cmd, self.law.normalise(cmd), np.zeros(len(cmd), dtype=bool))
 
     def _send(self, out: _Output, frame: StateFrame) -> None:
@@ -441,7 +451,8 @@ class Loop:
         """No fresh frame this poll: timeout check and the failsafe output at the loop rate."""
         fs = self.failsafe
         was = fs.active
-        transition = fs.tick(now)
+        at = self._output_clock(now, self._last_us)
+        transition = fs.tick(now, at)
         t = (self._last_us - self._t0_us) / 1e6 if self._t0_us is not None else 0.0
         self._forward_vehicle_reports(t)
         if transition is not None and not was:
@@ -451,7 +462,7 @@ class Loop:
             )
         if fs.active and now - self._last_safe_send >= self.cfg.dt:
             self._last_safe_send = now
-            self.link.send_actuators(self.law.normalise(fs.safe_output(now)), max(self._last_us, 0))
+            self.link.send_actuators(self.law.normalise(fs.safe_output(at)), max(self._last_us, 0))
 
     # -- the run ----------------------------------------------------------------------------
     def _wait_first(self) -> StateFrame:
@@ -486,7 +497,9 @@ class Loop:
                     _log.warning("%s", why)
                     self.tel.publish("events", 0.0, kind="waiting", detail=why, count=1)
                 if self.link.may_send_actuators:  # armed, mode not yet active (PX4 offboard order)
-                    safe = self.law.normalise(self.failsafe.safe_output(now))
+                    safe = self.law.normalise(
+                        self.failsafe.safe_output(self._output_clock(now, self._last_us))
+                    )
                     streamed = frames[-1].time_usec
                     self.link.send_actuators(safe, streamed)
         if streamed is not None:  # stopped while streaming the safe output: release too
@@ -500,7 +513,10 @@ class Loop:
         now = self.clock()
         try:
             self.link.send_actuators(
-                self.law.normalise(self.failsafe.safe_output(now)), self._last_us
+                self.law.normalise(
+                    self.failsafe.safe_output(self._output_clock(now, self._last_us))
+                ),
+                self._last_us,
             )
             self.link.release_outputs(self._last_us)
         except Exception as exc:  # the link may be the reason for the stop

@@ -110,3 +110,43 @@ def test_link_drop_of_one_second_real_time_enter_and_leave():
     ip = res.log.channels.index("pitch")
     tail = res.log.t > res.log.t[-1] - 0.5
     assert np.max(np.abs(res.log.output[tail, ip] - res.log.nominal[tail, ip])) < 0.05
+
+
+def _lockstep_failsafe_flight(clock_scale: float):
+    """A lockstep tri-rotor flight in and out of failsafe (tilt limit 0.8 mrad, 50 ms
+    hover hold), with the companion's clock running ``clock_scale`` times real time."""
+    cfg = LoopConfig(
+        vehicle="trirotor",
+        duration_s=3.0,
+        lockstep=True,
+        failsafe=FailsafeConfig(state_timeout_s=1e3, max_tilt_rad=0.0008, hover_hold_s=0.05),
+    )
+    law, _ = build_law("trirotor", "ffb", cfg.dt)
+    opts = PlantOptions(vehicle="trirotor", lockstep=True, uncertainty="paper")
+    with PlantProcess(opts, in_process=True) as plant:
+        link = MavlinkLink(LinkConfig(connection=plant.connection))
+        link.open()
+        loop = Loop(
+            cfg,
+            link,
+            law,
+            make_trajectory("helix", "trirotor"),
+            clock=lambda: time.monotonic() * clock_scale,
+        )
+        try:
+            res = loop.run()
+        finally:
+            link.close()
+    return res
+
+
+def test_lockstep_safe_output_follows_plant_time_not_the_machine():
+    """In lockstep the safe output's hover hold and descent fall on the same frames
+    whatever the machine's speed: the flight is a function of its options alone."""
+    slow, fast = _lockstep_failsafe_flight(0.01), _lockstep_failsafe_flight(100.0)
+    in_failsafe = slow.log.extra["failsafe"]
+    assert in_failsafe.sum() > 50 and slow.summary["failsafe_events"] >= 1
+    hover = slow.log.actuators[in_failsafe][:, 0].max()
+    assert (slow.log.actuators[in_failsafe][:, 0] < hover).any()  # it reached the descent
+    np.testing.assert_array_equal(slow.log.actuators, fast.log.actuators)
+    np.testing.assert_array_equal(slow.log.output, fast.log.output)
