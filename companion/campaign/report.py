@@ -208,6 +208,13 @@ def format_report(a: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _unit(key: str) -> str:
+    """The unit of a figure column: m for x/y/z, rad for the angles, 1 for fractions."""
+    if key.startswith("peak_frac_"):
+        return "fraction of limit"
+    return "m" if key.rsplit("_", 1)[-1] in ("x", "y", "z") else "rad"
+
+
 def write_figures(
     rows: Sequence[dict[str, Any]], analysis: dict[str, Any], out_dir: str | Path
 ) -> list[Path]:
@@ -240,12 +247,16 @@ def write_figures(
     ]
     for key in keys:
         fig, ax = plt.subplots(figsize=(5, 3.4))
+        spread: list[float] = []
         for m in modes:
             v = np.sort(_values([r for r in rows if r["mode"] == m], key))
             v = v[np.isfinite(v)]
             if v.size:
                 ax.step(v, np.arange(1, v.size + 1) / v.size, where="post", label=m)
-        ax.set_xlabel(key)
+                spread += [float(v[0]), float(v[-1])]
+        if spread and min(spread) > 0 and max(spread) > 100 * min(spread):
+            ax.set_xscale("log")  # crashed flights lie decades beyond the rest
+        ax.set_xlabel(f"{key} ({_unit(key)})")
         ax.set_ylabel("fraction of runs")
         ax.set_title(f"CDF of {key}")
         ax.grid(True, alpha=0.3)
