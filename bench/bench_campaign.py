@@ -9,6 +9,7 @@ factor (simulated s per wall s over all workers). Asserts nothing.
 Target (2-core machine): 200 runs of 25 s in under 4 minutes (aggregate 21x).
 
     python bench/bench_campaign.py [--runs 20] [--seconds 25] [--workers K]
+                                   [--plant-host memory|process]
 """
 
 from __future__ import annotations
@@ -35,13 +36,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runs", type=int, default=20, help="number of runs (default 20)")
     ap.add_argument("--seconds", type=float, default=25.0, help="flight length, s (default 25)")
     ap.add_argument("--workers", type=int, default=None, help="workers (default one per core)")
+    ap.add_argument(
+        "--plant-host",
+        choices=("memory", "process"),
+        default="memory",
+        help="each run's plant in the worker (memory pipe, default) or an ffb-sitl child (UDP)",
+    )
     args = ap.parse_args(argv)
     spec = dataclasses.replace(
         spec_from_dict(tomllib.loads(EXAMPLE_SPEC)), duration_s=args.seconds, runs=args.runs
     )
     with tempfile.TemporaryDirectory(prefix="ffb-bench-campaign-") as tmp:
         out = Path(tmp) / "results.parquet"
-        outcome = run_campaign(spec, out, workers=args.workers, stream=sys.stderr)
+        outcome = run_campaign(
+            spec, out, workers=args.workers, stream=sys.stderr, plant_host=args.plant_host
+        )
         rows = read_table(out).to_pylist()
     wall = outcome.wall_s
     sim = sum(r["duration_s"] for r in rows if r["status"] == "ok")
