@@ -36,6 +36,8 @@ CONNECT_PREFIX = "memout:"
 
 #: Largest datagram an end accepts (bytes), as UDP's payload limit.
 MAX_DATAGRAM = 65507
+#: Datagrams an inbox holds; more are dropped, as a full socket buffer drops them.
+MAX_QUEUED = 4096
 
 _LOCK = threading.Lock()
 _PIPES: dict[str, _Pipe] = {}
@@ -135,11 +137,12 @@ class MemoryConnection(mavutil.mavudp):
             return b""
 
     def write(self, buf: bytes | bytearray) -> None:
-        """Send one datagram to the other end (dropped, as on UDP, while it is not attached)."""
+        """Send one datagram to the other end (dropped, as on UDP, while it is not attached,
+        when it is larger than :data:`MAX_DATAGRAM` or when the inbox is full)."""
         if self._closed:
             return
         peer = self.peer
-        if peer is None or len(buf) > MAX_DATAGRAM:
+        if peer is None or len(buf) > MAX_DATAGRAM or len(peer.inbox) >= MAX_QUEUED:
             return
         peer.inbox.append(bytes(buf))
         hook = peer.on_receive

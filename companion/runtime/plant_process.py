@@ -121,7 +121,8 @@ class PlantProcess:
     Args:
         opts: the plant's options.
         port: the plant's UDP port on 127.0.0.1 (default: a free one).
-        log_path: file for the plant's stdout and stderr (default: discarded).
+        log_path: file for the plant's stdout and stderr (default: discarded); an
+            in-process plant logs through this process's logging instead.
         die_with_parent: SIGTERM the plant when the starting thread dies (Linux).
         launcher: fork the plant from this warm launcher instead of starting
             ``ffb-sitl`` (the same ``main`` and options, without a Python start-up);

@@ -72,6 +72,9 @@ def test_writes_without_a_peer_or_too_large_are_dropped() -> None:
         assert b.inbox == type(b.inbox)()
         a.write(b"x" * (memory.MAX_DATAGRAM + 1))
         assert not b.select(0.0)
+        for k in range(memory.MAX_QUEUED + 10):  # a reader that never reads: bounded
+            a.write(k.to_bytes(2, "little"))
+        assert len(b.inbox) == memory.MAX_QUEUED and b.recv() == b"\x00\x00"
         b.close()
     finally:
         a.close()
