@@ -223,7 +223,7 @@ class Loop:
         r_fed = self.traj.reference(t)
         r = self._desired(t) if self._desired is not None else r_fed
         res, transition = self._control(frame, r_fed, start)
-        out = self._output(res, self._output_clock(start, frame.time_usec))
+        out = self._output(res, start, frame)
         computed = self.clock()
         self._send(out, frame)
         sent = self.clock()
@@ -243,8 +243,8 @@ class Loop:
         """
         fs = self.failsafe
         reason = fs.validate(frame)
-        at = self._output_clock(now, frame.time_usec)
         if reason is not None:
+            at = self._output_clock(now, frame.time_usec)
             return None, fs.enter(now, reason, FailsafeCause.INVALID_STATE, at)
         fs.mark_fresh(now)
         if fs.active and not self._resumable(frame):
@@ -253,16 +253,17 @@ class Loop:
             res = self.law.step(r, frame)
         except ControlLawError as exc:
             reason = f"control law refused: {exc}"
+            at = self._output_clock(now, frame.time_usec)
             return None, fs.enter(now, reason, FailsafeCause.CONTROL_FAILED, at)
         self._last_ctrl_us = frame.time_usec
         return res, fs.leave(now)
 
-    def _output(self, res: StepResult | None, output_t: float) -> _Output:
-        """The law's command, or the failsafe's safe output at ``output_t`` when there is
-        no result (:meth:`_output_clock`)."""
+    def _output(self, res: StepResult | None, now: float, frame: StateFrame) -> _Output:
+        """The law's command, or the failsafe's safe output when there is no result (on
+        the clock of :meth:`_output_clock`)."""
         if res is not None:
             return _Output(res.command, res.normalised, res.saturated)
-        cmd = self.failsafe.safe_output(output_t)
+        cmd = self.failsafe.safe_output(self._output_clock(now, frame.time_usec))
         return _Output(cmd, self.law.normalise(cmd), np.zeros(len(cmd), dtype=bool))
 
     def _send(self, out: _Output, frame: StateFrame) -> None:
