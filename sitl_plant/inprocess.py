@@ -69,7 +69,6 @@ class InProcessPlant:
         self.busy_s = 0.0  # time (s) spent answering, in the caller's thread
         self._started = False
         self._closed = False
-        self._last_sent = 0.0
 
     def _on_receive(self) -> None:
         """A datagram arrived: check it; the first one starts the run, a command is answered."""
@@ -84,10 +83,8 @@ class InProcessPlant:
         elif not self._started:  # the companion was heard: the run begins (as wait_for_companion)
             self._started = True
             server.lockstep_begin()
-            self._last_sent = server.clock()
         elif commands:
             server.lockstep_answer(commands[-1])
-            self._last_sent = server.clock()
         self.busy_s += time.perf_counter() - t0
 
     def _on_idle(self, timeout_s: float) -> None:
@@ -96,9 +93,7 @@ class InProcessPlant:
         if self._closed or not self._started or server.done():
             return
         server.housekeeping()
-        if server.clock() >= self._last_sent + server.sc.resend_s:
-            server.publish_frame()
-            self._last_sent = server.clock()
+        server.lockstep_resend_if_due()
 
     @property
     def frames(self) -> int:

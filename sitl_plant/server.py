@@ -328,6 +328,7 @@ class PlantServer:
             else None
         )
         self._frame_lost = False  # the frame just published was lost on the link
+        self._last_published = -math.inf  # clock() when a frame was last published (s)
         self._observed_k = -1  # the frame whose state is in _observed (re-sends repeat it)
         self._observed: tuple[list[float], list[float]] = ([], [])
         # one datagram per frame, unsigned, all three messages: packed by state_frame_bytes
@@ -400,6 +401,7 @@ class PlantServer:
                 for msg in msgs:
                     self.link.send(msg)
         self.counters.frames += 1
+        self._last_published = self.clock()
         self.saturated = False  # the flag covers one control period
         if self.plant.crashed and not self._crash_reported:
             self._crash_reported = True
@@ -637,17 +639,20 @@ class PlantServer:
 
     def _run_lockstep(self) -> None:
         self.lockstep_begin()
-        last_sent = self.clock()
         while not self.done():
-            commands = self.poll(min(0.1, max(0.0, last_sent + self.sc.resend_s - self.clock())))
+            wait = self._last_published + self.sc.resend_s - self.clock()
+            commands = self.poll(min(0.1, max(0.0, wait)))
             self.housekeeping()
-            if not commands:
-                if self.clock() >= last_sent + self.sc.resend_s:
-                    self.publish_frame()
-                    last_sent = self.clock()
-                continue
-            self.lockstep_answer(commands[-1])
-            last_sent = self.clock()
+            if commands:
+                self.lockstep_answer(commands[-1])
+            else:
+                self.lockstep_resend_if_due()
+
+    def lockstep_resend_if_due(self) -> None:
+        """Lockstep: publish the unanswered frame again once ``resend_s`` (wall s) has passed
+        since it was last sent (a re-send repeats its frame)."""
+        if self.clock() >= self._last_published + self.sc.resend_s:
+            self.publish_frame()
 
     def lockstep_begin(self) -> None:
         """Lockstep: publish the first state frame (and any the link loses after it)."""
