@@ -198,13 +198,16 @@ class PlantProcess:
         """Start the child (its stderr goes to ``log_path`` or is discarded), or the host.
 
         Raises:
-            RuntimeError: the child exited at once (its options were refused).
-            ValueError: the in-process host refused the options.
+            RuntimeError: the child exited at once, or the in-process host refused
+                the options (the message says why).
         """
         if self.in_process:
             from companion.runtime.plant_host import plant_host
 
-            self.hosted = plant_host("memory")(self.args()[len(sitl_command()) :])
+            try:
+                self.hosted = plant_host("memory")(self.args()[len(sitl_command()) :])
+            except (ValueError, LookupError) as exc:
+                raise RuntimeError(f"the in-process plant did not start: {exc}") from exc
             return self
         if self.launcher is not None:
             self.proc = self.launcher.start(self.args()[len(sitl_command()) :], self._log_path)

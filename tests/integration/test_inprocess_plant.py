@@ -84,6 +84,11 @@ def test_in_process_host_refuses_what_it_cannot_run() -> None:
         host(["--lockstep", "--mavlink", "udpin:127.0.0.1:0"])
     with pytest.raises(ValueError, match="lockstep only"):
         PlantProcess(PlantOptions(lockstep=False), in_process=True)
+    refused = PlantProcess(PlantOptions(lockstep=True, extra=["--link-loss", "2"]), in_process=True)
+    with pytest.raises(
+        RuntimeError, match="in-process plant did not start: loss_command must be a probability"
+    ):
+        refused.start()
     with pytest.raises(LookupError, match="no in-process plant host 'nope'"):
         plant_host("nope")
     assert not memory._PIPES
