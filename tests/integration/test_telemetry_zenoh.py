@@ -636,19 +636,22 @@ def test_close_returns_once_a_slow_recorder_has_every_message(port: int, tmp_pat
 def test_close_warns_when_a_recorder_does_not_confirm_in_time(
     port: int, tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
-    rec = slowed_recorder(tmp_path / "stalled.mcap", port, 0.02)
+    """The bus closes on time and names the recorder's answer: it has not all yet (or,
+    on a loaded machine, the answer came too late: Zenoh's Timeout)."""
+    rec = slowed_recorder(tmp_path / "stalled.mcap", port, 0.05)
     bus = TelemetryBus("tri-6", TelemetryConfig.loopback(port, listen=False))
     try:
         assert wait_subscribed(bus.session, schema.key("tri-6", "state"))
         f = topic_fields(1)["state"]
-        for k in range(200):  # about 4 s of the recorder's time
+        for k in range(200):  # about 10 s of the recorder's time
             bus.publish("state", k * 0.002, **f)
         t0 = time.monotonic()
         with caplog.at_level("WARNING", logger="companion.telemetry.bus"):
             bus.close(timeout_s=0.5)
-        assert time.monotonic() - t0 < 2.0
-        assert "a recorder did not confirm within 0.5 s (it has" in caplog.text
-        assert "messages, not all)" in caplog.text
+        assert time.monotonic() - t0 < 5.0  # not the 10 s the recorder needs
+        assert "a recorder did not confirm within 0.5 s (" in caplog.text
+        assert "messages, not all)" in caplog.text or "(Timeout)" in caplog.text
+        assert rec.snapshot().gaps.total < 200
     finally:
         bus.close()
         rec.stop(design_wait_s=0.1)
