@@ -35,6 +35,7 @@ from typing import Any
 from mavlink_defs import load_dialect
 from mavlink_defs.fastdecode import FastDecoder
 from mavlink_defs.fastencode import MessageCodec, pack_v2
+from mavlink_defs.fixedframes import FixedFrames
 from mavlink_defs.frames import flip_axes
 from mavlink_defs.signing import REJECT_PREFIX, SigningPolicy
 
@@ -163,10 +164,26 @@ class _Decoded:
 
 def _decoded_commands(data: bytes, dialect: ModuleType) -> list[_Decoded] | None:
     """The commands of a datagram made of command frames only (no message objects built),
-    or ``None`` for any other datagram (then :func:`decode_datagram` reads it)."""
+    or ``None`` for any other datagram (then :func:`decode_datagram` reads it).
+
+    The usual datagram, one whole HIL_ACTUATOR_CONTROLS, is read with one struct
+    (:class:`FixedFrames`); any other through :class:`FastDecoder`.
+    """
     if not data:
         return None
-    got = _command_decoder(dialect).fields(bytes(data))
+    data = bytes(data)
+    layout = _hil_layout(dialect)
+    v = layout.unpack(data)
+    if v is not None:  # wire order: time_usec, flags, controls[16], mode
+        at, src = layout.payload_at[0], layout.sender_at[0]
+        fields = {
+            "time_usec": v[at],
+            "controls": list(v[at + 2 : at + 18]),
+            "mode": v[at + 18],
+            "flags": v[at + 1],
+        }
+        return [_Decoded("HIL_ACTUATOR_CONTROLS", v[src], v[src + 1], fields)]
+    got = _command_decoder(dialect).fields(data)
     if got is None:
         return None
     out = []
@@ -174,6 +191,12 @@ def _decoded_commands(data: bytes, dialect: ModuleType) -> list[_Decoded] | None
         cls = dialect.mavlink_map[msg_id]
         out.append(_Decoded(cls.msgname, system, component, dict(zip(cls.fieldnames, values))))
     return out
+
+
+@lru_cache(maxsize=4)
+def _hil_layout(dialect: ModuleType) -> FixedFrames:
+    """The fixed layout of a datagram of one whole HIL_ACTUATOR_CONTROLS in ``dialect``."""
+    return FixedFrames(dialect, ("HIL_ACTUATOR_CONTROLS",))
 
 
 @lru_cache(maxsize=4)
@@ -300,6 +323,12 @@ def state_frame(
 
 
 @lru_cache(maxsize=4)
+def _frame_layout(dialect: ModuleType) -> FixedFrames:
+    """The fixed layout of a whole state frame (no payload truncated) in ``dialect``."""
+    return FixedFrames(dialect, ("ATTITUDE", "LOCAL_POSITION_NED", "FFB_ACTUATOR_STATE"))
+
+
+@lru_cache(maxsize=4)
 def _frame_codecs(dialect: ModuleType) -> tuple[MessageCodec, MessageCodec, MessageCodec]:
     """The codecs of ATTITUDE, LOCAL_POSITION_NED and FFB_ACTUATOR_STATE in ``dialect``."""
     names = ("ATTITUDE", "LOCAL_POSITION_NED", "FFB_ACTUATOR_STATE")
@@ -323,30 +352,36 @@ def state_frame_bytes(
     ``mav.seq`` by 3), without building message objects: the plant's send path
     of every lockstep frame. The NED/FRD conversion is :func:`flip_axes` on floats.
     """
-    att_codec, pos_codec, act_codec = _frame_codecs(dialect)
     ms = (time_usec // 1000) & 0xFFFFFFFF
     (r, p, w, rx, ry, rz, px, py, pz, vx, vy, vz) = y
     values = list(actuators) + [0.0] * (8 - len(actuators))
     seq, system, component = mav.seq, mav.srcSystem, mav.srcComponent
     # flip_axes: (x, y, z) -> (x, -y, -z) for attitude, rates, position and velocity
+    att = (ms, r, -p, -w, rx, -ry, -rz)
+    pos = (ms, px, -py, -pz, vx, -vy, -vz)
+    act = (time_usec, *values, vehicle, len(actuators), flags)
+    whole = _frame_layout(dialect).pack(seq, system, component, (att, pos, act))
+    if whole is not None:
+        return whole
+    att_codec, pos_codec, act_codec = _frame_codecs(dialect)  # a payload is truncated
     return (
         pack_v2(
             att_codec,
-            att_codec.payload.pack(ms, r, -p, -w, rx, -ry, -rz),
+            att_codec.payload.pack(*att),
             seq,
             system,
             component,
         )
         + pack_v2(
             pos_codec,
-            pos_codec.payload.pack(ms, px, -py, -pz, vx, -vy, -vz),
+            pos_codec.payload.pack(*pos),
             (seq + 1) % 256,
             system,
             component,
         )
         + pack_v2(
             act_codec,
-            act_codec.payload.pack(time_usec, *values, vehicle, len(actuators), flags),
+            act_codec.payload.pack(*act),
             (seq + 2) % 256,
             system,
             component,

@@ -48,6 +48,7 @@ from companion.runtime.config import LinkConfig
 from mavlink_defs import connect
 from mavlink_defs.fastdecode import FastDecoder
 from mavlink_defs.fastencode import MessageCodec, pack_v2
+from mavlink_defs.fixedframes import FixedFrames
 from mavlink_defs.frames import flip_xyz
 from mavlink_defs.peers import OnePeerUdp
 from mavlink_defs.signing import SigningPolicy, is_signing_rejection
@@ -264,6 +265,7 @@ class MavlinkLink:
         # sitl profile on the fast path: (ATTITUDE, LOCAL_POSITION_NED, FFB_ACTUATOR_STATE) ids,
         # a datagram of exactly these three becomes a StateFrame directly (set by open)
         self._frame_ids: tuple[int, int, int] | None = None
+        self._frame_layout: FixedFrames | None = None  # ... and the layout of a whole one
         self._hil_codec: MessageCodec | None = None  # unsigned: commands packed directly
         self._route_reported = False
         self._do_set_actuator_refused = False
@@ -324,6 +326,7 @@ class MavlinkLink:
                     getattr(dialect, f"MAVLink_{name.lower()}_message").id
                     for name in STATE_MESSAGES
                 )
+                self._frame_layout = FixedFrames(dialect, STATE_MESSAGES)
         if mav.send_callback is None and float(dialect.WIRE_PROTOCOL_VERSION) == 2.0:
             self._hil_codec = MessageCodec.of(dialect, "HIL_ACTUATOR_CONTROLS")
 
@@ -599,7 +602,12 @@ class MavlinkLink:
         FFB_ACTUATOR_STATE from the vehicle with one time stamp; then the frame,
         the counters and the link's state are those :meth:`_handle` gives the three
         messages, without building them. Anything else (``None``) goes that way.
+        A datagram in the frame's fixed layout (no payload truncated) is read with
+        one struct (:class:`FixedFrames`), any other through ``fast``.
         """
+        v = self._frame_layout.unpack(data) if self._frame_layout is not None else None
+        if v is not None:
+            return self._fixed_frame(v, clock)
         got = fast.fields(data)
         if got is None or len(got) != 3:
             return None
@@ -615,14 +623,51 @@ class MavlinkLink:
         t_ms = int(act[0]) // 1000
         if att[0] != t_ms or pos[0] != t_ms:
             return None  # inconsistent: counted on the usual way
+        self._frame_accepted()
+        self._att = _AttitudeFields._make(att)
+        self._pos = _PositionFields._make(pos)
+        return state_from_mavlink(self._att, self._pos, _ActuatorFields(*act), clock())
+
+    def _fixed_frame(self, v: tuple, clock) -> StateFrame | None:
+        """:meth:`_whole_frame` of the values of a datagram in the frame's fixed layout
+        (:meth:`FixedFrames.unpack`): the same checks, state and :class:`StateFrame`
+        (:func:`state_from_mavlink`'s conversion NED/FRD -> NWU/FLU on the floats)."""
+        layout = self._frame_layout
+        assert layout is not None
+        a, p, s = layout.payload_at
+        a_src, p_src, s_src = layout.sender_at
+        if not (
+            self._is_vehicle(v[a_src], v[a_src + 1])
+            and self._is_vehicle(v[p_src], v[p_src + 1])
+            and self._is_vehicle(v[s_src], v[s_src + 1])
+        ):
+            return None
+        t_us = v[s]
+        t_ms = t_us // 1000
+        if v[a] != t_ms or v[p] != t_ms:
+            return None  # inconsistent: counted on the usual way
+        self._frame_accepted()
+        self._att = _AttitudeFields._make(v[a : a + 7])
+        self._pos = _PositionFields._make(v[p : p + 7])
+        # FFB_ACTUATOR_STATE in wire order: time_usec, values[8], vehicle, count, flags
+        n = max(0, min(v[s + 10], 8))
+        return StateFrame(
+            t_us,
+            np.array((v[a + 1], -v[a + 2], -v[a + 3])),
+            np.array((v[a + 4], -v[a + 5], -v[a + 6])),
+            np.array((v[p + 1], -v[p + 2], -v[p + 3])),
+            np.array((v[p + 4], -v[p + 5], -v[p + 6])),
+            np.array(v[s + 1 : s + 1 + n], dtype=float),
+            clock(),
+        )
+
+    def _frame_accepted(self) -> None:
+        """The counters and link state of a whole state frame taken from the vehicle."""
         self.counters.rx_messages += 3
         self._vehicle_heard = True
         if self.udp_peers is not None:
             self.udp_peers.pin()
-        self._att = _AttitudeFields._make(att)
-        self._pos = _PositionFields._make(pos)
         self.counters.frames += 1
-        return state_from_mavlink(self._att, self._pos, _ActuatorFields(*act), clock())
 
     def _is_vehicle(self, src_sys: int, src_comp: int) -> bool:
         """A message from these ids passes :meth:`_handle`'s sender filter (not an echo)."""

@@ -30,13 +30,16 @@ pytestmark = pytest.mark.timeout(30)
 D = load_dialect()
 
 
-def _messages(t_us: int, att_ms: int | None = None, count: int = 6) -> list:
+def _messages(
+    t_us: int, att_ms: int | None = None, count: int = 6, yawspeed: float = -4.5, flags: int = 3
+) -> list:
+    """One state frame; ``yawspeed`` 0.0 or ``flags`` 0 make a payload that MAVLink 2 truncates."""
     ms = t_us // 1000 if att_ms is None else att_ms
     return [
-        D.MAVLink_attitude_message(ms, 0.1, -0.2, 3.0, -0.0, 1e-30, -4.5),
+        D.MAVLink_attitude_message(ms, 0.1, -0.2, 3.0, -0.0, 1e-30, yawspeed),
         D.MAVLink_local_position_ned_message(t_us // 1000, 1.5, -2.5, -1.0, 0.25, 0.0, -0.125),
         D.MAVLink_ffb_actuator_state_message(
-            t_us, [400.5, 401.0, 399.0, 0.1, -0.1, 0.0, 7.0, 8.0], 1, count, 3
+            t_us, [400.5, 401.0, 399.0, 0.1, -0.1, 0.0, 7.0, 8.0], 1, count, flags
         ),
     ]
 
@@ -62,6 +65,10 @@ def _cases() -> list[bytes]:
         bytes(bad_crc),
         _datagram([*_messages(32000), D.MAVLink_heartbeat_message(2, 0, 0, 0, 4, 3)]),
         _datagram(_messages(36000)),  # taken whole again
+        _datagram(_messages(40000, yawspeed=0.0)),  # truncated ATTITUDE: taken, not fixed layout
+        _datagram(_messages(44000, flags=0)),  # truncated FFB_ACTUATOR_STATE: the same
+        _datagram(_messages(48000, yawspeed=0.0), compid=191),  # truncated, our own echo
+        _datagram(_messages(52000, att_ms=51, flags=0)),  # truncated, inconsistent stamps
     ]
 
 
@@ -108,7 +115,7 @@ def test_whole_frame_path_equals_the_message_path() -> None:
     np.testing.assert_array_equal(f.position, [1.5, 2.5, 1.0])
     assert f.actuators is not None and len(f.actuators) == 6
     assert math.isclose(f.actuators[0], 400.5)
-    assert fast_link.counters.frames == 7 and fast_link.counters.frames_inconsistent == 1
+    assert fast_link.counters.frames == 10 and fast_link.counters.frames_inconsistent == 2
 
 
 def test_whole_frame_path_is_taken_for_plain_frames(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -120,6 +127,22 @@ def test_whole_frame_path_is_taken_for_plain_frames(monkeypatch: pytest.MonkeyPa
         taken.append(out is not None)
         return out
 
+    fixed = []
+    original_fixed = MavlinkLink._fixed_frame
+
+    def spy_fixed(self, values, clock):
+        fixed.append(len(taken))  # the case being read
+        return original_fixed(self, values, clock)
+
     monkeypatch.setattr(MavlinkLink, "_whole_frame", spy)
+    monkeypatch.setattr(MavlinkLink, "_fixed_frame", spy_fixed)
     _run(True, _cases())
-    assert taken == [True, False, False, False, True, True, False, False, False, False, True]
+    assert taken == [True, False, False, False, True, True, False, False, False, False, True] + [
+        True,
+        True,
+        False,
+        False,
+    ]
+    # the fixed layout reads every whole frame without a truncated payload (foreign, echo and
+    # inconsistent ones too, then refuses them); truncated ones go through FastDecoder
+    assert fixed == [0, 1, 2, 3, 4, 5, 10]

@@ -32,10 +32,10 @@ TRI = RxPolicy(norm_min=(0.0,) * 3 + (-1.0,) * 3, norm_max=(1.0,) * 6, lockstep=
 LOCK = StampWindow(awaited=4000, newest=4000)
 
 
-def _hil(controls, stamp=4000, system=1, component=191) -> bytes:
+def _hil(controls, stamp=4000, system=1, component=191, mode=128) -> bytes:
     c = list(controls) + [0.0] * (16 - len(controls))
     mav = D.MAVLink(None, system, component)
-    return D.MAVLink_hil_actuator_controls_message(stamp, c, 128, 0).pack(mav)
+    return D.MAVLink_hil_actuator_controls_message(stamp, c, mode, 0).pack(mav)
 
 
 def _sact(controls, stamp=4000, group=0, target=1) -> bytes:
@@ -52,6 +52,8 @@ CASES = [
     _hil(OK, system=2),  # foreign
     _hil([math.nan, *OK[1:]]),  # non-finite
     _hil([*OK, math.inf]),  # non-finite in an unused channel
+    _hil(OK, mode=0),  # its payload truncated: not the one-struct layout
+    _hil(OK, system=2, mode=0),
     _sact(OK),
     _sact(OK, group=1),
     _sact(OK, target=3),
@@ -76,7 +78,7 @@ def test_short_path_gives_the_message_path_events(data: bytes) -> None:
 
 def test_short_path_is_taken_for_command_datagrams_only() -> None:
     taken = [protocol._decoded_commands(d, D) is not None for d in CASES]
-    assert taken == [True] * 10 + [False] * 3
+    assert taken == [True] * 12 + [False] * 3
 
 
 def test_accepted_command_is_the_sent_one() -> None:

@@ -1,0 +1,140 @@
+"""A datagram of whole, unsigned MAVLink 2 frames of fixed types, packed and parsed with one struct.
+
+The lockstep link carries the same datagrams every control step: the plant's
+state frame (ATTITUDE, LOCAL_POSITION_NED, FFB_ACTUATOR_STATE) and the
+companion's HIL_ACTUATOR_CONTROLS. When no payload ends in a zero byte (so
+MAVLink 2 truncates nothing), such a datagram has one fixed layout: header,
+payload and CRC of each frame, one after the other. :class:`FixedFrames`
+reads and writes that layout with a single :class:`struct.Struct` and checks
+every frame (magic, length, flags, message id, CRC-16/MCRF4XX with the CRC
+extra byte), which costs a fraction of decoding the frames one by one.
+
+Anything else (another layout, a truncated payload, a signed or MAVLink 1
+frame, a bad CRC, trailing bytes) is not this codec's: :meth:`FixedFrames.unpack`
+returns ``None`` and :meth:`FixedFrames.pack` returns ``None``, and the caller
+takes its general path (:class:`mavlink_defs.fastdecode.FastDecoder`,
+:func:`mavlink_defs.fastencode.pack_v2`, pymavlink), which gives the same
+messages and bytes.
+
+The unpacked values are a flat tuple: for each frame its header (magic,
+length, incompat flags, compat flags, sequence, system, component, message id
+low 16 bits, high 8 bits), its payload in wire order (arrays flattened), its
+CRC. :attr:`FixedFrames.payload_at` and :attr:`FixedFrames.sender_at` give where
+each frame's payload and sender ids start in it.
+"""
+
+from __future__ import annotations
+
+import operator
+import struct
+from collections.abc import Sequence
+from types import ModuleType
+
+from fastcrc import crc16
+
+_HEADER_FORMAT = "BBBBBBBHB"
+_HEADER_LEN = 10
+_HEADER_FIELDS = 9
+_MAGIC_V2 = 0xFD
+_crc = crc16.mcrf4xx
+_CRC = struct.Struct("<H")
+_NO_CRC = (0,)  # the CRC's place while the frame is packed
+
+
+class FixedFrames:
+    """The fixed layout of a datagram of unsigned MAVLink 2 frames of ``names``, in that order.
+
+    Args:
+        dialect: the pymavlink dialect module.
+        names: message names (e.g. ``("ATTITUDE", "LOCAL_POSITION_NED")``); messages
+            with char fields are refused (their payload is not a row of numbers).
+
+    Raises:
+        ValueError: a name not in the dialect, or a message with char fields.
+    """
+
+    def __init__(self, dialect: ModuleType, names: Sequence[str]) -> None:
+        fmt = "<"
+        index = 0
+        self.names = tuple(names)
+        self.payload_at: list[int] = []
+        self.sender_at: list[int] = []
+        self.payload_fields: list[int] = []
+        check_at: list[int] = []  # magic, length, incompat, id low, id high of each frame
+        expected: list[int] = []
+        self._crc_plan: list[tuple[int, int, bytes, int]] = []  # (start, end, extra, value index)
+        self._ids: list[int] = []
+        self._sizes: list[int] = []
+        offset = 0
+        for name in self.names:
+            cls = getattr(dialect, f"MAVLink_{name.lower()}_message", None)
+            if cls is None:
+                raise ValueError(f"no message {name} in the dialect")
+            payload = cls.unpacker.format.lstrip("<")
+            if "s" in payload or "c" in payload:
+                raise ValueError(f"{name} has char fields: not a fixed layout")
+            size, nvalues = cls.unpacker.size, len(cls.unpacker.unpack(bytes(cls.unpacker.size)))
+            fmt += _HEADER_FORMAT + payload + "H"
+            self._ids.append(cls.id)
+            self._sizes.append(size)
+            check_at += [index, index + 1, index + 2, index + 7, index + 8]
+            expected += [_MAGIC_V2, size, 0, cls.id & 0xFFFF, cls.id >> 16]
+            self.sender_at.append(index + 5)
+            self.payload_at.append(index + _HEADER_FIELDS)
+            self.payload_fields.append(nvalues)
+            crc_value = index + _HEADER_FIELDS + nvalues
+            end = offset + _HEADER_LEN + size
+            self._crc_plan.append((offset + 1, end, bytes((cls.crc_extra,)), crc_value))
+            index = crc_value + 1
+            offset = end + 2
+        self.struct = struct.Struct(fmt)
+        self.size = self.struct.size
+        self._checked = operator.itemgetter(*check_at)
+        self._expected = tuple(expected)
+        self._payload_last = [end - 1 for _, end, _, _ in self._crc_plan]
+        #: header values of each frame for each sequence number, by (system, component)
+        self._headers: dict[tuple[int, int], list[list[tuple[int, ...]]]] = {}
+
+    def unpack(self, data: bytes) -> tuple | None:
+        """The values of ``data`` (layout in the module docstring), or ``None`` if ``data``
+        is not exactly these frames, whole, unsigned, with correct CRCs."""
+        if len(data) != self.size:
+            return None
+        v = self.struct.unpack(data)
+        if self._checked(v) != self._expected:
+            return None
+        for start, end, extra, at in self._crc_plan:
+            if _crc(extra, _crc(data[start:end])) != v[at]:
+                return None
+        return v
+
+    def pack(
+        self, seq: int, system: int, component: int, payloads: Sequence[Sequence[float | int]]
+    ) -> bytes | None:
+        """The datagram of one frame per payload (wire-order values), sequence numbers
+        ``seq``, ``seq + 1``, ... (mod 256), or ``None`` if a payload would be truncated
+        (it ends in a zero byte: :func:`mavlink_defs.fastencode.pack_v2` makes that frame).
+
+        The bytes are those of :func:`~mavlink_defs.fastencode.pack_v2` frame by frame.
+        """
+        headers = self._headers.get((system, component))
+        if headers is None:
+            headers = self._headers[(system, component)] = [
+                [
+                    (_MAGIC_V2, size, 0, 0, k, system, component, msg_id & 0xFFFF, msg_id >> 16)
+                    for k in range(256)
+                ]
+                for msg_id, size in zip(self._ids, self._sizes)
+            ]
+        values: tuple = ()
+        for k, payload in enumerate(payloads):
+            values += headers[k][(seq + k) % 256] + tuple(payload) + _NO_CRC
+        buf = bytearray(self.struct.pack(*values))
+        for (start, end, extra, _), last in zip(self._crc_plan, self._payload_last):
+            if not buf[last]:
+                return None
+            _CRC.pack_into(buf, end, _crc(extra, _crc(buf[start:end])))
+        return bytes(buf)
+
+
+__all__ = ["FixedFrames"]
