@@ -30,7 +30,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from types import ModuleType
-from typing import Any
+from typing import Any, NamedTuple
 
 from mavlink_defs import load_dialect
 from mavlink_defs.fastdecode import FastDecoder
@@ -63,13 +63,13 @@ class RxPolicy:
     plant_system: int = 1
 
 
-@dataclass(frozen=True)
-class StampWindow:
+class StampWindow(NamedTuple):
     """Time stamps (plant time, us) a command may carry right now.
 
     Lockstep: exactly ``awaited``. Real time: between ``last_accepted`` (the
     newest command already applied; equal is allowed) and ``newest`` (the
-    newest state frame published).
+    newest state frame published). A named tuple: the plant makes one per
+    receive, every control step.
     """
 
     awaited: int | None

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import logging
 import math
+import operator
 import select
 import threading
 import time
@@ -369,7 +370,7 @@ class PlantServer:
 
     def to_physical(self, controls: Sequence[float]) -> list[float]:
         """Normalised controls to physical setpoints (rad/s, rad or V)."""
-        return [c * s for c, s in zip(controls, self.spec.scale)]
+        return list(map(operator.mul, controls, self.spec.scale))
 
     def publish_frame(self) -> None:
         """Send ATTITUDE, LOCAL_POSITION_NED, FFB_ACTUATOR_STATE for the current time.

@@ -105,17 +105,21 @@ class Failsafe:
     # -- triggers ---------------------------------------------------------------------------
     def validate(self, frame) -> str | None:
         """Why ``frame`` (a :class:`~companion.runtime.link.StateFrame`) is not usable, or ``None``."""
-        if not frame.is_finite():
+        # every frame passes here: plain floats (3-vectors), cheaper than numpy reductions;
+        # the same test as StateFrame.is_finite, on lists made once
+        att, rates = frame.attitude.tolist(), frame.rates.tolist()
+        vel, pos = frame.velocity.tolist(), frame.position.tolist()
+        act = frame.actuators.tolist() if frame.actuators is not None else []
+        if not all(map(math.isfinite, att + rates + pos + vel + act)):
             return "non-finite state"
-        # every frame passes here: plain floats (3-vectors), cheaper than numpy reductions
         c = self.cfg
-        if _beyond(frame.attitude.tolist()[:2], c.max_tilt_rad):  # roll, pitch
+        if _beyond(att[:2], c.max_tilt_rad):  # roll, pitch
             return f"tilt beyond {c.max_tilt_rad} rad"
-        if _beyond(frame.rates.tolist(), c.max_rate_rad_s):
+        if _beyond(rates, c.max_rate_rad_s):
             return f"body rate beyond {c.max_rate_rad_s} rad/s"
-        if _beyond(frame.velocity.tolist(), c.max_speed_m_s):
+        if _beyond(vel, c.max_speed_m_s):
             return f"speed beyond {c.max_speed_m_s} m/s"
-        if _beyond(frame.position.tolist(), c.max_distance_m):
+        if _beyond(pos, c.max_distance_m):
             return f"position beyond {c.max_distance_m} m"
         return None
 

@@ -267,6 +267,7 @@ class MavlinkLink:
         self._frame_ids: tuple[int, int, int] | None = None
         self._frame_layout: FixedFrames | None = None  # ... and the layout of a whole one
         self._hil_codec: MessageCodec | None = None  # unsigned: commands packed directly
+        self._hil_layout: FixedFrames | None = None  # ... in one struct when not truncated
         self._route_reported = False
         self._do_set_actuator_refused = False
         self._signing: SigningPolicy | None = None
@@ -329,6 +330,7 @@ class MavlinkLink:
                 self._frame_layout = FixedFrames(dialect, STATE_MESSAGES)
         if mav.send_callback is None and float(dialect.WIRE_PROTOCOL_VERSION) == 2.0:
             self._hil_codec = MessageCodec.of(dialect, "HIL_ACTUATOR_CONTROLS")
+            self._hil_layout = FixedFrames(dialect, ("HIL_ACTUATOR_CONTROLS",))
 
     def close(self) -> None:
         """Close the connection, then the signing policy (persists its timestamp). Idempotent."""
@@ -818,8 +820,13 @@ class MavlinkLink:
         """``hil_actuator_controls_send(time_usec, controls, SAFETY_ARMED, 0)`` on an unsigned
         link: the same bytes and bookkeeping as pymavlink's ``MAVLink.send``, packed directly."""
         mav = self._mav
-        payload = codec.payload.pack(time_usec, 0, *controls, _M.MAV_MODE_FLAG_SAFETY_ARMED)
-        buf = pack_v2(codec, payload, mav.seq, mav.srcSystem, mav.srcComponent)
+        values = (time_usec, 0, *controls, _M.MAV_MODE_FLAG_SAFETY_ARMED)  # wire order
+        layout = self._hil_layout
+        buf = layout.pack(mav.seq, mav.srcSystem, mav.srcComponent, (values,)) if layout else None
+        if buf is None:
+            buf = pack_v2(
+                codec, codec.payload.pack(*values), mav.seq, mav.srcSystem, mav.srcComponent
+            )
         mav.file.write(buf)
         mav.seq = (mav.seq + 1) % 256
         mav.total_packets_sent += 1

@@ -8,6 +8,7 @@ hours-long flight costs no more memory than that of a short one.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from operator import mul, sub
 from typing import Any
 
 import numpy as np
@@ -78,12 +79,12 @@ class RunStatistics:
             return
         self._ok += 1
         y = s.y.tolist()
-        e = [a - b for a, b in zip(s.r.tolist(), y)]
-        self._sq_error.add([v * v for v in e])
+        e = list(map(sub, s.r.tolist(), y))
+        self._sq_error.add(list(map(mul, e, e)))
         max_abs_into(self._max_error, e)
         if t >= self.settle_s:
             self._settled += 1
-            max_abs_into(self._model_match, [a - b for a, b in zip(y, s.y_nominal.tolist())])
+            max_abs_into(self._model_match, list(map(sub, y, s.y_nominal.tolist())))
         for ov in self._overshoot:
             if t > ov.quiet_until:
                 ov.add(t, y[ov.channel])
