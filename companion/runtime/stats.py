@@ -137,45 +137,6 @@ class LogHistogram:
         return out
 
 
-class KahanSum:
-    """Compensated running sum of equal-length vectors (error independent of the sample count).
-
-    Kept as Python floats (a few numbers per sample: cheaper than numpy calls); the
-    arithmetic is the same IEEE double arithmetic, element by element.
-    """
-
-    def __init__(self, width: int) -> None:
-        self._total = [0.0] * width
-        self._c = [0.0] * width
-
-    @property
-    def total(self) -> np.ndarray:
-        """The sum so far."""
-        return np.array(self._total)
-
-    def add(self, x: Sequence[float] | np.ndarray) -> None:
-        """Add the vector ``x`` (its length is the width)."""
-        values = x.tolist() if isinstance(x, np.ndarray) else x
-        total, comp = self._total, self._c
-        for j, v in enumerate(values):
-            y = v - comp[j]
-            t = total[j] + y
-            comp[j] = (t - total[j]) - y
-            total[j] = t
-
-
-def max_abs_into(acc: list[float], values: Sequence[float]) -> None:
-    """``acc = numpy.maximum(acc, numpy.abs(values))`` on Python floats, in place.
-
-    As numpy's maximum, a NaN on either side wins (and stays).
-    """
-    for j, v in enumerate(values):
-        v = abs(v)
-        m = acc[j]
-        if v > m or (v != v and m == m):
-            acc[j] = v
-
-
 class StepOvershoot:
     """Largest overshoot (percent of the step size) over every step of one channel, streamed.
 

@@ -7,15 +7,18 @@ hours-long flight costs no more memory than that of a short one.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
-from operator import mul, sub
 from typing import Any
 
 import numpy as np
 
 from companion.runlog import Sample
-from companion.runtime.stats import KahanSum, LogHistogram, StepLike, StepOvershoot, max_abs_into
+from companion.runtime.stats import LogHistogram, StepLike, StepOvershoot
 
+#: Counters of :class:`RunStatistics` (``counts`` of :func:`~companion.runtime.summary_kernel.
+#: accumulate`): every sample, outside failsafe, outside failsafe at or after the settling time.
+STEPS, OK_SAMPLES, SETTLED_SAMPLES = 0, 1, 2
 #: JSON channel order per vehicle (angles in rad, positions in m).
 SUMMARY_CHANNELS = {
     "trirotor": ("x", "y", "z", "roll", "pitch", "yaw"),
@@ -35,7 +38,8 @@ class RunStatistics:
 
     Samples taken in failsafe count for the actuator peaks, the step count and
     the timing figures, not for the error figures (the safe output does not
-    track the reference).
+    track the reference). The per-sample arithmetic is one compiled call
+    (:func:`companion.runtime.summary_kernel.accumulate`).
     """
 
     def __init__(
@@ -45,62 +49,76 @@ class RunStatistics:
         steps: Callable[[float], Sequence[StepLike]],
         settle_s: float = 2.0,
     ) -> None:
+        from companion.runtime import summary_kernel  # numba: not on the design CLI's path
+
         p = len(channels)
         self.channels = list(channels)
         self.actuator_limits = np.asarray(actuator_limits, dtype=float)
         self.settle_s = float(settle_s)
-        self.steps = 0
         self.last_t: float | None = None
-        self._ok = 0  # samples outside failsafe
-        self._settled = 0  # ... and at or after settle_s
-        # plain floats: a step's few numbers cost less as a Python list than as numpy calls
-        self._sq_error = KahanSum(p)
-        self._max_error = [0.0] * p
-        self._model_match = [0.0] * p
-        self._peak = [0.0] * len(self.actuator_limits)
+        self._accumulate = summary_kernel.accumulate
+        self._counts = np.zeros(3, dtype=np.int64)  # steps, outside failsafe, ... and settled
+        self._peak = np.zeros(len(self.actuator_limits))
+        self._sq_total, self._sq_comp = np.zeros(p), np.zeros(p)  # Kahan sum of error^2
+        self._max_error = np.zeros(p)
+        self._model_match = np.zeros(p)
+        self._scratch = np.zeros(p)
         self._overshoot = [StepOvershoot(steps, j) for j in range(p)]
+        self._quiet_until = -math.inf  # no overshoot window needs a sample up to this time
         self.step_us = LogHistogram()
         """Control step cost (state in to command computed), us."""
         self.latency_us = LogHistogram()
         """State received to command sent, us."""
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Run the compiled update once on scratch figures (numba compiles it, or loads
+        it from its cache, now: not in the first control step)."""
+        p, m = len(self._scratch), len(self._peak)
+        zp = np.zeros(p)
+        self._accumulate(
+            0.0, 0.0, False, zp, zp, zp, np.zeros(m), np.zeros(3, dtype=np.int64),
+            np.zeros(m), zp.copy(), zp.copy(), zp.copy(), zp.copy(), zp.copy(),
+        )  # fmt: skip
+
+    @property
+    def steps(self) -> int:
+        """Samples so far (failsafe ones included)."""
+        return int(self._counts[STEPS])
 
     def add(self, s: Sample) -> None:
         """One control step (its ``saturated`` and ``actuator_state`` are not used here).
 
-        The vectors are float64 arrays; the arithmetic is numpy's, element by element
-        on Python floats (the same IEEE double operations).
+        The vectors are float64 arrays (``r``, ``y``, ``y_nominal``: p; ``command``: m).
         """
-        self.steps += 1
-        self.last_t = t = s.t
-        max_abs_into(self._peak, s.command.tolist())
-        self.step_us.add(s.step_us)
+        self.step_us.add(s.step_us)  # first: a NaN timing raises before the sample counts
         self.latency_us.add(s.latency_us)
-        if s.failsafe:
+        self.last_t = t = s.t
+        self._accumulate(
+            t, self.settle_s, s.failsafe, s.r, s.y, s.y_nominal, s.command,
+            self._counts, self._peak, self._sq_total, self._sq_comp,
+            self._max_error, self._model_match, self._scratch,
+        )  # fmt: skip
+        if s.failsafe or t <= self._quiet_until:
             return
-        self._ok += 1
         y = s.y.tolist()
-        e = list(map(sub, s.r.tolist(), y))
-        self._sq_error.add(list(map(mul, e, e)))
-        max_abs_into(self._max_error, e)
-        if t >= self.settle_s:
-            self._settled += 1
-            max_abs_into(self._model_match, list(map(sub, y, s.y_nominal.tolist())))
         for ov in self._overshoot:
             if t > ov.quiet_until:
                 ov.add(t, y[ov.channel])
+        self._quiet_until = min(ov.quiet_until for ov in self._overshoot)
 
     @property
     def actuator_peak(self) -> np.ndarray:
         """Largest ``|command|`` of each actuator so far (physical units)."""
-        return np.array(self._peak)
+        return self._peak.copy()
 
     def channel(self, name: str, duration_s: float) -> dict[str, float | None]:
         """The figures of channel ``name``: overshoot %, rms and max error, model match."""
         j = self.channels.index(name)
-        ok, settled = self._ok, self._settled
+        ok, settled = int(self._counts[OK_SAMPLES]), int(self._counts[SETTLED_SAMPLES])
         return {
             "overshoot_pct": self._overshoot[j].result(duration_s),
-            "rms_error": float(np.sqrt(self._sq_error.total[j] / ok)) if ok else None,
+            "rms_error": float(np.sqrt(self._sq_total[j] / ok)) if ok else None,
             "max_error": float(self._max_error[j]) if ok else None,
             "model_match_max": float(self._model_match[j]) if settled else None,
         }

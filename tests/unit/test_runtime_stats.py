@@ -8,7 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from companion.runtime.stats import KahanSum, LogHistogram, StepOvershoot
+from companion.runtime.stats import LogHistogram, StepOvershoot
+from companion.runtime.summary_kernel import kahan_add, max_abs_into
 
 
 @pytest.mark.parametrize(
@@ -55,12 +56,11 @@ def test_histogram_refuses_bad_input():
 
 
 def test_kahan_sum_of_a_million_small_terms_is_exact_to_rounding():
-    s = KahanSum(2)
+    total, comp = np.zeros(2), np.zeros(2)
     x = np.array([0.1, 1e-8])
-    for _ in range(1_000_000 // 1000):
-        for _ in range(1000):
-            s.add(x)
-    np.testing.assert_allclose(s.total, [1e5, 1e-2], rtol=1e-14)
+    for _ in range(1_000_000):
+        kahan_add(total, comp, x)
+    np.testing.assert_allclose(total, [1e5, 1e-2], rtol=1e-14)
 
 
 @dataclass
@@ -91,24 +91,22 @@ def test_overshoot_follows_each_step_window_and_holds_only_pending_steps():
 
 
 def test_max_abs_into_is_numpy_maximum_of_abs_nan_included() -> None:
-    from companion.runtime.stats import max_abs_into
-
     rng = np.random.default_rng(7)
     special = [np.nan, np.inf, -np.inf, -0.0, 0.0, 1e-300, -1e300]
     acc_np = np.zeros(6)
-    acc = [0.0] * 6
+    acc = np.zeros(6)
     for _ in range(400):
         x = rng.normal(0.0, 3.0, 6)
         if rng.random() < 0.2:
             x[rng.integers(6)] = special[rng.integers(len(special))]
         acc_np = np.maximum(acc_np, np.abs(x))
-        max_abs_into(acc, x.tolist())
-        assert np.array(acc).tobytes() == acc_np.tobytes()
+        max_abs_into(acc, x)
+        assert acc.tobytes() == acc_np.tobytes()
 
 
 def test_kahan_sum_is_the_vector_recurrence_bit_for_bit() -> None:
     rng = np.random.default_rng(8)
-    s = KahanSum(3)
+    s_total, s_comp = np.zeros(3), np.zeros(3)
     total, comp = np.zeros(3), np.zeros(3)
     for _ in range(2000):
         x = rng.normal(0.0, 1.0, 3) * 10.0 ** rng.integers(-8, 8)
@@ -116,8 +114,8 @@ def test_kahan_sum_is_the_vector_recurrence_bit_for_bit() -> None:
         t = total + y
         comp = (t - total) - y
         total = t
-        s.add(x)
-    assert s.total.tobytes() == total.tobytes()
+        kahan_add(s_total, s_comp, x)
+    assert s_total.tobytes() == total.tobytes() and s_comp.tobytes() == comp.tobytes()
 
 
 @pytest.mark.parametrize("seed", range(5))
@@ -149,3 +147,46 @@ def test_a_channel_without_steps_is_quiet_after_its_first_sample() -> None:
     ov = StepOvershoot(lambda h: [], 0)
     ov.add(0.0, 1.0)
     assert ov.quiet_until >= 60.0  # the horizon fetched a block ahead
+
+
+def test_run_statistics_are_the_numpy_recurrences_bit_for_bit() -> None:
+    """The compiled per-sample update against the recurrences written with numpy vectors:
+    failsafe samples (peaks and count only), the settling time's boundary, a NaN output."""
+    from companion.runlog import Sample
+    from companion.runtime.summary import RunStatistics
+
+    rng = np.random.default_rng(12)
+    p, m, settle = 3, 4, 0.5
+    stats = RunStatistics(["a", "b", "c"], np.ones((m, 2)), lambda horizon: [], settle_s=settle)
+    peak, max_err, match = np.zeros(m), np.zeros(p), np.zeros(p)
+    total, comp = np.zeros(p), np.zeros(p)
+    ok = settled = 0
+    for k in range(600):
+        t = k * 0.002
+        r, y, yn = rng.normal(0, 2, p), rng.normal(0, 2, p), rng.normal(0, 2, p)
+        cmd = rng.normal(0, 500, m)
+        if k == 333:
+            y[1] = np.nan
+        failsafe = bool(rng.random() < 0.1)
+        stats.add(Sample(t, r, y, yn, cmd, np.zeros(m, bool), np.zeros(m), failsafe, 10.0, 20.0))
+        peak = np.maximum(peak, np.abs(cmd))
+        if failsafe:
+            continue
+        ok += 1
+        e = r - y
+        max_err = np.maximum(max_err, np.abs(e))
+        yk = e * e - comp
+        tk = total + yk
+        comp = (tk - total) - yk
+        total = tk
+        if t >= settle:
+            settled += 1
+            match = np.maximum(match, np.abs(y - yn))
+    assert stats.steps == 600 and stats.actuator_peak.tobytes() == peak.tobytes()
+    for j, name in enumerate("abc"):
+        figures = stats.channel(name, 1.2)
+        assert figures["max_error"] == max_err[j] or (math.isnan(max_err[j]) and j == 1)
+        assert np.float64(figures["rms_error"]).tobytes() == np.sqrt(total[j] / ok).tobytes()
+        assert np.float64(figures["model_match_max"]).tobytes() == match[j].tobytes()
+    assert math.isnan(stats.channel("b", 1.2)["max_error"])  # a NaN output is never hidden
+    assert 0 < settled < ok < 600

@@ -1,0 +1,74 @@
+"""Compiled (numba) arithmetic of the run summary: one call per control step.
+
+:class:`companion.runtime.summary.RunStatistics` keeps, per output channel, the
+compensated (Kahan) sum of the squared tracking error, the largest ``|error|``
+and the largest ``|y - y_nominal|`` after the settling time, and per actuator
+the largest ``|command|``. :func:`accumulate` updates all of them for one
+sample, in place, with the same IEEE double operations in the same order as
+the element-by-element recurrences they replace (no fast-math: no reordering,
+no fused multiply-add), so the figures are bit for bit those recurrences'.
+
+``maximum of |v|`` follows ``numpy.maximum(acc, numpy.abs(v))``: a NaN on either
+side wins and stays.
+
+This module imports numba; ``cache=True`` keeps the compiled code in
+``__pycache__``.
+"""
+
+from __future__ import annotations
+
+import numba
+
+from companion.runtime.summary import OK_SAMPLES, SETTLED_SAMPLES, STEPS
+
+
+@numba.njit(cache=True)
+def max_abs_into(acc, values):  # pragma: no cover - compiled
+    """``acc = numpy.maximum(acc, numpy.abs(values))`` in place (NaN wins, as numpy's)."""
+    for j in range(values.shape[0]):
+        v = abs(values[j])
+        m = acc[j]
+        if v > m or (v != v and m == m):
+            acc[j] = v
+
+
+@numba.njit(cache=True)
+def kahan_add(total, comp, x):  # pragma: no cover - compiled
+    """``total += x`` per element with Kahan's compensation ``comp`` (both in place)."""
+    for j in range(x.shape[0]):
+        y = x[j] - comp[j]
+        t = total[j] + y
+        comp[j] = (t - total[j]) - y
+        total[j] = t
+
+
+@numba.njit(cache=True)
+def accumulate(
+    t, settle_s, failsafe, r, y, y_nominal, command,
+    counts, peak, sq_total, sq_comp, max_error, model_match, scratch,
+):  # pragma: no cover - compiled  # fmt: skip
+    """One sample into the running figures (all arrays float64 except ``counts``, int64).
+
+    ``t`` plant time (s); ``r``, ``y``, ``y_nominal`` reference, output and nominal
+    output (p); ``command`` actuator setpoints (m, physical units). The peak of
+    ``|command|`` and ``counts[STEPS]`` always; outside failsafe the squared error
+    (Kahan) and the largest ``|r - y|``, and from ``settle_s`` on the largest
+    ``|y - y_nominal|``. ``scratch`` holds p floats.
+    """
+    counts[STEPS] += 1
+    max_abs_into(peak, command)
+    if failsafe:
+        return
+    counts[OK_SAMPLES] += 1
+    p = y.shape[0]
+    for j in range(p):
+        scratch[j] = r[j] - y[j]
+    max_abs_into(max_error, scratch)
+    for j in range(p):
+        scratch[j] = scratch[j] * scratch[j]
+    kahan_add(sq_total, sq_comp, scratch)
+    if t >= settle_s:
+        counts[SETTLED_SAMPLES] += 1
+        for j in range(p):
+            scratch[j] = y[j] - y_nominal[j]
+        max_abs_into(model_match, scratch)
