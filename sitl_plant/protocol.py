@@ -164,26 +164,10 @@ class _Decoded:
 
 def _decoded_commands(data: bytes, dialect: ModuleType) -> list[_Decoded] | None:
     """The commands of a datagram made of command frames only (no message objects built),
-    or ``None`` for any other datagram (then :func:`decode_datagram` reads it).
-
-    The usual datagram, one whole HIL_ACTUATOR_CONTROLS, is read with one struct
-    (:class:`FixedFrames`); any other through :class:`FastDecoder`.
-    """
+    or ``None`` for any other datagram (then :func:`decode_datagram` reads it)."""
     if not data:
         return None
-    data = bytes(data)
-    layout = _hil_layout(dialect)
-    v = layout.unpack(data)
-    if v is not None:  # wire order: time_usec, flags, controls[16], mode
-        at, src = layout.payload_at[0], layout.sender_at[0]
-        fields = {
-            "time_usec": v[at],
-            "controls": list(v[at + 2 : at + 18]),
-            "mode": v[at + 18],
-            "flags": v[at + 1],
-        }
-        return [_Decoded("HIL_ACTUATOR_CONTROLS", v[src], v[src + 1], fields)]
-    got = _command_decoder(dialect).fields(data)
+    got = _command_decoder(dialect).fields(bytes(data))
     if got is None:
         return None
     out = []
@@ -224,11 +208,7 @@ def validate_message(msg: Any, policy: RxPolicy, window: StampWindow) -> RxEvent
             IGNORED, f"ignored {name} from {msg.get_srcSystem()}/{msg.get_srcComponent()}"
         )
     if not from_companion:
-        return Rejected(
-            REJECTED,
-            f"cmd rejected: from {msg.get_srcSystem()}/{msg.get_srcComponent()}, "
-            f"not {policy.companion_system}/{policy.companion_component} ({name})",
-        )
+        return _foreign_command(name, msg.get_srcSystem(), msg.get_srcComponent(), policy)
     if name == "SET_ACTUATOR_CONTROL_TARGET":
         if msg.group_mlx != 0:
             return Rejected(REJECTED, f"cmd rejected: group {msg.group_mlx} != 0 ({name})")
@@ -237,11 +217,26 @@ def validate_message(msg: Any, policy: RxPolicy, window: StampWindow) -> RxEvent
                 REJECTED,
                 f"cmd rejected: target system {msg.target_system} != {policy.plant_system}",
             )
-    controls = list(msg.controls)
+    return _checked_command(name, list(msg.controls), int(msg.time_usec), policy, window)
+
+
+def _foreign_command(name: str, system: int, component: int, policy: RxPolicy) -> Rejected:
+    """The rejection of a command from anyone but the companion."""
+    return Rejected(
+        REJECTED,
+        f"cmd rejected: from {system}/{component}, "
+        f"not {policy.companion_system}/{policy.companion_component} ({name})",
+    )
+
+
+def _checked_command(
+    name: str, controls: list[float], stamp: int, policy: RxPolicy, window: StampWindow
+) -> Command | Rejected:
+    """A command from the companion: finite controls, the stamp the window allows, then
+    the used controls clamped to the policy's limits."""
     n = len(policy.norm_min)
     if not all(map(math.isfinite, controls)):
         return Rejected(REJECTED, f"cmd rejected: non-finite controls ({name}: {controls[:n]})")
-    stamp = int(msg.time_usec)
     if window.awaited is not None:
         if stamp != window.awaited:
             return Rejected(REJECTED, f"cmd rejected: stamp {stamp} != awaited {window.awaited} us")
@@ -258,6 +253,24 @@ def validate_message(msg: Any, policy: RxPolicy, window: StampWindow) -> RxEvent
     return Command(stamp, tuple(clamped), clamped != used, name)
 
 
+def _fixed_layout_command(
+    data: bytes, dialect: ModuleType, policy: RxPolicy, window: StampWindow
+) -> RxEvent | None:
+    """The event of a datagram that is one whole HIL_ACTUATOR_CONTROLS in its fixed layout
+    (:class:`FixedFrames`), as :func:`validate_message` classifies it; ``None`` for any
+    other datagram."""
+    layout = _hil_layout(dialect)
+    v = layout.unpack(data)
+    if v is None:
+        return None
+    at, src = layout.payload_at[0], layout.sender_at[0]
+    name = "HIL_ACTUATOR_CONTROLS"
+    if (v[src], v[src + 1]) != (policy.companion_system, policy.companion_component):
+        return _foreign_command(name, v[src], v[src + 1], policy)
+    # wire order: time_usec, flags, controls[16], mode
+    return _checked_command(name, list(v[at + 2 : at + 18]), v[at], policy, window)
+
+
 def receive(
     data: bytes,
     policy: RxPolicy,
@@ -272,8 +285,12 @@ def receive(
     stream table only for an accepted, correctly signed frame); one it does not
     accept becomes ``Rejected(REJECTED, "signing: <verdict> ...")``.
     """
-    if signing is None:  # the companion's commands, one datagram each: the short way
-        commands = _decoded_commands(data, dialect or load_dialect())
+    if signing is None:  # the companion's commands, one datagram each: the short ways
+        d = dialect or load_dialect()
+        event = _fixed_layout_command(bytes(data), d, policy, window)
+        if event is not None:
+            return [event]
+        commands = _decoded_commands(data, d)
         if commands is not None:
             return [validate_message(m, policy, window) for m in commands]
     out: list[RxEvent] = []

@@ -539,11 +539,8 @@ class PlantServer:
 
     def _stamp_window(self) -> StampWindow:
         """The stamps a command may carry now (lockstep: the frame just published)."""
-        return StampWindow(
-            awaited=self.t_us if self.sc.lockstep else None,
-            newest=self.t_us,
-            last_accepted=self._last_accepted_us,
-        )
+        t = self.t_us
+        return StampWindow(t if self.sc.lockstep else None, t, self._last_accepted_us)
 
     def _count_rejection(self, event: Rejected) -> None:
         if event.counter == MALFORMED:

@@ -79,6 +79,9 @@ def test_short_path_gives_the_message_path_events(data: bytes) -> None:
 def test_short_path_is_taken_for_command_datagrams_only() -> None:
     taken = [protocol._decoded_commands(d, D) is not None for d in CASES]
     assert taken == [True] * 12 + [False] * 3
+    # one whole HIL_ACTUATOR_CONTROLS (no truncated payload) is read in its fixed layout
+    fixed = [protocol._fixed_layout_command(d, D, TRI, LOCK) is not None for d in CASES]
+    assert fixed == [True] * 6 + [False] * 9
 
 
 def test_accepted_command_is_the_sent_one() -> None:
