@@ -98,23 +98,30 @@ class RunLogBuilder:
         #          | failsafe | step_us | latency_us
         self._width = 1 + 3 * p + 3 * m + 3
         self._rows = np.empty((capacity, self._width))
+        from companion.runlog_kernel import write_sample  # numba: only a recording loop needs it
+
+        self._write = write_sample
         self.n = 0
 
     def add(self, s: Sample) -> None:
-        """Append one sample (units as in :class:`RunLog`)."""
+        """Append one sample (units as in :class:`RunLog`; one compiled call).
+
+        Raises:
+            ValueError: a vector whose length is not ``p`` (``r``, ``y``, ``y_nominal``)
+                or ``m`` (``command``, ``saturated``, ``actuator_state``).
+        """
         if self.n == len(self._rows):
             self._rows = np.concatenate([self._rows, np.empty_like(self._rows)])
-        p, m = self.p, self.m
-        row = self._rows[self.n]
-        row[0] = s.t
-        row[1 : 1 + p] = s.r
-        row[1 + p : 1 + 2 * p] = s.y
-        row[1 + 2 * p : 1 + 3 * p] = s.y_nominal
-        k = 1 + 3 * p
-        row[k : k + m] = s.command
-        row[k + m : k + 2 * m] = s.saturated
-        row[k + 2 * m : k + 3 * m] = s.actuator_state
-        row[k + 3 * m :] = (s.failsafe, s.step_us, s.latency_us)
+        if not self._write(
+            self._rows, self.n, s.t, s.r, s.y, s.y_nominal, s.command, s.saturated,
+            s.actuator_state, s.failsafe, s.step_us, s.latency_us,
+        ):  # fmt: skip
+            raise ValueError(
+                f"sample does not fit a row of p={self.p} outputs and m={self.m} actuators: "
+                f"r {len(s.r)}, y {len(s.y)}, y_nominal {len(s.y_nominal)}, "
+                f"command {len(s.command)}, saturated {len(s.saturated)}, "
+                f"actuator_state {len(s.actuator_state)}"
+            )
         self.n += 1
 
     def build(self, **meta) -> RunLog:

@@ -90,15 +90,25 @@ class RunStatistics:
         """One control step (its ``saturated`` and ``actuator_state`` are not used here).
 
         The vectors are float64 arrays (``r``, ``y``, ``y_nominal``: p; ``command``: m).
+
+        Raises:
+            ValueError: a vector of another length (nothing of the sample is counted), or
+                a NaN timing figure (:meth:`LogHistogram.add`).
         """
-        self.step_us.add(s.step_us)  # first: a NaN timing raises before the sample counts
-        self.latency_us.add(s.latency_us)
-        self.last_t = t = s.t
-        self._accumulate(
+        t = s.t
+        if not self._accumulate(
             t, self.settle_s, s.failsafe, s.r, s.y, s.y_nominal, s.command,
             self._counts, self._peak, self._sq_total, self._sq_comp,
             self._max_error, self._model_match, self._scratch,
-        )  # fmt: skip
+        ):  # fmt: skip
+            raise ValueError(
+                f"sample does not fit {len(self.channels)} channels and {len(self._peak)} "
+                f"actuators: r {len(s.r)}, y {len(s.y)}, y_nominal {len(s.y_nominal)}, "
+                f"command {len(s.command)}"
+            )
+        self.last_t = t
+        self.step_us.add(s.step_us)
+        self.latency_us.add(s.latency_us)
         if s.failsafe or t <= self._quiet_until:
             return
         y = s.y.tolist()

@@ -18,8 +18,23 @@ This module imports numba; ``cache=True`` keeps the compiled code in
 from __future__ import annotations
 
 import numba
+from numba import types
 
 from companion.runtime.summary import OK_SAMPLES, SETTLED_SAMPLES, STEPS
+
+_SAMPLE = types.Array(types.float64, 1, "A")  # a sample's vector, any layout
+_FIGURES = types.Array(types.float64, 1, "C")
+_ACCUMULATE_SIGNATURE = types.boolean(
+    types.float64,  # t
+    types.float64,  # settle_s
+    types.boolean,  # failsafe
+    _SAMPLE,  # r
+    _SAMPLE,  # y
+    _SAMPLE,  # y_nominal
+    _SAMPLE,  # command
+    types.Array(types.int64, 1, "C"),  # counts
+    *([_FIGURES] * 6),  # peak, sq_total, sq_comp, max_error, model_match, scratch
+)
 
 
 @numba.njit(cache=True)
@@ -42,7 +57,7 @@ def kahan_add(total, comp, x):  # pragma: no cover - compiled
         total[j] = t
 
 
-@numba.njit(cache=True)
+@numba.njit(_ACCUMULATE_SIGNATURE, cache=True)
 def accumulate(
     t, settle_s, failsafe, r, y, y_nominal, command,
     counts, peak, sq_total, sq_comp, max_error, model_match, scratch,
@@ -53,14 +68,23 @@ def accumulate(
     output (p); ``command`` actuator setpoints (m, physical units). The peak of
     ``|command|`` and ``counts[STEPS]`` always; outside failsafe the squared error
     (Kahan) and the largest ``|r - y|``, and from ``settle_s`` on the largest
-    ``|y - y_nominal|``. ``scratch`` holds p floats.
+    ``|y - y_nominal|``. ``scratch`` holds p floats. The signature is explicit (sample
+    vectors of any layout): nothing is compiled in a flight. Returns False, changing
+    nothing, when a vector's length is not p (m for ``command``).
     """
+    p = scratch.shape[0]
+    if (
+        r.shape[0] != p
+        or y.shape[0] != p
+        or y_nominal.shape[0] != p
+        or command.shape[0] != peak.shape[0]
+    ):
+        return False
     counts[STEPS] += 1
     max_abs_into(peak, command)
     if failsafe:
-        return
+        return True
     counts[OK_SAMPLES] += 1
-    p = y.shape[0]
     for j in range(p):
         scratch[j] = r[j] - y[j]
     max_abs_into(max_error, scratch)
@@ -72,3 +96,4 @@ def accumulate(
         for j in range(p):
             scratch[j] = y[j] - y_nominal[j]
         max_abs_into(model_match, scratch)
+    return True

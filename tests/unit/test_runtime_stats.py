@@ -190,3 +190,17 @@ def test_run_statistics_are_the_numpy_recurrences_bit_for_bit() -> None:
         assert np.float64(figures["model_match_max"]).tobytes() == match[j].tobytes()
     assert math.isnan(stats.channel("b", 1.2)["max_error"])  # a NaN output is never hidden
     assert 0 < settled < ok < 600
+
+
+def test_run_statistics_refuse_a_sample_of_the_wrong_size() -> None:
+    from companion.runlog import Sample
+    from companion.runtime.summary import RunStatistics
+
+    stats = RunStatistics(["a", "b"], np.ones((3, 2)), lambda horizon: [])
+    z2, z3 = np.zeros(2), np.zeros(3)
+    stats.add(Sample(0.0, z2, z2, z2, z3, np.zeros(3, bool), z3, False, 1.0, 1.0))
+    with pytest.raises(ValueError, match=r"2 channels and 3 actuators: r 3"):
+        stats.add(Sample(0.1, z3, z2, z2, z3, np.zeros(3, bool), z3, False, 1.0, 1.0))
+    with pytest.raises(ValueError, match=r"command 2"):
+        stats.add(Sample(0.1, z2, z2, z2, z2, np.zeros(3, bool), z3, False, 1.0, 1.0))
+    assert stats.steps == 1 and stats.step_us.count == 1
