@@ -10,7 +10,8 @@ touched):
 * plant: building the tri-rotor and the trainer plant with the paper's
   uncertainty and disturbance, nominal too, and one control period each;
 * companion: ``build_law`` for both vehicles in both modes (design,
-  discretisation and the kernels' first run, which the law makes when built).
+  discretisation and the kernels' first run, which the law makes when built),
+  then the loop's run statistics and recorded series (their kernels).
 
 Printed per part: CPU seconds with an empty cache (compile), with a warm cache
 (load), and the difference. Asserts nothing.
@@ -48,11 +49,16 @@ if part == "plant":
             for _ in range(4):
                 plant.step(plant.spec.u_trim)
 else:
+    import numpy as np
+    from companion.runlog import RunLogBuilder
     from companion.runtime.controller import build_law
+    from companion.runtime.summary import RunStatistics
     c1 = time.process_time()
     for vehicle in ("trirotor", "quadrotor"):
         for mode in ("ffb", "fb"):
             law, _ = build_law(vehicle, mode, 1 / 250)
+    RunStatistics(["x"] * 6, np.ones((6, 2)), lambda horizon: [])  # the loop's bookkeeping
+    RunLogBuilder(6, 6)
 c2 = time.process_time()
 print(json.dumps({"import_s": c1 - c0, "first_use_s": c2 - c1}))
 """
