@@ -19,11 +19,9 @@ from collections.abc import Iterable
 from types import ModuleType
 from typing import Any
 
-#: MAVLink 2 header: magic, payload length, incompat flags, compat flags, seq,
-#: system, component, message id (low 16 bits, high 8 bits).
-_HEADER = struct.Struct("<BBBBBBBHB")
-_HEADER_LEN = 10
-_MAGIC_V2 = 0xFD
+from mavlink_defs.fastencode import MAGIC_V2, V2_HEADER
+
+_HEADER_LEN = V2_HEADER.size
 #: header + CRC: the smallest frame (an empty payload never occurs: MAVLink 2 keeps one byte).
 _MIN_FRAME = _HEADER_LEN + 2
 
@@ -59,9 +57,9 @@ class FastDecoder:
 
         ``values`` are the payload's numbers in wire order (``cls.unpacker``).
         """
-        if n - i < _MIN_FRAME or data[i] != _MAGIC_V2:
+        if n - i < _MIN_FRAME or data[i] != MAGIC_V2:
             return None
-        _, plen, incompat, compat, seq, sysid, compid, id_lo, id_hi = _HEADER.unpack_from(data, i)
+        _, plen, incompat, compat, seq, sysid, compid, id_lo, id_hi = V2_HEADER.unpack_from(data, i)
         end = i + _HEADER_LEN + plen + 2
         msg_id = id_lo | id_hi << 16
         kind = self._types.get(msg_id)

@@ -16,8 +16,10 @@ from types import ModuleType
 
 from fastcrc import crc16
 
-_HEADER = struct.Struct("<BBBBBBBHB")
-_MAGIC_V2 = 0xFD
+#: MAVLink 2 header: magic, payload length, incompat flags, compat flags, seq,
+#: system, component, message id (low 16 bits, high 8 bits).
+V2_HEADER = struct.Struct("<BBBBBBBHB")
+MAGIC_V2 = 0xFD
 _crc = crc16.mcrf4xx
 
 
@@ -42,12 +44,12 @@ def pack_v2(codec: MessageCodec, payload: bytes, seq: int, system: int, componen
     """One unsigned MAVLink 2 frame of ``payload`` (``codec.payload.pack(...)``, wire order)."""
     body = payload.rstrip(b"\x00") or payload[:1]
     msg_id = codec.msg_id
-    head = _HEADER.pack(
-        _MAGIC_V2, len(body), 0, 0, seq, system, component, msg_id & 0xFFFF, msg_id >> 16
+    head = V2_HEADER.pack(
+        MAGIC_V2, len(body), 0, 0, seq, system, component, msg_id & 0xFFFF, msg_id >> 16
     )
     frame = head + body
     crc = _crc(codec.crc_extra, _crc(frame[1:]))
     return frame + crc.to_bytes(2, "little")
 
 
-__all__ = ["MessageCodec", "pack_v2"]
+__all__ = ["MAGIC_V2", "V2_HEADER", "MessageCodec", "pack_v2"]

@@ -32,10 +32,11 @@ from types import ModuleType
 
 from fastcrc import crc16
 
-_HEADER_FORMAT = "BBBBBBBHB"
-_HEADER_LEN = 10
+from mavlink_defs.fastencode import MAGIC_V2, V2_HEADER
+
+_HEADER_FORMAT = V2_HEADER.format.lstrip("<")
+_HEADER_LEN = V2_HEADER.size
 _HEADER_FIELDS = 9
-_MAGIC_V2 = 0xFD
 _crc = crc16.mcrf4xx
 _CRC = struct.Struct("<H")
 _NO_CRC = (0,)  # the CRC's place while the frame is packed
@@ -78,7 +79,7 @@ class FixedFrames:
             self._ids.append(cls.id)
             self._sizes.append(size)
             check_at += [index, index + 1, index + 2, index + 7, index + 8]
-            expected += [_MAGIC_V2, size, 0, cls.id & 0xFFFF, cls.id >> 16]
+            expected += [MAGIC_V2, size, 0, cls.id & 0xFFFF, cls.id >> 16]
             self.sender_at.append(index + 5)
             self.payload_at.append(index + _HEADER_FIELDS)
             self.payload_fields.append(nvalues)
@@ -121,7 +122,7 @@ class FixedFrames:
         if headers is None:
             headers = self._headers[(system, component)] = [
                 [
-                    (_MAGIC_V2, size, 0, 0, k, system, component, msg_id & 0xFFFF, msg_id >> 16)
+                    (MAGIC_V2, size, 0, 0, k, system, component, msg_id & 0xFFFF, msg_id >> 16)
                     for k in range(256)
                 ]
                 for msg_id, size in zip(self._ids, self._sizes)
