@@ -106,7 +106,7 @@ class Failsafe:
     def validate(self, frame) -> str | None:
         """Why ``frame`` (a :class:`~companion.runtime.link.StateFrame`) is not usable, or ``None``."""
         # every frame passes here: plain floats (3-vectors), cheaper than numpy reductions;
-        # the same test as StateFrame.is_finite, on lists made once
+        # every number of the frame finite (actuators included), on lists made once
         att, rates = frame.attitude.tolist(), frame.rates.tolist()
         vel, pos = frame.velocity.tolist(), frame.position.tolist()
         act = frame.actuators.tolist() if frame.actuators is not None else []

@@ -137,18 +137,6 @@ class StateFrame:
     actuators: np.ndarray | None
     rx_time: float
 
-    def is_finite(self) -> bool:
-        """True if every number in the frame is finite."""
-        values = (
-            self.attitude.tolist()
-            + self.rates.tolist()
-            + self.position.tolist()
-            + self.velocity.tolist()
-        )
-        if self.actuators is not None:
-            values += self.actuators.tolist()
-        return all(map(math.isfinite, values))  # one pass over plain floats
-
 
 def state_from_mavlink(attitude_msg, position_msg, actuator_msg, rx_time: float) -> StateFrame:
     """Convert one MAVLink state frame (NED/FRD) to the paper's frames (NWU/FLU).
