@@ -62,6 +62,10 @@ class RxPolicy:
     companion_component: int = 191
     plant_system: int = 1
 
+    def is_companion(self, system: int, component: int) -> bool:
+        """Whether a message from ``system``/``component`` comes from the companion."""
+        return system == self.companion_system and component == self.companion_component
+
 
 class StampWindow(NamedTuple):
     """Time stamps (plant time, us) a command may carry right now.
@@ -192,10 +196,7 @@ def _command_decoder(dialect: ModuleType) -> FastDecoder:
 def validate_message(msg: Any, policy: RxPolicy, window: StampWindow) -> RxEvent:
     """Classify one parsed message: a :class:`Command`, a :class:`PeerMessage` or a :class:`Rejected`."""
     name = msg.get_type()
-    from_companion = (msg.get_srcSystem(), msg.get_srcComponent()) == (
-        policy.companion_system,
-        policy.companion_component,
-    )
+    from_companion = policy.is_companion(msg.get_srcSystem(), msg.get_srcComponent())
     if name not in COMMAND_MESSAGES:
         target = getattr(msg, "target_system", 0)
         if from_companion and target not in (0, policy.plant_system):
@@ -265,7 +266,7 @@ def _fixed_layout_command(
         return None
     at, src = layout.payload_at[0], layout.sender_at[0]
     name = "HIL_ACTUATOR_CONTROLS"
-    if (v[src], v[src + 1]) != (policy.companion_system, policy.companion_component):
+    if not policy.is_companion(v[src], v[src + 1]):
         return _foreign_command(name, v[src], v[src + 1], policy)
     # wire order: time_usec, flags, controls[16], mode
     return _checked_command(name, list(v[at + 2 : at + 18]), v[at], policy, window)
