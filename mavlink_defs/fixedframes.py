@@ -39,7 +39,6 @@ _HEADER_LEN = V2_HEADER.size
 _HEADER_FIELDS = 9
 _crc = crc16.mcrf4xx
 _CRC = struct.Struct("<H")
-_NO_CRC = (0,)  # the CRC's place while the frame is packed
 
 
 class FixedFrames:
@@ -92,9 +91,13 @@ class FixedFrames:
         self.size = self.struct.size
         self._checked = operator.itemgetter(*check_at)
         self._expected = tuple(expected)
-        self._payload_last = [end - 1 for _, end, _, _ in self._crc_plan]
-        #: header values of each frame for each sequence number, by (system, component)
-        self._headers: dict[tuple[int, int], list[list[tuple[int, ...]]]] = {}
+        #: per frame: its payload struct and CRC extra byte (packing)
+        self._payload_plan = [
+            (getattr(dialect, f"MAVLink_{name.lower()}_message").unpacker, extra)
+            for name, (_, _, extra, _) in zip(self.names, self._crc_plan)
+        ]
+        #: per frame and sequence number: the header bytes and their CRC, by (system, component)
+        self._headers: dict[tuple[int, int], list[list[tuple[bytes, int]]]] = {}
 
     def unpack(self, data: bytes) -> tuple | None:
         """The values of ``data`` (layout in the module docstring), or ``None`` if ``data``
@@ -117,25 +120,41 @@ class FixedFrames:
         (it ends in a zero byte: :func:`mavlink_defs.fastencode.pack_v2` makes that frame).
 
         The bytes are those of :func:`~mavlink_defs.fastencode.pack_v2` frame by frame.
+
+        Raises:
+            ValueError: not one payload per message.
         """
+        if len(payloads) != len(self.names):
+            raise ValueError(
+                f"{len(payloads)} payloads for the {len(self.names)} messages {self.names}"
+            )
         headers = self._headers.get((system, component))
         if headers is None:
-            headers = self._headers[(system, component)] = [
-                [
-                    (MAGIC_V2, size, 0, 0, k, system, component, msg_id & 0xFFFF, msg_id >> 16)
-                    for k in range(256)
-                ]
-                for msg_id, size in zip(self._ids, self._sizes)
-            ]
-        values: tuple = ()
-        for k, payload in enumerate(payloads):
-            values += headers[k][(seq + k) % 256] + tuple(payload) + _NO_CRC
-        buf = bytearray(self.struct.pack(*values))
-        for (start, end, extra, _), last in zip(self._crc_plan, self._payload_last):
-            if not buf[last]:
+            headers = self._header_table(system, component)
+        parts: list[bytes] = []
+        k = seq
+        for (payload_struct, extra), table, payload in zip(self._payload_plan, headers, payloads):
+            body = payload_struct.pack(*payload)
+            if not body[-1]:
                 return None
-            _CRC.pack_into(buf, end, _crc(extra, _crc(buf[start:end])))
-        return bytes(buf)
+            header, header_crc = table[k % 256]
+            parts += (header, body, _CRC.pack(_crc(extra, _crc(body, header_crc))))
+            k += 1
+        return b"".join(parts)
+
+    def _header_table(self, system: int, component: int) -> list[list[tuple[bytes, int]]]:
+        """Each frame's header bytes for every sequence number, with the CRC of all but
+        the magic byte (where a frame's CRC starts), for sender ``system``/``component``."""
+        headers = self._headers[(system, component)] = []
+        for msg_id, size in zip(self._ids, self._sizes):
+            table = []
+            for k in range(256):
+                header = V2_HEADER.pack(
+                    MAGIC_V2, size, 0, 0, k, system, component, msg_id & 0xFFFF, msg_id >> 16
+                )
+                table.append((header, _crc(header[1:])))
+            headers.append(table)
+        return headers
 
 
 __all__ = ["FixedFrames"]

@@ -153,3 +153,25 @@ def test_layout_size_is_headers_payloads_and_crcs() -> None:
     sizes = [getattr(D, f"MAVLink_{n.lower()}_message").unpacker.size for n in STATE]
     assert layout.size == sum(12 + s for s in sizes)
     assert struct.calcsize(layout.struct.format) == layout.size
+
+
+def test_pack_needs_one_payload_per_message() -> None:
+    layout = FixedFrames(D, STATE)
+    msgs = _state_messages(1234, [0.1] * 6, [1.0] * 6, [2.0] * 8, 3)
+    _pymavlink_bytes(msgs, 0)  # packing gives each message its payload bytes
+    payloads = _wire_payloads(msgs)
+    with pytest.raises(ValueError, match="2 payloads for the 3 messages"):
+        layout.pack(0, 1, 1, payloads[:2])
+    with pytest.raises(struct.error):
+        layout.pack(0, 1, 1, [payloads[0][:-1], payloads[1], payloads[2]])
+
+
+def test_senders_have_their_own_headers() -> None:
+    layout = FixedFrames(D, STATE)
+    msgs = _state_messages(1234, [0.1] * 6, [1.0] * 6, [2.0] * 8, 3)
+    _pymavlink_bytes(msgs, 0)
+    payloads = _wire_payloads(msgs)
+    for system, component in ((1, 1), (3, 7), (1, 1)):
+        assert layout.pack(255, system, component, payloads) == _pymavlink_bytes(
+            msgs, 255, system, component
+        )
