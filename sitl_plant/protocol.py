@@ -81,9 +81,9 @@ class StampWindow(NamedTuple):
     last_accepted: int = -1
 
 
-@dataclass(frozen=True)
-class Command:
-    """A validated actuator command: normalised controls within limits."""
+class Command(NamedTuple):
+    """A validated actuator command: normalised controls within limits (a named tuple:
+    the plant makes one per control step)."""
 
     time_usec: int
     controls: tuple[float, ...]
