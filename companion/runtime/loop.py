@@ -143,6 +143,8 @@ class Loop:
         self._last_frame_wall: float | None = None
         self._last_ctrl_us: int | None = None
         self.plant_restarts = 0
+        #: a step back of plant time beyond this (us) is a restarted plant (:meth:`_plant_restart`)
+        self._restart_back_us = 1e6 * max(RESTART_BACKSTEP_S, cfg.dt)
         gc.collect()
         gc.freeze()
 
@@ -189,7 +191,7 @@ class Loop:
         """
         if self._t0_us is None or self._last_us < 0:
             return frames
-        back_us = 1e6 * max(RESTART_BACKSTEP_S, self.cfg.dt)
+        back_us = self._restart_back_us
         for i, frame in enumerate(frames):  # noqa: B007 (i slices below)
             if frame.time_usec < self._last_us - back_us:
                 break
