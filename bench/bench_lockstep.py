@@ -27,6 +27,13 @@ Target: >= 20x real time per core (tri-rotor, paper uncertainty). Asserts nothin
 CPU times are ``time.process_time``; the load average is printed, since a
 loaded machine inflates them.
 
+The machine's own speed is measured too: a fixed pure-Python reference workload
+(struct packing, float arithmetic, numpy item stores, as the loop's glue) is
+timed before and after every run (its CPU ms, the slower of the two). A shared
+or virtual machine can change speed within seconds (another tenant on the same
+physical core); a slow reference marks a run made in such a period, and the
+summary gives the runs near the fastest reference seen and the others apart.
+
     python bench/bench_lockstep.py [--seconds 25] [--vehicle trirotor|quadrotor|both]
                                    [--plant-host memory|process|both]
                                    [--uncertainty paper] [--repeat 3]
@@ -39,6 +46,7 @@ import logging
 import os
 import re
 import statistics
+import struct
 import sys
 import tempfile
 import time
@@ -46,6 +54,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the ffb CLI: before numpy loads BLAS
+
+import numpy as np  # noqa: E402
 
 from companion.runtime.config import FailsafeConfig, LinkConfig, LoopConfig  # noqa: E402
 from companion.runtime.loop import Loop  # noqa: E402
@@ -136,6 +146,44 @@ def timed_run(args: argparse.Namespace, vehicle: str, in_process: bool) -> dict[
     return r
 
 
+_REFERENCE_ROW = struct.Struct("<Qfffffff")
+#: a run counts as made at the machine's full speed when its reference is within this
+#: factor of the fastest reference seen in the process
+FULL_SPEED_FACTOR = 1.25
+
+
+def machine_reference_ms(repeat: int = 3, iterations: int = 7000) -> float:
+    """CPU ms of a fixed pure-Python workload (the fastest of ``repeat``): the machine's
+    speed for this kind of code right now, to tell a slow machine from a slow loop."""
+    row = _REFERENCE_ROW
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.process_time()
+        acc, store = 0.0, np.zeros(6)
+        for i in range(iterations):
+            acc += row.unpack(row.pack(i, 0.1 * i, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7))[1]
+            store[i % 6] = acc
+        best = min(best, time.process_time() - t0)
+    return best * 1e3
+
+
+def _state_summary(results: list[dict[str, float]]) -> str:
+    """The median frame cost of the runs at the machine's full speed and of the others."""
+    fastest = min(r["reference_ms"] for r in results)
+    full = [r for r in results if r["reference_ms"] <= FULL_SPEED_FACTOR * fastest]
+    slow = [r for r in results if r["reference_ms"] > FULL_SPEED_FACTOR * fastest]
+    parts = []
+    for label, group in (("machine at full speed", full), ("machine slower", slow)):
+        if group:
+            frame = statistics.median(r["frame_cpu_us"] for r in group)
+            ref = statistics.median(r["reference_ms"] for r in group)
+            parts.append(
+                f"{label} (reference {ref:.1f} ms, {len(group)} runs): {frame:.0f} us = "
+                f"{1e6 / (250.0 * frame):.1f}x"
+            )
+    return "; ".join(parts)
+
+
 def bench_vehicle(args: argparse.Namespace, vehicle: str, host: str) -> None:
     """``--repeat`` runs of one vehicle: each run's figures, then the medians."""
     in_process = host == "memory"
@@ -152,7 +200,9 @@ def bench_vehicle(args: argparse.Namespace, vehicle: str, host: str) -> None:
         )
     results = []
     for _ in range(args.repeat):
+        before = machine_reference_ms()
         r = timed_run(args, vehicle, in_process)
+        r["reference_ms"] = max(before, machine_reference_ms())
         r["frame_cpu_us"] = r["plant_cpu_us"] + r["companion_loop_us"]
         r["per_core"] = 1e6 / (250.0 * r["frame_cpu_us"])
         r["per_core_session"] = 1e6 / (250.0 * (r["plant_cpu_us"] + r["companion_cpu_us"]))
@@ -163,7 +213,8 @@ def bench_vehicle(args: argparse.Namespace, vehicle: str, host: str) -> None:
             f"({r['wall_x']:.1f}x, start-up and design included); plant {r['plant_cpu_us']:.0f} us "
             f"+ companion loop {r['companion_loop_us']:.0f} us CPU per frame "
             f"= {r['per_core']:.1f}x real time per core (companion session "
-            f"{r['companion_cpu_us']:.0f} us: {r['per_core_session']:.1f}x)"
+            f"{r['companion_cpu_us']:.0f} us: {r['per_core_session']:.1f}x); machine "
+            f"reference {r['reference_ms']:.1f} ms"
         )
 
     def med(key: str) -> float:
@@ -176,6 +227,7 @@ def bench_vehicle(args: argparse.Namespace, vehicle: str, host: str) -> None:
         f"whole session ({med('companion_cpu_us'):.0f} us per frame) {med('per_core_session'):.1f}x; "
         f"{med('wall_x'):.1f}x wall; load average {os.getloadavg()[0]:.2f}"
     )
+    print(f"  by the machine's speed: {_state_summary(results)}")
 
 
 _WARMED: dict[str, bool] = {}
