@@ -60,6 +60,7 @@ from sitl_plant.protocol import (
     Rejected,
     RxPolicy,
     StampWindow,
+    awaited_command,
     receive,
     state_frame,
     state_frame_bytes,
@@ -339,6 +340,10 @@ class PlantServer:
             and self.autopilot is None
             and float(self.dialect.WIRE_PROTOCOL_VERSION) == 2.0
         )
+        # lockstep, unsigned, no emulated firmware: the awaited command's short way
+        self._awaited_short = (
+            server_config.lockstep and self.signing is None and self.autopilot is None
+        )
         self._rx_fds = [self.link.fileno()]  # what poll waits on
         self.k = 0  # control step index: plant time t_k = k * period
         self.failsafe = False
@@ -500,12 +505,28 @@ class PlantServer:
         """Read what is waiting on the link now (at most 64 datagrams); return its valid commands.
 
         :meth:`poll` without the wait: an in-process host whose link has no
-        file descriptor calls it when a datagram has arrived.
+        file descriptor calls it when a datagram has arrived. In lockstep the
+        awaited answer (a whole command from the companion's address, for the
+        frame just published, nothing to clamp) is taken the short way
+        (:func:`~sitl_plant.protocol.awaited_command`): the same command and
+        counters as :func:`~sitl_plant.protocol.receive` give it.
         """
+        got = self.link.recv()
+        if got is None:
+            return []
+        if self._awaited_short and (got[1] is None or got[1] == self.link.peer):
+            command = awaited_command(got[0], self.dialect, self.policy, self.t_us)
+            if command is not None:
+                self._last_accepted_us = command.time_usec
+                self.counters.accepted += 1
+                return [command]
+        return self._receive_from(got)
+
+    def _receive_from(self, got: tuple[bytes, Any] | None) -> list[Command]:
+        """:meth:`receive_waiting`'s general way, from the datagram ``got`` already read."""
         commands: list[Command] = []
         window = self._stamp_window()
         for _ in range(64):  # drain, bounded so a flood cannot starve the loop
-            got = self.link.recv()
             if got is None:
                 break
             data, addr = got
@@ -535,6 +556,7 @@ class PlantServer:
                         self.report_bad_input(f"command clamped at {event.time_usec} us")
             if commands and self.sc.lockstep:
                 break  # the awaited answer has arrived; later datagrams wait for the next poll
+            got = self.link.recv()
         return commands
 
     def _stamp_window(self) -> StampWindow:

@@ -74,6 +74,29 @@ def test_in_process_flight_is_the_udp_flight_bit_for_bit(
     assert not memory._PIPES  # both ends closed with the run
 
 
+def test_awaited_command_short_way_flies_the_general_path_bit_for_bit(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The plant's lockstep short way for the awaited command changes nothing of a flight
+    with every model error and link fault, and is taken for nearly every command."""
+    from sitl_plant import protocol, server
+
+    taken = []
+
+    def counted(*args):
+        command = protocol.awaited_command(*args)
+        taken.append(command is not None)
+        return command
+
+    monkeypatch.setattr(server, "awaited_command", counted)
+    short = _fly("trirotor", True, IMPAIRED, 2.0)
+    monkeypatch.setattr(server, "awaited_command", lambda *args: None)  # always the general way
+    general = _fly("trirotor", True, IMPAIRED, 2.0)
+    _same_flight(short, general)
+    assert short.summary["link"] == general.summary["link"]
+    assert len(taken) >= 450 and sum(taken) >= 0.95 * len(taken)
+
+
 def test_in_process_host_refuses_what_it_cannot_run() -> None:
     host = plant_host("memory")
     with pytest.raises(ValueError, match="ffb-sitl options refused: .*no-such-vehicle"):

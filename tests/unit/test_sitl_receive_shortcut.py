@@ -14,6 +14,8 @@ from __future__ import annotations
 import math
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from mavlink_defs import load_dialect
 from sitl_plant import protocol
@@ -89,3 +91,49 @@ def test_accepted_command_is_the_sent_one() -> None:
     assert isinstance(event, Command)
     assert event.time_usec == 4000 and event.clamped and event.source == "HIL_ACTUATOR_CONTROLS"
     assert event.controls == (1.0, 0.0, 0.5, -1.0, 1.0, 0.0)
+
+
+@pytest.mark.parametrize("data", CASES)
+def test_awaited_command_is_what_receive_accepts(data: bytes) -> None:
+    """The lockstep short way gives receive()'s command, or leaves the datagram to it."""
+    command = protocol.awaited_command(data, D, TRI, LOCK.awaited)
+    if command is not None:
+        assert receive(data, TRI, LOCK, D) == [command]
+
+
+def test_awaited_command_takes_only_the_plain_answer() -> None:
+    taken = [protocol.awaited_command(d, D, TRI, 4000) is not None for d in CASES]
+    assert taken == [True] + [False] * 14  # not clamped, stamps, senders, NaN or other layouts
+    assert protocol.awaited_command(_hil(OK), D, TRI, 8000) is None
+    edges = [0.0, 1.0, 0.0, -1.0, 1.0, -1.0]  # on the limits: nothing to clamp
+    assert protocol.awaited_command(_hil(edges), D, TRI, 4000) == Command(
+        4000, tuple(edges), False, "HIL_ACTUATOR_CONTROLS"
+    )
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    controls=st.lists(
+        st.one_of(
+            st.floats(-1.5, 1.5, width=32),
+            st.sampled_from([math.nan, math.inf, -math.inf, -0.0]),
+        ),
+        min_size=16,
+        max_size=16,
+    ),
+    stamp=st.sampled_from([4000, 3999, 8000]),
+    system=st.sampled_from([1, 2]),
+    component=st.sampled_from([191, 190]),
+    mode=st.sampled_from([128, 1, 0]),
+)
+def test_awaited_command_agrees_with_receive(
+    controls: list[float], stamp: int, system: int, component: int, mode: int
+) -> None:
+    data = _hil(controls, stamp, system, component, mode)
+    command = protocol.awaited_command(data, D, TRI, 4000)
+    events = receive(data, TRI, LOCK, D)
+    if command is not None:
+        assert events == [command]
+    else:  # left to receive(): anything but an unclamped command for the awaited frame
+        plain = len(events) == 1 and isinstance(events[0], Command) and not events[0].clamped
+        assert not plain or mode == 0  # a truncated payload is not the fixed layout
