@@ -32,7 +32,8 @@ The machine's own speed is measured too: a fixed pure-Python reference workload
 timed before and after every run (its CPU ms, the slower of the two). A shared
 or virtual machine can change speed within seconds (another tenant on the same
 physical core); a slow reference marks a run made in such a period, and the
-summary gives the runs near the fastest reference seen and the others apart.
+summary gives the runs near the fastest reference of the process and the
+others apart.
 
     python bench/bench_lockstep.py [--seconds 25] [--vehicle trirotor|quadrotor|both]
                                    [--plant-host memory|process|both]
@@ -147,9 +148,10 @@ def timed_run(args: argparse.Namespace, vehicle: str, in_process: bool) -> dict[
 
 
 _REFERENCE_ROW = struct.Struct("<Qfffffff")
-#: a run counts as made at the machine's full speed when its reference is within this
-#: factor of the fastest reference seen in the process
-FULL_SPEED_FACTOR = 1.25
+#: a run counts as made at the machine's best speed seen when its reference is within
+#: this factor of the fastest reference of the process
+BEST_SPEED_FACTOR = 1.25
+_REFERENCES: list[float] = []  # every reference timed in this process, ms
 
 
 def machine_reference_ms(repeat: int = 3, iterations: int = 7000) -> float:
@@ -164,22 +166,31 @@ def machine_reference_ms(repeat: int = 3, iterations: int = 7000) -> float:
             acc += row.unpack(row.pack(i, 0.1 * i, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7))[1]
             store[i % 6] = acc
         best = min(best, time.process_time() - t0)
+    _REFERENCES.append(best * 1e3)
     return best * 1e3
 
 
-def _state_summary(results: list[dict[str, float]]) -> str:
-    """The median frame cost of the runs at the machine's full speed and of the others."""
-    fastest = min(r["reference_ms"] for r in results)
-    full = [r for r in results if r["reference_ms"] <= FULL_SPEED_FACTOR * fastest]
-    slow = [r for r in results if r["reference_ms"] > FULL_SPEED_FACTOR * fastest]
+def _speed_summary(results: list[dict[str, float]]) -> str:
+    """The median frame cost of the runs made near the fastest reference of the process
+    and of the others (all runs may have been made in a slow period: then the fastest
+    reference itself is slow, which its value shows)."""
+    fastest = min(_REFERENCES)
+    limit = BEST_SPEED_FACTOR * fastest
+    groups = (
+        (
+            f"runs near the fastest reference ({fastest:.1f} ms)",
+            [r for r in results if r["reference_ms"] <= limit],
+        ),
+        ("runs with a slower reference", [r for r in results if r["reference_ms"] > limit]),
+    )
     parts = []
-    for label, group in (("machine at full speed", full), ("machine slower", slow)):
+    for label, group in groups:
         if group:
             frame = statistics.median(r["frame_cpu_us"] for r in group)
             ref = statistics.median(r["reference_ms"] for r in group)
             parts.append(
-                f"{label} (reference {ref:.1f} ms, {len(group)} runs): {frame:.0f} us = "
-                f"{1e6 / (250.0 * frame):.1f}x"
+                f"{label}: {len(group)}, reference median {ref:.1f} ms, {frame:.0f} us per "
+                f"frame = {1e6 / (250.0 * frame):.1f}x"
             )
     return "; ".join(parts)
 
@@ -227,7 +238,7 @@ def bench_vehicle(args: argparse.Namespace, vehicle: str, host: str) -> None:
         f"whole session ({med('companion_cpu_us'):.0f} us per frame) {med('per_core_session'):.1f}x; "
         f"{med('wall_x'):.1f}x wall; load average {os.getloadavg()[0]:.2f}"
     )
-    print(f"  by the machine's speed: {_state_summary(results)}")
+    print(f"  by the machine's speed: {_speed_summary(results)}")
 
 
 _WARMED: dict[str, bool] = {}
