@@ -20,6 +20,7 @@ seed, and every draw is tied to plant time, so a run is reproducible.
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -256,7 +257,8 @@ class InputDisturbance:
         self._value: list[float] = [0.0] * len(spec.amplitude)
 
     def at_step(self, k: int) -> list[float]:
-        """Offsets for physics step ``k`` (steps are visited in increasing order)."""
+        """Offsets for physics step ``k`` (steps are visited in increasing order): a new
+        list at each redraw, the same list object until the next one."""
         seg = k // self._steps_per_segment
         while self._segment < seg:
             self._value = (self._rng.uniform(-1.0, 1.0, self._amp.size) * self._amp).tolist()
@@ -290,19 +292,42 @@ class SensorNoiseSpec:
         return any((self.attitude_rad, self.rate_rad_s, self.position_m, self.velocity_m_s))
 
 
+#: rows of 12 normal draws :class:`SensorNoise` takes from its generator at a time
+NOISE_BLOCK = 256
+
+
 class SensorNoise:
     """Adds the noise of :class:`SensorNoiseSpec` to a published 12-vector
-    ``(attitude 3, rates 3, position 3, velocity 3)``."""
+    ``(attitude 3, rates 3, position 3, velocity 3)``.
+
+    The generator's normal draws are taken :data:`NOISE_BLOCK` rows of 12 at a time
+    and scaled once per block: numpy's ``Generator`` fills an array draw by draw, so
+    these are the numbers, in the order, of one draw of 12 per call, and each sum is
+    the same IEEE operation as ``y + standard_normal(12) * sigma`` (tested bit for bit).
+    """
 
     def __init__(self, spec: SensorNoiseSpec, rng: np.random.Generator) -> None:
         self._sigma = np.repeat(
             [spec.attitude_rad, spec.rate_rad_s, spec.position_m, spec.velocity_m_s], 3
         )
         self._rng = rng
+        self._rows: list[list[float]] = []  # scaled draws of the current block
+        self._next = 0
 
     def apply(self, y: Sequence[float]) -> list[float]:
-        """``y + N(0, sigma^2)`` (one draw per call)."""
-        return (np.asarray(y, float) + self._rng.standard_normal(12) * self._sigma).tolist()
+        """``y + N(0, sigma^2)`` (one row of 12 draws per call).
+
+        Raises:
+            ValueError: ``y`` is not a 12-vector.
+        """
+        if len(y) != 12:
+            raise ValueError(f"sensor noise needs the published 12-vector, got {len(y)} values")
+        if self._next == len(self._rows):
+            self._rows = (self._rng.standard_normal((NOISE_BLOCK, 12)) * self._sigma).tolist()
+            self._next = 0
+        row = self._rows[self._next]
+        self._next += 1
+        return list(map(operator.add, y, row))
 
 
 def rng_streams(seed: int, count: int) -> list[np.random.Generator]:

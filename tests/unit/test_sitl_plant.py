@@ -11,11 +11,14 @@ from scipy import signal
 from sitl_plant.dynamics.trirotor import hover_trim, initial_state, make_rhs, nominal_params
 from sitl_plant.plant import Plant, PlantConfig
 from sitl_plant.uncertainty import (
+    NOISE_BLOCK,
     DisturbanceSpec,
     InputFilter,
+    SensorNoise,
     SensorNoiseSpec,
     UncertaintySpec,
     parse_uncertainty,
+    rng_streams,
 )
 from sitl_plant.vehicles import failsafe_setpoints, vehicle_spec
 
@@ -255,6 +258,20 @@ def test_sensor_noise_only_on_published_state() -> None:
     assert np.std(ys[:, 0]) == pytest.approx(0.01, rel=0.1)
     np.testing.assert_array_equal(ys[:, 3:], 0.0)
     assert plant.x == [0.0] * 6  # the true state is untouched
+
+
+def test_sensor_noise_blocks_are_one_draw_per_frame_bit_for_bit() -> None:
+    """Drawn in blocks, the noise is what one draw of 12 per frame gives, to the bit."""
+    spec = SensorNoiseSpec(attitude_rad=0.01, rate_rad_s=0.02, position_m=0.003, velocity_m_s=0.0)
+    noise = SensorNoise(spec, rng_streams(7, 2)[1])
+    twin = rng_streams(7, 2)[1]
+    sigma = np.repeat([0.01, 0.02, 0.003, 0.0], 3)
+    y = [0.1 * k - 0.5 for k in range(12)]
+    for frame in range(NOISE_BLOCK * 2 + 5):  # across block boundaries
+        expected = (np.asarray(y, float) + twin.standard_normal(12) * sigma).tolist()
+        assert noise.apply(y) == expected, frame
+    with pytest.raises(ValueError, match="needs the published 12-vector, got 11"):
+        noise.apply(y[:11])
 
 
 def test_saturation_clamps_applied_input() -> None:
