@@ -163,6 +163,7 @@ class Plant:
         self._trim = self.spec.u_trim
         self._lo, self._hi = self.spec.u_min, self.spec.u_max
         self._kernel: PlantKernel | None = None
+        self._kernel_offsets: list[float] | None = None  # the disturbance the kernel holds
         if compiled and self.spec.model_kernel is not None:
             self._kernel = self.spec.model_kernel(form, self._filter, config.disturbance)
             if self._kernel is not None:
@@ -224,9 +225,11 @@ class Plant:
             m = left
             if self._disturbance is not None:  # the offsets of this segment, for its steps
                 offsets = self._disturbance.at_step(self.steps)
-                if self.rho_gain is not None:
-                    self.rho_gain[:] = [1.0 + d for d in offsets]
-                kernel.set_disturbance(offsets)
+                if offsets is not self._kernel_offsets:  # a new segment's (a new list)
+                    if self.rho_gain is not None:
+                        self.rho_gain[:] = [1.0 + d for d in offsets]
+                    kernel.set_disturbance(offsets)
+                    self._kernel_offsets = offsets
                 m = min(m, self._disturbance.steps_left(self.steps))
             left -= m
             frozen = self.crash_reason is not None  # then only the inputs advance
