@@ -281,21 +281,8 @@ def awaited_command(
     finite and the used ones within the limits (nothing to clamp); ``None`` for anything
     else, which :func:`receive` classifies (and the plant counts and reports).
     """
-    layout = _hil_layout(dialect)
-    v = layout.unpack(data)
-    if v is None:
-        return None
-    src, at = layout.sender_at[0], layout.payload_at[0]
-    if v[at] != awaited_us or not policy.is_companion(v[src], v[src + 1]):
-        return None
-    # wire order: time_usec, flags, controls[16], mode
-    if not all(map(math.isfinite, v[at + 2 : at + 18])):
-        return None
-    used = v[at + 2 : at + 2 + len(policy.norm_min)]
-    for value, lo, hi in zip(used, policy.norm_min, policy.norm_max):
-        if value < lo or value > hi:
-            return None
-    return Command(awaited_us, used, False, "HIL_ACTUATOR_CONTROLS")
+    event = _fixed_layout_command(data, dialect, policy, StampWindow(awaited_us, awaited_us))
+    return event if type(event) is Command and not event.clamped else None
 
 
 def receive(
