@@ -65,6 +65,8 @@ class FixedFrames:
         self._crc_plan: list[tuple[int, int, bytes, int]] = []  # (start, end, extra, value index)
         self._ids: list[int] = []
         self._sizes: list[int] = []
+        #: per frame: its payload struct and CRC extra byte (packing)
+        self._payload_plan: list[tuple[struct.Struct, bytes]] = []
         offset = 0
         for name in self.names:
             cls = getattr(dialect, f"MAVLink_{name.lower()}_message", None)
@@ -84,18 +86,15 @@ class FixedFrames:
             self.payload_fields.append(nvalues)
             crc_value = index + _HEADER_FIELDS + nvalues
             end = offset + _HEADER_LEN + size
-            self._crc_plan.append((offset + 1, end, bytes((cls.crc_extra,)), crc_value))
+            extra = bytes((cls.crc_extra,))
+            self._crc_plan.append((offset + 1, end, extra, crc_value))
+            self._payload_plan.append((cls.unpacker, extra))
             index = crc_value + 1
             offset = end + 2
         self.struct = struct.Struct(fmt)
         self.size = self.struct.size
         self._checked = operator.itemgetter(*check_at)
         self._expected = tuple(expected)
-        #: per frame: its payload struct and CRC extra byte (packing)
-        self._payload_plan = [
-            (getattr(dialect, f"MAVLink_{name.lower()}_message").unpacker, extra)
-            for name, (_, _, extra, _) in zip(self.names, self._crc_plan)
-        ]
         #: per frame and sequence number: the header bytes and their CRC, by (system, component)
         self._headers: dict[tuple[int, int], list[list[tuple[bytes, int]]]] = {}
 
