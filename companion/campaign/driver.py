@@ -30,8 +30,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
+from companion.campaign import PLANT_HOSTS
 from companion.campaign.dataset import done_indices, part_files, write_row
-from companion.campaign.run import PLANT_HOSTS, parameter_columns, run
+from companion.campaign.run import parameter_columns, run
 from companion.campaign.spec import CampaignSpec
 
 _log = logging.getLogger(__name__)

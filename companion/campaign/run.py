@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from companion.campaign import PLANT_HOSTS
 from companion.campaign.spec import CampaignSpec, RunParams, run_params
 from companion.runtime.summary import SUMMARY_CHANNELS
 from vehicle_defs.scaling import format_scales
@@ -155,11 +156,6 @@ def _trace(log, channels: tuple[str, ...]) -> dict[str, Any]:
         "trace_y": log.output[sel][:, cols].tolist(),
         "trace_r": log.reference[sel][:, cols].tolist(),
     }
-
-
-#: How a run hosts its plant: ``memory`` (in the worker, behind an in-memory MAVLink pipe;
-#: the default) or ``process`` (a child process forked from the thread's warm launcher, over UDP).
-PLANT_HOSTS = ("memory", "process")
 
 
 def _fly(spec: CampaignSpec, argv: list[str], plant_host: str = "memory"):

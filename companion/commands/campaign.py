@@ -16,6 +16,8 @@ import logging
 import math
 import sys
 
+from companion.campaign import PLANT_HOSTS
+
 _log = logging.getLogger(__name__)
 
 
@@ -170,7 +172,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true", help="run only the indices missing from --out")
     p.add_argument(
         "--plant-host",
-        choices=("memory", "process"),
+        choices=PLANT_HOSTS,
         default="memory",
         help="where each run's plant runs: in the worker behind an in-memory MAVLink pipe "
         "(memory, default, fastest) or as an ffb-sitl child process over UDP (process); "
