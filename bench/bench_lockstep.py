@@ -210,10 +210,12 @@ def bench_vehicle(args: argparse.Namespace, vehicle: str, host: str) -> None:
             "kernels included; not counted)"
         )
     results = []
+    before = machine_reference_ms()
     for _ in range(args.repeat):
-        before = machine_reference_ms()
         r = timed_run(args, vehicle, in_process)
-        r["reference_ms"] = max(before, machine_reference_ms())
+        after = machine_reference_ms()  # also the next run's "before"
+        r["reference_ms"] = max(before, after)
+        before = after
         r["frame_cpu_us"] = r["plant_cpu_us"] + r["companion_loop_us"]
         r["per_core"] = 1e6 / (250.0 * r["frame_cpu_us"])
         r["per_core_session"] = 1e6 / (250.0 * (r["plant_cpu_us"] + r["companion_cpu_us"]))
