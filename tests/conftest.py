@@ -19,6 +19,8 @@ settings.register_profile("explore", derandomize=False)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 _INTEGRATION = Path(__file__).parent / "integration"
+#: Tests against the real PX4 and ArduCopter SITL builds (``tests/utils/firmware.py``).
+_FIRMWARE = Path(__file__).parent / "firmware"
 #: Integration tests whose assertions depend on wall-clock timing (real-time loops,
 #: deadlines, timeouts, retries, paced publishers). The suite runs on two pytest-xdist
 #: workers (``-n 2 --dist loadgroup`` in pyproject.toml): these run one after another
@@ -44,13 +46,18 @@ _WALL_CLOCK_FILES = frozenset(
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Everything under tests/integration (processes, sockets, real time) is ``slow``,
-    in one of two pytest-xdist groups (see ``_WALL_CLOCK_FILES``).
+    in one of two pytest-xdist groups (see ``_WALL_CLOCK_FILES``); everything under
+    tests/firmware (real autopilot SITL) is ``slow`` and in the wall-clock group.
 
     Elsewhere a test longer than about 2 s carries ``@pytest.mark.slow`` itself, so
     ``pytest -m "not slow"`` is the quick run.
     """
     for item in items:
-        if _INTEGRATION in item.path.parents:
+        if _FIRMWARE in item.path.parents:
+            # Real autopilot SITL processes: real time, fixed ports, one after another.
+            item.add_marker(pytest.mark.slow)
+            item.add_marker(pytest.mark.xdist_group("wall-clock"))
+        elif _INTEGRATION in item.path.parents:
             item.add_marker(pytest.mark.slow)
             group = "wall-clock" if item.path.name in _WALL_CLOCK_FILES else "lockstep"
             item.add_marker(pytest.mark.xdist_group(group))
