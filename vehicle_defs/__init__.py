@@ -17,10 +17,15 @@ from vehicle_defs.loader import (
     parse,
     resolve,
 )
+from vehicle_defs.outputs import ACTUATOR_NAMES, Output, OutputMapError, default_outputs
 from vehicle_defs.schema import FAMILIES
 
 __all__ = [
+    "ACTUATOR_NAMES",
     "FAMILIES",
+    "Output",
+    "OutputMapError",
+    "default_outputs",
     "VehicleFile",
     "VehicleFileError",
     "bundled",

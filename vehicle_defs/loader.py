@@ -18,6 +18,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from vehicle_defs.outputs import Output, OutputMapError, default_outputs, parse_outputs
 from vehicle_defs.schema import FAMILIES, RULE_TEXT, SCHEMA, TOP_LEVEL, UNIT_DC_GAIN, check_value
 
 
@@ -39,6 +40,8 @@ class VehicleFile:
             ``inertia`` is a tuple of three floats.
         sha256: hash of ``family`` and ``params`` (not of comments or layout), the
             identity a saved design is checked against.
+        outputs: where each actuator sits on an autopilot, in wire order
+            (:mod:`vehicle_defs.outputs`; the defaults when the file has no ``[[outputs]]``).
     """
 
     name: str
@@ -48,6 +51,7 @@ class VehicleFile:
     text: str
     params: dict[str, Any]
     sha256: str
+    outputs: tuple[Output, ...] = ()
 
 
 def _lookup(data: dict, dotted: str) -> tuple[bool, Any]:
@@ -90,6 +94,14 @@ def parse(text: str, source: str, default_name: str = "vehicle") -> VehicleFile:
         )
     keys = SCHEMA[family]
     known = {k.path for k in keys} | set(TOP_LEVEL)
+    try:
+        outputs = (
+            parse_outputs(data.pop("outputs"), family, source)
+            if "outputs" in data
+            else default_outputs(family)
+        )
+    except OutputMapError as exc:
+        raise VehicleFileError(str(exc)) from None
     unknown = [p for p in _leaves(data) if p not in known]
     if unknown:
         raise VehicleFileError(
@@ -130,6 +142,7 @@ def parse(text: str, source: str, default_name: str = "vehicle") -> VehicleFile:
         text=text,
         params=params,
         sha256=hashlib.sha256(blob.encode()).hexdigest(),
+        outputs=outputs,
     )
 
 
