@@ -5,7 +5,9 @@ adds its subcommand(s) with ``set_defaults(func=...)``; ``func(args) -> int``
 returns the exit code. :data:`COMMAND_MODULES` lists the modules with the
 top-level commands each adds: a run imports only the module of the command it
 names (the others' imports, such as the MAVLink runtime or python-control,
-would otherwise slow every command's start-up).
+would otherwise slow every command's start-up). A name with a dot is a module
+outside :mod:`companion.commands`: ``ffb campaign`` lives with the campaign
+driver, which flies ``ffb demo`` and so sits above the commands.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ COMMAND_MODULES: dict[str, tuple[str, ...]] = {
     "telemetry": ("monitor", "record", "plot"),
     "foxglove": ("foxglove",),
     "vehicles": ("vehicles",),
-    "campaign": ("campaign",),
+    "companion.campaign.command": ("campaign",),
     "export": ("export",),
 }
 
@@ -64,9 +66,13 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     modules = [m for m, commands in COMMAND_MODULES.items() if command in commands]
     for name in modules or COMMAND_MODULES:
-        module = importlib.import_module(f"companion.commands.{name}")
-        module.register(sub)
+        importlib.import_module(command_module(name)).register(sub)
     return parser
+
+
+def command_module(name: str) -> str:
+    """The module path of a :data:`COMMAND_MODULES` key."""
+    return name if "." in name else f"companion.commands.{name}"
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -160,11 +160,10 @@ def _trace(log, channels: tuple[str, ...]) -> dict[str, Any]:
 
 def _fly(spec: CampaignSpec, argv: list[str], plant_host: str = "memory"):
     """Fly ``ffb demo`` ``argv`` and return the RunResult (the demo's own pieces, no printing)."""
-    from companion.cli import build_parser
     from companion.commands.companion_run import loop_config
-    from companion.commands.demo import plant_model_options, run_scenario
+    from companion.commands.demo import parse_demo_arguments, plant_model_options, run_scenario
 
-    args = build_parser().parse_args(argv)
+    args = parse_demo_arguments(argv)
     cfg = loop_config(args, record=True)  # the time series: the traced path
     extra, start = plant_model_options(args)
     return run_scenario(

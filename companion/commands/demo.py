@@ -480,3 +480,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_viewer_argument(p)
     p.set_defaults(func=_demo)
+
+
+def parse_demo_arguments(argv: list[str]) -> argparse.Namespace:
+    """``argv`` (``["demo", ...]``, as after ``ffb``) parsed by the demo's own parser.
+
+    For drivers that fly demos (the campaign): the same options, defaults and
+    errors as ``ffb demo``, without the dispatcher above the commands.
+    """
+    parser = argparse.ArgumentParser(prog="ffb")
+    register(parser.add_subparsers(dest="command"))
+    return parser.parse_args(argv)

@@ -60,8 +60,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run_reproduce(args: argparse.Namespace) -> int:
     """Compute, print, and write what was asked."""
     from companion.design.claims import search_retune
-    from companion.design.reproduce import claims_block, design_example, reproduce_example
     from companion.reports.design_table import format_table
+    from companion.reports.reproduce import claims_block, design_example, reproduce_example
     from companion.vehicles.paper_examples import EXAMPLES
 
     if not math.isfinite(args.gamma_factor) or args.gamma_factor < 1.0:

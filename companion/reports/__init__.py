@@ -1,1 +1,1 @@
-"""Human-facing output of the design core: tables and frequency-domain figures."""
+"""Human-facing output of the design core: the paper's reproduction, tables and frequency-domain figures."""

@@ -39,7 +39,7 @@ import numpy as np
 from companion.design.discretise import DiscreteStateSpace
 from companion.vehicles.design_file import SavedDesign
 from companion.vehicles.law_template import ControlLaw, StepResult
-from companion.vehicles.laws import QuadrotorLaw, TriRotorLaw
+from companion.vehicles.laws import QuadrotorLaw, TriRotorLaw, make_law
 from companion.vehicles.profile import VehicleProfile, load_profile
 
 if TYPE_CHECKING:
@@ -276,7 +276,7 @@ def build_law(
     C = discretise_controller(C_c, dt, wp)
     N = discretise(N_c, dt, wp)
     core = FfFbCore(C, N, antiwindup_gain)
-    law = profile.make_law(core, dt, actuator_source=actuator_source)
+    law = make_law(profile, core, dt, actuator_source=actuator_source)
     summary = {
         "vehicle": profile.family,
         "vehicle_name": profile.name,

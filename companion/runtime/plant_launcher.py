@@ -19,7 +19,7 @@ import threading
 import time
 from typing import Any
 
-from companion.runtime.plant_process import _die_with_parent, wait_or_kill
+from companion.runtime.child_process import terminate_with_parent, wait_or_kill
 
 #: How long (s) the launcher may take to import and warm up before it counts as failed
 #: (seconds on an idle machine; a loaded one can take much longer).
@@ -92,7 +92,7 @@ class PlantLauncher:
             text=True,
             bufsize=1,
             env=env,
-            preexec_fn=_die_with_parent if die_with_parent else None,
+            preexec_fn=terminate_with_parent if die_with_parent else None,
         )
         ready = self._read(READY_TIMEOUT_S)
         if not ready.get("ready"):

@@ -12,7 +12,6 @@ from __future__ import annotations
 import logging
 import os
 import shutil
-import signal
 import socket
 import subprocess
 import sys
@@ -21,46 +20,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
+from companion.runtime.child_process import (
+    CAN_TERMINATE_WITH_PARENT,
+    terminate_with_parent,
+    wait_or_kill,
+)
+
 if TYPE_CHECKING:
     from companion.runtime.plant_launcher import LaunchedPlant, PlantLauncher
 
 _log = logging.getLogger(__name__)
-
-
-def _die_with_parent() -> None:  # pragma: no cover - runs in the forked child
-    """Linux: SIGTERM this child when the thread that started it dies (PR_SET_PDEATHSIG).
-
-    A lockstep plant waits for its companion for ever; if the companion's process
-    is killed (a campaign worker, ``kill -9``) the plant must not be left behind.
-    The signal follows the starting *thread*, so only a child started from a
-    thread that outlives it may ask for it (``PlantProcess(die_with_parent=True)``).
-    """
-    if _PRCTL is not None:
-        _PRCTL(1, signal.SIGTERM)  # PR_SET_PDEATHSIG = 1
-
-
-def _load_prctl():
-    if not sys.platform.startswith("linux"):
-        return None
-    try:
-        import ctypes
-
-        return ctypes.CDLL(None, use_errno=True).prctl
-    except (OSError, AttributeError):
-        return None
-
-
-_PRCTL = _load_prctl()
-
-
-def wait_or_kill(proc: subprocess.Popen | LaunchedPlant, timeout: float, why: str) -> None:
-    """Wait up to ``timeout`` s for ``proc`` to exit; past it, log ``why``, SIGKILL and reap it."""
-    try:
-        proc.wait(timeout)
-    except subprocess.TimeoutExpired:
-        _log.warning("%s; killing it", why)
-        proc.kill()
-        proc.wait(timeout)
 
 
 def free_udp_port() -> int:
@@ -148,7 +117,7 @@ class PlantProcess:
         self.opts = opts
         self.launcher = launcher
         self.in_process = in_process
-        self.die_with_parent = die_with_parent and _PRCTL is not None
+        self.die_with_parent = die_with_parent and CAN_TERMINATE_WITH_PARENT
         if in_process:
             from mavlink_defs import memory  # pymavlink: only when a pipe is used
 
@@ -230,7 +199,7 @@ class PlantProcess:
             stdout=out,
             stderr=out,
             env=env,
-            preexec_fn=_die_with_parent if self.die_with_parent else None,
+            preexec_fn=terminate_with_parent if self.die_with_parent else None,
         )
 
     def stop(self, timeout: float = 5.0) -> int | None:

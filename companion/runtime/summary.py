@@ -15,10 +15,8 @@ import numpy as np
 
 from companion.runlog import Sample
 from companion.runtime.stats import LogHistogram, StepLike, StepOvershoot
+from companion.runtime.summary_counts import OK_SAMPLES, SETTLED_SAMPLES, STEPS
 
-#: Counters of :class:`RunStatistics` (``counts`` of :func:`~companion.runtime.summary_kernel.
-#: accumulate`): every sample, outside failsafe, outside failsafe at or after the settling time.
-STEPS, OK_SAMPLES, SETTLED_SAMPLES = 0, 1, 2
 #: JSON channel order per vehicle (angles in rad, positions in m).
 SUMMARY_CHANNELS = {
     "trirotor": ("x", "y", "z", "roll", "pitch", "yaw"),

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numba
 from numba import types
 
-from companion.runtime.summary import OK_SAMPLES, SETTLED_SAMPLES, STEPS
+from companion.runtime.summary_counts import OK_SAMPLES, SETTLED_SAMPLES, STEPS
 
 _SAMPLE = types.Array(types.float64, 1, "A")  # a sample's vector, any layout
 _FIGURES = types.Array(types.float64, 1, "C")

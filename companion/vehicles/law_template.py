@@ -5,9 +5,9 @@ The loop (:mod:`companion.runtime.loop`) knows nothing else about the vehicle:
 it calls :meth:`ControlLaw.reset` when a run (re)starts, :meth:`ControlLaw.step`
 once per valid frame, sends ``StepResult.normalised``, and sends
 ``law.normalise(law.profile.safe_output(...))`` in failsafe. To fly a new kind
-of vehicle, write a class with these members and return it from the vehicle
-profile's ``make_law`` (:mod:`companion.vehicles.profile`); the loop does not
-change.
+of vehicle, write a class with these members and have
+:func:`companion.vehicles.laws.make_law` build it for the vehicle's family; the
+loop does not change.
 
 Units and frames: references and outputs in the paper's frames (earth NWU,
 body FLU; rad and m), commands in the actuators' physical units (rad/s, rad,
@@ -22,12 +22,12 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from companion.vehicles.law_error import ControlLawError
+
 if TYPE_CHECKING:
     from companion.vehicles.profile import VehicleProfile
 
-
-class ControlLawError(ValueError):
-    """The law cannot act on this frame (the loop enters failsafe; the law's state is kept)."""
+__all__ = ["ControlLaw", "ControlLawError", "StepResult"]
 
 
 class StepResult:

@@ -20,7 +20,7 @@ import numpy as np
 from companion.vehicles import trirotor as tr
 
 if TYPE_CHECKING:
-    from companion.vehicles.law_template import StepResult
+    from companion.vehicles.law_template import ControlLaw, StepResult
     from companion.vehicles.profile import VehicleProfile
 
 
@@ -195,3 +195,16 @@ class TriRotorLaw:
     def normalise(self, command: np.ndarray) -> np.ndarray:
         """Motor speed / its limit in [0, 1]; servo angle / its limit in [-1, 1]."""
         return self.profile.normalise(command)
+
+
+def make_law(
+    profile: VehicleProfile, core: Any, dt: float, actuator_source: str = "measured"
+) -> ControlLaw:
+    """The control law of ``profile``'s vehicle around the discrete Ff/Fb ``core``.
+
+    ``dt`` is the control period (s); ``actuator_source`` (tri-rotor) is where the
+    law takes the actuator state from: ``measured`` or ``estimate``.
+    """
+    if profile.family == "trirotor":
+        return TriRotorLaw(core, dt, profile, actuator_source=actuator_source)
+    return QuadrotorLaw(core, profile)

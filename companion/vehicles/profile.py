@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -24,8 +24,21 @@ from vehicle_defs import VehicleFile, VehicleFileError, resolve
 if TYPE_CHECKING:
     import control as ct
 
-    from companion.runtime.config import FailsafeConfig
-    from companion.vehicles.law_template import ControlLaw
+
+class SafeOutputSettings(Protocol):
+    """What :meth:`VehicleProfile.safe_output` reads of the failsafe's configuration
+    (:class:`companion.runtime.config.FailsafeConfig` has both)."""
+
+    @property
+    def hover_hold_s(self) -> float:
+        """Time (s) the tri-rotor's safe output holds hover trim before descending."""
+        ...
+
+    @property
+    def descent_thrust_fraction(self) -> float:
+        """The descent's thrust as a fraction of hover thrust."""
+        ...
+
 
 #: Largest condition number of the tri-rotor's decoupling matrix ``beta`` at hover accepted.
 MAX_HOVER_COND = 1e6
@@ -75,7 +88,7 @@ class VehicleProfile:
         """Physical setpoints -> the wire's normalised controls."""
         return np.asarray(command, dtype=float) / self.scale
 
-    def safe_output(self, seconds_in_failsafe: float, cfg: FailsafeConfig) -> np.ndarray:
+    def safe_output(self, seconds_in_failsafe: float, cfg: SafeOutputSettings) -> np.ndarray:
         """The safe actuator setpoints (physical units) after this long in failsafe.
 
         Tri-rotor: hover trim for ``cfg.hover_hold_s``, then the motors at
@@ -120,14 +133,6 @@ class VehicleProfile:
         if self.family == "quadrotor":
             return np.eye(len(self.actuator_names))
         return np.linalg.inv(hover_beta(self.params))
-
-    def make_law(self, core: Any, dt: float, actuator_source: str = "measured") -> ControlLaw:
-        """The control law of this vehicle around the discrete Ff/Fb ``core``."""
-        from companion.vehicles.laws import QuadrotorLaw, TriRotorLaw
-
-        if self.family == "trirotor":
-            return TriRotorLaw(core, dt, self, actuator_source=actuator_source)
-        return QuadrotorLaw(core, self)
 
 
 def hover_beta(params: tr.TriRotorParams) -> np.ndarray:

@@ -29,7 +29,7 @@ from types import ModuleType
 
 import numpy as np
 
-from companion.vehicles.law_template import ControlLawError
+from companion.vehicles.law_error import ControlLawError
 from vehicle_defs import bundled
 from vehicle_defs.params import TrirotorFields
 

@@ -26,13 +26,46 @@ Model constants are packed in one vector (:func:`model_constants`)::
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numba
 import numpy as np
 
-if TYPE_CHECKING:
-    from companion.vehicles.trirotor import TriRotorParams
+
+class ModelParams(Protocol):
+    """The parameters :func:`model_constants` packs
+    (:class:`companion.vehicles.trirotor.TriRotorParams` has them)."""
+
+    @property
+    def inertia(self) -> tuple[float, float, float]:
+        """Principal moments (Ixx, Iyy, Izz), body FLU, kg m^2."""
+        ...
+
+    @property
+    def G_t(self) -> np.ndarray:
+        """Torque map (3x6), N m per (rad/s)^2."""
+        ...
+
+    @property
+    def G_f(self) -> np.ndarray:
+        """Specific-force map (3x6), m/s^2 per (rad/s)^2."""
+        ...
+
+    @property
+    def c_m(self) -> float: ...
+
+    @property
+    def c_s(self) -> float: ...
+
+    @property
+    def k_m(self) -> float: ...
+
+    @property
+    def k_s(self) -> float: ...
+
+    @property
+    def g(self) -> float: ...
+
 
 #: Offsets in the constants vector.
 K_INERTIA, K_GT, K_GF, K_CM, K_CS, K_KM, K_KS, K_G = 0, 3, 21, 39, 40, 41, 42, 43
@@ -45,7 +78,7 @@ OK, NON_FINITE, TILT, ILL_CONDITIONED, BAD_SETPOINTS = 0, 1, 2, 3, 4
 _MAX_SWEEPS = 30
 
 
-def model_constants(p: TriRotorParams) -> np.ndarray:
+def model_constants(p: ModelParams) -> np.ndarray:
     """The constants vector of ``p`` (layout in the module docstring)."""
     k = np.empty(N_CONSTANTS)
     k[K_INERTIA : K_INERTIA + 3] = p.inertia

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from companion.design import hinf_norm
-from companion.design.reproduce import reproduce_example
+from companion.reports.reproduce import reproduce_example
 from companion.vehicles.paper_examples import EXAMPLES
 
 
@@ -80,7 +80,7 @@ def test_trirotor_fb_actuator_peak_does_not_reproduce() -> None:
     # sensitivity (I + K Ps)^-1 at 2.5271 dB (0.017 dB away): see README "Reproduction".
     res = measured("trirotor")["fb"]["T_ru_db"]
     assert abs(res["shaped"] - 2.5099) > 3 and abs(res["physical"] - 2.5099) > 3
-    from companion.design.reproduce import design_example
+    from companion.reports.reproduce import design_example
 
     design, _, _ = design_example(EXAMPLES["trirotor"])
     Ps, K = design.Ps, design.K

@@ -7,7 +7,7 @@ import importlib
 
 import pytest
 
-from companion.cli import COMMAND_MODULES, build_parser, command_of
+from companion.cli import COMMAND_MODULES, build_parser, command_module, command_of
 
 
 def _commands(parser: argparse.ArgumentParser) -> set[str]:
@@ -19,7 +19,7 @@ def _commands(parser: argparse.ArgumentParser) -> set[str]:
 def test_each_module_adds_the_commands_listed_for_it(module):
     parser = argparse.ArgumentParser(prog="ffb")
     sub = parser.add_subparsers(dest="command")
-    importlib.import_module(f"companion.commands.{module}").register(sub)
+    importlib.import_module(command_module(module)).register(sub)
     assert _commands(parser) == set(COMMAND_MODULES[module])
 
 

@@ -161,7 +161,7 @@ def test_report_of_the_paper_trirotor_matches_the_reproduction(paper):
     W1, W2 = prof.paper_weights()
     r = report(synthesize(prof, W1, W2, weights_kind="paper"))
     # the H-infinity norms of `ffb design reproduce` (exact Hamiltonian method), to 0.001 dB
-    from companion.design.reproduce import reproduce_example
+    from companion.reports.reproduce import reproduce_example
 
     ref = reproduce_example(EXAMPLES["trirotor"])
     for mode in ("ffb", "fb"):
