@@ -14,6 +14,8 @@ import sys
 import threading
 from collections.abc import Sequence
 
+from mavlink_defs.plant_options import add_plant_options
+from mavlink_defs.plant_options import nonneg_float as _nonneg_float
 from mavlink_defs.signing import config_from_options
 from sitl_plant.autopilots import AUTOPILOT_NAMES
 from sitl_plant.link_impairment import ImpairmentSpec, delay_steps
@@ -99,16 +101,6 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def _nonneg_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
-    return value
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The ``ffb-sitl`` argument parser."""
     p = argparse.ArgumentParser(
@@ -153,46 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="RK4 rate, a multiple of the control rate (default 1000)",
     )
-    p.add_argument(
-        "--uncertainty",
-        default="none",
-        metavar="paper|none|a,b|NUM/DEN",
-        help="multiplicative uncertainty Delta^2 (trainer: on every voltage; tri-rotor: on every "
-        "thrust-vector component w^2 sin a, w^2 cos a): the paper's sample, none, "
-        "Delta = 1 + a/(s+b), or explicit Delta^2 coefficients like 1,3.504,3.07/1,1.1919,0.9206 "
-        "(default none)",
-    )
-    p.add_argument(
-        "--disturbance",
-        choices=("paper", "none"),
-        default="none",
-        help="input disturbance: paper = tri-rotor +-10%% of the thrust vector's deviation from trim "
-        "(rho_trim + (1 + d)(rho - rho_trim), |d| <= 0.1, per component), "
-        "trainer +-1 V, piecewise constant (default none)",
-    )
-    p.add_argument(
-        "--disturbance-hold",
-        type=_nonneg_float,
-        default=1.0,
-        metavar="S",
-        help="seconds of plant time each disturbance value is held (default 1)",
-    )
-    p.add_argument(
-        "--disturbance-scale",
-        type=_nonneg_float,
-        default=1.0,
-        metavar="K",
-        help="with --disturbance paper: multiply the paper's amplitude by K (default 1)",
-    )
-    p.add_argument(
-        "--sensor-noise",
-        default="none",
-        metavar="none|A,R,P,V",
-        help="std devs on the published attitude (rad), rates (rad/s), position (m), velocity (m/s)",
-    )
-    p.add_argument(
-        "--seed", type=int, default=0, metavar="N", help="seed of every random stream (default 0)"
-    )
+    add_plant_options(p)
     p.add_argument(
         "--initial-position",
         metavar="X,Y,Z",
@@ -267,35 +220,6 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="with --autopilot: an emulated pilot arms the vehicle S wall seconds after start "
         "(PX4: then asks for OFFBOARD until it is granted); default: only MAV_CMD_COMPONENT_ARM_DISARM arms",
-    )
-    p.add_argument(
-        "--link-loss",
-        default="0",
-        metavar="P|PC,PS",
-        help="probability per packet that the link loses it: one number for both directions, "
-        "or commands,state frames (default 0)",
-    )
-    p.add_argument(
-        "--link-delay-frames",
-        type=int,
-        default=0,
-        metavar="N",
-        help="apply every command N control periods of plant time later (default 0)",
-    )
-    p.add_argument(
-        "--link-delay-ms",
-        type=_nonneg_float,
-        default=0.0,
-        metavar="MS",
-        help="apply every command MS ms of plant time later, a whole number of physics steps "
-        "(default 0; not with --link-delay-frames)",
-    )
-    p.add_argument(
-        "--link-seed",
-        type=int,
-        default=None,
-        metavar="S",
-        help="seed of the link's loss decisions (default: --seed)",
     )
     p.add_argument(
         "--vehicle-scale",

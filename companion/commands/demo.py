@@ -39,6 +39,7 @@ from companion.runtime.realtime import RealtimeError
 from companion.runtime.run import CompanionRun
 from companion.runtime.summary import format_table
 from companion.trajectories import DEFAULT_START, default_trajectory_name, make_trajectory
+from mavlink_defs.plant_options import add_plant_options
 from mavlink_defs.signing import SigningConfig
 from vehicle_defs import resolve
 from vehicle_defs.scaling import format_scales, parse_scales, scaled
@@ -380,46 +381,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="with --lockstep: host the plant in this process behind an in-memory MAVLink pipe "
         "instead of an ffb-sitl child over UDP (the same frames and commands, about twice as fast)",
     )
-    p.add_argument(
-        "--uncertainty",
-        default="none",
-        metavar="paper|none|a,b|NUM/DEN",
-        help="multiplicative input uncertainty in the plant: the paper's sample, none (default), "
-        "Delta = 1 + a/(s+b), or explicit Delta^2 coefficients (see ffb-sitl --help)",
-    )
-    p.add_argument(
-        "--disturbance",
-        choices=("paper", "none"),
-        default="none",
-        help="the paper's input disturbances in the plant (default none)",
-    )
-    p.add_argument(
-        "--disturbance-scale",
-        type=float,
-        default=1.0,
-        metavar="K",
-        help="with --disturbance paper: K times the paper's amplitude (default 1)",
-    )
-    p.add_argument(
-        "--disturbance-hold",
-        type=float,
-        default=1.0,
-        metavar="S",
-        help="with --disturbance paper: seconds each disturbance value is held (default 1)",
-    )
-    p.add_argument(
-        "--sensor-noise",
-        default="none",
-        metavar="none|A,R,P,V",
-        help="noise sds on the published attitude (rad), rates (rad/s), position (m), velocity (m/s)",
-    )
+    add_plant_options(p)
     p.add_argument(
         "--initial-offset",
         default="0,0,0",
         metavar="DX,DY,DZ",
         help="tri-rotor: start this far from the trajectory's start, earth NWU (m, z up; default 0,0,0)",
     )
-    p.add_argument("--seed", type=int, default=0, help="plant random seed (default 0)")
     p.add_argument(
         "--plant-vehicle-file",
         metavar="FILE.toml",
@@ -433,34 +401,6 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="NAME=K,...",
         help="multiply the plant's vehicle parameters while the companion keeps the nominal "
         "ones, e.g. mass=1.2,inertia=1.3,kf=0.9 (names: mass, inertia, arm, kf, kt)",
-    )
-    p.add_argument(
-        "--link-loss",
-        default="0",
-        metavar="P|PC,PS",
-        help="the plant's link loses each packet with this probability: P both directions, or "
-        "PC commands, PS state frames (default 0; lockstep: a lost packet holds the last command)",
-    )
-    p.add_argument(
-        "--link-delay-frames",
-        type=int,
-        default=0,
-        metavar="N",
-        help="the plant applies every command N control periods of plant time later (default 0)",
-    )
-    p.add_argument(
-        "--link-delay-ms",
-        type=float,
-        default=0.0,
-        metavar="MS",
-        help="the plant applies every command MS ms (whole) of plant time later (default 0)",
-    )
-    p.add_argument(
-        "--link-seed",
-        type=int,
-        default=None,
-        metavar="S",
-        help="seed of the link's loss decisions (default: --seed)",
     )
     p.add_argument(
         "--plots",
