@@ -111,7 +111,7 @@ disturbance_hold_s = {uniform = [0.5, 2.0]}      # s of plant time per disturban
 noise_position_m = {uniform = [0.0, 0.005]}      # sd on the published position, m
 noise_attitude_rad = 0.0
 offset_z_m = {uniform = [-0.1, 0.1]}             # initial offset, earth NWU, m
-# Uncomment to add them (off in this example, whose measured results are in the README):
+# Uncomment to add them (off in this example, whose measured results are in docs/campaigns.md):
 # the link: the plant loses and delays packets in plant time, seeded from the run's seed
 # link_loss = {uniform = [0.0, 0.05]}      # probability per packet, both directions
 #                                          # (or link_loss_command / link_loss_state: one each)

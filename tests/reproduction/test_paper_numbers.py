@@ -2,7 +2,7 @@
 
 Tolerances are stated per test. Where a number does not reproduce, the test
 asserts that it does not (so a change that suddenly "reproduces" it is
-noticed) and the README's "Reproduction" section explains the difference.
+noticed) and docs/reproduction.md explains the difference.
 Measured values quoted in comments come from ``ffb design reproduce``.
 """
 
@@ -47,7 +47,7 @@ def test_ffb_actuator_peak_is_0_db_in_shaped_coordinates(name: str) -> None:
 
 def test_quadrotor_ffb_actuator_peak_10_db_does_not_reproduce() -> None:
     # Paper: 10 dB. Measured: 0.0000 dB shaped (bounded by 0 dB: M_s F with ||F|| = 1),
-    # 73.9056 dB physical. No coordinate system gives 10 dB; see README "Reproduction".
+    # 73.9056 dB physical. No coordinate system gives 10 dB; see docs/reproduction.md.
     res = measured("quadrotor")["ffb"]["T_ru_db"]
     assert res["shaped"] <= 1e-6
     assert abs(res["shaped"] - 10.0) > 5 and abs(res["physical"] - 10.0) > 5
@@ -77,7 +77,7 @@ def test_trirotor_b_max() -> None:
 def test_trirotor_fb_actuator_peak_does_not_reproduce() -> None:
     # Paper 2.5099 dB. Measured 6.2834 dB shaped (= sigma(K(inf)), attained at infinite
     # frequency) and 46.7071 dB physical. The closest standard loop map is the input
-    # sensitivity (I + K Ps)^-1 at 2.5271 dB (0.017 dB away): see README "Reproduction".
+    # sensitivity (I + K Ps)^-1 at 2.5271 dB (0.017 dB away): see docs/reproduction.md.
     res = measured("trirotor")["fb"]["T_ru_db"]
     assert abs(res["shaped"] - 2.5099) > 3 and abs(res["physical"] - 2.5099) > 3
     from companion.reports.reproduce import design_example

@@ -1,4 +1,4 @@
-"""The README's Design API code blocks and the design package's docstring examples run."""
+"""The design API page's code blocks (docs/design_api.md) and the design package's docstring examples run."""
 
 from __future__ import annotations
 
@@ -12,23 +12,21 @@ import pytest
 
 import companion.design
 
-README = Path(__file__).resolve().parents[2] / "README.md"
+PAGE = Path(__file__).resolve().parents[2] / "docs" / "design_api.md"
 
 
 def _design_api_blocks() -> list[str]:
-    text = README.read_text()
-    section = text.split("\n## Design API\n", 1)[1].split("\n## ", 1)[0]
-    return re.findall(r"```python\n(.*?)```", section, flags=re.S)
+    return re.findall(r"```python\n(.*?)```", PAGE.read_text(), flags=re.S)
 
 
-def test_readme_design_api_section_has_code() -> None:
-    assert len(_design_api_blocks()) >= 3
+def test_design_api_page_has_its_three_examples() -> None:
+    assert len(_design_api_blocks()) == 3
 
 
 @pytest.mark.parametrize("index", range(3))
-def test_readme_design_api_block_runs(index: int) -> None:
+def test_design_api_block_runs(index: int) -> None:
     blocks = _design_api_blocks()
-    exec(compile(blocks[index], f"README Design API block {index}", "exec"), {})
+    exec(compile(blocks[index], f"docs/design_api.md block {index}", "exec"), {})
 
 
 def _modules() -> list[str]:

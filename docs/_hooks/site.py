@@ -1,0 +1,52 @@
+"""MkDocs hooks of the documentation site: the home page and the API reference.
+
+* The home page is the README (links into ``docs/`` rewritten to the site's pages),
+  so the two never drift apart.
+* ``api/design.md`` gets one section per public name of :mod:`companion.design`
+  (its ``__all__``), rendered by mkdocstrings from the numpydoc docstrings: a
+  name added to ``__all__`` is documented without editing a page.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[2]
+
+#: Generated reference pages: (page, module, introduction).
+API_PAGES = (
+    (
+        "api/design.md",
+        "companion.design",
+        "The design library: python-control `StateSpace` (or `TransferFunction`, or a "
+        "constant matrix) in, `StateSpace` out; pure math, no I/O. Examples: "
+        "[the design library by example](../design_api.md).",
+    ),
+)
+
+
+def _readme() -> str:
+    text = (ROOT / "README.md").read_text()
+    return re.sub(r"\]\(docs/", "](", text)
+
+
+def _api_page(module: str, intro: str) -> str:
+    namespace: dict[str, Any] = {}
+    exec(f"import {module} as m", namespace)
+    names = list(namespace["m"].__all__)
+    title = f"# `{module}`\n\n{intro}\n\n"
+    sections = [f"::: {module}.{name}\n" for name in names]
+    return title + "\n".join(sections)
+
+
+def on_page_markdown(markdown: str, page: Any, config: Any, files: Any) -> str:
+    """Fill the generated pages (MkDocs hook)."""
+    uri = page.file.src_uri
+    if uri == "index.md":
+        return _readme()
+    for path, module, intro in API_PAGES:
+        if uri == path:
+            return _api_page(module, intro)
+    return markdown
