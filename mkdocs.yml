@@ -71,3 +71,4 @@ nav:
       - Tests and benchmarks: testing.md
   - API reference:
       - companion.design: api/design.md
+      - Interfaces and contracts: api/interfaces.md
