@@ -5,6 +5,8 @@
 * ``api/design.md`` gets one section per public name of :mod:`companion.design`
   (its ``__all__``), rendered by mkdocstrings from the numpydoc docstrings: a
   name added to ``__all__`` is documented without editing a page.
+* The docstrings' Sphinx roles (``:func:`x```, as ``help()`` and numpydoc read
+  them) show as the code they name, without the role.
 """
 
 from __future__ import annotations
@@ -39,6 +41,15 @@ def _api_page(module: str, intro: str) -> str:
     title = f"# `{module}`\n\n{intro}\n\n"
     sections = [f"::: {module}.{name}\n" for name in names]
     return title + "\n".join(sections)
+
+
+#: A Sphinx role before inline code in the rendered page (``:func:<code>x</code>``).
+_ROLE = re.compile(r":(?:py:)?(?:func|class|meth|mod|data|attr|exc|obj|const):(?=<code>)")
+
+
+def on_page_content(html: str, page: Any, config: Any, files: Any) -> str:
+    """Drop the Sphinx roles in front of inline code (MkDocs hook)."""
+    return _ROLE.sub("", html)
 
 
 def on_page_markdown(markdown: str, page: Any, config: Any, files: Any) -> str:

@@ -59,6 +59,7 @@ def test_the_reference_renders_the_numpydoc_sections(site):
     # loopshape's docstring: its parameters table and its raised error, parsed, not raw text
     assert "gamma_factor" in page and "ValueError" in page
     assert "----------" not in page  # numpydoc underlines were parsed away
+    assert not re.search(r":(func|class|meth|mod):<code>", page)  # Sphinx roles shown as code
 
 
 def test_the_home_page_is_the_readme_and_every_page_is_built(site):
