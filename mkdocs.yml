@@ -36,8 +36,10 @@ exclude_docs: |
   _hooks/
   *.py
 
+# Broken links and anchors are errors under --strict; a page left out of the nav is not
+# (it is still built and linked from the pages that name it).
 validation:
-  omitted_files: warn
+  omitted_files: info
   absolute_links: warn
   unrecognized_links: warn
   anchors: warn
