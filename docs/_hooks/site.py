@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import importlib
 import re
 from pathlib import Path
 from typing import Any
@@ -34,12 +35,24 @@ def _readme() -> str:
     return re.sub(r"\]\(docs/", "](", text)
 
 
+def reference_paths(module: str) -> dict[str, str]:
+    """Each name of ``module.__all__`` and the path of the object where it is defined.
+
+    Rendered by its defining path (``companion.design.ncf.ncf``): a package's
+    re-exported function may share its name with the submodule that defines it,
+    and there the package path names the submodule.
+    """
+    package = importlib.import_module(module)
+    paths = {}
+    for name in package.__all__:
+        obj = getattr(package, name)
+        paths[name] = f"{obj.__module__}.{obj.__qualname__}"
+    return paths
+
+
 def _api_page(module: str, intro: str) -> str:
-    namespace: dict[str, Any] = {}
-    exec(f"import {module} as m", namespace)
-    names = list(namespace["m"].__all__)
     title = f"# `{module}`\n\n{intro}\n\n"
-    sections = [f"::: {module}.{name}\n" for name in names]
+    sections = [f"::: {path}\n" for path in reference_paths(module).values()]
     return title + "\n".join(sections)
 
 

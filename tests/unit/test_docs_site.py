@@ -48,10 +48,20 @@ def site(tmp_path_factory) -> Path:
 
 def test_every_public_design_name_has_a_reference_section(site):
     page = (site / "api" / "design" / "index.html").read_text()
-    anchors = set(re.findall(r'id="(companion\.design\.[A-Za-z_0-9]+)"', page))
-    expected = {f"companion.design.{name}" for name in companion.design.__all__}
-    assert len(expected) >= 15
-    assert expected <= anchors, sorted(expected - anchors)
+    # each section: the object's own block (a function or a class, not its module) under
+    # the heading of its defining path, e.g. companion.design.ncf.ncf
+    sections = {
+        path: kind
+        for kind, path in re.findall(
+            r'<div class="doc doc-object doc-(\w+)">\s*<h2 id="([\w.]+)"', page
+        )
+    }
+    assert len(companion.design.__all__) >= 15
+    for name in companion.design.__all__:
+        obj = getattr(companion.design, name)
+        path = f"{obj.__module__}.{obj.__qualname__}"
+        assert path.startswith("companion.design.") and path.endswith(f".{name}")
+        assert sections.get(path) in ("function", "class"), (name, sections.get(path))
 
 
 def test_the_reference_renders_the_numpydoc_sections(site):
