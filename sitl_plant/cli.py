@@ -19,7 +19,7 @@ from sitl_plant.autopilots import AUTOPILOT_NAMES
 from sitl_plant.link_impairment import ImpairmentSpec, delay_steps
 from sitl_plant.plant import PlantConfig
 from sitl_plant.server import PlantServer, ServerConfig
-from sitl_plant.uncertainty import DisturbanceSpec, SensorNoiseSpec, parse_uncertainty
+from sitl_plant.uncertainty import DisturbanceSpec, parse_sensor_noise, parse_uncertainty
 from sitl_plant.vehicles import VEHICLES, vehicle_spec
 from vehicle_defs.scaling import parse_scales
 
@@ -187,8 +187,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--sensor-noise",
         default="none",
-        metavar="none|A,R,P,V",
-        help="std devs on the published attitude (rad), rates (rad/s), position (m), velocity (m/s)",
+        metavar="none|A,R,P,V[,ACC,BARO,MAG]",
+        help="std devs on the published attitude (rad), rates (rad/s, also the gyro), position (m), "
+        "velocity (m/s); with --ardupilot-json also accel (m/s^2), static pressure (Pa), "
+        "magnetic field (gauss)",
     )
     p.add_argument(
         "--seed", type=int, default=0, metavar="N", help="seed of every random stream (default 0)"
@@ -355,19 +357,7 @@ def configs_from_args(args: argparse.Namespace) -> tuple[PlantConfig, ServerConf
             hold_s=args.disturbance_hold,
             relative=spec.paper_disturbance_relative,
         )
-    noise = SensorNoiseSpec()
-    if args.sensor_noise.strip().lower() != "none":
-        try:
-            sig = [float(v) for v in args.sensor_noise.split(",")]
-        except ValueError:
-            raise ValueError(
-                f"--sensor-noise must be none or four numbers A,R,P,V, got {args.sensor_noise!r}"
-            ) from None
-        if len(sig) != 4:
-            raise ValueError(
-                f"--sensor-noise needs four numbers A,R,P,V, got {args.sensor_noise!r}"
-            )
-        noise = SensorNoiseSpec(*sig)
+    noise = parse_sensor_noise(args.sensor_noise)
     plant = PlantConfig(
         vehicle=family,
         vehicle_file=args.vehicle_file,

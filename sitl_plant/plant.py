@@ -300,6 +300,15 @@ class Plant:
     def _vz(self, x: Sequence[float]) -> float:
         return self.spec.outputs(x)[11]
 
+    def state_derivative(self) -> list[float]:
+        """``xdot = f(x, u)`` of the vehicle's state (its first ``n_states`` entries, SI
+        units per second, paper frames) at the current state with the input applied in
+        the last step, through the same model the steps integrate (with the model's own
+        uncertainty states and disturbance gain). A physics backend's accelerometer
+        reads it (:mod:`sitl_plant.sensors`)."""
+        xdot = self._rhs(self.x + self.x_filter, self.u_applied)
+        return xdot[: self.spec.n_states]
+
     def observe(self) -> list[float]:
         """Published state (paper frames): attitude (rad), body rates (rad/s),
         position and velocity (earth NWU, m, m/s); with sensor noise if configured."""

@@ -11,7 +11,11 @@
 * Input disturbances: piecewise-constant offsets, uniform in ``+-amplitude`` per
   channel, redrawn every ``hold_s`` seconds of plant time from a seeded RNG.
 * Sensor noise: zero-mean Gaussian on the published state only (the true state
-  is never perturbed), from its own seeded RNG stream.
+  is never perturbed), from its own seeded RNG stream (:class:`SensorNoise`);
+  the instruments a physics backend serves an autopilot (accelerometer,
+  barometer, magnetometer, :mod:`sitl_plant.sensors`) take theirs from a third
+  stream of the same seed (:class:`InstrumentNoise`), so enabling them never
+  changes the published state's noise.
 
 All randomness comes from ``numpy.random.Generator`` streams spawned from one
 seed, and every draw is tied to plant time, so a run is reproducible.
@@ -273,23 +277,72 @@ class InputDisturbance:
 
 @dataclass(frozen=True)
 class SensorNoiseSpec:
-    """Standard deviations of the noise on the published state (paper frames)."""
+    """Standard deviations of the sensor noise.
+
+    On the published state (paper frames): ``attitude_rad``, ``rate_rad_s`` (also the
+    gyro of a physics backend), ``position_m``, ``velocity_m_s``. On the instruments a
+    physics backend serves (:mod:`sitl_plant.sensors`): ``accel_m_s2`` (each axis of the
+    specific force), ``baro_pa`` (static pressure), ``mag_gauss`` (each axis of the field).
+    """
 
     attitude_rad: float = 0.0
     rate_rad_s: float = 0.0
     position_m: float = 0.0
     velocity_m_s: float = 0.0
+    accel_m_s2: float = 0.0
+    baro_pa: float = 0.0
+    mag_gauss: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("attitude_rad", "rate_rad_s", "position_m", "velocity_m_s"):
+        for name in SENSOR_NOISE_FIELDS:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"sensor noise {name} must be finite and >= 0, got {value!r}")
 
     @property
     def enabled(self) -> bool:
-        """Whether any standard deviation is non-zero."""
+        """Whether any standard deviation of the published state is non-zero."""
         return any((self.attitude_rad, self.rate_rad_s, self.position_m, self.velocity_m_s))
+
+    @property
+    def instruments_enabled(self) -> bool:
+        """Whether any standard deviation of the instruments (accel, baro, mag) is non-zero."""
+        return any((self.accel_m_s2, self.baro_pa, self.mag_gauss))
+
+
+#: The fields of :class:`SensorNoiseSpec` in the order ``--sensor-noise`` takes them.
+SENSOR_NOISE_FIELDS = (
+    "attitude_rad",
+    "rate_rad_s",
+    "position_m",
+    "velocity_m_s",
+    "accel_m_s2",
+    "baro_pa",
+    "mag_gauss",
+)
+
+
+def parse_sensor_noise(text: str) -> SensorNoiseSpec:
+    """Parse ``--sensor-noise``: ``none``, ``A,R,P,V`` (published state: attitude rad,
+    rates rad/s, position m, velocity m/s) or ``A,R,P,V,ACC,BARO,MAG`` (plus the
+    instruments: accel m/s^2, static pressure Pa, magnetic field gauss).
+
+    Raises:
+        ValueError: naming the option and what it needs.
+    """
+    if text.strip().lower() == "none":
+        return SensorNoiseSpec()
+    try:
+        sig = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise ValueError(
+            f"--sensor-noise must be none, A,R,P,V or A,R,P,V,ACC,BARO,MAG, got {text!r}"
+        ) from None
+    if len(sig) not in (4, 7):
+        raise ValueError(
+            f"--sensor-noise needs four numbers A,R,P,V or seven A,R,P,V,ACC,BARO,MAG, got {text!r}"
+        )
+    return SensorNoiseSpec(*sig)
 
 
 #: rows of 12 normal draws :class:`SensorNoise` takes from its generator at a time
@@ -328,6 +381,42 @@ class SensorNoise:
         row = self._rows[self._next]
         self._next += 1
         return list(map(operator.add, y, row))
+
+
+#: index of :class:`InstrumentNoise`'s stream among :func:`rng_streams` of the plant's seed
+#: (0: disturbance, 1: published-state noise)
+INSTRUMENT_STREAM = 2
+
+
+class InstrumentNoise:
+    """Gaussian noise of the instruments of :class:`SensorNoiseSpec` (accelerometer,
+    barometer, magnetometer), drawn from one seeded generator in a fixed order per
+    reading: 3 accel, 1 pressure, 3 magnetic draws (7 per call of :meth:`apply`,
+    whether or not a deviation is zero, so a reading's noise depends only on its index).
+    """
+
+    def __init__(self, spec: SensorNoiseSpec, rng: np.random.Generator) -> None:
+        self._sigma = np.array([spec.accel_m_s2] * 3 + [spec.baro_pa] + [spec.mag_gauss] * 3)
+        self._rng = rng
+
+    def apply(
+        self, accel: Sequence[float], pressure: float, mag: Sequence[float]
+    ) -> tuple[tuple[float, float, float], float, tuple[float, float, float]]:
+        """``(accel + n_a (m/s^2), pressure + n_p (Pa), mag + n_m (gauss))``.
+
+        Raises:
+            ValueError: ``accel`` or ``mag`` is not a 3-vector.
+        """
+        if len(accel) != 3 or len(mag) != 3:
+            raise ValueError(
+                f"instrument noise needs 3-vectors, got {len(accel)} accel and {len(mag)} mag values"
+            )
+        n = (self._rng.standard_normal(7) * self._sigma).tolist()
+        return (
+            (accel[0] + n[0], accel[1] + n[1], accel[2] + n[2]),
+            pressure + n[3],
+            (mag[0] + n[4], mag[1] + n[5], mag[2] + n[6]),
+        )
 
 
 def rng_streams(seed: int, count: int) -> list[np.random.Generator]:
