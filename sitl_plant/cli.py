@@ -72,7 +72,17 @@ vehicle scaling: --vehicle-scale mass=1.2,inertia=1.3,kf=0.9 multiplies the
   vehicle file's parameters (vehicle_defs/scaling.py names the keys); the
   companion keeps its own, nominal file.
 frames: --initial-position and --initial-attitude are in the paper's frames
-  (earth NWU: x north, y west, z up; angles ZYX roll, pitch, yaw), not NED."""
+  (earth NWU: x north, y west, z up; angles ZYX roll, pitch, yaw), not NED.
+ArduPilot's JSON physics: --ardupilot-json serves ArduPilot SITL started with
+  --model JSON:127.0.0.1 (-I N: --instance N) on UDP 127.0.0.1:(--json-port +
+  10 N). Each servo packet (16 or 32 channels) is answered at its source with
+  the state after one physics step of 1/frame_rate s (repeat: same answer,
+  frame_count back: plant reset); PWM through the vehicle file's output map
+  (PWM 0: motor stopped, servo neutral); reply timestamp, imu.gyro,
+  imu.accel_body (FRD), position, velocity (NED from home), quaternion.
+  ArduPilot paces it (its --speedup); --mavlink, --lockstep and the rates do not
+  apply. Give ArduPilot the same home (--home LAT,LON,ALT,YAW) as the plant's
+  --home, which places the sensor model's GPS and barometer."""
 
 
 def _triple(text: str, what: str) -> tuple[float, float, float]:
@@ -306,6 +316,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="multiply the vehicle file's parameters, e.g. mass=1.2,inertia=1.3,kf=0.9 "
         "(names: mass, inertia, arm, kf, kt; default none)",
     )
+    _add_ardupilot_json_options(p)
     p.add_argument(
         "--log-level",
         default="WARNING",
@@ -313,6 +324,75 @@ def build_parser() -> argparse.ArgumentParser:
         help="stderr log level (default WARNING)",
     )
     return p
+
+
+def _add_ardupilot_json_options(p: argparse.ArgumentParser) -> None:
+    """The options of ArduPilot's JSON physics backend (:mod:`sitl_plant.backends.ardupilot_json`)."""
+    g = p.add_argument_group("ArduPilot JSON physics")
+    g.add_argument(
+        "--ardupilot-json",
+        action="store_true",
+        help="be ArduPilot SITL's physics (--model JSON) instead of the MAVLink plant",
+    )
+    g.add_argument(
+        "--json-port",
+        type=_positive_int,
+        default=9002,
+        metavar="PORT",
+        help="UDP port of instance 0 on 127.0.0.1 (default 9002, ArduPilot's)",
+    )
+    g.add_argument(
+        "--instance",
+        type=int,
+        default=0,
+        metavar="N",
+        help="ArduPilot's -I N: listen on --json-port + 10 N (default 0)",
+    )
+    g.add_argument(
+        "--home",
+        metavar="LAT,LON,ALT",
+        type=lambda t: _triple(t, "--home"),
+        default=None,
+        help="home of the sensor model: latitude, longitude (deg), altitude AMSL (m) "
+        "(default 47.397742,8.545594,488; a southern latitude as --home=-35.36,149.17,584)",
+    )
+
+
+def _run_ardupilot_json(
+    args: argparse.Namespace, parser: argparse.ArgumentParser, plant_cfg: PlantConfig
+) -> int:
+    """Serve ArduPilot's JSON physics until SIGINT/SIGTERM or --duration."""
+    from sitl_plant.backends.ardupilot_json import (
+        JsonPhysics,
+        JsonPhysicsServer,
+        JsonServerConfig,
+        json_port,
+    )
+    from sitl_plant.sensors import SensorConfig
+
+    try:
+        sensor_cfg = SensorConfig() if args.home is None else SensorConfig(home=args.home)
+        port = json_port(args.json_port, args.instance)
+        physics = JsonPhysics(plant_cfg, sensor_cfg)
+    except ValueError as exc:
+        parser.error(str(exc))
+    stop = threading.Event()
+    try:
+        server = JsonPhysicsServer(physics, JsonServerConfig(port, args.duration), stop)
+    except OSError as exc:
+        print(f"ffb-sitl: cannot bind udp 127.0.0.1:{port}: {exc}", file=sys.stderr)
+        return 1
+    _stop_on_signals(stop)
+    return server.run()
+
+
+def _stop_on_signals(stop: threading.Event) -> None:
+    def _stop(signum: int, _frame: object) -> None:
+        logging.getLogger("sitl_plant").info("signal %d: stopping", signum)
+        stop.set()
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
 
 
 def impairment_from_args(args: argparse.Namespace) -> ImpairmentSpec | None:
@@ -407,6 +487,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         plant_cfg, server_cfg = configs_from_args(args)
     except ValueError as exc:
         parser.error(str(exc))
+    if args.ardupilot_json:
+        return _run_ardupilot_json(args, parser, plant_cfg)
     stop = threading.Event()
     try:
         server = PlantServer(plant_cfg, server_cfg, stop=stop)  # binds the link now
@@ -415,13 +497,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:
         print(f"ffb-sitl: cannot open {server_cfg.connection}: {exc}", file=sys.stderr)
         return 1
-
-    def _stop(signum: int, _frame: object) -> None:
-        logging.getLogger("sitl_plant").info("signal %d: stopping", signum)
-        stop.set()
-
-    signal.signal(signal.SIGINT, _stop)
-    signal.signal(signal.SIGTERM, _stop)
+    _stop_on_signals(stop)
     return server.run()
 
 

@@ -120,53 +120,6 @@ class Kinematics:
     specific_force: Vec3
 
 
-@dataclass(frozen=True)
-class SensorReadings:
-    """What the autopilot's sensors read at ``time_s`` (frames NED/FRD).
-
-    Attributes:
-        time_s: plant time, s.
-        gyro: body rates, FRD, rad/s.
-        accel: specific force, FRD, m/s^2.
-        quaternion: body FRD to earth NED (w, x, y, z).
-        euler: roll, pitch, yaw (ZYX, NED), rad.
-        position_ned: from the home point, m.
-        velocity_ned: m/s.
-        lat_deg, lon_deg: GPS position, deg.
-        alt_m: altitude AMSL, m.
-        ground_speed: horizontal speed, m/s.
-        course_deg: course over ground, deg from north clockwise, [0, 360).
-        pressure_pa: static pressure, Pa.
-        temperature_c: air temperature, degC.
-        pressure_alt_m: ISA pressure altitude of ``pressure_pa``, m.
-        diff_pressure_pa: differential (airspeed) pressure, Pa (always 0).
-        mag: magnetic field, FRD, gauss.
-    """
-
-    time_s: float
-    gyro: Vec3
-    accel: Vec3
-    quaternion: tuple[float, float, float, float]
-    euler: Vec3
-    position_ned: Vec3
-    velocity_ned: Vec3
-    lat_deg: float
-    lon_deg: float
-    alt_m: float
-    ground_speed: float
-    course_deg: float
-    pressure_pa: float
-    temperature_c: float
-    pressure_alt_m: float
-    diff_pressure_pa: float
-    mag: Vec3
-
-    @property
-    def pressure_hpa(self) -> float:
-        """Static pressure, hPa (PX4's HIL_SENSOR unit)."""
-        return self.pressure_pa / 100.0
-
-
 # ---- closed forms (pure) ----------------------------------------------------------
 
 
@@ -297,40 +250,120 @@ def pressure_altitude_m(pressure_pa: float) -> float:
     return ISA_TROPOPAUSE_M + t11 / _G_M_R * math.log(p11 / pressure_pa)
 
 
-def read(
+@dataclass(frozen=True)
+class InertialReadings:
+    """What the IMU and the state estimate read at ``time_s`` (frames NED/FRD; what
+    ArduPilot's JSON physics sends).
+
+    Attributes:
+        time_s: plant time, s.
+        gyro: body rates, FRD, rad/s.
+        accel: specific force, FRD, m/s^2.
+        quaternion: body FRD to earth NED (w, x, y, z).
+        euler: roll, pitch, yaw (ZYX, NED), rad.
+        position_ned: from the home point, m.
+        velocity_ned: m/s.
+    """
+
+    time_s: float
+    gyro: Vec3
+    accel: Vec3
+    quaternion: tuple[float, float, float, float]
+    euler: Vec3
+    position_ned: Vec3
+    velocity_ned: Vec3
+
+
+@dataclass(frozen=True)
+class SensorReadings(InertialReadings):
+    """All the autopilot's sensors read at ``time_s``: :class:`InertialReadings` plus
+
+    Attributes:
+        lat_deg, lon_deg: GPS position, deg.
+        alt_m: altitude AMSL, m.
+        ground_speed: horizontal speed, m/s.
+        course_deg: course over ground, deg from north clockwise, [0, 360).
+        pressure_pa: static pressure, Pa.
+        temperature_c: air temperature, degC.
+        pressure_alt_m: ISA pressure altitude of ``pressure_pa``, m.
+        diff_pressure_pa: differential (airspeed) pressure, Pa (always 0).
+        mag: magnetic field, FRD, gauss.
+    """
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    ground_speed: float
+    course_deg: float
+    pressure_pa: float
+    temperature_c: float
+    pressure_alt_m: float
+    diff_pressure_pa: float
+    mag: Vec3
+
+    @property
+    def pressure_hpa(self) -> float:
+        """Static pressure, hPa (PX4's HIL_SENSOR unit)."""
+        return self.pressure_pa / 100.0
+
+
+def _noisy_parts(
+    kin: Kinematics, noisy: Sequence[float] | None
+) -> tuple[Sequence[float], Sequence[float], Sequence[float], Sequence[float]]:
+    if noisy is not None:
+        return noisy[0:3], noisy[3:6], noisy[6:9], noisy[9:12]
+    return kin.attitude, kin.rates, kin.position, kin.velocity
+
+
+def read_inertial(
     kin: Kinematics,
-    config: SensorConfig,
     time_s: float,
     noisy: Sequence[float] | None = None,
-    noise: InstrumentNoise | None = None,
-) -> SensorReadings:
-    """The readings of ``kin`` (pure but for ``noise``'s generator).
+    accel_noise: Sequence[float] | None = None,
+) -> InertialReadings:
+    """The inertial readings of ``kin`` (pure).
 
     ``noisy``: the published 12-vector with the plant's noise (attitude, rates, position,
-    velocity in paper frames, :meth:`Plant.observe`) used for attitude, gyro, position and
-    velocity instead of ``kin``'s; ``noise``: the instrument noise on accel, pressure, field.
+    velocity in paper frames, :meth:`Plant.observe`) used instead of ``kin``'s;
+    ``accel_noise``: added to the specific force (FRD, m/s^2).
     """
-    if noisy is not None:
-        att, rates, pos, vel = noisy[0:3], noisy[3:6], noisy[6:9], noisy[9:12]
-    else:
-        att, rates, pos, vel = kin.attitude, kin.rates, kin.position, kin.velocity
+    att, rates, pos, vel = _noisy_parts(kin, noisy)
     eul = euler_ned(att)
-    rot = rotation_ned_frd(eul)
-    pos_ned, vel_ned = flu_to_frd(pos), flu_to_frd(vel)
-    lat, lon, alt = geodetic(config.home, pos_ned)
     accel = flu_to_frd(kin.specific_force)
-    mag = earth_to_body(rot, config.mag_field_ned)
-    pressure = isa_pressure_pa(alt)
-    if noise is not None:
-        accel, pressure, mag = noise.apply(accel, pressure, mag)
-    return SensorReadings(
+    if accel_noise is not None:
+        accel = (accel[0] + accel_noise[0], accel[1] + accel_noise[1], accel[2] + accel_noise[2])
+    return InertialReadings(
         time_s=time_s,
         gyro=flu_to_frd(rates),
         accel=accel,
         quaternion=quaternion_from_euler(eul),
         euler=eul,
-        position_ned=pos_ned,
-        velocity_ned=vel_ned,
+        position_ned=flu_to_frd(pos),
+        velocity_ned=flu_to_frd(vel),
+    )
+
+
+def read(
+    kin: Kinematics,
+    config: SensorConfig,
+    time_s: float,
+    noisy: Sequence[float] | None = None,
+    noise: Sequence[float] | None = None,
+) -> SensorReadings:
+    """All readings of ``kin`` (pure): :func:`read_inertial` plus GPS, barometer, magnetometer.
+
+    ``noise``: one draw of :meth:`InstrumentNoise.draw` (accel 3, pressure 1, field 3).
+    """
+    inertial = read_inertial(kin, time_s, noisy, noise[0:3] if noise is not None else None)
+    pos_ned, vel_ned = inertial.position_ned, inertial.velocity_ned
+    lat, lon, alt = geodetic(config.home, pos_ned)
+    mag = earth_to_body(rotation_ned_frd(inertial.euler), config.mag_field_ned)
+    pressure = isa_pressure_pa(alt)
+    if noise is not None:
+        pressure += noise[3]
+        mag = (mag[0] + noise[4], mag[1] + noise[5], mag[2] + noise[6])
+    return SensorReadings(
+        **inertial.__dict__,
         lat_deg=lat,
         lon_deg=lon,
         alt_m=alt,
@@ -397,15 +430,26 @@ class SensorModel:
         )
 
     def read(self) -> SensorReadings:
-        """The readings at the plant's current time (draws one noise row when noisy)."""
+        """All readings at the plant's current time (one noise draw of each stream when noisy)."""
         plant = self.plant
         noisy = plant.observe() if self._noisy else None
-        return read(kinematics(plant), self.config, plant.time_s, noisy, self._noise)
+        draw = self._noise.draw() if self._noise is not None else None
+        return read(kinematics(plant), self.config, plant.time_s, noisy, draw)
+
+    def read_inertial(self) -> InertialReadings:
+        """The inertial readings at the plant's current time (the same draws as :meth:`read`)."""
+        plant = self.plant
+        noisy = plant.observe() if self._noisy else None
+        draw = self._noise.draw() if self._noise is not None else None
+        return read_inertial(
+            kinematics(plant), plant.time_s, noisy, draw[0:3] if draw is not None else None
+        )
 
 
 __all__ = [
     "DEFAULT_HOME",
     "DEFAULT_MAG_FIELD_NED",
+    "InertialReadings",
     "Kinematics",
     "SensorConfig",
     "SensorModel",
@@ -416,5 +460,6 @@ __all__ = [
     "pressure_altitude_m",
     "quaternion_from_euler",
     "read",
+    "read_inertial",
     "rotation_ned_frd",
 ]

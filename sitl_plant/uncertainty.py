@@ -391,7 +391,7 @@ INSTRUMENT_STREAM = 2
 class InstrumentNoise:
     """Gaussian noise of the instruments of :class:`SensorNoiseSpec` (accelerometer,
     barometer, magnetometer), drawn from one seeded generator in a fixed order per
-    reading: 3 accel, 1 pressure, 3 magnetic draws (7 per call of :meth:`apply`,
+    reading: 3 accel, 1 pressure, 3 magnetic draws (7 per call of :meth:`draw`,
     whether or not a deviation is zero, so a reading's noise depends only on its index).
     """
 
@@ -399,24 +399,9 @@ class InstrumentNoise:
         self._sigma = np.array([spec.accel_m_s2] * 3 + [spec.baro_pa] + [spec.mag_gauss] * 3)
         self._rng = rng
 
-    def apply(
-        self, accel: Sequence[float], pressure: float, mag: Sequence[float]
-    ) -> tuple[tuple[float, float, float], float, tuple[float, float, float]]:
-        """``(accel + n_a (m/s^2), pressure + n_p (Pa), mag + n_m (gauss))``.
-
-        Raises:
-            ValueError: ``accel`` or ``mag`` is not a 3-vector.
-        """
-        if len(accel) != 3 or len(mag) != 3:
-            raise ValueError(
-                f"instrument noise needs 3-vectors, got {len(accel)} accel and {len(mag)} mag values"
-            )
-        n = (self._rng.standard_normal(7) * self._sigma).tolist()
-        return (
-            (accel[0] + n[0], accel[1] + n[1], accel[2] + n[2]),
-            pressure + n[3],
-            (mag[0] + n[4], mag[1] + n[5], mag[2] + n[6]),
-        )
+    def draw(self) -> list[float]:
+        """One reading's noise: accel x, y, z (m/s^2), pressure (Pa), field x, y, z (gauss)."""
+        return (self._rng.standard_normal(7) * self._sigma).tolist()
 
 
 def rng_streams(seed: int, count: int) -> list[np.random.Generator]:
