@@ -232,6 +232,8 @@ class JsonPhysics:
         self.rate_hz = 0
         self.last_frame: int | None = None
         self.last_reply = b""
+        #: the PWM values (us) of the last packet answered (16 or 32; empty before any)
+        self.last_pwm: tuple[int, ...] = ()
         self._time_base_s = 0.0  # plant time before the last rate change
         self._crash_reported = False
         #: why the last dropped datagram was dropped ('' before any)
@@ -329,6 +331,7 @@ class JsonPhysics:
         plant.step(u)
         c.steps += 1
         self.last_frame = packet.frame_count
+        self.last_pwm = packet.pwm
         if plant.crashed and not self._crash_reported:
             self._crash_reported = True
             _log.warning("plant crashed: %s", plant.crash_reason)
