@@ -43,7 +43,6 @@ from __future__ import annotations
 
 import logging
 import math
-import select
 import socket
 import struct
 import threading
@@ -66,6 +65,8 @@ _LAYOUT = {MAGIC_16: struct.Struct("<HHI16H"), MAGIC_32: struct.Struct("<HHI32H"
 _SIZES = {s.size: magic for magic, s in _LAYOUT.items()}  # 40 -> 16 ch, 72 -> 32 ch
 #: ArduPilot's default JSON physics port; instance ``I`` adds ``10 I`` (as ``-I`` does).
 DEFAULT_PORT = 9002
+#: ArduPilot's default physics rate (``SIM_RATE_HZ``), Hz.
+DEFAULT_RATE_HZ = 1200
 INSTANCE_PORT_STEP = 10
 
 
@@ -227,7 +228,7 @@ class JsonPhysics:
     counters: JsonCounters = field(default_factory=JsonCounters)
 
     def __post_init__(self) -> None:
-        self.plant: Plant | None = None  # built at the first packet (its frame_rate)
+        self.plant: Plant | None = None
         self.sensors: SensorModel | None = None
         self.rate_hz = 0
         self.last_frame: int | None = None
@@ -244,6 +245,9 @@ class JsonPhysics:
         self._scale = spec.scale
         #: per output: PWM (us) -> physical setpoint, filled as values arrive
         self._setpoint_of: list[dict[int, float]] = [{} for _ in self._outputs]
+        # built now at ArduPilot's default rate (compiled kernels loaded before the first
+        # packet); the first packet rebuilds it if it asks for another rate
+        self.reset(DEFAULT_RATE_HZ)
 
     @property
     def outputs(self) -> tuple[Output, ...]:
@@ -310,9 +314,10 @@ class JsonPhysics:
         if last is not None and packet.frame_count == last:
             c.repeats += 1
             return self.last_reply
-        if self.plant is None:
-            self.reset(packet.frame_rate)
-        elif last is not None and packet.frame_count < last:
+        if last is None:
+            if packet.frame_rate != self.rate_hz:
+                self.reset(packet.frame_rate)
+        elif packet.frame_count < last:
             c.restarts += 1
             _log.warning(
                 "ArduPilot restarted (frame_count %d after %d): plant reset to its initial state "
@@ -387,7 +392,7 @@ class JsonPhysicsServer:
         except OSError:
             self.sock.close()
             raise
-        self.sock.setblocking(False)
+        self._timeout: float | None = None
         self._next_report = 0.0
         self._unreported = 0
 
@@ -398,28 +403,38 @@ class JsonPhysicsServer:
         return host, port
 
     def serve_one(self, timeout_s: float) -> bool:
-        """Wait up to ``timeout_s`` for datagrams and answer every one waiting; whether any came."""
-        ready, _, _ = select.select([self.sock], [], [], timeout_s)
-        if not ready:
+        """Wait up to ``timeout_s`` for one datagram and answer it; whether one came.
+
+        A blocking ``recvfrom`` with the kernel's receive timeout (``SO_RCVTIMEO``): one
+        system call per datagram (lockstep: there is only ever one waiting), so a step
+        costs one receive and one send.
+        """
+        if self._timeout != timeout_s:
+            whole = int(timeout_s)
+            self.sock.setsockopt(
+                socket.SOL_SOCKET,
+                socket.SO_RCVTIMEO,
+                struct.pack("ll", whole, int((timeout_s - whole) * 1e6)),
+            )
+            self._timeout = timeout_s
+        try:
+            data, addr = self.sock.recvfrom(2048)
+        except (BlockingIOError, TimeoutError):  # the receive timeout ran out
             return False
-        while True:
+        except OSError as exc:  # e.g. ICMP port unreachable from a vanished sender
+            _log.debug("recvfrom: %s", exc)
+            return False
+        reply = self.physics.handle(data)
+        if reply is None:
+            self._report(
+                f"dropped datagram from {addr[0]}:{addr[1]}: {self.physics.last_drop_reason}"
+            )
+        else:
             try:
-                data, addr = self.sock.recvfrom(2048)
-            except BlockingIOError:
-                return True
-            except OSError as exc:  # e.g. ICMP port unreachable from a vanished sender
-                _log.debug("recvfrom: %s", exc)
-                continue
-            reply = self.physics.handle(data)
-            if reply is None:
-                self._report(
-                    f"dropped datagram from {addr[0]}:{addr[1]}: {self.physics.last_drop_reason}"
-                )
-            else:
-                try:
-                    self.sock.sendto(reply, addr)
-                except OSError as exc:
-                    _log.debug("sendto %s: %s", addr, exc)
+                self.sock.sendto(reply, addr)
+            except OSError as exc:
+                _log.debug("sendto %s: %s", addr, exc)
+        return True
 
     def _report(self, text: str) -> None:
         now = time.monotonic()

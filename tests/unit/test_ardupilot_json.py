@@ -204,7 +204,7 @@ def test_driven_pwm_outside_the_range_is_dropped_unused_channels_are_not_checked
     bad = [1500, 1500, 3000, 1500] + [0] * 12
     assert ph.handle(packet(0, bad)) is None
     assert ph.counters.malformed == 1 and "PWM 3000 us on channel 3 (rotor3)" in ph.last_drop_reason
-    assert ph.plant is None  # nothing stepped
+    assert ph.plant is not None and ph.plant.steps == 0  # nothing stepped
     odd_unused = [1500] * 4 + [65535] * 12
     assert reply(ph.handle(packet(0, odd_unused)))["timestamp"] == pytest.approx(1 / RATE)
 
