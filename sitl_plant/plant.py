@@ -51,6 +51,10 @@ if TYPE_CHECKING:
 _log = logging.getLogger(__name__)
 #: |cos(theta)| below this counts as the Euler singularity (state frozen, reported).
 _COS_THETA_MIN = 1e-6
+#: With ground contact: the fastest descent (m/s) and the largest roll or pitch (rad) at
+#: which the ground carries the vehicle instead of a crash.
+TOUCHDOWN_SPEED_MAX = 1.0
+TOUCHDOWN_TILT_MAX = math.radians(30.0)
 
 
 @dataclass(frozen=True)
@@ -72,6 +76,12 @@ class PlantConfig:
         initial_position: tri-rotor start (earth NWU, m); None = (0, 0, 1).
         initial_attitude: (phi, theta, psi) at start (rad, paper frame).
         failsafe_hold_s: tri-rotor failsafe: seconds of hover-trim setpoints before motor cut.
+        ground_contact: tri-rotor: the ground carries a vehicle that reaches it gently
+            (descending at most :data:`TOUCHDOWN_SPEED_MAX` m/s, tilted at most
+            :data:`TOUCHDOWN_TILT_MAX` rad): it rests there, level at its yaw, until its
+            thrust lifts it (:attr:`Plant.on_ground`); harder is a crash as without it.
+            Off by default (the ground plane is a crash); physics backends serving an
+            autopilot turn it on, since their vehicles stand on the ground when disarmed.
     """
 
     vehicle: str = "trirotor"
@@ -85,6 +95,7 @@ class PlantConfig:
     initial_position: tuple[float, float, float] | None = None
     initial_attitude: tuple[float, float, float] = (0.0, 0.0, 0.0)
     failsafe_hold_s: float = 1.0
+    ground_contact: bool = False
 
     def __post_init__(self) -> None:
         vehicle_spec(self.vehicle, self.vehicle_file, dict(self.vehicle_scale))  # validates all
@@ -123,6 +134,8 @@ class Plant:
         self.u_applied: list[float] = list(self.spec.u_trim)
         self.saturated = False  # the last step's applied input hit a limit
         self.crash_reason: str | None = None
+        #: with ground contact: the last step ended resting on the ground
+        self.on_ground = False
         dist_rng, noise_rng = rng_streams(config.seed, 2)
         n = self.spec.n_inputs
         self._rhs = self.spec.rhs
@@ -242,10 +255,16 @@ class Plant:
             self.x, self.x_filter = x, x_filter
             if outcome == OK:
                 self.steps += m
+                self.on_ground = False
             else:  # the rejected step counts, the rest of the segment is frozen
                 self.steps += accepted + 1
                 self._reject(kernel.rejected(), ground=outcome == GROUND)
-                self.steps += m - accepted - 1
+                rest = m - accepted - 1
+                if self.on_ground and rest:  # carried by the ground: go on from there
+                    kernel.load(self.x, self.x_filter)
+                    left += rest
+                else:
+                    self.steps += rest
         self.u_applied = kernel.u_applied.tolist()
         self.saturated = sat
         return any_sat
@@ -274,11 +293,22 @@ class Plant:
             self._reject(x_new, ground=True)
         else:
             self.x, self.x_filter = x_new, x_filter
+            self.on_ground = False
 
     def _reject(self, x_new: list[float], ground: bool) -> None:
         """The step to ``x_new`` failed its checks (from :attr:`x`; :attr:`steps` already
-        counts it): record the crash and freeze the vehicle, on the ground at z = 0 when
+        counts it): with ground contact and a gentle touchdown, rest on the ground;
+        otherwise record the crash and freeze the vehicle, on the ground at z = 0 when
         ``ground``, else where it was."""
+        if ground and self.config.ground_contact and self._gentle(x_new):
+            x = list(x_new)
+            x[0:6] = [0.0] * 6  # at rest: no velocity, no rates
+            x[6] = x[7] = 0.0  # standing on its gear, level; yaw and actuators as they are
+            x[11] = 0.0
+            self.x = x
+            self.on_ground = True
+            return
+        self.on_ground = False
         if ground:
             self.crash_reason = (
                 f"hit the ground at {self.time_s:.3f} s (vertical speed {self._vz(self.x):.2f} m/s)"
@@ -296,6 +326,14 @@ class Plant:
         rates = slice(0, 6) if self.spec.has_ground else slice(3, 6)
         x[rates] = [0.0] * (rates.stop - rates.start)
         self.x = x
+
+    def _gentle(self, x_new: Sequence[float]) -> bool:
+        """Whether the step to ``x_new`` reaches the ground slowly and upright enough to be carried."""
+        return (
+            self._vz(x_new) >= -TOUCHDOWN_SPEED_MAX
+            and abs(x_new[6]) <= TOUCHDOWN_TILT_MAX
+            and abs(x_new[7]) <= TOUCHDOWN_TILT_MAX
+        )
 
     def _vz(self, x: Sequence[float]) -> float:
         return self.spec.outputs(x)[11]

@@ -33,7 +33,8 @@ The hinged trainer's pivot is fixed at the home point: its position and
 velocity are zero and only its attitude moves; the IMU sits at the pivot (the
 centre of mass), so it reads gravity only.
 
-A crashed (frozen) plant reads as a vehicle held at rest where it stopped.
+A tri-rotor resting on the ground (``PlantConfig.ground_contact``) or crashed
+(frozen) reads as a vehicle held at rest where it is.
 """
 
 from __future__ import annotations
@@ -388,11 +389,12 @@ def gravity_of(plant: Plant) -> float:
 
 def kinematics(plant: Plant) -> Kinematics:
     """The true motion of ``plant`` (paper frames), its specific force from the model's
-    state derivative (tri-rotor) or gravity alone (trainer, or a crashed vehicle held at rest)."""
+    state derivative (tri-rotor in the air) or gravity alone (trainer; a tri-rotor resting
+    on the ground or crashed: the support carries it)."""
     y = plant.spec.outputs(plant.x)
     att: Vec3 = (y[0], y[1], y[2])
     g_b = gravity_flu(att, gravity_of(plant))
-    if plant.spec.has_ground and not plant.crashed:
+    if plant.spec.has_ground and not plant.crashed and not plant.on_ground:
         x = plant.x
         xdot = plant.state_derivative()
         force = specific_force_flu(xdot[0:3], x[3:6], x[0:3], g_b)

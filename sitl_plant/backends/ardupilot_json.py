@@ -65,6 +65,8 @@ _LAYOUT = {MAGIC_16: struct.Struct("<HHI16H"), MAGIC_32: struct.Struct("<HHI32H"
 _SIZES = {s.size: magic for magic, s in _LAYOUT.items()}  # 40 -> 16 ch, 72 -> 32 ch
 #: ArduPilot's default JSON physics port; instance ``I`` adds ``10 I`` (as ``-I`` does).
 DEFAULT_PORT = 9002
+#: Where the tri-rotor starts by default (earth NWU, m): on the ground at home.
+ON_THE_GROUND = (0.0, 0.0, 0.0)
 #: ArduPilot's default physics rate (``SIM_RATE_HZ``), Hz.
 DEFAULT_RATE_HZ = 1200
 INSTANCE_PORT_STEP = 10
@@ -216,6 +218,11 @@ class JsonCounters:
 class JsonPhysics:
     """ArduPilot's JSON physics around one plant, without a socket: :meth:`handle`.
 
+    A free-flying vehicle (the tri-rotor) gets ground contact
+    (:attr:`PlantConfig.ground_contact`) and starts on the ground at home unless its
+    ``initial_position`` says otherwise: it stands there while ArduPilot is disarmed
+    and lifts off when its thrust carries it.
+
     Attributes:
         plant_config: the plant (vehicle, uncertainty, disturbance, noise, seed, start);
             its ``physics_rate_hz`` is replaced by each packet's ``frame_rate``.
@@ -241,6 +248,9 @@ class JsonPhysics:
         self.last_drop_reason = ""
         c = self.plant_config
         spec = vehicle_spec(c.vehicle, c.vehicle_file, dict(c.vehicle_scale))
+        if spec.has_ground:  # an autopilot's vehicle stands on the ground until it takes off
+            start = c.initial_position if c.initial_position is not None else ON_THE_GROUND
+            self.plant_config = replace(c, ground_contact=True, initial_position=start)
         self._outputs = spec.vehicle.outputs
         self._scale = spec.scale
         #: per output: PWM (us) -> physical setpoint, filled as values arrive

@@ -346,3 +346,71 @@ def test_cli_builds_the_json_physics_options() -> None:
         rate_rad_s=0.01, accel_m_s2=0.1, baro_pa=2.0, mag_gauss=0.001
     )
     assert plant.uncertainty == UncertaintySpec.paper("trirotor")
+
+
+def _trirotor_pwm(motor_pwm: int) -> list[int]:
+    """Motors at ``motor_pwm``, servos at the hover-trim tilt, through the default map."""
+    from sitl_plant.vehicles import vehicle_spec
+
+    spec = vehicle_spec("trirotor")
+    pwm = [0] * 16
+    for o, u, s in zip(spec.vehicle.outputs, spec.u_trim, spec.scale):
+        pwm[o.channel - 1] = motor_pwm if o.px4_group == "motor" else round(o.pwm(u / s))
+    return pwm
+
+
+def test_trirotor_stands_on_the_ground_while_disarmed_and_lifts_off_with_thrust() -> None:
+    ph = physics("trirotor")
+    assert ph.plant is not None and ph.plant_config.ground_contact
+    g = ph.plant.spec.params.g  # type: ignore[union-attr]
+    for k in range(2 * RATE):  # 2 s of a disarmed ArduCopter: motors at their minimum PWM
+        r = reply(ph.handle(packet(k, _trirotor_pwm(1000))))
+    assert not ph.plant.crashed and ph.plant.on_ground
+    assert r["position"] == [0.0, 0.0, 0.0] and r["velocity"] == [0.0, 0.0, 0.0]
+    assert r["imu"]["accel_body"] == pytest.approx([0.0, 0.0, -g])  # the ground carries it
+    assert r["quaternion"] == pytest.approx([1.0, 0.0, 0.0, 0.0], abs=1e-5)  # level
+    for k in range(2 * RATE, 3 * RATE):  # 1 s of full motor speed at the trim tilt
+        r = reply(ph.handle(packet(k, _trirotor_pwm(2000))))
+    assert not ph.plant.crashed and not ph.plant.on_ground
+    assert r["position"][2] < -0.5 and r["velocity"][2] < 0.0  # climbing (NED: up is -D)
+
+
+def test_a_hard_touchdown_is_still_a_crash() -> None:
+    ph = physics("trirotor", initial_position=(0.0, 0.0, 3.0))  # falls 3 m: about 7.7 m/s
+    for k in range(2 * RATE):
+        r = reply(ph.handle(packet(k, _trirotor_pwm(1000))))
+    assert ph.plant is not None and ph.plant.crashed
+    assert "hit the ground" in (ph.plant.crash_reason or "")
+    assert r["imu"]["accel_body"][2] == pytest.approx(-ph.plant.spec.params.g)  # type: ignore[union-attr]
+
+
+def test_ground_contact_is_the_same_compiled_and_python_and_in_one_advance() -> None:
+    pwm_low, pwm_high = _trirotor_pwm(1000), _trirotor_pwm(1900)
+    runs = []
+    for compiled in (True, False):
+        ph = JsonPhysics(
+            PlantConfig(vehicle="trirotor", initial_position=(0.0, 0.0, 0.02)), compiled=compiled
+        )
+        for k in range(1200):
+            ph.handle(packet(k, pwm_low if k < 600 else pwm_high))
+        assert ph.plant is not None and not ph.plant.crashed
+        runs.append(ph.plant.x)
+    assert runs[0] == pytest.approx(runs[1], abs=1e-9)
+    # the MAVLink plant's path: many steps in one call, the ground carrying it in between
+    from sitl_plant.plant import Plant
+
+    cfg = PlantConfig(
+        vehicle="trirotor",
+        initial_position=(0.0, 0.0, 0.0),
+        ground_contact=True,
+        physics_rate_hz=RATE,
+    )
+    one, each = Plant(cfg), Plant(cfg, compiled=False)
+    u_low = JsonPhysics(cfg).setpoints(pwm_low)
+    u_high = JsonPhysics(cfg).setpoints(pwm_high)
+    one.advance(u_low, 600)
+    one.advance(u_high, 600)
+    for u in [u_low] * 600 + [u_high] * 600:
+        each.step(u)
+    assert one.steps == each.steps == 1200
+    assert one.x == pytest.approx(each.x, abs=1e-9) and one.x[11] > 0.0
