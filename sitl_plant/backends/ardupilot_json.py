@@ -302,6 +302,7 @@ class JsonPhysics:
         new = self._new_plant(rate_hz)
         new.x, new.x_filter = list(old.x), list(old.x_filter)
         new.u_applied, new.crash_reason = list(old.u_applied), old.crash_reason
+        new.on_ground = old.on_ground
         self._time_base_s += old.time_s
         _log.info("ArduPilot's frame rate changed from %d to %d Hz", self.rate_hz, rate_hz)
         self.plant, self.rate_hz = new, rate_hz
