@@ -97,10 +97,17 @@ def _kill(proc: subprocess.Popen[bytes]) -> None:
 class Rig:
     physics: JsonPhysics
     server: JsonPhysicsServer
+    thread: threading.Thread
     mav: Any
     arducopter: subprocess.Popen[bytes]
     started: float
     tmp: Path
+
+    def stop_physics(self) -> None:
+        """Stop the physics server (after ArduCopter)."""
+        self.server.stop.set()
+        self.thread.join(10)
+        assert not self.thread.is_alive()
 
     def recv(self, kind: str, timeout_s: float) -> Any:
         """The next message of type ``kind`` (None after ``timeout_s`` wall seconds)."""
@@ -140,6 +147,13 @@ class Rig:
         self.arducopter = _start_arducopter(workdir, extra_parm)
 
 
+def _serve(physics: JsonPhysics) -> tuple[JsonPhysicsServer, threading.Thread]:
+    server = JsonPhysicsServer(physics, JsonServerConfig(port=json_port(9002, INSTANCE)))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    return server, thread
+
+
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
     os.environ.setdefault("MAVLINK20", "1")
@@ -150,19 +164,16 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
         PlantConfig(vehicle="quadrotor", initial_attitude=(0.0, 0.0, -YAW_NED)),
         SensorConfig(home=HOME),
     )
-    server = JsonPhysicsServer(physics, JsonServerConfig(port=json_port(9002, INSTANCE)))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
+    server, thread = _serve(physics)
     mav = mavutil.mavlink_connection(f"udpin:127.0.0.1:{MAVLINK_PORT}", source_system=255)
     workdir = tmp / "ap0"
     workdir.mkdir()
-    r = Rig(physics, server, mav, _start_arducopter(workdir), time.monotonic(), tmp)
+    r = Rig(physics, server, thread, mav, _start_arducopter(workdir), time.monotonic(), tmp)
     try:
         yield r
     finally:
         _kill(r.arducopter)  # ArduCopter first, then the physics
-        server.stop.set()
-        thread.join(10)
+        r.stop_physics()
         mav.close()
         for log in tmp.glob("*/arducopter.log"):
             tail = log.read_bytes()[-600:].decode(errors="replace")
@@ -242,4 +253,29 @@ def test_a_restarted_arducopter_is_detected_and_the_plant_reset(rig: Rig) -> Non
     assert len(rig.physics.last_pwm) == 32  # the 32-channel packet, magic 29569
     assert rig.physics.time_s < before  # reset, then counting from 0 again
     assert msg.time_boot_ms / 1e3 < before
+    assert abs(msg.roll) < math.radians(0.5) and abs(msg.pitch) < math.radians(0.5)
+
+
+def test_the_trirotor_stands_on_the_ground_under_a_disarmed_arducopter(rig: Rig) -> None:
+    """ArduCopter restarted on a tri-rotor plant: it stands level at home, not crashed."""
+    _kill(rig.arducopter)
+    rig.stop_physics()
+    rig.physics = JsonPhysics(PlantConfig(vehicle="trirotor"), SensorConfig(home=HOME))
+    rig.server, rig.thread = _serve(rig.physics)
+    rig.restart_arducopter()
+    msg = rig.recv("ATTITUDE", 30.0)
+    assert msg is not None, "no ATTITUDE from ArduCopter on the tri-rotor within 30 s"
+    t_end = time.monotonic() + 3.0
+    while time.monotonic() < t_end:
+        msg = rig.recv("ATTITUDE", 2.0) or msg
+    plant = rig.physics.plant
+    assert plant is not None
+    print(
+        f"tri-rotor: plant time {rig.physics.time_s:.1f} s, on the ground {plant.on_ground}, "
+        f"crashed {plant.crash_reason}, PWM {rig.physics.last_pwm[:6]} us -> setpoints "
+        f"{[round(u, 3) for u in plant.u_applied]}; ATTITUDE roll {msg.roll:.5f} pitch {msg.pitch:.5f}"
+    )
+    assert rig.physics.time_s > 3.0
+    assert plant.on_ground and not plant.crashed
+    assert plant.u_applied[:3] == [0.0, 0.0, 0.0]  # motor outputs at their minimum: stopped
     assert abs(msg.roll) < math.radians(0.5) and abs(msg.pitch) < math.radians(0.5)
