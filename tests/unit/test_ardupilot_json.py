@@ -414,3 +414,16 @@ def test_ground_contact_is_the_same_compiled_and_python_and_in_one_advance() -> 
         each.step(u)
     assert one.steps == each.steps == 1200
     assert one.x == pytest.approx(each.x, abs=1e-9) and one.x[11] > 0.0
+
+
+def test_a_map_leaving_an_actuator_unassigned_is_refused_with_its_name(tmp_path: Path) -> None:
+    from vehicle_defs import VehicleFileError
+
+    text = "".join(
+        f'[[outputs]]\nactuator = "rotor{i}"\nchannel = {i}\npwm_min_us = 1000\npwm_max_us = 2000\n'
+        f'px4_group = "motor"\npx4_index = {i}\n'
+        for i in (1, 2, 3)
+    )
+    path = _vehicle_file(tmp_path, "quadrotor", text)
+    with pytest.raises(VehicleFileError, match="rotor4 unassigned"):
+        JsonPhysics(PlantConfig(vehicle="quadrotor", vehicle_file=path))
