@@ -4,8 +4,8 @@ Two parts, each printing numbers (asserts nothing):
 
 * ``handle``: the plant's CPU per physics step of :class:`JsonPhysics.handle` in this
   process, no socket (decode, PWM map, one plant step, sensor model, JSON reply), for
-  the trainer and the tri-rotor (PWM of the hover trim), nominal and with the paper's
-  uncertainty.
+  the trainer and the tri-rotor (PWM of the hover trim, hovering 1 m up), nominal and
+  with the paper's uncertainty.
 * ``arducopter``: real ArduCopter SITL (``FFB_FIRMWARE_DIR/arducopter-sitl``) on the
   plant at each ``--speedup``: the :class:`JsonPhysicsServer` runs in a thread of this
   process (its CPU is that thread's clock), ArduCopter ``-I 1`` in a fresh temporary
@@ -64,7 +64,8 @@ def bench_handle(steps: int = 5000) -> None:
             ("nominal", None),
             ("paper uncertainty", UncertaintySpec.paper(vehicle)),
         ):
-            ph = JsonPhysics(PlantConfig(vehicle=vehicle, uncertainty=unc))
+            start = (0.0, 0.0, 1.0) if vehicle == "trirotor" else None  # hovering, in the air
+            ph = JsonPhysics(PlantConfig(vehicle=vehicle, uncertainty=unc, initial_position=start))
             packets = [
                 encode_servo_packet(ServoPacket(RATE_HZ, k, tuple(pwm))) for k in range(steps + 1)
             ]
