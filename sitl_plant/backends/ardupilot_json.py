@@ -304,7 +304,8 @@ class JsonPhysics:
         new.u_applied, new.crash_reason = list(old.u_applied), old.crash_reason
         new.on_ground = old.on_ground
         self._time_base_s += old.time_s
-        _log.info("ArduPilot's frame rate changed from %d to %d Hz", self.rate_hz, rate_hz)
+        # ArduPilot walks its rate 1 Hz per frame towards a new SIM_RATE_HZ: one line each
+        _log.debug("ArduPilot's frame rate changed from %d to %d Hz", self.rate_hz, rate_hz)
         self.plant, self.rate_hz = new, rate_hz
         self.sensors = SensorModel(new, self.sensor_config)
         self.counters.rate_changes += 1

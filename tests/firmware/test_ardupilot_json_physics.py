@@ -236,10 +236,11 @@ def test_ekf_origin_and_position_at_the_configured_home(rig: Rig) -> None:
 
 
 def test_a_restarted_arducopter_is_detected_and_the_plant_reset(rig: Rig) -> None:
-    """The new ArduCopter sends the 32-channel packet (SERVO_32_ENABLE 1)."""
+    """The new ArduCopter sends the 32-channel packet (SERVO_32_ENABLE 1) and runs its
+    physics at 1000 Hz (SIM_RATE_HZ 1000: it walks its frame_rate there 1 Hz per frame)."""
     before = rig.physics.time_s
     assert before > 5.0
-    rig.restart_arducopter("SERVO_32_ENABLE 1\n")
+    rig.restart_arducopter("SERVO_32_ENABLE 1\nSIM_RATE_HZ 1000\n")
     deadline = time.monotonic() + 30.0
     msg = None
     while time.monotonic() < deadline and msg is None:
@@ -247,10 +248,12 @@ def test_a_restarted_arducopter_is_detected_and_the_plant_reset(rig: Rig) -> Non
     assert msg is not None, "no ATTITUDE from the restarted ArduCopter within 30 s"
     c = rig.physics.counters
     print(
-        f"restart: plant time {before:.1f} s -> {rig.physics.time_s:.1f} s, restarts {c.restarts}"
+        f"restart: plant time {before:.1f} s -> {rig.physics.time_s:.1f} s, restarts {c.restarts}, "
+        f"frame rate {rig.physics.rate_hz} Hz after {c.rate_changes} changes"
     )
     assert c.restarts == 1 and c.malformed == 0
     assert len(rig.physics.last_pwm) == 32  # the 32-channel packet, magic 29569
+    assert rig.physics.rate_hz == 1000 and c.rate_changes >= 1
     assert rig.physics.time_s < before  # reset, then counting from 0 again
     assert msg.time_boot_ms / 1e3 < before
     assert abs(msg.roll) < math.radians(0.5) and abs(msg.pitch) < math.radians(0.5)
