@@ -184,6 +184,7 @@ def test_arducopter_runs_on_the_plants_clock(rig: Rig) -> None:
     first = rig.recv("ATTITUDE", 30.0)
     assert first is not None, "no ATTITUDE from ArduCopter within 30 s"
     offsets = []
+    steps0, boot0 = rig.physics.counters.steps, first.time_boot_ms / 1e3
     t_end = time.monotonic() + 6.0
     while time.monotonic() < t_end:
         msg = rig.recv("ATTITUDE", 2.0)
@@ -197,7 +198,11 @@ def test_arducopter_runs_on_the_plants_clock(rig: Rig) -> None:
     # ArduCopter's boot clock is the physics time (plus the time the message took to reach us)
     assert all(-0.005 <= o <= 0.25 for o in offsets), offsets
     assert max(offsets) - min(offsets) < 0.2
-    assert c.steps > 6.0 * rig.physics.rate_hz  # it kept stepping, one step per frame
+    # one step per frame: ArduCopter's clock advanced by the plant's steps (at least 1 s of
+    # physics in these 6 s of wall time, even on a loaded machine)
+    steps = c.steps - steps0
+    assert steps >= rig.physics.rate_hz
+    assert msg.time_boot_ms / 1e3 - boot0 == pytest.approx(steps / rig.physics.rate_hz, abs=0.25)
     assert c.malformed == 0 and c.restarts == 0
     pwm, u = rig.physics.last_pwm, rig.physics.plant.u_applied  # type: ignore[union-attr]
     print(f"disarmed ArduCopter's PWM {pwm[:8]} us -> trainer voltages {u} V")

@@ -427,3 +427,25 @@ def test_a_map_leaving_an_actuator_unassigned_is_refused_with_its_name(tmp_path:
     path = _vehicle_file(tmp_path, "quadrotor", text)
     with pytest.raises(VehicleFileError, match="rotor4 unassigned"):
         JsonPhysics(PlantConfig(vehicle="quadrotor", vehicle_file=path))
+
+
+def test_the_server_stops_at_its_duration_of_physics_time() -> None:
+    ph = physics()
+    server = JsonPhysicsServer(ph, JsonServerConfig(port=0, duration_s=0.01))  # 12 steps
+    port = server.address[1]
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    ap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        ap.bind(("127.0.0.1", 0))
+        ap.settimeout(2.0)
+        for k in range(12):
+            ap.sendto(packet(k), ("127.0.0.1", port))
+            reply(ap.recv(4096))
+        thread.join(2.0)
+        assert not thread.is_alive()  # returned at 12 / 1200 s of physics time
+        assert ph.counters.steps == 12 and ph.time_s == pytest.approx(0.01)
+    finally:
+        server.stop.set()
+        thread.join(2.0)
+        ap.close()
