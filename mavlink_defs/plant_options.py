@@ -83,9 +83,11 @@ PLANT_OPTIONS: tuple[PlantOption, ...] = (
     ),
     PlantOption(
         "--sensor-noise",
-        "std devs on the published attitude (rad), rates (rad/s), position (m), velocity (m/s)",
+        "std devs on the published attitude (rad), rates (rad/s, also the gyro), position (m), "
+        "velocity (m/s); for an autopilot's physics (ffb-sitl --ardupilot-json, "
+        "--px4-simulator) also accel (m/s^2), static pressure (Pa), magnetic field (gauss)",
         default="none",
-        metavar="none|A,R,P,V",
+        metavar="none|A,R,P,V[,ACC,BARO,MAG]",
     ),
     PlantOption(
         "--seed",
