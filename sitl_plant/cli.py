@@ -16,7 +16,7 @@ from collections.abc import Sequence
 
 from mavlink_defs.signing import config_from_options
 from sitl_plant.autopilots import AUTOPILOT_NAMES
-from sitl_plant.link_impairment import ImpairmentSpec, delay_steps
+from sitl_plant.link_impairment import ImpairmentSpec, cut_steps, delay_steps
 from sitl_plant.plant import PlantConfig
 from sitl_plant.server import PlantServer, ServerConfig
 from sitl_plant.uncertainty import DisturbanceSpec, SensorNoiseSpec, parse_uncertainty
@@ -64,7 +64,8 @@ autopilot emulation: --autopilot px4-1.13|px4-1.15|ardupilot-4.6 keeps the
 link impairment (sitl_plant/link_impairment.py): --link-loss loses state
   frames and commands with that probability per packet (P: both directions;
   PC,PS: commands, state frames), decided by a hash of (--link-seed, direction,
-  step), so equal options lose the same packets; --link-delay-frames N or
+  step), so equal options lose the same packets; --link-cut START,LENGTH loses
+  every packet of that window of plant time (s); --link-delay-frames N or
   --link-delay-ms MS applies every command that much plant time later. In
   lockstep a lost frame or command is never waited for: the actuators hold the
   last delivered command for that period (the trim before the first).
@@ -276,6 +277,13 @@ def build_parser() -> argparse.ArgumentParser:
         "or commands,state frames (default 0)",
     )
     p.add_argument(
+        "--link-cut",
+        default=None,
+        metavar="START,LENGTH",
+        help="the link loses every packet (both directions) of the control steps stamped in "
+        "[START, START + LENGTH) s of plant time (default: none)",
+    )
+    p.add_argument(
         "--link-delay-frames",
         type=int,
         default=0,
@@ -339,7 +347,16 @@ def impairment_from_args(args: argparse.Namespace) -> ImpairmentSpec | None:
         args.physics_rate_hz,
     )
     seed = args.seed if args.link_seed is None else args.link_seed
-    spec = ImpairmentSpec(loss[0], loss[-1], steps, seed)
+    cut = (0, 0)
+    if args.link_cut is not None:
+        try:
+            start, length = (float(v) for v in str(args.link_cut).split(","))
+        except ValueError:
+            raise ValueError(
+                f"--link-cut must be START,LENGTH (s of plant time), got {args.link_cut!r}"
+            ) from None
+        cut = cut_steps(start, length, args.control_rate_hz)
+    spec = ImpairmentSpec(loss[0], loss[-1], steps, seed, *cut)
     return spec if spec.enabled else None
 
 

@@ -27,6 +27,11 @@ What a loss means to the plant:
   (actuator failsafe) and the companion's state timeout (its failsafe) act on
   the gaps as on any lossy link.
 
+**Cut.** Every packet of the control steps ``cut_from <= k < cut_to`` is lost,
+both directions (a link that goes quiet for a window of plant time, the same
+window on every run): what that means to the plant is the loss above, for every
+frame of the window.
+
 **Delay.** Every delivered command takes effect ``delay_steps`` physics steps
 (of ``1 / physics_rate_hz`` s of plant time) later than it would on a perfect
 link: a FIFO of physics steps, filled with the hold before the first command.
@@ -75,12 +80,16 @@ class ImpairmentSpec:
         loss_state: probability that a state frame (plant to companion) is lost, in [0, 1].
         delay_steps: added delay of every delivered command, in physics steps (>= 0).
         seed: seed of the loss decisions.
+        cut_from: first control step of the cut (every packet lost), inclusive.
+        cut_to: end of the cut, exclusive (``cut_to <= cut_from``: no cut).
     """
 
     loss_command: float = 0.0
     loss_state: float = 0.0
     delay_steps: int = 0
     seed: int = 0
+    cut_from: int = 0
+    cut_to: int = 0
 
     def __post_init__(self) -> None:
         for name in ("loss_command", "loss_state"):
@@ -93,11 +102,42 @@ class ImpairmentSpec:
             )
         if not (isinstance(self.seed, int) and self.seed >= 0):
             raise ValueError(f"the link seed must be an integer >= 0, got {self.seed!r}")
+        if not all(isinstance(k, int) and k >= 0 for k in (self.cut_from, self.cut_to)):
+            raise ValueError(
+                f"the cut must be control steps >= 0, got {self.cut_from!r}..{self.cut_to!r}"
+            )
 
     @property
     def enabled(self) -> bool:
         """Whether anything is impaired."""
-        return self.loss_command > 0 or self.loss_state > 0 or self.delay_steps > 0
+        return (
+            self.loss_command > 0
+            or self.loss_state > 0
+            or self.delay_steps > 0
+            or self.cut_to > self.cut_from
+        )
+
+    def in_cut(self, k: int) -> bool:
+        """Whether control step ``k`` falls in the cut."""
+        return self.cut_from <= k < self.cut_to
+
+
+def cut_steps(start_s: float, length_s: float, rate_hz: float) -> tuple[int, int]:
+    """The control steps ``[k0, k1)`` whose stamps ``k / rate_hz`` fall in ``[start_s, start_s +
+    length_s)`` (plant time, s).
+
+    Raises:
+        ValueError: a start or length that is negative or not finite.
+    """
+    if not (math.isfinite(start_s) and start_s >= 0 and math.isfinite(length_s) and length_s >= 0):
+        raise ValueError(
+            f"--link-cut needs START,LENGTH >= 0 (s of plant time), got {start_s!r},{length_s!r}"
+        )
+
+    def first_at_or_after(t: float) -> int:
+        return math.ceil(t * rate_hz - 1e-9)
+
+    return first_at_or_after(start_s), first_at_or_after(start_s + length_s)
 
 
 def delay_steps(
@@ -138,13 +178,13 @@ class LinkImpairment:
 
     def state_lost(self, k: int) -> bool:
         """Whether the state frame of step ``k`` is lost (counted when it is)."""
-        out = lost(self.spec.seed, STATE, k, self.spec.loss_state)
+        out = self.spec.in_cut(k) or lost(self.spec.seed, STATE, k, self.spec.loss_state)
         self.states_lost += out
         return out
 
     def command_lost(self, k: int) -> bool:
         """Whether the command stamped ``t_k`` is lost (counted when it is)."""
-        out = lost(self.spec.seed, COMMAND, k, self.spec.loss_command)
+        out = self.spec.in_cut(k) or lost(self.spec.seed, COMMAND, k, self.spec.loss_command)
         self.commands_lost += out
         return out
 

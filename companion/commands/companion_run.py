@@ -36,13 +36,10 @@ from mavlink_defs.signing import SigningConfig, config_from_options
 _log = logging.getLogger(__name__)
 
 
-#: The default state timeout (ms of wall time): a real-time link that has been
-#: silent for 25 control periods at 250 Hz is lost.
+#: The default state timeout (ms): a link without a fresh state for 25 control periods at
+#: 250 Hz is lost. Counted in monotonic wall time in real time, in plant time in lockstep
+#: (where a machine too busy to keep up slows the plant's clock too, and is no lost link).
 STATE_TIMEOUT_MS = 100.0
-#: The default in lockstep (ms of wall time): the plant waits for every answer, so
-#: on a busy machine a frame can take far longer than a period without anything
-#: being lost; a plant that really stopped is still caught within a second.
-LOCKSTEP_STATE_TIMEOUT_MS = 1000.0
 
 
 def add_loop_arguments(p: argparse.ArgumentParser, duration_default: float | None) -> None:
@@ -94,9 +91,8 @@ def add_loop_arguments(p: argparse.ArgumentParser, duration_default: float | Non
         "--state-timeout-ms",
         type=positive_float,
         default=None,
-        help=f"failsafe after this long without a fresh state, ms of wall time (default "
-        f"{STATE_TIMEOUT_MS:.0f}; {LOCKSTEP_STATE_TIMEOUT_MS:.0f} with --lockstep, where a "
-        "plant slowed by a busy machine is not a lost link)",
+        help=f"failsafe after this long without a fresh state, ms (default {STATE_TIMEOUT_MS:.0f}): "
+        "monotonic wall time in real time, plant time with --lockstep",
     )
     p.add_argument(
         "--model-match-after",
@@ -253,10 +249,10 @@ def vehicle_profile(args: argparse.Namespace) -> VehicleProfile:
 
 
 def state_timeout_ms(args: argparse.Namespace) -> float:
-    """``--state-timeout-ms``, or its default for the run's mode (real time or lockstep)."""
+    """``--state-timeout-ms``, or its default (ms; the clock is the run's, see :data:`STATE_TIMEOUT_MS`)."""
     if args.state_timeout_ms is not None:
         return float(args.state_timeout_ms)
-    return LOCKSTEP_STATE_TIMEOUT_MS if args.lockstep else STATE_TIMEOUT_MS
+    return STATE_TIMEOUT_MS
 
 
 def loop_config(args: argparse.Namespace, record: bool = False) -> LoopConfig:

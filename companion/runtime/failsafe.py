@@ -20,10 +20,15 @@ is the vehicle profile's (:meth:`companion.vehicles.profile.VehicleProfile.safe_
   ``descent_thrust_fraction`` of the hover thrust. It is open loop on purpose: it
   must not depend on the state or the law that just failed.
 
-Clocks: ``now`` is the companion's monotonic time (s), which the state timeout
-counts in. The safe output's schedule counts from ``output_t`` (default
-``now``); in lockstep the loop passes plant time there, so the hover hold and
-the descent fall on the same frames in every run of the same flight.
+Clock: every ``now`` given to the machine is on one clock, which the state
+timeout and the safe output's schedule (hover hold, then descent) count in.
+The loop (:mod:`companion.runtime.loop`) gives it plant time in lockstep (the
+``time_usec`` of the frames, s since the first) and monotonic wall time (s) in
+real time, so a lockstep run's failsafe falls on the same frames however fast
+the machine runs. In lockstep plant time moves only with the frames: a gap in
+them longer than ``state_timeout_s`` (frames the link lost while the plant went
+on) is seen on the first frame after it, which enters the failsafe and, being
+fresh and valid, leaves it again (the controller restarts from that state).
 """
 
 from __future__ import annotations
@@ -88,8 +93,7 @@ class Failsafe:
         self.entries = 0
         self.reason = ""
         self._cause = FailsafeCause.INVALID_STATE  # of the current (or last) episode
-        self._entered_at = -math.inf
-        self._output_from = -math.inf  # the safe output's schedule starts here (output_t)
+        self._entered_at = -math.inf  # the safe output's schedule starts here
         self._last_valid: float | None = None
 
     @property
@@ -128,12 +132,9 @@ class Failsafe:
         now: float,
         reason: str,
         cause: FailsafeCause = FailsafeCause.INVALID_STATE,
-        output_t: float | None = None,
     ) -> Transition | None:
-        """Enter failsafe (no-op if already in it) for ``cause``, ``reason`` saying the detail.
-
-        ``output_t`` (s, default ``now``) starts the safe output's schedule
-        (:meth:`safe_output` then takes the same clock). Returns the transition, if any.
+        """Enter failsafe (no-op if already in it) at ``now`` for ``cause``, ``reason``
+        saying the detail; the safe output's schedule starts there. Returns the transition, if any.
         """
         if self.active:
             return None
@@ -142,7 +143,6 @@ class Failsafe:
         self.reason = reason
         self._cause = cause
         self._entered_at = now
-        self._output_from = now if output_t is None else output_t
         _log.warning("failsafe entered: %s", reason)
         return Transition("failsafe_enter", reason, now, cause)
 
@@ -157,14 +157,11 @@ class Failsafe:
         return Transition("failsafe_leave", f"fresh valid state (was: {reason})", now, self._cause)
 
     def mark_fresh(self, now: float) -> None:
-        """A valid state arrived at ``now`` (monotonic s): restarts the timeout."""
+        """A valid state arrived at ``now`` (s): restarts the timeout."""
         self._last_valid = now
 
-    def tick(self, now: float, output_t: float | None = None) -> Transition | None:
-        """Check the state timeout at ``now``; the clock starts at the first valid state.
-
-        ``output_t``: as for :meth:`enter`, if the timeout enters failsafe.
-        """
+    def tick(self, now: float) -> Transition | None:
+        """Check the state timeout at ``now`` (s); the clock starts at the first valid state."""
         if self._last_valid is None or self.active:
             return None
         if now - self._last_valid > self.cfg.state_timeout_s:
@@ -172,12 +169,10 @@ class Failsafe:
                 now,
                 f"no state for {1e3 * self.cfg.state_timeout_s:.0f} ms",
                 FailsafeCause.NO_STATE,
-                output_t,
             )
         return None
 
     # -- output -----------------------------------------------------------------------------
-    def safe_output(self, output_t: float) -> np.ndarray:
-        """The safe actuator setpoints (physical units) at ``output_t`` (the clock given to
-        :meth:`enter`: monotonic s by default, plant s in lockstep)."""
-        return self.profile.safe_output(output_t - self._output_from, self.cfg)
+    def safe_output(self, now: float) -> np.ndarray:
+        """The safe actuator setpoints (physical units) at ``now`` (s, the clock of :meth:`enter`)."""
+        return self.profile.safe_output(now - self._entered_at, self.cfg)

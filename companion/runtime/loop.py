@@ -4,7 +4,10 @@ Timing model:
 
 * **Lockstep** (``LoopConfig.lockstep``): the plant waits for each answer; every
   state frame is answered in order, echoing its ``time_usec``. The run is a
-  pure function of the options (deterministic).
+  pure function of the options (deterministic): the failsafe's clock (state
+  timeout, safe-output schedule) is plant time, so a gap in the frames' stamps
+  longer than the timeout enters it on the frame after the gap, and a slow
+  machine (which slows the plant's clock too) changes nothing.
 * **Real time**: the companion keeps its own monotonic clock. It steps once per
   fresh state frame, always on the newest (older frames still queued are
   dropped and counted as deadline misses), so the state-to-actuator latency is
@@ -153,10 +156,10 @@ class Loop:
         assert self._t0_us is not None, "plant time before the first frame"
         return (frame.time_usec - self._t0_us) / 1e6
 
-    def _output_clock(self, now: float, time_usec: int) -> float:
-        """The clock of the failsafe's safe-output schedule: plant time (s) of the frame
-        ``time_usec`` in lockstep (so a run's commands do not depend on the machine's
-        speed), else ``now`` (monotonic s)."""
+    def _failsafe_clock(self, now: float, time_usec: int) -> float:
+        """The failsafe's clock (its state timeout, the safe output's hover hold and descent):
+        plant time (s) of the frame ``time_usec`` in lockstep, so that a run's outcome does
+        not depend on the machine's speed; else ``now`` (monotonic s)."""
         if self.cfg.lockstep and self._t0_us is not None and time_usec >= 0:
             return (time_usec - self._t0_us) / 1e6
         return now
@@ -169,6 +172,19 @@ class Loop:
         text = f"FFB {kind.replace('failsafe_', 'failsafe ')}: {reason}"
         self.link.statustext(text, severity=4 if kind == "failsafe_enter" else 6)
         self.tel.publish("events", plant_t, kind=kind, detail=reason, count=self.failsafe.entries)
+
+    def _report_timeout(self, transition: Transition | None, plant_t: float) -> None:
+        """A state-timeout entry (if any) as a failsafe event and a ``link_lost`` event."""
+        if transition is None:
+            return
+        self._event(transition, plant_t)
+        self.tel.publish(
+            "events",
+            plant_t,
+            kind="link_lost",
+            detail=transition.reason,
+            count=self.failsafe.entries,
+        )
 
     def _resumable(self, frame: StateFrame) -> bool:
         """After a timeout-only failsafe, the plant did not move on (lockstep): keep the controller state."""
@@ -244,28 +260,30 @@ class Loop:
         failsafe transition, if any.
         """
         fs = self.failsafe
+        at = self._failsafe_clock(now, frame.time_usec)
+        if self.cfg.lockstep:
+            # plant time only moves with the frames: a gap is seen on the frame after it
+            self._report_timeout(fs.tick(at), at)
         reason = fs.validate(frame)
         if reason is not None:
-            at = self._output_clock(now, frame.time_usec)
-            return None, fs.enter(now, reason, FailsafeCause.INVALID_STATE, at)
-        fs.mark_fresh(now)
+            return None, fs.enter(at, reason, FailsafeCause.INVALID_STATE)
+        fs.mark_fresh(at)
         if fs.active and not self._resumable(frame):
             self.law.reset(frame)  # restart from this state; the reference resumes through N
         try:
             res = self.law.step(r, frame)
         except ControlLawError as exc:
             reason = f"control law refused: {exc}"
-            at = self._output_clock(now, frame.time_usec)
-            return None, fs.enter(now, reason, FailsafeCause.CONTROL_FAILED, at)
+            return None, fs.enter(at, reason, FailsafeCause.CONTROL_FAILED)
         self._last_ctrl_us = frame.time_usec
-        return res, fs.leave(now)
+        return res, fs.leave(at)
 
     def _output(self, res: StepResult | None, now: float, frame: StateFrame) -> _Output:
         """The law's command, or the failsafe's safe output when there is no result (on
-        the clock of :meth:`_output_clock`)."""
+        the clock of :meth:`_failsafe_clock`)."""
         if res is not None:
             return _Output(res.command, res.normalised, res.saturated)
-        cmd = self.failsafe.safe_output(self._output_clock(now, frame.time_usec))
+        cmd = self.failsafe.safe_output(self._failsafe_clock(now, frame.time_usec))
         return _Output(cmd, self.law.normalise(cmd), np.zeros(len(cmd), dtype=bool))
 
     def _send(self, out: _Output, frame: StateFrame) -> None:
@@ -453,16 +471,11 @@ class Loop:
     def _no_state(self, now: float) -> None:
         """No fresh frame this poll: timeout check and the failsafe output at the loop rate."""
         fs = self.failsafe
-        was = fs.active
-        at = self._output_clock(now, self._last_us)
-        transition = fs.tick(now, at)
+        at = self._failsafe_clock(now, self._last_us)
         t = (self._last_us - self._t0_us) / 1e6 if self._t0_us is not None else 0.0
         self._forward_vehicle_reports(t)
-        if transition is not None and not was:
-            self._event(transition, t)
-            self.tel.publish(
-                "events", t, kind="link_lost", detail=transition.reason, count=fs.entries
-            )
+        if not self.cfg.lockstep:  # in lockstep plant time stands still without frames
+            self._report_timeout(fs.tick(at), t)
         if fs.active and now - self._last_safe_send >= self.cfg.dt:
             self._last_safe_send = now
             self.link.send_actuators(self.law.normalise(fs.safe_output(at)), max(self._last_us, 0))
@@ -501,7 +514,7 @@ class Loop:
                     self.tel.publish("events", 0.0, kind="waiting", detail=why, count=1)
                 if self.link.may_send_actuators:  # armed, mode not yet active (PX4 offboard order)
                     safe = self.law.normalise(
-                        self.failsafe.safe_output(self._output_clock(now, self._last_us))
+                        self.failsafe.safe_output(self._failsafe_clock(now, self._last_us))
                     )
                     streamed = frames[-1].time_usec
                     self.link.send_actuators(safe, streamed)
@@ -517,7 +530,7 @@ class Loop:
         try:
             self.link.send_actuators(
                 self.law.normalise(
-                    self.failsafe.safe_output(self._output_clock(now, self._last_us))
+                    self.failsafe.safe_output(self._failsafe_clock(now, self._last_us))
                 ),
                 self._last_us,
             )

@@ -1,4 +1,6 @@
-"""Acceptance, failsafe against the real plant: the plant stops answering, the link drops for 1 s.
+"""Acceptance, failsafe against the real plant: the link drops for 1 s (real time), the safe
+output's schedule in lockstep. (A lockstep plant that stops answering and a lockstep link cut:
+tests/integration/test_lockstep_failsafe_clock.py.)
 
 (The NaN-state case needs a plant that sends NaN; it is tested against the
 fake plant in tests/unit/test_companion_loop.py.)
@@ -6,8 +8,6 @@ fake plant in tests/unit/test_companion_loop.py.)
 
 from __future__ import annotations
 
-import os
-import signal
 import threading
 import time
 
@@ -37,42 +37,6 @@ def _when_steps(loop: Loop, n: int, action, timeout: float = 30.0) -> threading.
     th = threading.Thread(target=body, daemon=True)
     th.start()
     return th
-
-
-def test_plant_stops_answering_lockstep_enter_and_leave():
-    cfg = LoopConfig(
-        vehicle="trirotor",
-        duration_s=3.0,
-        lockstep=True,
-        failsafe=FailsafeConfig(state_timeout_s=0.1),
-    )
-    law, _ = build_law("trirotor", "ffb", cfg.dt)
-    with PlantProcess(PlantOptions(vehicle="trirotor", lockstep=True)) as plant:
-        link = MavlinkLink(LinkConfig(connection=plant.connection))
-        link.open()
-        loop = Loop(cfg, link, law, make_trajectory("helix", "trirotor"))
-
-        def pause():
-            os.kill(plant.proc.pid, signal.SIGSTOP)
-            time.sleep(0.5)
-            os.kill(plant.proc.pid, signal.SIGCONT)
-
-        th = _when_steps(loop, 250, pause)
-        try:
-            res = loop.run()
-        finally:
-            th.join(5)
-            link.close()
-    kinds = [e.kind for e in res.events]
-    # enter/leave alternate; a busy machine may add short extra timeouts, the pause is the long one
-    assert kinds[:2] == ["failsafe_enter", "failsafe_leave"] and len(kinds) % 2 == 0
-    assert kinds == ["failsafe_enter", "failsafe_leave"] * (len(kinds) // 2)
-    assert all(e.reason == "no state for 100 ms" for e in res.events[::2])
-    gaps = [b.time - a.time for a, b in zip(res.events[::2], res.events[1::2])]
-    assert 0.3 < max(gaps) < 1.5
-    # the lockstep plant did not move while stopped: the run resumes exactly where it was
-    assert res.summary["loop"]["steps"] == 751
-    assert res.summary["channels"]["z"]["model_match_max"] <= 0.05
 
 
 def test_link_drop_of_one_second_real_time_enter_and_leave():

@@ -59,12 +59,12 @@ def test_a_named_command_gets_only_its_modules_parser():
     ("argv", "expected_s"),
     [
         (["demo"], 0.1),  # real time: 25 periods at 250 Hz without a state is a lost link
-        (["demo", "--lockstep"], 1.0),  # lockstep: a plant slowed by the machine is not lost
+        (["demo", "--lockstep"], 0.1),  # lockstep: the same, counted in plant time
         (["demo", "--lockstep", "--state-timeout-ms", "250"], 0.25),  # the user's value wins
         (["companion", "--state-timeout-ms", "40"], 0.04),
     ],
 )
-def test_state_timeout_default_depends_on_lockstep(argv: list[str], expected_s: float) -> None:
+def test_state_timeout_default_and_override(argv: list[str], expected_s: float) -> None:
     from companion.commands.companion_run import loop_config
 
     cfg = loop_config(build_parser(argv[0]).parse_args(argv))

@@ -49,6 +49,7 @@ class FakeTrainerPlant(threading.Thread):
         nan_steps: range = range(0),
         sysid: int = 1,
         twice: range = range(0),
+        skip: range = range(0),
     ) -> None:
         super().__init__(daemon=True)
         self.conn = connect("udpin:127.0.0.1:0", sysid, 1)
@@ -60,6 +61,7 @@ class FakeTrainerPlant(threading.Thread):
             nan_steps,
         )
         self.twice = twice  # steps whose frame is sent twice back to back (a lockstep re-send)
+        self.skip = skip  # steps whose frame the link loses: the plant holds the last command
         self.stop_event = threading.Event()
         self.answers: list[
             tuple[int, list[float]]
@@ -110,6 +112,7 @@ class FakeTrainerPlant(threading.Thread):
                         self.heartbeats.append(msg)
                     break
             k = 0
+            u_last = np.zeros(4)
             while k < self.steps and not self.stop_event.is_set():
                 if self.silence_at is not None and k == self.silence_at:
                     t_end = time.monotonic() + self.silence_s
@@ -120,12 +123,20 @@ class FakeTrainerPlant(threading.Thread):
                         elif msg is not None and msg.get_type() == "STATUSTEXT":
                             self.statustexts.append(msg.text)
                     self.silence_at = None
+                if k in self.skip:
+                    u_held = u_last
+                    acc = B @ u_held
+                    self.att = self.att + self.rate * DT + 0.5 * acc * DT**2
+                    self.rate = self.rate + acc * DT
+                    k += 1
+                    continue
                 self._send_frame(k)
                 if k in self.twice:
                     self._send_frame(k)
                 u = self._wait_answer(int(round(k * DT * 1e6)))
                 if u is None:
                     continue  # re-send the same frame
+                u_last = u
                 acc = B @ u
                 self.att = self.att + self.rate * DT + 0.5 * acc * DT**2
                 self.rate = self.rate + acc * DT
@@ -154,9 +165,9 @@ def plant_factory():
         p.close()
 
 
-def _run(plant, duration, trajectory=None, **loop_kw):
+def _run(plant, duration, trajectory=None, lockstep=True, **loop_kw):
     trajectory = trajectory or SquareWaves(roll_amplitude=0.02, pitch_amplitude=0.04)
-    cfg = LoopConfig(vehicle="quadrotor", duration_s=duration, lockstep=True, **loop_kw)
+    cfg = LoopConfig(vehicle="quadrotor", duration_s=duration, lockstep=lockstep, **loop_kw)
     law, _ = build_law("quadrotor", "ffb", cfg.dt)
     link = MavlinkLink(LinkConfig(connection=f"udpout:127.0.0.1:{plant.port}"))
     link.open()
@@ -237,8 +248,9 @@ def test_streamed_summary_equals_the_exact_figures_of_the_recorded_samples(plant
 
 
 def test_silent_plant_enters_failsafe_sends_safe_output_and_leaves(plant_factory):
+    """Real time: the state timeout counts monotonic wall time."""
     plant = plant_factory(steps=10_000, silence_at=200, silence_s=0.6)
-    res = _run(plant, 1.5, failsafe=FailsafeConfig(state_timeout_s=0.1))
+    res = _run(plant, 1.5, lockstep=False, failsafe=FailsafeConfig(state_timeout_s=0.1))
     kinds = [e.kind for e in res.events]
     assert kinds == ["failsafe_enter", "failsafe_leave"]
     assert res.events[0].reason.startswith("no state for 100 ms")
@@ -249,6 +261,40 @@ def test_silent_plant_enters_failsafe_sends_safe_output_and_leaves(plant_factory
     assert len(safe) > 0.25 * 0.5 / DT
     assert res.summary["failsafe_events"] == 1
     assert plant.error is None
+
+
+def test_lockstep_silent_plant_is_no_lost_state_the_run_is_unchanged(plant_factory):
+    """Lockstep: a plant silent for 0.6 s of wall time has not moved in plant time: no
+    failsafe, and every answer is the one of the same flight without the silence."""
+    quiet = plant_factory(steps=10_000)
+    ref = _run(quiet, 1.5, failsafe=FailsafeConfig(state_timeout_s=0.1))
+    plant = plant_factory(steps=10_000, silence_at=200, silence_s=0.6)
+    res = _run(plant, 1.5, failsafe=FailsafeConfig(state_timeout_s=0.1))
+    assert res.events == [] and res.summary["failsafe_events"] == 0
+    assert plant.answers == quiet.answers and len(plant.answers) == 376
+    assert plant.error is None and quiet.error is None
+    assert res.summary["channels"] == ref.summary["channels"]
+
+
+def test_lockstep_gap_in_plant_time_enters_the_failsafe_on_the_frame_after_it(plant_factory):
+    """Lockstep: the link loses the frames of 0.2 s of plant time while the plant goes on
+    (frames 200..249); the frame after the gap (250) is 204 ms of plant time after the last
+    one, beyond the 100 ms timeout: the failsafe enters on it and, the frame being valid,
+    leaves on it (the controller restarts from that state), with the times in plant time."""
+    plant = plant_factory(steps=10_000, skip=range(200, 250))
+    res = _run(plant, 1.5, failsafe=FailsafeConfig(state_timeout_s=0.1))
+    assert [(e.kind, e.reason) for e in res.events] == [
+        ("failsafe_enter", "no state for 100 ms"),
+        ("failsafe_leave", "fresh valid state (was: no state for 100 ms)"),
+    ]
+    assert [e.time for e in res.events] == [250 * DT, 250 * DT]
+    assert res.summary["failsafe_events"] == 1
+    times = [t for t, _ in plant.answers]
+    assert int(round(249 * DT * 1e6)) not in times and int(round(250 * DT * 1e6)) in times
+    assert not res.log.extra["failsafe"].any()  # the frame after the gap is flown by the law
+    # a gap below the timeout (0.04 s) is no failsafe
+    short = plant_factory(steps=10_000, skip=range(200, 210))
+    assert _run(short, 1.5, failsafe=FailsafeConfig(state_timeout_s=0.1)).events == []
 
 
 def test_messages_from_other_systems_are_rejected(plant_factory):

@@ -108,3 +108,20 @@ def test_ffb_sitl_options_build_the_impairment():
     ):
         with pytest.raises(ValueError, match=match):
             cfg(*bad)
+
+
+def test_a_cut_loses_every_packet_of_its_plant_time_window_both_ways():
+    def cfg(*argv):
+        return configs_from_args(build_parser().parse_args(["--lockstep", *argv]))[1].impairment
+
+    spec = cfg("--link-cut", "2,0.5")  # 250 Hz: stamps 2.000 .. 2.496 s are steps 500 .. 624
+    assert (spec.cut_from, spec.cut_to) == (500, 625) and spec.enabled
+    imp = LinkImpairment(spec, hold=[0.0], substeps=4)
+    lost_states = [k for k in range(2000) if imp.state_lost(k)]
+    lost_commands = [k for k in range(2000) if imp.command_lost(k)]
+    assert lost_states == lost_commands == list(range(500, 625))
+    assert imp.states_lost == imp.commands_lost == 125
+    assert cfg("--link-cut", "1,0") is None  # an empty window impairs nothing
+    for bad, match in ((["--link-cut", "1"], "START,LENGTH"), (["--link-cut=-1,2"], ">= 0")):
+        with pytest.raises(ValueError, match=match):
+            cfg(*bad)
