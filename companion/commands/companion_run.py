@@ -6,21 +6,20 @@ Also holds the option and output helpers ``ffb demo`` shares.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import signal
-import threading
 from contextlib import contextmanager
-from pathlib import Path
 from typing import Any
 
 from companion.commands.argtypes import positive_float
 from companion.commands.config_file import add_config_argument
 from companion.runtime.config import VEHICLES, FailsafeConfig, LinkConfig, LoopConfig
 from companion.runtime.link import LinkError
+from companion.runtime.loop import RunResult, StopRequest, result_of
 from companion.runtime.realtime import RealtimeError, apply_realtime_priority
 from companion.runtime.run import CompanionRun
 from companion.runtime.summary import format_table
+from companion.runtime.summary_file import write_summary
 from companion.telemetry import config as tel_config
 from companion.telemetry.bus import TelemetryBus
 from companion.trajectories import (
@@ -308,11 +307,12 @@ class Telemetry:
 
 @contextmanager
 def stop_on_signals():
-    """A ``threading.Event`` set by SIGINT/SIGTERM for a clean stop (exit code 0)."""
-    ev = threading.Event()
+    """A :class:`StopRequest` set by SIGINT/SIGTERM (its reason: the signal's name) for a
+    clean stop (exit code 0)."""
+    ev = StopRequest()
 
     def _handler(signum, frame):
-        ev.set()
+        ev.request(signal.Signals(signum).name)
 
     old = {s: signal.signal(s, _handler) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
@@ -323,9 +323,22 @@ def stop_on_signals():
 
 
 def write_json(path: str, summary: dict) -> None:
-    """Write the summary (without internal keys) to ``path``."""
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    """Write the summary (without internal keys) to ``path``, whole or not at all."""
+    write_summary(path, summary)
+
+
+def finish_run(prog: str, result: RunResult | None, summary_path: str | None, code: int) -> int:
+    """After a run however it ended: print its summary (if it has one) and say where it was
+    written; the exit code is ``code``, or 1 if the summary could not be written."""
+    if result is None:
+        return code
+    print(format_table(result.summary))
+    if result.summary_error is not None:
+        print(f"{prog}: error: {result.summary_error}")
+        return code or 1
+    if summary_path is not None:
+        print(f"summary written to {summary_path}")
+    return code
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -363,18 +376,20 @@ def _run(args: argparse.Namespace) -> int:
     except (ValueError, RealtimeError) as exc:
         print(f"ffb companion: error: {exc}")
         return 2
+    run = CompanionRun(cfg, link, traj, telemetry=tel.bus, summary_path=args.json)
+    result, code = None, 0
     try:
         with stop_on_signals() as stop:
-            result = CompanionRun(cfg, link, traj, telemetry=tel.bus).run(stop_event=stop)
-    except LinkError as exc:
+            result = run.run(stop_event=stop)
+    except LinkError as exc:  # link lost, no first state, route refused
         print(f"ffb companion: error: {exc}")
-        return 1
+        result, code = result_of(exc), 1
+    except Exception as exc:  # a fatal error inside the run (logged with its traceback)
+        print(f"ffb companion: error: the run failed: {type(exc).__name__}: {exc}")
+        result, code = result_of(exc), 1
     finally:
         tel.close()
-    print(format_table(result.summary))
-    if args.json:
-        write_json(args.json, result.summary)
-    return 0
+    return finish_run("ffb companion", result, args.json, code)
 
 
 def autopilot_link_options(args: argparse.Namespace) -> dict[str, Any]:

@@ -18,6 +18,7 @@ from dataclasses import replace
 from companion.commands.companion_run import (
     Telemetry,
     add_loop_arguments,
+    finish_run,
     loop_config,
     preview_of,
     realtime_priority,
@@ -34,10 +35,10 @@ from companion.runtime.comparison import (
 )
 from companion.runtime.config import LinkConfig, LoopConfig
 from companion.runtime.link import LinkError
+from companion.runtime.loop import result_of
 from companion.runtime.plant_process import PlantOptions, PlantProcess
 from companion.runtime.realtime import RealtimeError
 from companion.runtime.run import CompanionRun
-from companion.runtime.summary import format_table
 from companion.trajectories import DEFAULT_START, default_trajectory_name, make_trajectory
 from mavlink_defs.signing import SigningConfig
 from vehicle_defs import resolve
@@ -64,8 +65,12 @@ def run_scenario(
     die_with_parent: bool = False,
     launcher=None,
     in_process: bool = False,
+    summary_path: str | None = None,
 ):
     """One plant child + one CompanionRun against it; the child is always stopped. Returns the RunResult.
+
+    ``summary_path``: the run's summary file (:attr:`CompanionRun.summary_path`), written
+    on every stop.
 
     With ``signing`` both ends sign with the same key file and mode. ``trajectory``
     defaults to the vehicle's default trajectory. ``plant_extra`` are further
@@ -95,7 +100,10 @@ def run_scenario(
         opts, die_with_parent=die_with_parent, launcher=launcher, in_process=in_process
     ) as plant:
         link = LinkConfig(connection=plant.connection, signing=signing)
-        return CompanionRun(cfg, link, traj, telemetry=telemetry, label=label).run(stop_event=stop)
+        run = CompanionRun(
+            cfg, link, traj, telemetry=telemetry, label=label, summary_path=summary_path
+        )
+        return run.run(stop_event=stop)
 
 
 def _numbers(text: str, count: int | None, what: str) -> list[float]:
@@ -227,6 +235,7 @@ def _single(args, cfg: LoopConfig, traj, tel: Telemetry, signing, model) -> int:
     )
     t0 = time.monotonic()
     results = []
+    main, code = None, 0
     try:
         with stop_on_signals() as stop:
             main = run_scenario(
@@ -243,6 +252,7 @@ def _single(args, cfg: LoopConfig, traj, tel: Telemetry, signing, model) -> int:
                 initial_position=start,
                 plant_vehicle_file=args.plant_vehicle_file,
                 in_process=args.in_process,
+                summary_path=args.json,
             )
             results.append(main)
             if args.plots and not stop.is_set():
@@ -266,18 +276,22 @@ def _single(args, cfg: LoopConfig, traj, tel: Telemetry, signing, model) -> int:
                             in_process=args.in_process,
                         )
                     )
-    except (LinkError, RuntimeError) as exc:
+    except (LinkError, RuntimeError) as exc:  # link lost, the plant did not start
         print(f"ffb demo: error: {exc}")
-        return 1
+        main, code = main or result_of(exc), 1
+    except Exception as exc:  # a fatal error inside the run (logged with its traceback)
+        print(f"ffb demo: error: the run failed: {type(exc).__name__}: {exc}")
+        main, code = main or result_of(exc), 1
     finally:
         report = tel.close()
-    print(format_table(main.summary))
+    code = finish_run("ffb demo", main, args.json, code)
+    if main is None:
+        return code
     print(f"(wall time {time.monotonic() - t0:.1f} s)")
-    if args.json:
-        write_json(args.json, main.summary)
-        print(f"summary written to {args.json}")
     if report:
         print(report)
+    if code:
+        return code
     if args.plots:
         from companion.plotting import plot_run
 

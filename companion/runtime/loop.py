@@ -29,7 +29,7 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
@@ -53,6 +53,50 @@ WAITING_REPORT_S = 5.0
 MAX_EVENTS = 10_000
 
 
+#: How a run can end (the summary's ``ended``): its ``--duration`` of plant time flown (or the
+#: real-time run's wall-time guard), a stop request (SIGINT, SIGTERM, a stop event), the link
+#: lost (no state for ``lost_link_abort_s``, or no first state within
+#: ``first_state_timeout_s``), the output route refused before anything was sent, or an
+#: exception inside the run.
+ENDINGS = ("duration", "signal", "link_lost", "refused", "error")
+_RESULT_ATTRIBUTE = "run_result"
+
+
+class LinkLost(LinkError):
+    """No state: none within the first-state timeout, or none for ``lost_link_abort_s``."""
+
+
+class RouteRefused(LinkError):
+    """The identified firmware ignores the chosen output route: the run stops before sending."""
+
+
+class StopRequest(threading.Event):
+    """A stop event that says who asked (``reason``, e.g. ``SIGTERM``): the summary's reason."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.reason = ""
+
+    def request(self, reason: str) -> None:
+        """Ask the run to stop, for ``reason`` (the first reason given is kept)."""
+        if not self.is_set():
+            self.reason = reason
+        self.set()
+
+
+class SummarySink(Protocol):
+    """Where the loop hands its summary so far during a run (see
+    :class:`companion.runtime.summary_file.PeriodicSummaryWriter`)."""
+
+    def due(self, now: float) -> bool:
+        """Whether a summary is wanted at ``now`` (the loop's monotonic s)."""
+        ...
+
+    def offer(self, summary: dict[str, Any]) -> None:
+        """Take the summary so far (the loop does not touch it afterwards)."""
+        ...
+
+
 @dataclass
 class RunResult:
     """What a run returns: the summary, the streamed statistics, optionally the time series.
@@ -69,6 +113,14 @@ class RunResult:
     events: list[Transition]
     counters: dict[str, int]
     stats: RunStatistics | None = None
+    summary_error: str | None = None
+    """Why the summary could not be written to its file, if it could not."""
+
+
+def result_of(exc: BaseException) -> RunResult | None:
+    """The result of the run that ``exc`` ended (:meth:`Loop.run`), or ``None`` if it ended none."""
+    result = getattr(exc, _RESULT_ATTRIBUTE, None)
+    return result if isinstance(result, RunResult) else None
 
 
 class _Output(NamedTuple):
@@ -106,6 +158,7 @@ class Loop:
         stop_event: threading.Event | None = None,
         clock=time.monotonic,
         label: str = "nominal",
+        summary_sink: SummarySink | None = None,
     ) -> None:
         if tuple(trajectory.channels) != tuple(law.channels):
             raise ValueError(
@@ -123,6 +176,7 @@ class Loop:
         self.stop_event = stop_event or threading.Event()
         self.clock = clock
         self.label = label
+        self.summary_sink = summary_sink
         self.failsafe = Failsafe(cfg.failsafe, law.profile)
         p, m = len(law.channels), len(law.actuator_names)
         limits = np.column_stack([law.lower, law.upper])
@@ -493,7 +547,7 @@ class Loop:
                     if self.link.vehicle_heard
                     else "heard nothing"
                 )
-                raise LinkError(
+                raise LinkLost(
                     f"no state from {self.link.cfg.connection} (system {self.link.cfg.target_system}) within "
                     f"{self.cfg.first_state_timeout_s:.0f} s: {heard}. Is the vehicle/plant running there?"
                 )
@@ -502,7 +556,10 @@ class Loop:
             self._forward_vehicle_reports(0.0)
             refusal = self.link.route_refusal()
             if refusal is not None:
-                raise LinkError(f"{refusal}: refusing to send (override with --force-output)")
+                raise RouteRefused(
+                    f"{refusal}: refusing to send (override with --force-output); "
+                    "no actuator command was sent"
+                )
             if frames and self.link.engaged:
                 return frames[-1]
             if frames:
@@ -543,9 +600,53 @@ class Loop:
     def run(self) -> RunResult:
         """Run until ``duration_s`` of plant time, a stop request, or a lost link; return the result.
 
+        The result's summary says how the run ended (``ended``, one of :data:`ENDINGS`, and
+        ``reason``). A run that ends by an exception keeps its result too: it is attached
+        to the exception (:func:`result_of`) before it propagates.
+
         Raises:
-            LinkError: no first state within ``first_state_timeout_s``, or no state
+            LinkLost: no first state within ``first_state_timeout_s``, or no state
                 at all for ``lost_link_abort_s`` (after the failsafe output was sent).
+            RouteRefused: the identified firmware ignores the output route (nothing sent).
+            Exception: whatever failed inside the run (``ended`` is ``error``).
+        """
+        failure: BaseException | None = None
+        try:
+            ended, reason = self._fly()
+        except KeyboardInterrupt:  # while waiting for the first state
+            ended, reason = "signal", self._stop_reason()
+        except RouteRefused as exc:
+            ended, reason, failure = "refused", str(exc), exc
+        except LinkError as exc:
+            ended, reason, failure = "link_lost", str(exc), exc
+        except Exception as exc:
+            _log.exception("the run failed")
+            ended, reason, failure = "error", f"{type(exc).__name__}: {exc}", exc
+        _log.info("run ended (%s): %s", ended, reason)
+        try:
+            self._flush_rejection_events()
+            result = self._result(ended, reason)
+        except Exception:
+            if failure is None:
+                raise
+            _log.exception("no summary for the failed run")
+            raise failure from None
+        if failure is not None:
+            setattr(failure, _RESULT_ATTRIBUTE, result)
+            raise failure
+        return result
+
+    def _stop_reason(self) -> str:
+        """What asked the run to stop: the stop event's ``reason`` (:class:`StopRequest`), else
+        ``stop requested`` (the event set) or ``SIGINT`` (a KeyboardInterrupt)."""
+        if not self.stop_event.is_set():
+            return "SIGINT"
+        return getattr(self.stop_event, "reason", "") or "stop requested"
+
+    def _fly(self) -> tuple[str, str]:
+        """The run itself: wait for the first state, then step every fresh one.
+
+        Returns how it ended (``duration`` or ``signal``) and why; raises for the others.
         """
         cfg = self.cfg
         if self.link.cfg.profile == "autopilot":
@@ -557,6 +658,7 @@ class Loop:
         wall_start = self.clock()
         pending = [first]
         aborted: str | None = None
+        ended = ("signal", "")
         try:
             while not self.stop_event.is_set():
                 if pending:
@@ -595,6 +697,7 @@ class Loop:
                             break
                         self._process(frame)
                     if done:
+                        ended = ("duration", f"{cfg.duration_s:g} s of plant time flown")
                         break
                 else:
                     self._no_state(now)
@@ -607,16 +710,30 @@ class Loop:
                     and now - wall_start > 1.5 * cfg.duration_s + 5.0
                 ):
                     _log.warning("real-time run exceeded its wall-time guard; stopping")
+                    ended = (
+                        "duration",
+                        f"wall-time guard: {now - wall_start:.1f} s of wall time (1.5 x "
+                        f"{cfg.duration_s:g} s + 5 s) before {cfg.duration_s:g} s of plant time",
+                    )
                     break
+                if self.summary_sink is not None:
+                    self._offer_summary()
         except KeyboardInterrupt:
             _log.info("stopped by the user")
         finally:
             self._send_stop_output()
-        self._flush_rejection_events()
-        result = self._result()
         if aborted:
-            raise LinkError(aborted)
-        return result
+            raise LinkLost(aborted)
+        if ended[0] == "signal":
+            return "signal", self._stop_reason()
+        return ended
+
+    def _offer_summary(self) -> None:
+        """The summary so far to :attr:`summary_sink`, when it is due (after the step's send)."""
+        sink = self.summary_sink
+        assert sink is not None
+        if sink.due(self.clock()):
+            sink.offer(self._summary(None, "running: the summary so far"))
 
     def _flush_rejection_events(self) -> None:
         """At the end of a run: the rejection totals not yet reported (the 1/s limit waived)."""
@@ -627,15 +744,17 @@ class Loop:
     def _duration(self) -> float:
         """The run's length in plant time, s: ``duration_s``, or where it ended if earlier."""
         cfg, last_t = self.cfg, self.stats.last_t
+        if last_t is None:
+            return 0.0  # ended before the first step
         if cfg.duration_s is None:
-            return float(last_t) if last_t is not None else 0.0
-        if last_t is not None and last_t < cfg.duration_s - 2 * cfg.dt:
+            return float(last_t)
+        if last_t < cfg.duration_s - 2 * cfg.dt:
             return float(last_t)
         return cfg.duration_s
 
-    def _result(self) -> RunResult:
+    def _summary(self, ended: str | None, reason: str) -> dict[str, Any]:
+        """The run's summary now; ``ended`` (``None`` while it runs) and ``reason`` say how it ended."""
         cfg = self.cfg
-        c = self.link.counters
         summary = summarize(
             self.stats,
             vehicle=cfg.vehicle,
@@ -647,8 +766,16 @@ class Loop:
             saturated_steps=self.saturated_steps,
             deadline_misses=self.deadline_misses,
             failsafe_events=self.failsafe.entries,
-            link=c.rejections(),
+            link=self.link.counters.rejections(),
         )
+        summary["ended"] = ended
+        summary["reason"] = reason
+        return summary
+
+    def _result(self, ended: str, reason: str) -> RunResult:
+        cfg = self.cfg
+        c = self.link.counters
+        summary = self._summary(ended, reason)
         counters = {
             "rx_messages": c.rx_messages,
             "tx_messages": c.tx_messages,

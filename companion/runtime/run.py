@@ -13,7 +13,8 @@ from typing import Any
 from companion.runtime.config import LinkConfig, LoopConfig
 from companion.runtime.controller import build_law
 from companion.runtime.link import MavlinkLink
-from companion.runtime.loop import Loop, RunResult
+from companion.runtime.loop import Loop, RunResult, result_of
+from companion.runtime.summary_file import PeriodicSummaryWriter
 from companion.telemetry.bus import NullTelemetry
 from companion.trajectories import Trajectory
 from companion.vehicles.design_file import load_design
@@ -31,6 +32,8 @@ class CompanionRun:
     trajectory: Trajectory
     telemetry: Any = None  # a TelemetryBus (or a null stand-in) when given
     label: str = "nominal"
+    summary_path: str | None = None
+    """Where the run summary goes (``--json``): rewritten during the run, written on every stop."""
 
     def design_summary(self, law_summary: dict, law) -> dict:
         s = dict(law_summary)
@@ -45,7 +48,14 @@ class CompanionRun:
         return s
 
     def run(self, stop_event: threading.Event | None = None) -> RunResult:
-        """Build, connect, run and close. Raises ``LinkError`` for an unusable link."""
+        """Build, connect, run and close. Raises ``LinkError`` for an unusable link.
+
+        With :attr:`summary_path` the summary is rewritten there every
+        :data:`~companion.runtime.summary_file.SUMMARY_PERIOD_S` during the run and written
+        once more when it ends, however it ends (also when :meth:`Loop.run` raises: the
+        exception carries the result, :func:`~companion.runtime.loop.result_of`). A summary
+        that cannot be written is logged and its reason kept in ``RunResult.summary_error``.
+        """
         cfg = self.loop_cfg
         law, law_summary = build_law(
             load_profile(cfg.vehicle, cfg.vehicle_file),
@@ -59,15 +69,43 @@ class CompanionRun:
         tel = self.telemetry if self.telemetry is not None else NullTelemetry()
         tel.serve_design(self.design_summary(law_summary, law))
         link = MavlinkLink(self.link_cfg)
+        writer = None
+        if self.summary_path is not None:
+            writer = PeriodicSummaryWriter(self.summary_path, extra={"design": law_summary})
         # the loop (which collects the design's garbage) exists before the plant hears us: a
         # collection pause after the first HEARTBEAT would leave a real-time plant without commands
         loop = Loop(
-            cfg, link, law, self.trajectory, telemetry=tel, stop_event=stop_event, label=self.label
+            cfg,
+            link,
+            law,
+            self.trajectory,
+            telemetry=tel,
+            stop_event=stop_event,
+            label=self.label,
+            summary_sink=writer,
         )
-        link.open()
+        result: RunResult | None = None
         try:
-            result = loop.run()
+            link.open()
+            try:
+                result = loop.run()
+            finally:
+                link.close()
+        except BaseException as exc:
+            result = result_of(exc)
+            raise
         finally:
-            link.close()
-        result.summary["design"] = law_summary
+            if result is not None:
+                result.summary["design"] = law_summary
+            if writer is not None:
+                self._close_writer(writer, result)
         return result
+
+    def _close_writer(self, writer: PeriodicSummaryWriter, result: RunResult | None) -> None:
+        """Stop the periodic writes and write the final summary (if the run has one)."""
+        try:
+            writer.close(result.summary if result is not None else None)
+        except (OSError, ValueError) as exc:
+            assert result is not None  # only the final summary's write raises
+            result.summary_error = f"could not write the summary to {writer.path}: {exc}"
+            _log.error("%s", result.summary_error)

@@ -200,9 +200,23 @@ class StepOvershoot:
             quiet = min(quiet, math.nextafter(self._pending[0].t, -math.inf))
         self.quiet_until = quiet
 
+    def _has_step(self, duration_s: float) -> bool:
+        """Whether the channel has a step in ``[0, duration_s]``: from the steps already fetched
+        (every step up to the horizon is passed or pending, in order) when they tell, so that
+        a summary during a long flight does not list all its steps again."""
+        s = self._current
+        if s is not None and s.t <= duration_s:
+            return True
+        if s is None:
+            if self._pending and self._pending[0].t <= duration_s:
+                return True
+            if duration_s <= self._horizon:
+                return False
+        return bool(self._mine(duration_s))
+
     def result(self, duration_s: float) -> float | None:
         """The overshoot so far, %, or ``None`` if the channel has no step in ``[0, duration_s]``."""
-        if not self._mine(duration_s):
+        if not self._has_step(duration_s):
             return None
         worst = self._worst
         s = self._current

@@ -221,4 +221,6 @@ def format_table(summary: dict[str, Any]) -> str:
     lines.append(
         f"(model match measured after the first {summary.get('model_match_after_s', 0):.0f} s)"
     )
+    if summary.get("ended"):
+        lines.append(f"ended: {summary['ended']} ({summary.get('reason', '')})")
     return "\n".join(lines)

@@ -122,8 +122,8 @@ def test_a_disarmed_vehicle_gets_no_actuator_commands():
         loop = Loop(cfg, link, law, SquareWaves(), stop_event=stop)
         threading.Timer(2.0, stop.set).start()
         try:
-            with pytest.raises(KeyboardInterrupt):  # stopped while waiting for arming
-                loop.run()
+            res = loop.run()  # stopped while waiting for arming: a summary of no steps
+            assert res.summary["ended"] == "signal" and res.summary["loop"]["steps"] == 0
         finally:
             link.close()
         ap = plant.autopilot
@@ -200,11 +200,10 @@ def test_px4_1_15_with_set_actuator_control_target_is_refused_unless_forced(capl
             stop.set()
 
         threading.Thread(target=stop_when_ignored, daemon=True).start()
-        with caplog.at_level(logging.WARNING), pytest.raises(KeyboardInterrupt):
+        with caplog.at_level(logging.WARNING):
             link_cfg = autopilot_link(port, output="set_actuator_control_target", force_output=True)
-            CompanionRun(cfg, link_cfg, SquareWaves()).run(
-                stop_event=stop
-            )  # never reaches OFFBOARD
+            res = CompanionRun(cfg, link_cfg, SquareWaves()).run(stop_event=stop)
+        assert res.summary["ended"] == "signal" and res.summary["loop"]["steps"] == 0  # no OFFBOARD
         assert "sending anyway (--force-output)" in caplog.text
         # armed: the setpoint stream went out and the firmware ignored every command
         assert plant.applied == [] and plant.autopilot.commands_ignored > 100

@@ -104,12 +104,13 @@ def test_replayed_log_gives_interval_requests_and_finite_in_range_outputs_or_fai
     commands = [m for m in outputs if not all(math.isnan(v) for v in m.controls)]  # not the release
     for m in commands:
         assert all(math.isfinite(v) and -1.0 <= v <= 1.0 for v in m.controls[:4]), m.controls
-    if "res" in result:
-        res = result["res"]
-        assert commands or res.summary["failsafe_events"] > 0
-    elif isinstance(result["error"], KeyboardInterrupt):
+    if "res" in result and result["res"].summary["loop"]["steps"] == 0:
         # stopped while waiting for the (replayed, so silent) vehicle to answer REQUEST_MESSAGE:
         # only the safe output (0 V) was streamed meanwhile
+        assert result["res"].summary["ended"] == "signal"
         assert all(v == 0.0 for m in commands for v in m.controls[:4])
+    elif "res" in result:
+        res = result["res"]
+        assert commands or res.summary["failsafe_events"] > 0
     else:
         assert "no state" in str(result["error"])  # the log had no usable attitude: a clear stop
