@@ -326,6 +326,7 @@ def _compare(args, cfg: LoopConfig, traj, tel: Telemetry, signing, model) -> int
         refused["ffb_preview"] = str(exc)
     results = {}
     t0 = time.monotonic()
+    key: str | None = None
     try:
         with stop_on_signals() as stop:
             for key, run_cfg, run_traj in runs:
@@ -347,13 +348,22 @@ def _compare(args, cfg: LoopConfig, traj, tel: Telemetry, signing, model) -> int
                     in_process=args.in_process,
                 )
                 results[key] = res
-    except (LinkError, RuntimeError) as exc:
-        print(f"ffb demo: error: {exc}")
-        return 1
+    except Exception as exc:  # the runs so far and the failed one's summary are still reported
+        print(f"ffb demo: error: {type(exc).__name__}: {exc}")
+        failed = result_of(exc)
+        if failed is not None and key is not None:
+            results[key] = failed
+        code = 1
+    else:
+        code = 0
     finally:
         report = tel.close()
     summaries = {k: r.summary for k, r in results.items()}
-    after = {k: tracking_after(r.log) for k, r in results.items() if r.log is not None}
+    after = {
+        k: tracking_after(r.log)
+        for k, r in results.items()
+        if r.log is not None and r.summary["loop"]["steps"]
+    }
     print(format_comparison(summaries, refused, after))
     print(f"(wall time {time.monotonic() - t0:.1f} s)")
     if args.json:
@@ -361,6 +371,8 @@ def _compare(args, cfg: LoopConfig, traj, tel: Telemetry, signing, model) -> int
         print(f"summaries written to {args.json}")
     if report:
         print(report)
+    if code:
+        return code
     if args.plots and results:
         from companion.plotting.overlay import plot_comparison
 

@@ -217,3 +217,19 @@ def test_sigkill_leaves_a_complete_summary_or_none(tmp_path):
             plant.stop()
             plant.start()  # a fresh lockstep plant for the next companion
     assert all(s > 0 for s in seen), seen
+
+
+def test_demo_compare_reports_the_runs_so_far_and_the_failed_one(tmp_path, capsys, monkeypatch):
+    """``ffb demo --compare``: the fault ends the first run; its summary is the document's."""
+    _fail_on_step_50(monkeypatch)
+    out = tmp_path / "compare.json"
+    code = ffb_main(
+        ["demo", "--vehicle", "quadrotor", "--lockstep", "--in-process", "--no-telemetry"]
+        + ["--compare", "--duration", "1", "--json", str(out)]
+    )  # fmt: skip
+    assert code == 1
+    doc = json.loads(out.read_text())
+    assert "ffb demo: error: RuntimeError: injected fault" in capsys.readouterr().out
+    assert list(doc["runs"]) == ["ffb"]  # the first run failed: fb was not flown
+    _assert_ended(doc["runs"]["ffb"], "error", "RuntimeError: injected fault")
+    assert doc["runs"]["ffb"]["loop"]["steps"] == 50
