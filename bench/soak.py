@@ -116,7 +116,7 @@ class SoakProbe:
         row = Row(
             t_s=t,
             companion_mb=rss_mb(),
-            plant_mb=rss_mb(self.plant_pid),
+            plant_mb=self._plant_mb(),
             p50_us=window.quantile(0.5) or float("nan"),
             p99_us=window.quantile(0.99) or float("nan"),
             wall_per_step_us=(now - wall0) / max(steps, 1) * 1e6,
@@ -133,11 +133,26 @@ class SoakProbe:
             flush=True,
         )
 
+    def _plant_mb(self) -> float:
+        """The plant's RSS, MB; NaN while there is none (a plant being restarted)."""
+        try:
+            return rss_mb(self.plant_pid)
+        except (OSError, RuntimeError):
+            return float("nan")
+
     def serve_design(self, summary: dict) -> None:
         self.inner.serve_design(summary)
 
     def close(self) -> None:
         self.inner.close()
+
+
+def soak_trajectory(vehicle: str) -> Any:
+    """The soak's flight: the tri-rotor's level circle (the helix without climb), the trainer's
+    square waves."""
+    if vehicle == "trirotor":
+        return Helix(climb=0.0, start=DEFAULT_START)
+    return make_trajectory("square", "quadrotor")
 
 
 def slope_per_hour(rows: list[Row], attr: str, after_s: float = 300.0) -> float:
@@ -197,11 +212,7 @@ def main(argv: list[str] | None = None) -> int:
     if duration < 120:
         p.error("the soak needs at least 2 minutes of flight (the reports start at 1 minute)")
     lockstep = not args.realtime
-    traj: Any = (
-        Helix(climb=0.0, start=DEFAULT_START)
-        if args.vehicle == "trirotor"
-        else make_trajectory("square", "quadrotor")
-    )
+    traj = soak_trajectory(args.vehicle)
     cfg = LoopConfig(
         vehicle=args.vehicle,
         duration_s=duration,
