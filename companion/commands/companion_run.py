@@ -136,7 +136,12 @@ def add_loop_arguments(p: argparse.ArgumentParser, duration_default: float | Non
         "shorter tail latency on a busy computer (default: the normal scheduler)",
     )
     add_trajectory_arguments(p)
-    p.add_argument("--json", metavar="PATH", help="write the run summary as JSON")
+    p.add_argument(
+        "--json",
+        metavar="PATH",
+        help="write the run summary as JSON: rewritten every second during the run and on every "
+        "stop, never half-written (ffb demo --compare: the summaries, at the end)",
+    )
     p.add_argument("--no-telemetry", action="store_true", help="do not publish telemetry on Zenoh")
     p.add_argument("--vehicle-id", default=None, help="telemetry vehicle id (default <vehicle>-1)")
     tel_config.add_arguments(p)
@@ -450,7 +455,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="run the companion against a MAVLink endpoint",
         description="Close the Ff/Fb loop over MAVLink against any endpoint: the bundled plant (ffb-sitl), "
         "a router such as MAVProxy, or an autopilot link. On every stop (Ctrl-C, SIGTERM, the end of "
-        "--duration, a fatal error) the safe output is sent before the link closes.",
+        "--duration, a lost link, a fatal error) the safe output is sent before the link closes, and the "
+        "run summary is printed and written (--json; its 'ended' says how the run ended).",
     )
     add_loop_arguments(p, duration_default=None)
     p.add_argument(
