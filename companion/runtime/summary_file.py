@@ -9,8 +9,9 @@ the next write replaces.
 
 :class:`PeriodicSummaryWriter` keeps the operator's copy current while the run
 flies: the loop offers it the summary so far every :data:`SUMMARY_PERIOD_S` of
-wall time, right after a step's command is sent, and a background thread does
-the JSON encoding and the file system work, so the loop never waits on the disk.
+wall time, right after a step's command is sent, and a background thread (which
+looks for it every quarter period) does the JSON encoding and the file system
+work, so the loop never waits on the disk.
 """
 
 from __future__ import annotations
@@ -105,16 +106,19 @@ class PeriodicSummaryWriter:
         return True
 
     def offer(self, summary: dict[str, Any]) -> None:
-        """Hand over the summary so far (not to be changed by the caller afterwards)."""
+        """Hand over the summary so far (not to be changed by the caller afterwards).
+
+        Only a reference is stored: the thread is not woken (it looks every quarter
+        period), so the loop thread does not hand it the interpreter right after a step.
+        """
         with self._wake:
             self._pending = summary
-            self._wake.notify()
 
     def _run(self) -> None:
         while True:
             with self._wake:
                 while self._pending is None and not self._closed:
-                    self._wake.wait()
+                    self._wake.wait(self.period_s / 4)
                 summary, self._pending = self._pending, None
                 closed = self._closed
             if summary is not None and not closed:
