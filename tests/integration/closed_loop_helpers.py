@@ -31,9 +31,8 @@ def run_closed_loop(
 ):
     """Run the companion against the bundled plant; return the RunResult.
 
-    The state timeout defaults to 2 s in these lockstep runs so a busy CI
-    machine cannot trigger the failsafe by descheduling the plant (the failsafe
-    tests set it explicitly).
+    The state timeout defaults to 2 s (plant time in lockstep, wall time in real time);
+    the failsafe tests set it explicitly.
     """
     traj = trajectory or make_trajectory(default_trajectory_name(vehicle), vehicle)
     opts = PlantOptions(
