@@ -19,7 +19,7 @@ from pymavlink import mavutil
 from companion.runtime.config import FailsafeConfig, LinkConfig, LoopConfig
 from companion.runtime.controller import build_law
 from companion.runtime.link import LinkError, MavlinkLink, state_from_mavlink
-from companion.runtime.loop import Loop
+from companion.runtime.loop import Loop, result_of
 from companion.runtime.summary import SUMMARY_CHANNELS
 from companion.trajectories import SquareWaves
 from mavlink_defs import connect, load_dialect
@@ -219,6 +219,7 @@ def test_a_frame_received_twice_in_one_batch_is_one_step(plant_factory):
     times = [t for t, _ in plant.answers]
     assert times == [int(round(k * DT * 1e6)) for k in range(len(times))]
     assert res.summary["loop"]["steps"] == 751
+    assert (res.summary["ended"], res.summary["reason"]) == ("duration", "3 s of plant time flown")
 
 
 def test_nan_state_enters_failsafe_with_zero_volts_and_recovers(plant_factory):
@@ -304,11 +305,16 @@ def test_messages_from_other_systems_are_rejected(plant_factory):
     link = MavlinkLink(LinkConfig(connection=f"udpout:127.0.0.1:{plant.port}", target_system=1))
     link.open()
     try:
-        with pytest.raises(LinkError, match="no state"):
+        with pytest.raises(LinkError, match="no state") as info:
             Loop(cfg, link, law, SquareWaves()).run()
     finally:
         link.close()
     assert link.counters.rx_rejected >= 3 and link.counters.frames == 0
+    # the run that never got a state still has its summary, on the exception
+    res = result_of(info.value)
+    assert res is not None and res.summary["ended"] == "link_lost"
+    assert res.summary["reason"] == str(info.value) and res.summary["loop"]["steps"] == 0
+    assert res.summary["duration_s"] == 0.0 and res.summary["channels"]["roll"]["rms_error"] is None
 
 
 @pytest.mark.slow
