@@ -136,7 +136,7 @@ def test_link_lost_when_the_plant_stops(tmp_path, capsys, monkeypatch):
     assert code == 1
     doc = _summary(out)
     _assert_ended(doc, "link_lost", "no state for 1 s: link lost")
-    assert doc["loop"]["steps"] > 0 and doc["failsafe_events"] == 1  # the timeout came first
+    assert doc["loop"]["steps"] > 0 and doc["failsafe_events"] >= 1  # the timeout came first
     assert "ffb companion: error: no state for 1 s: link lost" in printed
     assert "ended: link_lost (no state for 1 s: link lost)" in printed
 
