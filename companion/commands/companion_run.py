@@ -6,21 +6,20 @@ Also holds the option and output helpers ``ffb demo`` shares.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import signal
-import threading
 from contextlib import contextmanager
-from pathlib import Path
 from typing import Any
 
 from companion.commands.argtypes import positive_float
 from companion.commands.config_file import add_config_argument
 from companion.runtime.config import VEHICLES, FailsafeConfig, LinkConfig, LoopConfig
 from companion.runtime.link import LinkError
+from companion.runtime.loop import RunResult, StopRequest, result_of
 from companion.runtime.realtime import RealtimeError, apply_realtime_priority
 from companion.runtime.run import CompanionRun
 from companion.runtime.summary import format_table
+from companion.runtime.summary_file import write_summary
 from companion.telemetry import config as tel_config
 from companion.telemetry.bus import TelemetryBus
 from companion.trajectories import (
@@ -36,13 +35,10 @@ from mavlink_defs.signing import SigningConfig, config_from_options
 _log = logging.getLogger(__name__)
 
 
-#: The default state timeout (ms of wall time): a real-time link that has been
-#: silent for 25 control periods at 250 Hz is lost.
+#: The default state timeout (ms): a link without a fresh state for 25 control periods at
+#: 250 Hz is lost. Counted in monotonic wall time in real time, in plant time in lockstep
+#: (where a machine too busy to keep up slows the plant's clock too, and is no lost link).
 STATE_TIMEOUT_MS = 100.0
-#: The default in lockstep (ms of wall time): the plant waits for every answer, so
-#: on a busy machine a frame can take far longer than a period without anything
-#: being lost; a plant that really stopped is still caught within a second.
-LOCKSTEP_STATE_TIMEOUT_MS = 1000.0
 
 
 def add_loop_arguments(p: argparse.ArgumentParser, duration_default: float | None) -> None:
@@ -94,9 +90,8 @@ def add_loop_arguments(p: argparse.ArgumentParser, duration_default: float | Non
         "--state-timeout-ms",
         type=positive_float,
         default=None,
-        help=f"failsafe after this long without a fresh state, ms of wall time (default "
-        f"{STATE_TIMEOUT_MS:.0f}; {LOCKSTEP_STATE_TIMEOUT_MS:.0f} with --lockstep, where a "
-        "plant slowed by a busy machine is not a lost link)",
+        help=f"failsafe after this long without a fresh state, ms (default {STATE_TIMEOUT_MS:.0f}): "
+        "monotonic wall time in real time, plant time with --lockstep",
     )
     p.add_argument(
         "--model-match-after",
@@ -141,7 +136,12 @@ def add_loop_arguments(p: argparse.ArgumentParser, duration_default: float | Non
         "shorter tail latency on a busy computer (default: the normal scheduler)",
     )
     add_trajectory_arguments(p)
-    p.add_argument("--json", metavar="PATH", help="write the run summary as JSON")
+    p.add_argument(
+        "--json",
+        metavar="PATH",
+        help="write the run summary as JSON: rewritten every second during the run and on every "
+        "stop, never half-written (ffb demo --compare: the summaries, at the end)",
+    )
     p.add_argument("--no-telemetry", action="store_true", help="do not publish telemetry on Zenoh")
     p.add_argument("--vehicle-id", default=None, help="telemetry vehicle id (default <vehicle>-1)")
     tel_config.add_arguments(p)
@@ -253,10 +253,10 @@ def vehicle_profile(args: argparse.Namespace) -> VehicleProfile:
 
 
 def state_timeout_ms(args: argparse.Namespace) -> float:
-    """``--state-timeout-ms``, or its default for the run's mode (real time or lockstep)."""
+    """``--state-timeout-ms``, or its default (ms; the clock is the run's, see :data:`STATE_TIMEOUT_MS`)."""
     if args.state_timeout_ms is not None:
         return float(args.state_timeout_ms)
-    return LOCKSTEP_STATE_TIMEOUT_MS if args.lockstep else STATE_TIMEOUT_MS
+    return STATE_TIMEOUT_MS
 
 
 def loop_config(args: argparse.Namespace, record: bool = False) -> LoopConfig:
@@ -312,11 +312,12 @@ class Telemetry:
 
 @contextmanager
 def stop_on_signals():
-    """A ``threading.Event`` set by SIGINT/SIGTERM for a clean stop (exit code 0)."""
-    ev = threading.Event()
+    """A :class:`StopRequest` set by SIGINT/SIGTERM (its reason: the signal's name) for a
+    clean stop (exit code 0)."""
+    ev = StopRequest()
 
     def _handler(signum, frame):
-        ev.set()
+        ev.request(signal.Signals(signum).name)
 
     old = {s: signal.signal(s, _handler) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
@@ -327,9 +328,22 @@ def stop_on_signals():
 
 
 def write_json(path: str, summary: dict) -> None:
-    """Write the summary (without internal keys) to ``path``."""
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    """Write the summary (without internal keys) to ``path``, whole or not at all."""
+    write_summary(path, summary)
+
+
+def finish_run(prog: str, result: RunResult | None, summary_path: str | None, code: int) -> int:
+    """After a run however it ended: print its summary (if it has one) and say where it was
+    written; the exit code is ``code``, or 1 if the summary could not be written."""
+    if result is None:
+        return code
+    print(format_table(result.summary))
+    if result.summary_error is not None:
+        print(f"{prog}: error: {result.summary_error}")
+        return code or 1
+    if summary_path is not None:
+        print(f"summary written to {summary_path}")
+    return code
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -367,18 +381,20 @@ def _run(args: argparse.Namespace) -> int:
     except (ValueError, RealtimeError) as exc:
         print(f"ffb companion: error: {exc}")
         return 2
+    run = CompanionRun(cfg, link, traj, telemetry=tel.bus, summary_path=args.json)
+    result, code = None, 0
     try:
         with stop_on_signals() as stop:
-            result = CompanionRun(cfg, link, traj, telemetry=tel.bus).run(stop_event=stop)
-    except LinkError as exc:
+            result = run.run(stop_event=stop)
+    except LinkError as exc:  # link lost, no first state, route refused
         print(f"ffb companion: error: {exc}")
-        return 1
+        result, code = result_of(exc), 1
+    except Exception as exc:  # a fatal error inside the run (logged with its traceback)
+        print(f"ffb companion: error: the run failed: {type(exc).__name__}: {exc}")
+        result, code = result_of(exc), 1
     finally:
         tel.close()
-    print(format_table(result.summary))
-    if args.json:
-        write_json(args.json, result.summary)
-    return 0
+    return finish_run("ffb companion", result, args.json, code)
 
 
 def autopilot_link_options(args: argparse.Namespace) -> dict[str, Any]:
@@ -439,7 +455,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="run the companion against a MAVLink endpoint",
         description="Close the Ff/Fb loop over MAVLink against any endpoint: the bundled plant (ffb-sitl), "
         "a router such as MAVProxy, or an autopilot link. On every stop (Ctrl-C, SIGTERM, the end of "
-        "--duration, a fatal error) the safe output is sent before the link closes.",
+        "--duration, a lost link, a fatal error) the safe output is sent before the link closes, and the "
+        "run summary is printed and written (--json; its 'ended' says how the run ended).",
     )
     add_loop_arguments(p, duration_default=None)
     p.add_argument(

@@ -4,7 +4,10 @@ Timing model:
 
 * **Lockstep** (``LoopConfig.lockstep``): the plant waits for each answer; every
   state frame is answered in order, echoing its ``time_usec``. The run is a
-  pure function of the options (deterministic).
+  pure function of the options (deterministic): the failsafe's clock (state
+  timeout, safe-output schedule) is plant time, so a gap in the frames' stamps
+  longer than the timeout enters it on the frame after the gap, and a slow
+  machine (which slows the plant's clock too) changes nothing.
 * **Real time**: the companion keeps its own monotonic clock. It steps once per
   fresh state frame, always on the newest (older frames still queued are
   dropped and counted as deadline misses), so the state-to-actuator latency is
@@ -26,7 +29,7 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
@@ -50,6 +53,50 @@ WAITING_REPORT_S = 5.0
 MAX_EVENTS = 10_000
 
 
+#: How a run can end (the summary's ``ended``): its ``--duration`` of plant time flown (or the
+#: real-time run's wall-time guard), a stop request (SIGINT, SIGTERM, a stop event), the link
+#: lost (no state for ``lost_link_abort_s``, or no first state within
+#: ``first_state_timeout_s``), the output route refused before anything was sent, or an
+#: exception inside the run.
+ENDINGS = ("duration", "signal", "link_lost", "refused", "error")
+_RESULT_ATTRIBUTE = "run_result"
+
+
+class LinkLost(LinkError):
+    """No state: none within the first-state timeout, or none for ``lost_link_abort_s``."""
+
+
+class RouteRefused(LinkError):
+    """The identified firmware ignores the chosen output route: the run stops before sending."""
+
+
+class StopRequest(threading.Event):
+    """A stop event that says who asked (``reason``, e.g. ``SIGTERM``): the summary's reason."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.reason = ""
+
+    def request(self, reason: str) -> None:
+        """Ask the run to stop, for ``reason`` (the first reason given is kept)."""
+        if not self.is_set():
+            self.reason = reason
+        self.set()
+
+
+class SummarySink(Protocol):
+    """Where the loop hands its summary so far during a run (see
+    :class:`companion.runtime.summary_file.PeriodicSummaryWriter`)."""
+
+    def due(self, now: float) -> bool:
+        """Whether a summary is wanted at ``now`` (the loop's monotonic s)."""
+        ...
+
+    def offer(self, summary: dict[str, Any]) -> None:
+        """Take the summary so far (the loop does not touch it afterwards)."""
+        ...
+
+
 @dataclass
 class RunResult:
     """What a run returns: the summary, the streamed statistics, optionally the time series.
@@ -66,6 +113,14 @@ class RunResult:
     events: list[Transition]
     counters: dict[str, int]
     stats: RunStatistics | None = None
+    summary_error: str | None = None
+    """Why the summary could not be written to its file, if it could not."""
+
+
+def result_of(exc: BaseException) -> RunResult | None:
+    """The result of the run that ``exc`` ended (:meth:`Loop.run`), or ``None`` if it ended none."""
+    result = getattr(exc, _RESULT_ATTRIBUTE, None)
+    return result if isinstance(result, RunResult) else None
 
 
 class _Output(NamedTuple):
@@ -103,6 +158,7 @@ class Loop:
         stop_event: threading.Event | None = None,
         clock=time.monotonic,
         label: str = "nominal",
+        summary_sink: SummarySink | None = None,
     ) -> None:
         if tuple(trajectory.channels) != tuple(law.channels):
             raise ValueError(
@@ -120,6 +176,7 @@ class Loop:
         self.stop_event = stop_event or threading.Event()
         self.clock = clock
         self.label = label
+        self.summary_sink = summary_sink
         self.failsafe = Failsafe(cfg.failsafe, law.profile)
         p, m = len(law.channels), len(law.actuator_names)
         limits = np.column_stack([law.lower, law.upper])
@@ -153,10 +210,10 @@ class Loop:
         assert self._t0_us is not None, "plant time before the first frame"
         return (frame.time_usec - self._t0_us) / 1e6
 
-    def _output_clock(self, now: float, time_usec: int) -> float:
-        """The clock of the failsafe's safe-output schedule: plant time (s) of the frame
-        ``time_usec`` in lockstep (so a run's commands do not depend on the machine's
-        speed), else ``now`` (monotonic s)."""
+    def _failsafe_clock(self, now: float, time_usec: int) -> float:
+        """The failsafe's clock (its state timeout, the safe output's hover hold and descent):
+        plant time (s) of the frame ``time_usec`` in lockstep, so that a run's outcome does
+        not depend on the machine's speed; else ``now`` (monotonic s)."""
         if self.cfg.lockstep and self._t0_us is not None and time_usec >= 0:
             return (time_usec - self._t0_us) / 1e6
         return now
@@ -169,6 +226,19 @@ class Loop:
         text = f"FFB {kind.replace('failsafe_', 'failsafe ')}: {reason}"
         self.link.statustext(text, severity=4 if kind == "failsafe_enter" else 6)
         self.tel.publish("events", plant_t, kind=kind, detail=reason, count=self.failsafe.entries)
+
+    def _report_timeout(self, transition: Transition | None, plant_t: float) -> None:
+        """A state-timeout entry (if any) as a failsafe event and a ``link_lost`` event."""
+        if transition is None:
+            return
+        self._event(transition, plant_t)
+        self.tel.publish(
+            "events",
+            plant_t,
+            kind="link_lost",
+            detail=transition.reason,
+            count=self.failsafe.entries,
+        )
 
     def _resumable(self, frame: StateFrame) -> bool:
         """After a timeout-only failsafe, the plant did not move on (lockstep): keep the controller state."""
@@ -244,28 +314,30 @@ class Loop:
         failsafe transition, if any.
         """
         fs = self.failsafe
+        at = self._failsafe_clock(now, frame.time_usec)
+        if self.cfg.lockstep:
+            # plant time only moves with the frames: a gap is seen on the frame after it
+            self._report_timeout(fs.tick(at), at)
         reason = fs.validate(frame)
         if reason is not None:
-            at = self._output_clock(now, frame.time_usec)
-            return None, fs.enter(now, reason, FailsafeCause.INVALID_STATE, at)
-        fs.mark_fresh(now)
+            return None, fs.enter(at, reason, FailsafeCause.INVALID_STATE)
+        fs.mark_fresh(at)
         if fs.active and not self._resumable(frame):
             self.law.reset(frame)  # restart from this state; the reference resumes through N
         try:
             res = self.law.step(r, frame)
         except ControlLawError as exc:
             reason = f"control law refused: {exc}"
-            at = self._output_clock(now, frame.time_usec)
-            return None, fs.enter(now, reason, FailsafeCause.CONTROL_FAILED, at)
+            return None, fs.enter(at, reason, FailsafeCause.CONTROL_FAILED)
         self._last_ctrl_us = frame.time_usec
-        return res, fs.leave(now)
+        return res, fs.leave(at)
 
     def _output(self, res: StepResult | None, now: float, frame: StateFrame) -> _Output:
         """The law's command, or the failsafe's safe output when there is no result (on
-        the clock of :meth:`_output_clock`)."""
+        the clock of :meth:`_failsafe_clock`)."""
         if res is not None:
             return _Output(res.command, res.normalised, res.saturated)
-        cmd = self.failsafe.safe_output(self._output_clock(now, frame.time_usec))
+        cmd = self.failsafe.safe_output(self._failsafe_clock(now, frame.time_usec))
         return _Output(cmd, self.law.normalise(cmd), np.zeros(len(cmd), dtype=bool))
 
     def _send(self, out: _Output, frame: StateFrame) -> None:
@@ -453,16 +525,11 @@ class Loop:
     def _no_state(self, now: float) -> None:
         """No fresh frame this poll: timeout check and the failsafe output at the loop rate."""
         fs = self.failsafe
-        was = fs.active
-        at = self._output_clock(now, self._last_us)
-        transition = fs.tick(now, at)
+        at = self._failsafe_clock(now, self._last_us)
         t = (self._last_us - self._t0_us) / 1e6 if self._t0_us is not None else 0.0
         self._forward_vehicle_reports(t)
-        if transition is not None and not was:
-            self._event(transition, t)
-            self.tel.publish(
-                "events", t, kind="link_lost", detail=transition.reason, count=fs.entries
-            )
+        if not self.cfg.lockstep:  # in lockstep plant time stands still without frames
+            self._report_timeout(fs.tick(at), t)
         if fs.active and now - self._last_safe_send >= self.cfg.dt:
             self._last_safe_send = now
             self.link.send_actuators(self.law.normalise(fs.safe_output(at)), max(self._last_us, 0))
@@ -480,7 +547,7 @@ class Loop:
                     if self.link.vehicle_heard
                     else "heard nothing"
                 )
-                raise LinkError(
+                raise LinkLost(
                     f"no state from {self.link.cfg.connection} (system {self.link.cfg.target_system}) within "
                     f"{self.cfg.first_state_timeout_s:.0f} s: {heard}. Is the vehicle/plant running there?"
                 )
@@ -489,7 +556,10 @@ class Loop:
             self._forward_vehicle_reports(0.0)
             refusal = self.link.route_refusal()
             if refusal is not None:
-                raise LinkError(f"{refusal}: refusing to send (override with --force-output)")
+                raise RouteRefused(
+                    f"{refusal}: refusing to send (override with --force-output); "
+                    "no actuator command was sent"
+                )
             if frames and self.link.engaged:
                 return frames[-1]
             if frames:
@@ -501,7 +571,7 @@ class Loop:
                     self.tel.publish("events", 0.0, kind="waiting", detail=why, count=1)
                 if self.link.may_send_actuators:  # armed, mode not yet active (PX4 offboard order)
                     safe = self.law.normalise(
-                        self.failsafe.safe_output(self._output_clock(now, self._last_us))
+                        self.failsafe.safe_output(self._failsafe_clock(now, self._last_us))
                     )
                     streamed = frames[-1].time_usec
                     self.link.send_actuators(safe, streamed)
@@ -517,7 +587,7 @@ class Loop:
         try:
             self.link.send_actuators(
                 self.law.normalise(
-                    self.failsafe.safe_output(self._output_clock(now, self._last_us))
+                    self.failsafe.safe_output(self._failsafe_clock(now, self._last_us))
                 ),
                 self._last_us,
             )
@@ -530,9 +600,53 @@ class Loop:
     def run(self) -> RunResult:
         """Run until ``duration_s`` of plant time, a stop request, or a lost link; return the result.
 
+        The result's summary says how the run ended (``ended``, one of :data:`ENDINGS`, and
+        ``reason``). A run that ends by an exception keeps its result too: it is attached
+        to the exception (:func:`result_of`) before it propagates.
+
         Raises:
-            LinkError: no first state within ``first_state_timeout_s``, or no state
+            LinkLost: no first state within ``first_state_timeout_s``, or no state
                 at all for ``lost_link_abort_s`` (after the failsafe output was sent).
+            RouteRefused: the identified firmware ignores the output route (nothing sent).
+            Exception: whatever failed inside the run (``ended`` is ``error``).
+        """
+        failure: BaseException | None = None
+        try:
+            ended, reason = self._fly()
+        except KeyboardInterrupt:  # while waiting for the first state
+            ended, reason = "signal", self._stop_reason()
+        except RouteRefused as exc:
+            ended, reason, failure = "refused", str(exc), exc
+        except LinkError as exc:
+            ended, reason, failure = "link_lost", str(exc), exc
+        except Exception as exc:
+            _log.exception("the run failed")
+            ended, reason, failure = "error", f"{type(exc).__name__}: {exc}", exc
+        _log.info("run ended (%s): %s", ended, reason)
+        try:
+            self._flush_rejection_events()
+            result = self._result(ended, reason)
+        except Exception:
+            if failure is None:
+                raise
+            _log.exception("no summary for the failed run")
+            raise failure from None
+        if failure is not None:
+            setattr(failure, _RESULT_ATTRIBUTE, result)
+            raise failure
+        return result
+
+    def _stop_reason(self) -> str:
+        """What asked the run to stop: the stop event's ``reason`` (:class:`StopRequest`), else
+        ``stop requested`` (the event set) or ``SIGINT`` (a KeyboardInterrupt)."""
+        if not self.stop_event.is_set():
+            return "SIGINT"
+        return getattr(self.stop_event, "reason", "") or "stop requested"
+
+    def _fly(self) -> tuple[str, str]:
+        """The run itself: wait for the first state, then step every fresh one.
+
+        Returns how it ended (``duration`` or ``signal``) and why; raises for the others.
         """
         cfg = self.cfg
         if self.link.cfg.profile == "autopilot":
@@ -544,6 +658,7 @@ class Loop:
         wall_start = self.clock()
         pending = [first]
         aborted: str | None = None
+        ended = ("signal", "")
         try:
             while not self.stop_event.is_set():
                 if pending:
@@ -582,6 +697,7 @@ class Loop:
                             break
                         self._process(frame)
                     if done:
+                        ended = ("duration", f"{cfg.duration_s:g} s of plant time flown")
                         break
                 else:
                     self._no_state(now)
@@ -594,16 +710,30 @@ class Loop:
                     and now - wall_start > 1.5 * cfg.duration_s + 5.0
                 ):
                     _log.warning("real-time run exceeded its wall-time guard; stopping")
+                    ended = (
+                        "duration",
+                        f"wall-time guard: {now - wall_start:.1f} s of wall time (1.5 x "
+                        f"{cfg.duration_s:g} s + 5 s) before {cfg.duration_s:g} s of plant time",
+                    )
                     break
+                if self.summary_sink is not None:
+                    self._offer_summary()
         except KeyboardInterrupt:
             _log.info("stopped by the user")
         finally:
             self._send_stop_output()
-        self._flush_rejection_events()
-        result = self._result()
         if aborted:
-            raise LinkError(aborted)
-        return result
+            raise LinkLost(aborted)
+        if ended[0] == "signal":
+            return "signal", self._stop_reason()
+        return ended
+
+    def _offer_summary(self) -> None:
+        """The summary so far to :attr:`summary_sink`, when it is due (after the step's send)."""
+        sink = self.summary_sink
+        assert sink is not None
+        if sink.due(self.clock()):
+            sink.offer(self._summary(None, "running: the summary so far"))
 
     def _flush_rejection_events(self) -> None:
         """At the end of a run: the rejection totals not yet reported (the 1/s limit waived)."""
@@ -614,15 +744,17 @@ class Loop:
     def _duration(self) -> float:
         """The run's length in plant time, s: ``duration_s``, or where it ended if earlier."""
         cfg, last_t = self.cfg, self.stats.last_t
+        if last_t is None:
+            return 0.0  # ended before the first step
         if cfg.duration_s is None:
-            return float(last_t) if last_t is not None else 0.0
-        if last_t is not None and last_t < cfg.duration_s - 2 * cfg.dt:
+            return float(last_t)
+        if last_t < cfg.duration_s - 2 * cfg.dt:
             return float(last_t)
         return cfg.duration_s
 
-    def _result(self) -> RunResult:
+    def _summary(self, ended: str | None, reason: str) -> dict[str, Any]:
+        """The run's summary now; ``ended`` (``None`` while it runs) and ``reason`` say how it ended."""
         cfg = self.cfg
-        c = self.link.counters
         summary = summarize(
             self.stats,
             vehicle=cfg.vehicle,
@@ -634,8 +766,16 @@ class Loop:
             saturated_steps=self.saturated_steps,
             deadline_misses=self.deadline_misses,
             failsafe_events=self.failsafe.entries,
-            link=c.rejections(),
+            link=self.link.counters.rejections(),
         )
+        summary["ended"] = ended
+        summary["reason"] = reason
+        return summary
+
+    def _result(self, ended: str, reason: str) -> RunResult:
+        cfg = self.cfg
+        c = self.link.counters
+        summary = self._summary(ended, reason)
         counters = {
             "rx_messages": c.rx_messages,
             "tx_messages": c.tx_messages,
