@@ -1,9 +1,12 @@
 """The ArduPilot route: a Lua script (package data) that writes the companion's setpoints to outputs.
 
 :func:`render_script` fills the script's configuration block (channel map,
-normalised limits per control, PWM limits, timeout) for a vehicle; ``ffb export
-ardupilot-lua`` writes the result. The script itself is ``ffb_actuators.lua``
-beside this module; docs/autopilot.md says how to install it.
+normalised limits per control, PWM limits, release PWM, timeout) for a vehicle;
+:func:`lua_config_for` takes them from a vehicle file's output map
+(:mod:`vehicle_defs.outputs`), so the plant and the script read one map;
+:mod:`companion.ardupilot.parameters` writes the parameters the script needs
+(``.parm``). ``ffb export ardupilot-lua`` writes both. The script itself is
+``ffb_actuators.lua`` beside this module; docs/autopilot.md says how to install it.
 """
 
 from __future__ import annotations
@@ -12,6 +15,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import resources
+
+from vehicle_defs import Output, VehicleFile
 
 SCRIPT_NAME = "ffb_actuators.lua"
 _BEGIN, _END = "-- BEGIN CONFIG\n", "-- END CONFIG\n"
@@ -29,7 +34,13 @@ class LuaConfig:
     Attributes:
         channels: output channel per control, 1-based as ``SERVOn`` (``SERVO1`` = 1).
         norm_min, norm_max: normalised range of each control (the ffb wire contract).
-        pwm_min, pwm_max: PWM (us) the range maps to, per channel.
+        pwm_min, pwm_max: PWM (us) at the bottom and the top of the range, per channel
+            (``pwm_min > pwm_max`` reverses the output).
+        release_pwm: PWM (us) the script writes once when it stops driving the outputs
+            (companion silent, the companion's release, vehicle disarmed), per channel;
+            0: none, the channel goes back to its ArduPilot function (motors). For
+            channels no ArduPilot function drives (the servos), which hold the last
+            PWM written.
         timeout_ms: each output write holds this long; a silent companion releases
             the outputs after it (ms).
         period_ms: the script's update period (ms).
@@ -49,12 +60,15 @@ class LuaConfig:
     companion_system: int = 1
     companion_component: int = 191
     require_armed: bool = True
+    release_pwm: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         n = len(self.channels)
         if not 1 <= n <= 8:
             raise ValueError(f"1 to 8 channels (SET_ACTUATOR_CONTROL_TARGET has 8), got {n}")
-        for name in ("norm_min", "norm_max", "pwm_min", "pwm_max"):
+        if not self.release_pwm:
+            object.__setattr__(self, "release_pwm", (0,) * n)
+        for name in ("norm_min", "norm_max", "pwm_min", "pwm_max", "release_pwm"):
             if len(getattr(self, name)) != n:
                 raise ValueError(f"{name} needs {n} values (one per channel)")
         if len(set(self.channels)) != n or not all(1 <= c <= 32 for c in self.channels):
@@ -63,10 +77,13 @@ class LuaConfig:
             if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
                 raise ValueError(f"normalised range must be finite with min < max, got {lo}..{hi}")
         for lo, hi in zip(self.pwm_min, self.pwm_max):
-            if not 500 <= lo < hi <= 2500:
+            if not (500 <= lo <= 2500 and 500 <= hi <= 2500 and lo != hi):
                 raise ValueError(
-                    f"PWM range must be within 500..2500 us with min < max, got {lo}..{hi}"
+                    f"PWM range must be within 500..2500 us with min != max, got {lo}..{hi}"
                 )
+        for pwm in self.release_pwm:
+            if pwm != 0 and not 500 <= pwm <= 2500:
+                raise ValueError(f"release PWM must be 0 (none) or 500..2500 us, got {pwm}")
         if not 10 <= self.timeout_ms <= 2000:
             raise ValueError(f"timeout must be 10..2000 ms, got {self.timeout_ms}")
         if not 1 <= self.period_ms < self.timeout_ms:
@@ -97,13 +114,54 @@ def render_script(cfg: LuaConfig) -> str:
             f"local NORM_MAX = {_lua_list([float(v) for v in cfg.norm_max])}",
             f"local PWM_MIN = {_lua_list(cfg.pwm_min)}",
             f"local PWM_MAX = {_lua_list(cfg.pwm_max)}",
+            f"local RELEASE_PWM = {_lua_list(cfg.release_pwm)}",
             f"local TIMEOUT_MS = {cfg.timeout_ms}",
             f"local PERIOD_MS = {cfg.period_ms}",
             "local MAX_PER_UPDATE = 16",
+            "local QUEUE_LENGTH = 10",
+            "local REPORT_MS = 1000",
             f"local REQUIRE_ARMED = {'true' if cfg.require_armed else 'false'}",
         ]
     )
     return head + _BEGIN + block + "\n" + _END + tail
 
 
-__all__ = ["SCRIPT_NAME", "LuaConfig", "render_script", "script_template"]
+def release_pwm(output: Output) -> int:
+    """The PWM a released output is left at: 0 (none: back to ArduPilot) for a motor,
+    the PWM of the range's centre for any output whose range is two-sided (servos,
+    reversible rotors: ArduPilot's minimum PWM would be full deflection or full reverse)."""
+    if output.px4_group == "motor" and output.norm_min >= 0.0:
+        return 0
+    return round(output.pwm(0.5 * (output.norm_min + output.norm_max)))
+
+
+def lua_config_for(
+    vehicle: VehicleFile,
+    timeout_ms: int = 100,
+    target_system: int = 1,
+    require_armed: bool = True,
+) -> LuaConfig:
+    """The script's configuration from the vehicle file's output map (channels, normalised
+    ranges, PWM limits, release PWM), in wire order."""
+    outs = vehicle.outputs
+    return LuaConfig(
+        channels=tuple(o.channel for o in outs),
+        norm_min=tuple(o.norm_min for o in outs),
+        norm_max=tuple(o.norm_max for o in outs),
+        pwm_min=tuple(o.pwm_min_us for o in outs),
+        pwm_max=tuple(o.pwm_max_us for o in outs),
+        release_pwm=tuple(release_pwm(o) for o in outs),
+        timeout_ms=timeout_ms,
+        target_system=target_system,
+        require_armed=require_armed,
+    )
+
+
+__all__ = [
+    "SCRIPT_NAME",
+    "LuaConfig",
+    "lua_config_for",
+    "release_pwm",
+    "render_script",
+    "script_template",
+]

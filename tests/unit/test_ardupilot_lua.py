@@ -49,6 +49,12 @@ function arming:is_armed() return armed end
 function millis() return {toint = function() return now_ms end} end
 gcs = {}
 function gcs:send_text(severity, text) texts[#texts + 1] = {severity = severity, text = text} end
+named = {}
+function gcs:send_named_float(name, value)
+  assert(type(name) == "string" and #name <= 10, "NAMED_VALUE_FLOAT names hold 10 characters")
+  named[#named + 1] = {name = name, value = value, at = now_ms}
+end
+collectgarbage = nil -- ArduPilot's Lua has none (the real binary stops a script calling it)
 """
 
 TRAINER = LuaConfig(
@@ -101,6 +107,9 @@ class Script:
 
     def texts(self) -> list[str]:
         return [t.text for t in self.g.texts.values()]
+
+    def named(self) -> list[tuple[str, float, int]]:
+        return [(n.name, n.value, n.at) for n in self.g.named.values()]
 
     @property
     def stats(self):
@@ -225,7 +234,9 @@ def test_config_errors_name_the_problem():
     with pytest.raises(ValueError, match="distinct SERVO numbers"):
         LuaConfig((1, 1), (-1.0, -1.0), (1.0, 1.0), (1000, 1000), (2000, 2000))
     with pytest.raises(ValueError, match="PWM range"):
-        LuaConfig((1,), (-1.0,), (1.0,), (2000,), (1000,))
+        LuaConfig((1,), (-1.0,), (1.0,), (1500,), (1500,))
+    with pytest.raises(ValueError, match="release PWM"):
+        LuaConfig((1,), (-1.0,), (1.0,), (1000,), (2000,), release_pwm=(3000,))
 
 
 def test_export_cli_writes_the_configured_script(tmp_path):
@@ -256,3 +267,170 @@ def test_export_cli_writes_the_configured_script(tmp_path):
     update, period = lua.execute(text)  # the exported file runs as it is
     assert period == 2
     assert main(["export", "ardupilot-lua", "--vehicle", "quadrotor", "--channels", "1,2"]) == 2
+
+
+SERVOS = LuaConfig(
+    channels=(1, 2, 3),
+    norm_min=(0.0, -1.0, -1.0),
+    norm_max=(1.0, 1.0, 1.0),
+    pwm_min=(1100, 1000, 2000),  # the third one reversed
+    pwm_max=(1900, 2000, 1000),
+    release_pwm=(0, 1500, 1400),
+)
+
+
+def test_a_reversed_output_maps_the_bottom_of_the_range_to_the_higher_pwm():
+    s = Script(SERVOS)
+    s.feed(raw_message(sact([0.5, 0.5, 0.5])))
+    s.step()
+    # 1100 + 0.5 * 800; 1000 + 0.75 * 1000; 2000 - 0.75 * 1000
+    assert s.writes() == [(0, 1500, 100), (1, 1750, 100), (2, 1250, 100)]
+
+
+@pytest.mark.parametrize(
+    "how, text",
+    [
+        ("silent", "ffb: companion silent, outputs released"),
+        ("nan", "ffb: outputs released by the companion"),
+        ("disarmed", "ffb: vehicle disarmed, outputs released"),
+    ],
+)
+def test_stopping_writes_the_release_pwm_once_to_the_channels_that_have_one(how, text):
+    s = Script(SERVOS)
+    s.feed(raw_message(sact([0.5, 0.5, 0.5])))
+    s.step()
+    assert len(s.writes()) == 3
+    if how == "nan":
+        s.feed(raw_message(sact([math.nan] * 8)))
+        s.step()
+    elif how == "disarmed":
+        s.g.armed = False
+        s.feed(raw_message(sact([0.5, 0.5, 0.5])))
+        s.step()
+    for _ in range(60):  # 120 ms: past the timeout
+        s.step()
+    # the motor (release 0) is left to ArduPilot; the servos get their release PWM, once
+    assert s.writes()[3:] == [(1, 1500, 100), (2, 1400, 100)]
+    assert s.texts().count(text) == 1
+
+
+def test_counters_are_reported_every_second_as_named_values():
+    s = Script()
+    for _ in range(3):
+        s.feed(raw_message(sact([0.5] * 4)))
+    s.feed(raw_message(sact([0.5] * 4), system=9))
+    s.step()
+    for _ in range(600):  # 1.2 s at 2 ms
+        s.step()
+    first = {n: v for n, v, at in s.named() if at == s.named()[0][2]}
+    assert first == {
+        "ffb_acc": 3,
+        "ffb_rej": 1,
+        "ffb_upd": 501,  # reports at the first update 1000 ms after the first one
+        "ffb_full": 0,
+        "ffb_app": 1,
+    }
+
+
+def test_an_update_that_finds_the_queue_full_is_counted():
+    s = Script()
+    for _ in range(10):  # the queue's length (mavlink:init(1, 10))
+        s.feed(raw_message(sact([0.5] * 4)))
+    s.step()
+    for _ in range(9):
+        s.feed(raw_message(sact([0.5] * 4)))
+    s.step()
+    assert s.stats.full == 1 and s.stats.accepted == 19
+
+
+def _tri_file_with_map(tmp_path):
+    from vehicle_defs import bundled_text
+
+    text = bundled_text("trirotor") + "".join(
+        f'\n[[outputs]]\nactuator = "{name}"\nchannel = {ch}\npwm_min_us = {lo}\n'
+        f'pwm_max_us = {hi}\npx4_group = "{group}"\npx4_index = {idx}\n'
+        for name, ch, lo, hi, group, idx in [
+            ("motor1", 5, 1100, 1900, "motor", 1),
+            ("motor2", 6, 1100, 1900, "motor", 2),
+            ("motor3", 7, 1100, 1900, "motor", 3),
+            ("servo1", 1, 1000, 2000, "servo", 1),
+            ("servo2", 2, 2000, 1000, "servo", 2),
+            ("servo3", 3, 1200, 1800, "servo", 3),
+        ]
+    )
+    path = tmp_path / "tri_mapped.toml"
+    path.write_text(text)
+    return path
+
+
+def test_export_takes_the_map_from_the_vehicle_file_and_writes_the_parm_beside(tmp_path):
+    from companion.ardupilot.parameters import parse_parm
+    from companion.cli import main
+
+    vf = _tri_file_with_map(tmp_path)
+    out = tmp_path / "out"
+    out.mkdir()
+    assert main(["export", "ardupilot-lua", "--vehicle-file", str(vf), "--out", str(out)]) == 0
+    text = (out / "ffb_actuators.lua").read_text()
+    assert "local CHANNELS = {4, 5, 6, 0, 1, 2}" in text
+    assert "local PWM_MIN = {1100, 1100, 1100, 1000, 2000, 1200}" in text
+    assert "local PWM_MAX = {1900, 1900, 1900, 2000, 1000, 1800}" in text
+    assert "local RELEASE_PWM = {0, 0, 0, 1500, 1500, 1500}" in text
+    parm = parse_parm((out / "ffb_actuators.parm").read_text())
+    assert parm == {
+        "SCR_ENABLE": 1,
+        "SCR_HEAP_SIZE": 102400,
+        "FRAME_CLASS": 7,
+        "FRAME_TYPE": 0,
+        "SERVO5_FUNCTION": 33,  # ArduPilot's Tri motors are 1, 2 and 4
+        "SERVO6_FUNCTION": 34,
+        "SERVO7_FUNCTION": 36,
+        "SERVO1_FUNCTION": 0,
+        "SERVO2_FUNCTION": 0,
+        "SERVO3_FUNCTION": 0,
+        "DISARM_DELAY": 0,
+        "ARMING_CHECK": 1,
+        "SYSID_THISMAV": 1,
+        "SERIAL2_PROTOCOL": 2,
+        "SERIAL2_BAUD": 921,
+    }
+    # the exported script maps 0.5 of servo2 (reversed 2000..1000) to 1250 us
+    s = Script.__new__(Script)
+    s.lua = lupa.LuaRuntime()
+    s.lua.execute(STUBS)
+    s.g = s.lua.globals()
+    s.update, _ = s.lua.execute(text)
+    s.feed(raw_message(sact([0.0, 1.0, 0.5, -1.0, 0.5, 0.0])))
+    s.step()
+    assert s.writes() == [
+        (4, 1100, 100),
+        (5, 1900, 100),
+        (6, 1500, 100),
+        (0, 1000, 100),
+        (1, 1250, 100),
+        (2, 1500, 100),
+    ]
+
+
+def test_export_overrides_warn_and_the_parm_follows_the_overridden_channels(tmp_path, capsys):
+    from companion.ardupilot.parameters import parse_parm
+    from companion.cli import main
+
+    script = tmp_path / "x.lua"
+    args = ["export", "ardupilot-lua", "--vehicle", "quadrotor", "--out", str(script)]
+    assert main([*args, "--channels", "5,6,7,8", "--pwm-min", "1100"]) == 0
+    assert "differs from bundled:quadrotor" in capsys.readouterr().err
+    assert "local PWM_MIN = {1100, 1100, 1100, 1100}" in script.read_text()
+    parm = parse_parm((tmp_path / "x.parm").read_text())
+    # the trainer's rotors are reversible: disabled, centred when the script stops
+    assert [parm[f"SERVO{c}_FUNCTION"] for c in (5, 6, 7, 8)] == [0, 0, 0, 0]
+    assert "local RELEASE_PWM = {1550, 1550, 1550, 1550}" in script.read_text()  # (1100+2000)/2
+
+
+def test_export_names_a_bad_vehicle(tmp_path, capsys):
+    from companion.cli import main
+
+    assert main(["export", "ardupilot-lua", "--vehicle", "hexacopter"]) == 2
+    assert "unknown bundled vehicle 'hexacopter'" in capsys.readouterr().err
+    assert main(["export", "ardupilot-lua", "--vehicle-file", str(tmp_path / "none.toml")]) == 2
+    assert "cannot read the vehicle file" in capsys.readouterr().err

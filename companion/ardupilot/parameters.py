@@ -1,0 +1,133 @@
+"""The ArduPilot parameters the Lua route needs, as a ``.parm`` file (``NAME VALUE`` lines).
+
+What each one is for, as measured on ArduCopter 4.6.3 SITL (``tests/firmware``):
+
+* ``SCR_ENABLE 1`` starts Lua scripting (read at boot: set it, then reboot);
+  ``SCR_HEAP_SIZE`` gives the scripts their memory.
+* ``SERVOn_FUNCTION`` of each used channel decides what happens when the script
+  stops writing. ``set_output_pwm_chan_timeout`` wins over a motor function
+  (``Motor1``.. = 33..) armed and disarmed, and when its timeout runs out the
+  motor library has the output again (its minimum PWM disarmed, ArduPilot's own
+  mixer armed). Over ``RCPassThru`` (1) and ``RCINn`` (51..) it does not win at
+  all. Every other function tried (0 disabled, aileron, elevator, MotorTilt,
+  Script1) takes the script's PWM and then *holds the last value* after the
+  timeout. So one-way motors get ArduPilot's motor functions in its frame's motor
+  order, and every output whose normalised range is two-sided (servos, the
+  trainer's reversible rotors, for which ArduPilot's minimum PWM would be full
+  reverse) gets function 0 and the script writes it its centre PWM when it
+  stops driving (:func:`companion.ardupilot.release_pwm`).
+* ``FRAME_CLASS``/``FRAME_TYPE``: the ArduCopter frame whose motor functions those
+  are (Tri for the tri-rotor: motors 1, 2, 4; Quad X for the quadrotor).
+* ``DISARM_DELAY 0``: ArduCopter disarms a landed vehicle after 10 s at zero
+  throttle of its own; the companion's outputs are not ArduPilot's throttle, so
+  without this the vehicle disarms under the companion.
+* ``ARMING_CHECK 1`` (all checks): nothing of this route needs a check off; the
+  real firmware arms with every check once its EKF has an origin (about 20 s
+  after boot in SITL).
+* ``SYSID_THISMAV``: the system the companion's commands are addressed to.
+* ``SERIALn_PROTOCOL 2`` (MAVLink 2) and ``SERIALn_BAUD`` for the companion's serial
+  port (TELEM2 = ``SERIAL2`` by default): the script registers
+  SET_ACTUATOR_CONTROL_TARGET, which is MAVLink 2 only at 250 Hz's frame size.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from companion.ardupilot import LuaConfig
+from vehicle_defs import VehicleFile
+
+#: ArduPilot's SERVOn_FUNCTION of Motor1 (Motor n is 32 + n).
+MOTOR1_FUNCTION = 33
+#: SERVOn_FUNCTION "disabled": no ArduPilot function writes the output.
+DISABLED_FUNCTION = 0
+#: FRAME_CLASS, FRAME_TYPE and ArduPilot's motor numbers (in order) of each family's motors.
+FRAMES: dict[str, tuple[int, int, tuple[int, ...]]] = {
+    "trirotor": (7, 0, (1, 2, 4)),  # Tri: motors 1, 2 and 4 (its yaw servo is Motor7)
+    "quadrotor": (1, 1, (1, 2, 3, 4)),  # Quad X
+}
+#: SCR_HEAP_SIZE written, bytes.
+HEAP_SIZE_BYTES = 102400
+#: SERIALn_BAUD 921 = 921600 baud.
+COMPANION_BAUD = 921
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One ArduPilot parameter: name, value and why it is set."""
+
+    name: str
+    value: float
+    why: str
+
+
+def route_parameters(vehicle: VehicleFile, cfg: LuaConfig, serial_port: int = 2) -> list[Parameter]:
+    """The parameters for ``vehicle`` driven by a script exported with ``cfg``."""
+    frame_class, frame_type, motor_numbers = FRAMES[vehicle.family]
+    params = [
+        Parameter("SCR_ENABLE", 1, "Lua scripting on (read at boot: reboot after setting it)"),
+        Parameter("SCR_HEAP_SIZE", HEAP_SIZE_BYTES, "memory for the scripts, bytes"),
+        Parameter("FRAME_CLASS", frame_class, "the frame whose motor functions are used below"),
+        Parameter("FRAME_TYPE", frame_type, "the frame's layout"),
+    ]
+    motors = iter(motor_numbers)
+    for output, channel, release in zip(vehicle.outputs, cfg.channels, cfg.release_pwm):
+        if release == 0:
+            n = next(motors)
+            params.append(
+                Parameter(
+                    f"SERVO{channel}_FUNCTION",
+                    MOTOR1_FUNCTION + n - 1,
+                    f"{output.actuator}: Motor{n}, ArduPilot's again when the script stops",
+                )
+            )
+        else:
+            params.append(
+                Parameter(
+                    f"SERVO{channel}_FUNCTION",
+                    DISABLED_FUNCTION,
+                    f"{output.actuator}: disabled, the script's alone; left at {release} us "
+                    "when it stops",
+                )
+            )
+    params += [
+        Parameter(
+            "DISARM_DELAY",
+            0,
+            "no auto-disarm: ArduPilot's own throttle stays at zero while the companion flies",
+        ),
+        Parameter("ARMING_CHECK", 1, "all arming checks (none needs to be off for this route)"),
+        Parameter("SYSID_THISMAV", cfg.target_system, "the system the companion addresses"),
+        Parameter(
+            f"SERIAL{serial_port}_PROTOCOL", 2, "MAVLink 2 to the companion on this serial port"
+        ),
+        Parameter(f"SERIAL{serial_port}_BAUD", COMPANION_BAUD, "921600 baud"),
+    ]
+    return params
+
+
+def _number(value: float) -> str:
+    return str(int(value)) if float(value).is_integer() else repr(float(value))
+
+
+def render_parm(params: list[Parameter]) -> str:
+    """The ``.parm`` text: a comment line with the reason, then ``NAME VALUE``, per parameter."""
+    lines = ["# ArduPilot parameters for the ffb Lua route (ffb export ardupilot-lua)."]
+    for p in params:
+        lines.append(f"# {p.why}")
+        lines.append(f"{p.name} {_number(p.value)}")
+    return "\n".join(lines) + "\n"
+
+
+def parse_parm(text: str) -> dict[str, float]:
+    """``NAME VALUE`` pairs of a ``.parm`` text (comments and blank lines skipped)."""
+    out: dict[str, float] = {}
+    for line in text.splitlines():
+        line = line.split("#", 1)[0].strip()
+        if line:
+            name, value = line.replace(",", " ").split()[:2]
+            out[name] = float(value)
+    return out
+
+
+__all__ = ["FRAMES", "Parameter", "parse_parm", "render_parm", "route_parameters"]
