@@ -39,8 +39,8 @@ class LuaConfig:
         release_pwm: PWM (us) the script writes once when it stops driving the outputs
             (companion silent, the companion's release, vehicle disarmed), per channel;
             0: none, the channel goes back to its ArduPilot function (motors). For
-            channels no ArduPilot function drives (the servos), which hold the last
-            PWM written.
+            channels no ArduPilot function drives (servos, reversible rotors), which
+            hold the last PWM written.
         timeout_ms: each output write holds this long; a silent companion releases
             the outputs after it (ms).
         period_ms: the script's update period (ms).

@@ -13,9 +13,9 @@
 -- controls are all NaN is the companion's release: the script stops writing at
 -- once. With REQUIRE_ARMED nothing is written while the vehicle is disarmed.
 -- When it stops writing (companion silent, released, vehicle disarmed) it writes
--- RELEASE_PWM once to the channels that have one (servos, whose SERVOn_FUNCTION
--- is 0 and which hold the last PWM written); the others (motors) go back to
--- their ArduPilot function when the timeout runs out.
+-- RELEASE_PWM once to the channels that have one (servos and reversible rotors,
+-- whose SERVOn_FUNCTION is ScriptN and which hold the last PWM written); the
+-- others (motors) go back to ArduPilot's motor library when the timeout runs out.
 --
 -- Every REPORT_MS it sends its counters as NAMED_VALUE_FLOAT: ffb_acc
 -- (accepted), ffb_rej (rejected), ffb_upd (updates run), ffb_full (updates that

@@ -9,13 +9,17 @@ What each one is for, as measured on ArduCopter 4.6.3 SITL (``tests/firmware``):
   (``Motor1``.. = 33..) armed and disarmed, and when its timeout runs out the
   motor library has the output again (its minimum PWM disarmed, ArduPilot's own
   mixer armed). Over ``RCPassThru`` (1) and ``RCINn`` (51..) it does not win at
-  all. Every other function tried (0 disabled, aileron, elevator, MotorTilt,
-  Script1) takes the script's PWM and then *holds the last value* after the
-  timeout. So one-way motors get ArduPilot's motor functions in its frame's motor
-  order, and every output whose normalised range is two-sided (servos, the
-  trainer's reversible rotors, for which ArduPilot's minimum PWM would be full
-  reverse) gets function 0 and the script writes it its centre PWM when it
-  stops driving (:func:`companion.ardupilot.release_pwm`).
+  all. The other functions tried (aileron, elevator, MotorTilt, ``Script1``..)
+  take the script's PWM and then *hold the last value* after the timeout; a
+  channel at 0 ("disabled") is taken by the frame's motor library at boot when
+  the frame misses a motor. So one-way motors get ArduPilot's motor functions in
+  its frame's motor order, and every output whose normalised range is two-sided
+  (servos, the trainer's reversible rotors, for which ArduPilot's minimum PWM
+  would be full deflection or full reverse) gets a ``ScriptN`` function (94..)
+  and the script writes it its centre PWM when it stops driving
+  (:func:`companion.ardupilot.release_pwm`). Frame motors that no used channel
+  carries go on the first spare channels (ArduCopter refuses to arm without
+  them; connect nothing there).
 * ``FRAME_CLASS``/``FRAME_TYPE``: the ArduCopter frame whose motor functions those
   are (Tri for the tri-rotor: motors 1, 2, 4; Quad X for the quadrotor).
 * ``DISARM_DELAY 0``: ArduCopter disarms a landed vehicle after 10 s at zero
@@ -36,11 +40,12 @@ from dataclasses import dataclass
 
 from companion.ardupilot import LuaConfig
 from vehicle_defs import VehicleFile
+from vehicle_defs.outputs import CHANNEL_MAX
 
 #: ArduPilot's SERVOn_FUNCTION of Motor1 (Motor n is 32 + n).
 MOTOR1_FUNCTION = 33
-#: SERVOn_FUNCTION "disabled": no ArduPilot function writes the output.
-DISABLED_FUNCTION = 0
+#: ArduPilot's SERVOn_FUNCTION of Script1 (Script n is 93 + n): no ArduPilot function writes it.
+SCRIPT1_FUNCTION = 94
 #: FRAME_CLASS, FRAME_TYPE and ArduPilot's motor numbers (in order) of each family's motors.
 FRAMES: dict[str, tuple[int, int, tuple[int, ...]]] = {
     "trirotor": (7, 0, (1, 2, 4)),  # Tri: motors 1, 2 and 4 (its yaw servo is Motor7)
@@ -70,26 +75,27 @@ def route_parameters(vehicle: VehicleFile, cfg: LuaConfig, serial_port: int = 2)
         Parameter("FRAME_CLASS", frame_class, "the frame whose motor functions are used below"),
         Parameter("FRAME_TYPE", frame_type, "the frame's layout"),
     ]
-    motors = iter(motor_numbers)
+    motors = list(motor_numbers)
+    scripts = 0
     for output, channel, release in zip(vehicle.outputs, cfg.channels, cfg.release_pwm):
-        if release == 0:
-            n = next(motors)
-            params.append(
-                Parameter(
-                    f"SERVO{channel}_FUNCTION",
-                    MOTOR1_FUNCTION + n - 1,
-                    f"{output.actuator}: Motor{n}, ArduPilot's again when the script stops",
-                )
-            )
+        if release == 0 and motors:
+            n = motors.pop(0)
+            function, why = MOTOR1_FUNCTION + n - 1, f"Motor{n}, ArduPilot's when the script stops"
         else:
-            params.append(
-                Parameter(
-                    f"SERVO{channel}_FUNCTION",
-                    DISABLED_FUNCTION,
-                    f"{output.actuator}: disabled, the script's alone; left at {release} us "
-                    "when it stops",
-                )
+            scripts += 1
+            function = SCRIPT1_FUNCTION + scripts - 1
+            why = f"Script{scripts}, the script's alone; left at {release} us when it stops"
+        params.append(Parameter(f"SERVO{channel}_FUNCTION", function, f"{output.actuator}: {why}"))
+    spare = (c for c in range(1, CHANNEL_MAX + 1) if c not in cfg.channels)
+    for n in motors:
+        params.append(
+            Parameter(
+                f"SERVO{next(spare)}_FUNCTION",
+                MOTOR1_FUNCTION + n - 1,
+                f"Motor{n} of ArduPilot's frame on a spare channel (it will not arm without "
+                "it): connect nothing here",
             )
+        )
     params += [
         Parameter(
             "DISARM_DELAY",

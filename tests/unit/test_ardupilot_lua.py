@@ -385,9 +385,9 @@ def test_export_takes_the_map_from_the_vehicle_file_and_writes_the_parm_beside(t
         "SERVO5_FUNCTION": 33,  # ArduPilot's Tri motors are 1, 2 and 4
         "SERVO6_FUNCTION": 34,
         "SERVO7_FUNCTION": 36,
-        "SERVO1_FUNCTION": 0,
-        "SERVO2_FUNCTION": 0,
-        "SERVO3_FUNCTION": 0,
+        "SERVO1_FUNCTION": 94,  # Script1..3: ArduPilot never writes them
+        "SERVO2_FUNCTION": 95,
+        "SERVO3_FUNCTION": 96,
         "DISARM_DELAY": 0,
         "ARMING_CHECK": 1,
         "SYSID_THISMAV": 1,
@@ -422,8 +422,10 @@ def test_export_overrides_warn_and_the_parm_follows_the_overridden_channels(tmp_
     assert "differs from bundled:quadrotor" in capsys.readouterr().err
     assert "local PWM_MIN = {1100, 1100, 1100, 1100}" in script.read_text()
     parm = parse_parm((tmp_path / "x.parm").read_text())
-    # the trainer's rotors are reversible: disabled, centred when the script stops
-    assert [parm[f"SERVO{c}_FUNCTION"] for c in (5, 6, 7, 8)] == [0, 0, 0, 0]
+    # the trainer's rotors are reversible: Script1..4, centred when the script stops;
+    # ArduPilot's Quad motors on the first spare channels (it does not arm without them)
+    assert [parm[f"SERVO{c}_FUNCTION"] for c in (5, 6, 7, 8)] == [94, 95, 96, 97]
+    assert [parm[f"SERVO{c}_FUNCTION"] for c in (1, 2, 3, 4)] == [33, 34, 35, 36]
     assert "local RELEASE_PWM = {1550, 1550, 1550, 1550}" in script.read_text()  # (1100+2000)/2
 
 

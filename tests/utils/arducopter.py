@@ -1,0 +1,223 @@
+"""Start the real ArduCopter SITL for a test, and talk to it as a ground station would.
+
+:class:`ArduCopterSitl` runs the binary found by :func:`tests.utils.firmware.arducopter_dir`
+in a fresh working directory (its ``eeprom.bin``, logs and ``scripts/`` stay there), in a
+process group of its own that :meth:`ArduCopterSitl.stop` kills (SIGTERM, then SIGKILL),
+bounded in time. Its MAVLink serial0 is a ``udpclient`` to 127.0.0.1 (loopback only).
+
+:class:`GroundLink` is a pymavlink ``udpin`` socket on that port with a chosen
+system/component id: HEARTBEATs, SET_MESSAGE_INTERVAL, arming as a ground station (system
+255), parameter reads, and a record of what arrives (by type, with arrival times).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import time
+from collections import defaultdict
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from pymavlink import mavutil
+
+from tests.utils.firmware import arducopter_dir
+
+M = mavutil.mavlink
+
+
+class ArduCopterSitl:
+    """One ArduCopter SITL process.
+
+    Args:
+        workdir: an empty directory of the test's (``tmp_path``); kept between restarts.
+        port: UDP port on 127.0.0.1 that serial0 sends to (the companion's ``udpin``).
+        instance: ArduPilot's ``-I`` (moves its own ports by 10 per instance).
+        model: ``quad`` (ArduPilot's own physics) or ``JSON:127.0.0.1``.
+        defaults: extra parameter files, after the firmware's ``copter.parm``.
+        scripts: Lua files copied to ``workdir/scripts/``.
+        wipe: start from the defaults (``-w``); False keeps ``eeprom.bin``.
+    """
+
+    def __init__(
+        self,
+        workdir: Path,
+        port: int,
+        instance: int = 2,
+        model: str = "quad",
+        defaults: Sequence[Path] = (),
+        scripts: Sequence[Path] = (),
+        speedup: float = 1.0,
+    ) -> None:
+        root = arducopter_dir()
+        if root is None:
+            raise RuntimeError("no ArduCopter SITL build (FFB_FIRMWARE_DIR)")
+        self.root = root
+        self.workdir = Path(workdir)
+        self.port = port
+        self.instance = instance
+        self.model = model
+        self.defaults = [root / "copter.parm", *map(Path, defaults)]
+        self.speedup = speedup
+        (self.workdir / "scripts").mkdir(parents=True, exist_ok=True)
+        for s in scripts:
+            shutil.copy(s, self.workdir / "scripts" / Path(s).name)
+        self.proc: subprocess.Popen[bytes] | None = None
+
+    def start(self, wipe: bool = True) -> None:
+        """Start the binary (``wipe``: parameters from the defaults, ``-w``)."""
+        cmd = [
+            str(self.root / "arducopter"),
+            "--model",
+            self.model,
+            "--speedup",
+            f"{self.speedup:g}",
+            "--defaults",
+            ",".join(str(p) for p in self.defaults),
+            "-I",
+            str(self.instance),
+            "--serial0",
+            f"udpclient:127.0.0.1:{self.port}",
+            "--serial1",
+            "none",
+            "--serial2",
+            "none",
+        ]
+        if wipe:
+            cmd.append("-w")
+        log = open(self.workdir / "arducopter.out", "ab")  # noqa: SIM115 (closed with the process)
+        self.proc = subprocess.Popen(
+            cmd, cwd=self.workdir, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+        )
+        log.close()
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """SIGTERM the process group, SIGKILL after ``timeout_s``; waits for the exit."""
+        proc, self.proc = self.proc, None
+        if proc is None or proc.poll() is not None:
+            return
+        for sig, wait in ((signal.SIGTERM, timeout_s), (signal.SIGKILL, 5.0)):
+            try:
+                os.killpg(proc.pid, sig)
+            except ProcessLookupError:
+                return
+            try:
+                proc.wait(timeout=wait)
+                return
+            except subprocess.TimeoutExpired:
+                continue
+
+    def kill(self) -> None:
+        """SIGKILL at once (a crash or a power cut)."""
+        proc, self.proc = self.proc, None
+        if proc is not None and proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=5.0)
+
+    def __enter__(self) -> ArduCopterSitl:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+class GroundLink:
+    """A ``udpin`` MAVLink endpoint on 127.0.0.1:``port`` speaking as ``system``/``component``.
+
+    Every message that arrives is kept by type (:attr:`seen`, with receive times) while
+    :meth:`pump` or a ``wait_*`` runs; STATUSTEXT texts in :attr:`texts`.
+    """
+
+    def __init__(self, port: int, system: int = 255, component: int = 190) -> None:
+        self.conn = mavutil.mavlink_connection(
+            f"udpin:127.0.0.1:{port}",
+            source_system=system,
+            source_component=component,
+            dialect="ardupilotmega",
+        )
+        self.seen: dict[str, list[tuple[float, Any]]] = defaultdict(list)
+        self.texts: list[tuple[float, str]] = []
+        self._last_hb = 0.0
+        self.target_system = 1
+        self.target_component = 1
+
+    def close(self) -> None:
+        self.conn.close()
+
+    def heartbeat(self) -> None:
+        self.conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        self._last_hb = time.monotonic()
+
+    def pump(self, seconds: float, until: Callable[[], bool] | None = None) -> bool:
+        """Receive for ``seconds`` (HEARTBEAT at 1 Hz); returns early when ``until()`` holds."""
+        end = time.monotonic() + seconds
+        while True:
+            now = time.monotonic()
+            if until is not None and until():
+                return True
+            if now >= end:
+                return False
+            if now - self._last_hb >= 1.0 and self.conn.port is not None:
+                try:
+                    self.heartbeat()
+                except OSError:
+                    pass  # no peer yet
+            msg = self.conn.recv_match(blocking=True, timeout=min(0.05, end - now))
+            if msg is None:
+                continue
+            t = time.monotonic()
+            mtype = msg.get_type()
+            self.seen[mtype].append((t, msg))
+            if mtype == "STATUSTEXT":
+                self.texts.append((t, msg.text))
+
+    def heard(self) -> bool:
+        return any(m.get_srcComponent() == 1 for _, m in self.seen.get("HEARTBEAT", []))
+
+    def wait_text(self, fragment: str, seconds: float) -> bool:
+        return self.pump(seconds, lambda: any(fragment in t for _, t in self.texts))
+
+    def command(self, command: int, *params: float, seconds: float = 3.0) -> int | None:
+        """COMMAND_LONG to the vehicle; its COMMAND_ACK result (None when none came)."""
+        p = list(params) + [0.0] * (7 - len(params))
+        before = len(self.seen.get("COMMAND_ACK", []))
+        self.conn.mav.command_long_send(self.target_system, self.target_component, command, 0, *p)
+
+        def acked() -> bool:
+            return any(m.command == command for _, m in self.seen.get("COMMAND_ACK", [])[before:])
+
+        if not self.pump(seconds, acked):
+            return None
+        return next(
+            int(m.result) for _, m in self.seen["COMMAND_ACK"][before:] if m.command == command
+        )
+
+    def set_interval(self, msg_id: int, rate_hz: float) -> int | None:
+        return self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / rate_hz)
+
+    def arm(self, arm: bool = True, force: bool = False) -> int | None:
+        return self.command(
+            M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0, 21196.0 if force else 0.0
+        )
+
+    def param(self, name: str, seconds: float = 2.0) -> float | None:
+        """PARAM_VALUE of ``name`` (PARAM_REQUEST_READ), or None."""
+        self.conn.mav.param_request_read_send(
+            self.target_system, self.target_component, name.encode(), -1
+        )
+
+        def got() -> bool:
+            return any(m.param_id == name for _, m in self.seen.get("PARAM_VALUE", []))
+
+        if not self.pump(seconds, got):
+            return None
+        return next(float(m.param_value) for _, m in self.seen["PARAM_VALUE"] if m.param_id == name)
+
+    def rate_hz(self, mtype: str, window_s: float) -> float:
+        """Arrivals of ``mtype`` over the last ``window_s`` seconds, per second."""
+        now = time.monotonic()
+        return sum(1 for t, _ in self.seen.get(mtype, []) if t >= now - window_s) / window_s
