@@ -1,8 +1,8 @@
 """The ArduPilot Lua script, run in a real Lua 5.4 interpreter (lupa), on real packed MAVLink bytes.
 
 The ArduPilot bindings the script uses are replaced at their documented API
-boundary (``libraries/AP_Scripting/docs/docs.lua``): ``mavlink:init(num_rx_msgid,
-msg_queue_length)``, ``mavlink:register_rx_msgid(msg_id)``, ``mavlink:receive_chan()``
+boundary (``libraries/AP_Scripting/docs/docs.lua``), as the real 4.6.3 binary showed
+them: ``mavlink:init(msg_queue_length, num_rx_msgid)`` (docs.lua swaps the names), ``mavlink:register_rx_msgid(msg_id)``, ``mavlink:receive_chan()``
 (returns the raw ``mavlink_message_t`` bytes: checksum, header, payload),
 ``SRV_Channels:set_output_pwm_chan_timeout(chan, pwm, timeout_ms)`` (integers),
 ``arming:is_armed()``, ``millis()`` (a ``uint32_t_ud`` with ``toint``) and
@@ -29,8 +29,17 @@ writes = {}
 texts = {}
 registered = {}
 mavlink = {}
-function mavlink:init(num_rx_msgid, msg_queue_length)
+queue_limit = 0
+dropped = 0
+-- as ArduPilot's lua_mavlink_init reads them: queue length, then the number of message ids
+-- (docs.lua names them the other way round; on 4.6.3 init(1, 10) gave a queue of one)
+function mavlink:init(msg_queue_length, num_rx_msgid)
   assert(math.type(num_rx_msgid) == "integer" and math.type(msg_queue_length) == "integer")
+  assert(num_rx_msgid >= 1 and msg_queue_length <= 25, "ArduPilot allows 25 at most")
+  queue_limit = msg_queue_length
+end
+function push(raw)  -- ArduPilot's handle_message: a full queue drops the message
+  if #queue >= queue_limit then dropped = dropped + 1 else queue[#queue + 1] = raw end
 end
 function mavlink:register_rx_msgid(msg_id) registered[#registered + 1] = msg_id; return true end
 function mavlink:receive_chan()
@@ -91,12 +100,12 @@ class Script:
         self.lua.execute(STUBS)
         self.g = self.lua.globals()
         self.update, period = self.lua.execute(render_script(cfg))
+        assert self.g.queue_limit == 10
         assert period == cfg.period_ms
         assert list(self.g.registered.values()) == [139]
 
     def feed(self, raw: bytes) -> None:
-        q = self.g.queue
-        q[len(q) + 1] = raw
+        self.g.push(raw)
 
     def step(self, dt_ms: int = 2) -> None:
         self.g.now_ms += dt_ms
@@ -329,17 +338,21 @@ def test_counters_are_reported_every_second_as_named_values():
         "ffb_upd": 501,  # reports at the first update 1000 ms after the first one
         "ffb_full": 0,
         "ffb_app": 1,
+        "ffb_most": 4,
+        "ffb_qage": 0,  # the stub's queue stamps each message with the time it is read
     }
+    assert "ffb: rejected 1 (last: source 9/191)" in s.texts()  # once, with the report
 
 
-def test_an_update_that_finds_the_queue_full_is_counted():
+def test_the_queue_holds_ten_and_an_update_that_finds_it_full_is_counted():
     s = Script()
-    for _ in range(10):  # the queue's length (mavlink:init(1, 10))
+    for _ in range(11):  # one more than the queue's length (mavlink:init(10, 1))
         s.feed(raw_message(sact([0.5] * 4)))
     s.step()
     for _ in range(9):
         s.feed(raw_message(sact([0.5] * 4)))
     s.step()
+    assert s.g.dropped == 1
     assert s.stats.full == 1 and s.stats.accepted == 19
 
 
