@@ -9,6 +9,12 @@ log and telemetry. It
   when the vehicle's first HEARTBEAT arrives, and again when they stall (rate
   below half the request for a whole second) or the vehicle reboots (HEARTBEAT
   back after :data:`REBOOT_SILENCE_S` of silence, or ``time_boot_ms`` going back);
+* reports, once per request, the rates it *got* (:data:`RATE_REPORT_AFTER_S` after the
+  request, measured over :data:`RATE_WINDOW_S`), a warning naming each stream below
+  :data:`RATE_SHORT_FRACTION` of the request; a required stream that does not come at
+  all while ATTITUDE does (real ArduCopter sends no LOCAL_POSITION_NED without a
+  position estimate) is a refusal (:meth:`AutopilotSession.rate_refusal`); any other
+  shortfall runs at what arrives (each ATTITUDE closes a frame with the newest position);
 * asks for AUTOPILOT_VERSION (``MAV_CMD_REQUEST_MESSAGE``) to identify the firmware;
 * follows arming (HEARTBEAT.base_mode) and mode (PX4: OFFBOARD must be active);
 * checks every COMMAND_ACK through :class:`~companion.runtime.commands_ack.CommandTracker`.
@@ -51,6 +57,10 @@ RATE_WINDOW_S = 1.0
 #: Minimum time (s) between two stall re-requests of the streams (doubling while they stall).
 STALL_REREQUEST_S = 2.0
 STALL_REREQUEST_MAX_S = 30.0
+#: The rates got are reported this long (s) after the streams were requested.
+RATE_REPORT_AFTER_S = 2.5
+#: A stream below this fraction of the requested rate is reported as short.
+RATE_SHORT_FRACTION = 0.9
 
 VERSION_REQUEST = "REQUEST_MESSAGE AUTOPILOT_VERSION"
 
@@ -90,6 +100,8 @@ class AutopilotSession:
         output: the output route (:data:`companion.runtime.config.OUTPUTS`).
         bench: propellers off: actuator commands may go out while disarmed.
         tracker: command tracker (default: one around ``send_command``).
+        required: streams the state cannot do without (``LOCAL_POSITION_NED`` for a
+            vehicle whose frames need a position); ``ATTITUDE`` always closes a frame.
     """
 
     def __init__(
@@ -100,6 +112,7 @@ class AutopilotSession:
         output: str = "set_actuator_control_target",
         bench: bool = False,
         tracker: CommandTracker | None = None,
+        required: tuple[str, ...] = ("ATTITUDE",),
     ) -> None:
         if not (rate_hz > 0 and math.isfinite(rate_hz)):
             raise ValueError(f"stream rate must be positive, got {rate_hz} Hz")
@@ -109,6 +122,9 @@ class AutopilotSession:
         self.tracker = tracker or CommandTracker(send_command)
         self.rate_hz = float(rate_hz)
         self.streams = tuple(streams)
+        self.required = tuple(required)
+        self.got_rates_hz: dict[str, float] | None = None  # at the last rate report
+        self._rates_due_at = math.inf
         self.output = output
         self.bench = bench
         self.identity = AutopilotIdentity()
@@ -195,6 +211,8 @@ class AutopilotSession:
             now,
         )
         self._requested_at = now
+        # a report still due from an earlier request stays due (a stall re-request does not delay it)
+        self._rates_due_at = min(self._rates_due_at, now + RATE_REPORT_AFTER_S)
         self.stream_requests += 1
         self.say(
             "streams_requested",
@@ -280,6 +298,8 @@ class AutopilotSession:
         time (from :data:`STALL_REREQUEST_S` up to :data:`STALL_REREQUEST_MAX_S`).
         """
         self._events += self.tracker.tick(now)
+        if now >= self._rates_due_at:
+            self._report_rates(now)
         if not self.heard or now - self._requested_at < max(self._stall_wait, 1.5 * RATE_WINDOW_S):
             return
         if any(label.startswith("SET_MESSAGE_INTERVAL") for label in self.tracker.pending):
@@ -293,6 +313,43 @@ class AutopilotSession:
         self.say("stream_stall", f"streams below half the request ({what})", logging.WARNING)
         self._stall_wait = min(2 * self._stall_wait, STALL_REREQUEST_MAX_S)
         self.request_streams(now, "streams stalled")
+
+    def _report_rates(self, now: float) -> None:
+        """Say the rates got (not the rate asked), once per request."""
+        self._rates_due_at = math.inf
+        self.got_rates_hz = got = self.rates(now)
+        listed = ", ".join(f"{n} {r:.0f} Hz" for n, r in got.items())
+        short = [n for n, r in got.items() if r < RATE_SHORT_FRACTION * self.rate_hz]
+        if not short:
+            self.say("stream_rates", f"streams at {listed} (asked {self.rate_hz:g} Hz)")
+            return
+        refusal = self.rate_refusal()
+        consequence = (
+            f"refusing: {refusal}"
+            if refusal
+            else "running at what arrives (each ATTITUDE closes a frame with the newest position)"
+        )
+        self.say(
+            "stream_rates",
+            f"streams at {listed}, asked {self.rate_hz:g} Hz: {', '.join(short)} below the "
+            f"loop rate; {consequence}",
+            logging.WARNING,
+        )
+
+    def rate_refusal(self) -> str | None:
+        """Why the measured streams cannot make a state, or ``None``: a required stream that
+        did not come at all while ATTITUDE did (at the last rate report)."""
+        got = self.got_rates_hz
+        if not got or got.get("ATTITUDE", 0.0) <= 0.0:
+            return None  # nothing measured yet, or no frames at all (the state timeout says so)
+        missing = [n for n in self.required if n in got and got[n] <= 0.0]
+        if not missing:
+            return None
+        return (
+            f"{', '.join(missing)} does not arrive (0 Hz, asked {self.rate_hz:g} Hz) while "
+            "ATTITUDE does, and this vehicle's state needs it (ArduCopter sends "
+            "LOCAL_POSITION_NED only with a position estimate)"
+        )
 
     def waiting_for(self) -> str:
         """Why the trajectory has not started (one sentence), or ``""`` when engaged."""

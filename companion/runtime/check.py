@@ -32,6 +32,10 @@ class CheckReport:
         route_honoured, route_reason: the verdict on the configured output.
         output: the configured output route.
         commands: ``{label: "accepted" | "failed" | "pending"}`` for the commands sent.
+        rate_report: the session's report of the rates got (``stream_rates``), if made.
+        script: what the ArduPilot Lua script reported (its ``ffb_*`` NAMED_VALUE_FLOAT
+            counters; ``ffb_upd`` as updates per second), empty if nothing was heard.
+        script_texts: the script's STATUSTEXTs (``ffb: ...``) heard during the check.
     """
 
     heard: bool = False
@@ -46,6 +50,9 @@ class CheckReport:
     route_reason: str = ""
     output: str = ""
     commands: dict[str, str] = field(default_factory=dict)
+    rate_report: str = ""
+    script: dict[str, float] = field(default_factory=dict)
+    script_texts: list[str] = field(default_factory=list)
 
     def lines(self) -> list[str]:
         """The report as text lines."""
@@ -60,8 +67,13 @@ class CheckReport:
         ]
         for name, rate in self.rates_hz.items():
             out.append(f"stream {name}: {rate:.1f} Hz (requested {self.requested_hz:g} Hz)")
+        if self.rate_report:
+            out.append(f"rates got: {self.rate_report}")
         for label, state in self.commands.items():
             out.append(f"command {label}: {state}")
+        if self.output == "ardupilot_lua":
+            out.append(_script_line(self.script))
+            out += [f"script says: {t}" for t in self.script_texts]
         verdict = {True: "honoured", False: "IGNORED by this firmware", None: "not known"}
         out.append(f"output {self.output}: {verdict[self.route_honoured]} ({self.route_reason})")
         out.append(
@@ -73,6 +85,37 @@ class CheckReport:
             )
         )
         return out
+
+
+#: The script's counters (NAMED_VALUE_FLOAT) and how ``--check`` names them.
+SCRIPT_COUNTERS = {
+    "ffb_acc": "accepted",
+    "ffb_rej": "rejected",
+    "ffb_full": "queue full",
+    "ffb_app": "writes",
+}
+
+
+def _script_line(script: dict[str, float]) -> str:
+    if not script:
+        return (
+            "Lua script: no report heard (ffb_actuators.lua in APM/scripts/, SCR_ENABLE 1, "
+            "then a reboot: ffb export ardupilot-lua --out DIR/)"
+        )
+    parts = []
+    if "updates_per_s" in script:
+        parts.append(f"{script['updates_per_s']:.0f} updates/s")
+    parts += [f"{label} {script[k]:.0f}" for k, label in SCRIPT_COUNTERS.items() if k in script]
+    return "Lua script: running (" + ", ".join(parts) + ")"
+
+
+def _script_report(named: dict[str, list[tuple[float, float]]]) -> dict[str, float]:
+    """The script's newest counters, and its update rate from the last two ``ffb_upd``."""
+    out = {k: v[-1][1] for k, v in named.items() if k in SCRIPT_COUNTERS}
+    upd = named.get("ffb_upd", [])
+    if len(upd) == 2 and upd[1][0] > upd[0][0]:
+        out["updates_per_s"] = (upd[1][1] - upd[0][1]) / (upd[1][0] - upd[0][0])
+    return out
 
 
 def run_check(
@@ -113,7 +156,12 @@ def run_check(
         report.commands = {label: "accepted" for label in tr.accepted}
         report.commands.update({label: "failed" for label in tr.failed})
         report.commands.update({label: "pending" for label in tr.pending})
-        session.take_events()
+        report.rate_report = next(
+            (e.detail for e in reversed(session.take_events()) if e.kind == "stream_rates"), ""
+        )
+        report.script = _script_report(link.named_values)
+        _, texts = link.take_vehicle_reports()
+        report.script_texts = [t for _, t in texts if t.startswith("ffb:")]
         return report
     finally:
         link.close()

@@ -247,6 +247,9 @@ class MavlinkLink:
                 streams=("ATTITUDE", "LOCAL_POSITION_NED"),
                 output=self.cfg.output,
                 bench=self.cfg.bench,
+                required=("ATTITUDE", "LOCAL_POSITION_NED")
+                if self.cfg.require_position
+                else ("ATTITUDE",),
             )
         self._fast: FastDecoder | None = None  # unsigned UDP: the state messages (set by open)
         self._fast_queue: deque[Any] = deque()
@@ -264,6 +267,9 @@ class MavlinkLink:
         self._reported_total = 0
         self._vehicle_status: dict[str, int] | None = None
         self._vehicle_texts: deque[tuple[int, str]] = deque(maxlen=VEHICLE_TEXT_QUEUE)
+        #: The vehicle's NAMED_VALUE_FLOATs (the ArduPilot script's counters): name -> the
+        #: last two ``(receive time s, value)``, newest last.
+        self.named_values: dict[str, list[tuple[float, float]]] = {}
 
     # -- connection -------------------------------------------------------------------------
     def open(self) -> None:
@@ -435,6 +441,9 @@ class MavlinkLink:
     def route_refusal(self) -> str | None:
         """Why the configured output must not be used on the identified firmware, or ``None``.
 
+        Also a refusal: a stream the state needs that the firmware does not send
+        (:meth:`AutopilotSession.rate_refusal`).
+
         A route the firmware is known to ignore is a refusal unless
         :attr:`LinkConfig.force_output`, in which case it is a warning (logged once).
         """
@@ -442,7 +451,7 @@ class MavlinkLink:
             return None
         verdict = self.session.verdict()
         if verdict.honoured is not False:
-            return None
+            return None if self.cfg.force_output else self.session.rate_refusal()
         if self.cfg.force_output:
             if not self._route_reported:
                 self._route_reported = True
@@ -713,6 +722,15 @@ class MavlinkLink:
             return self._frame(msg, clock)
         elif mtype == "FFB_PLANT_STATUS":
             self._vehicle_status = {name: int(getattr(msg, name)) for name in VEHICLE_STATUS_FIELDS}
+        elif mtype == "NAMED_VALUE_FLOAT":
+            name = (
+                msg.name
+                if isinstance(msg.name, str)
+                else bytes(msg.name).decode("ascii", "replace")
+            )
+            name = name.split("\0", 1)[0]
+            last = self.named_values.get(name, [])[-1:]
+            self.named_values[name] = [*last, (clock(), float(msg.value))]
         elif mtype == "STATUSTEXT":
             if len(self._vehicle_texts) == self._vehicle_texts.maxlen:
                 c.vehicle_texts_dropped += 1

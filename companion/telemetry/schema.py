@@ -140,6 +140,7 @@ EVENT_KINDS = (
     "command_refused",
     "engaged",
     "route_refused",
+    "stream_rates",
     "stream_stall",
     "streams_requested",
     "vehicle_disarmed",

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import math
 import shutil
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -113,6 +115,54 @@ def test_every_parameter_of_the_parm_exists_and_reads_back_as_written(vehicle):
 def test_the_script_starts_and_reports_itself(vehicle):
     assert any(t == "ffb: actuator script running" for _, t in vehicle.gcs.texts)
     assert not any(t.startswith("Lua:") for _, t in vehicle.gcs.texts), vehicle.gcs.texts
+
+
+def test_companion_check_prints_version_verdict_rates_got_and_the_script_s_report(vehicle):
+    """``ffb companion --check`` on the port the ground link holds (closed for it, then
+    reopened), early: before ArduCopter has a home, so it sends no LOCAL_POSITION_NED."""
+    vehicle.gcs.close()
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "companion.cli",
+            "companion",
+            "--check",
+            "--profile",
+            "autopilot",
+            "--output",
+            "ardupilot_lua",
+            "--vehicle",
+            "trirotor",
+            "--mavlink",
+            f"udpin:127.0.0.1:{PORT}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=Path(__file__).parents[2],
+    )
+    out = proc.stdout
+    assert proc.returncode == 0, (out, proc.stderr)
+    lines = out.splitlines()
+    assert "version: 4.6.3" in lines, out
+    assert "output ardupilot_lua: honoured" in out, out
+    att = next(line for line in lines if line.startswith("stream ATTITUDE:"))
+    assert float(att.split()[2]) >= 200.0, att  # asked 250 Hz
+    # the real firmware sends no LOCAL_POSITION_NED on the ground: said with the rate got
+    assert "stream LOCAL_POSITION_NED: 0.0 Hz (requested 250 Hz)" in lines, out
+    got = next(line for line in lines if line.startswith("rates got:"))
+    assert "LOCAL_POSITION_NED 0 Hz, asked 250 Hz" in got, got
+    assert "refusing: LOCAL_POSITION_NED does not arrive" in got, got  # the tri-rotor needs it
+    script = next(line for line in lines if line.startswith("Lua script:"))
+    assert script.startswith("Lua script: running ("), script
+    rate = float(script.split("(")[1].split()[0])
+    assert 100.0 <= rate <= 600.0, script
+    print(out)
+    vehicle.gcs = GroundLink(PORT)
+    assert vehicle.gcs.pump(5.0, vehicle.gcs.heard)
+    assert vehicle.gcs.set_interval(M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, SERVO_RATE_HZ) == 0
+    vehicle.gcs.pump(1.0)
 
 
 def test_disarmed_the_companion_s_commands_are_not_applied(vehicle):
