@@ -30,7 +30,7 @@ FIRMWARES: dict[str, tuple[type[AutopilotEmulation], Firmware]] = {
     "ardupilot-4.6": (
         ArduPilotEmulation,
         Firmware(
-            "ardupilot-4.6", _ARDUPILOT, (4, 6, 2), {"ATTITUDE": 4.0, "LOCAL_POSITION_NED": 4.0}
+            "ardupilot-4.6", _ARDUPILOT, (4, 6, 3), {"ATTITUDE": 0.0, "LOCAL_POSITION_NED": 0.0}
         ),
     ),
 }

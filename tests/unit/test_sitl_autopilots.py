@@ -32,7 +32,7 @@ def _due(ap, seconds, period_us=4000):
 
 @pytest.mark.parametrize(
     "name, default_hz",
-    [("px4-1.13", (15, 1)), ("px4-1.15", (15, 1)), ("ardupilot-4.6", (4, 4))],
+    [("px4-1.13", (15, 1)), ("px4-1.15", (15, 1)), ("ardupilot-4.6", (0, 0))],
 )
 def test_default_rates_until_asked_then_the_interval_with_an_ack(name, default_hz):
     ap = make_autopilot(name, D)
@@ -98,6 +98,19 @@ def test_ardupilot_applies_only_the_script_route_while_armed():
     assert not ap.note_command("HIL_ACTUATOR_CONTROLS", 0.1)
     (ack,) = ap.handle(_cmd(D.MAV_CMD_DO_SET_ACTUATOR, 0.5, math.nan), 0.1)
     assert ack.result == D.MAV_RESULT_UNSUPPORTED
+
+
+def test_ardupilot_heartbeat_base_mode_is_arducopter_s_in_stabilize():
+    ap = make_autopilot("ardupilot-4.6", D)
+    hb = ap.heartbeat(D.MAV_TYPE_QUADROTOR, False)
+    assert (hb.autopilot, hb.base_mode, hb.custom_mode, hb.system_status) == (3, 81, 0, 3)
+    ap.arm(True, 0.0)
+    hb = ap.heartbeat(D.MAV_TYPE_QUADROTOR, False)
+    assert (hb.base_mode, hb.system_status) == (209, D.MAV_STATE_ACTIVE)
+    (ack, version) = ap.handle(
+        _cmd(D.MAV_CMD_REQUEST_MESSAGE, D.MAVLINK_MSG_ID_AUTOPILOT_VERSION), 0.0
+    )
+    assert version.flight_sw_version == 0x040603FF  # 4.6.3 official, as the real SITL build
 
 
 def test_unknown_autopilot_is_a_clear_error():
