@@ -39,7 +39,8 @@ class ArduCopterSitl:
         model: ``quad`` (ArduPilot's own physics) or ``JSON:127.0.0.1``.
         defaults: extra parameter files, after the firmware's ``copter.parm``.
         scripts: Lua files copied to ``workdir/scripts/``.
-        wipe: start from the defaults (``-w``); False keeps ``eeprom.bin``.
+        serial1_port: a second MAVLink ``udpclient`` on 127.0.0.1 (a ground station's), or None.
+        home: ``--home`` (lat deg, lon deg, alt m, yaw deg), or None for ArduPilot's default.
     """
 
     def __init__(
@@ -51,6 +52,8 @@ class ArduCopterSitl:
         defaults: Sequence[Path] = (),
         scripts: Sequence[Path] = (),
         speedup: float = 1.0,
+        serial1_port: int | None = None,
+        home: tuple[float, float, float, float] | None = None,
     ) -> None:
         root = arducopter_dir()
         if root is None:
@@ -62,6 +65,8 @@ class ArduCopterSitl:
         self.model = model
         self.defaults = [root / "copter.parm", *map(Path, defaults)]
         self.speedup = speedup
+        self.serial1 = f"udpclient:127.0.0.1:{serial1_port}" if serial1_port else "none"
+        self.home = home
         (self.workdir / "scripts").mkdir(parents=True, exist_ok=True)
         for s in scripts:
             shutil.copy(s, self.workdir / "scripts" / Path(s).name)
@@ -82,10 +87,12 @@ class ArduCopterSitl:
             "--serial0",
             f"udpclient:127.0.0.1:{self.port}",
             "--serial1",
-            "none",
+            self.serial1,
             "--serial2",
             "none",
         ]
+        if self.home is not None:
+            cmd += ["--home", ",".join(f"{v:g}" for v in self.home)]
         if wipe:
             cmd.append("-w")
         log = open(self.workdir / "arducopter.out", "ab")  # noqa: SIM115 (closed with the process)
