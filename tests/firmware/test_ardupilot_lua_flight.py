@@ -15,11 +15,8 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
-import sys
 import threading
 import time
-from pathlib import Path
 
 import pytest
 
@@ -32,7 +29,7 @@ from sitl_plant.backends.ardupilot_json import (
 )
 from sitl_plant.plant import PlantConfig
 from sitl_plant.sensors import SensorConfig
-from tests.utils.arducopter import ArduCopterSitl, GroundLink, M
+from tests.utils.arducopter import ArduCopterSitl, GroundLink, M, companion_process
 from tests.utils.firmware import needs_arducopter
 
 pytestmark = needs_arducopter
@@ -97,19 +94,16 @@ def flight(tmp_path_factory):
             "no LOCAL_POSITION_NED from ArduCopter"
         )
         result["ready_s"] = time.monotonic() - t0
-        companion = subprocess.Popen(
-            [
-                sys.executable, "-m", "companion.cli", "companion",
-                "--profile", "autopilot", "--output", "ardupilot_lua",
-                "--vehicle", "trirotor", "--trajectory", "helix",
-                "--mavlink", f"udpin:127.0.0.1:{COMPANION_PORT}", "--duration", "60",
-            ],
-            cwd=Path(__file__).parents[2],
-            env=dict(os.environ, PYTHONUNBUFFERED="1"),
-            stdout=log.open("w"),
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )  # fmt: skip
+        companion = companion_process(
+            log,
+            COMPANION_PORT,
+            "--vehicle",
+            "trirotor",
+            "--trajectory",
+            "helix",
+            "--duration",
+            "60",
+        )
 
         started = time.monotonic()
 

@@ -13,12 +13,10 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import time
-from pathlib import Path
 
 from companion.cli import main
-from tests.utils.arducopter import ArduCopterSitl, GroundLink
+from tests.utils.arducopter import ArduCopterSitl, GroundLink, companion_process
 from tests.utils.firmware import needs_arducopter
 
 pytestmark = needs_arducopter
@@ -52,19 +50,9 @@ def test_a_restarted_arducopter_is_detected_and_the_companion_resumes(tmp_path):
     sitl.start()
     try:
         assert gcs.wait_text("ffb: actuator script running", 40.0), gcs.texts
-        companion = subprocess.Popen(
-            [
-                sys.executable, "-m", "companion.cli", "companion",
-                "--profile", "autopilot", "--output", "ardupilot_lua",
-                "--vehicle", "quadrotor", "--bench",
-                "--mavlink", f"udpin:127.0.0.1:{COMPANION_PORT}", "--duration", "60",
-            ],
-            cwd=Path(__file__).parents[2],
-            env=dict(os.environ, PYTHONUNBUFFERED="1"),
-            stdout=log.open("w"),
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )  # fmt: skip
+        companion = companion_process(
+            log, COMPANION_PORT, "--vehicle", "quadrotor", "--bench", "--duration", "60"
+        )
         t0 = time.monotonic()
         assert gcs.pump(30.0, lambda: max(_accepted(gcs, t0), default=0.0) > 250.0), (
             log.read_text()[-2000:]

@@ -16,6 +16,7 @@ import os
 import shutil
 import signal
 import subprocess
+import sys
 import time
 from collections import defaultdict
 from collections.abc import Callable, Sequence
@@ -130,6 +131,23 @@ class ArduCopterSitl:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+def companion_process(log: Path, port: int, *options: str) -> subprocess.Popen[bytes]:
+    """``ffb companion --profile autopilot --output ardupilot_lua --mavlink udpin:127.0.0.1:PORT
+    OPTIONS...`` in its own process group, unbuffered output to ``log``."""
+    return subprocess.Popen(
+        [
+            sys.executable, "-m", "companion.cli", "companion",
+            "--profile", "autopilot", "--output", "ardupilot_lua",
+            "--mavlink", f"udpin:127.0.0.1:{port}", *options,
+        ],
+        cwd=Path(__file__).parents[2],
+        env=dict(os.environ, PYTHONUNBUFFERED="1"),
+        stdout=log.open("w"),
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )  # fmt: skip
 
 
 class GroundLink:
