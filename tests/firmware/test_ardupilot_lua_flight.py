@@ -15,29 +15,21 @@ from __future__ import annotations
 
 import os
 import signal
-import threading
 import time
 
 import pytest
 
-from companion.cli import main
 from sitl_plant.backends.ardupilot_json import (
     JsonPhysics,
-    JsonPhysicsServer,
-    JsonServerConfig,
-    json_port,
 )
 from sitl_plant.plant import PlantConfig
 from sitl_plant.sensors import SensorConfig
-from tests.utils.arducopter import ArduCopterSitl, GroundLink, M, companion_process
+from tests.utils.arducopter import JSON_HOME, companion_process, json_physics_rig
 from tests.utils.firmware import needs_arducopter
 
 pytestmark = needs_arducopter
 
-INSTANCE = 2
 COMPANION_PORT = 14752
-GCS_PORT = 14753
-HOME = (47.397742, 8.545594, 488.0)
 TIMEOUT_MS = 100.0
 CENTRED = (1500, 1500, 1500)  # the servos' release PWM (centre of 1000..2000)
 
@@ -59,77 +51,40 @@ class RecordingPhysics(JsonPhysics):
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("ardupilot_lua_flight")
-    out = tmp / "export"
-    assert main(["export", "ardupilot-lua", "--vehicle", "trirotor", "--out", f"{out}/"]) == 0
-    physics = RecordingPhysics(PlantConfig(vehicle="trirotor"), SensorConfig(home=HOME))
-    server = JsonPhysicsServer(physics, JsonServerConfig(port=json_port(9002, INSTANCE)))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    gcs = GroundLink(GCS_PORT)
-    sitl = ArduCopterSitl(
-        tmp / "run",
-        COMPANION_PORT,
-        instance=INSTANCE,
-        model="JSON:127.0.0.1",
-        defaults=[out / "ffb_actuators.parm"],
-        scripts=[out / "ffb_actuators.lua"],
-        serial1_port=GCS_PORT,
-        home=(*HOME, 0.0),
-    )
-    companion = None
+    physics = RecordingPhysics(PlantConfig(vehicle="trirotor"), SensorConfig(home=JSON_HOME))
     log = tmp / "companion.out"
-    result: dict = {"physics": physics, "gcs": gcs, "log": log}
-    sitl.start()
-    try:
-        t0 = time.monotonic()
-        assert gcs.wait_text("ffb: actuator script running", 40.0), gcs.texts
-        gcs.set_interval(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10.0)
-        arm = None
-        while time.monotonic() - t0 < 90.0 and arm != M.MAV_RESULT_ACCEPTED:
-            arm = gcs.arm(True)
-            if arm != M.MAV_RESULT_ACCEPTED:
-                gcs.pump(2.0)
-        assert arm == M.MAV_RESULT_ACCEPTED, [t for _, t in gcs.texts[-5:]]
-        assert gcs.pump(90.0, lambda: len(gcs.seen.get("LOCAL_POSITION_NED", [])) >= 5), (
-            "no LOCAL_POSITION_NED from ArduCopter"
-        )
-        result["ready_s"] = time.monotonic() - t0
-        companion = companion_process(
-            log,
-            COMPANION_PORT,
-            "--vehicle",
-            "trirotor",
-            "--trajectory",
-            "helix",
-            "--duration",
-            "60",
-        )
+    companion = None
+    with json_physics_rig(tmp, physics, "trirotor", need_position=True) as gcs:
+        try:
+            companion = companion_process(
+                log, COMPANION_PORT, "--vehicle", "trirotor", "--trajectory", "helix",
+                "--duration", "60",
+            )  # fmt: skip
+            started = time.monotonic()
 
-        started = time.monotonic()
+            def driven_for(seconds: float) -> bool:
+                """The companion's servo commands (not 0, not the release) at the physics that long."""
+                first = next(
+                    (
+                        t
+                        for t, p in physics.seen
+                        if t > started and p[3:6] not in ((0, 0, 0), CENTRED)
+                    ),
+                    None,
+                )
+                return first is not None and time.monotonic() - first >= seconds
 
-        def driven_for(seconds: float) -> bool:
-            """The companion's servo commands (not 0, not the release) at the physics that long."""
-            first = next(
-                (t for t, p in physics.seen if t > started and p[3:6] not in ((0, 0, 0), CENTRED)),
-                None,
-            )
-            return first is not None and time.monotonic() - first >= seconds
-
-        assert gcs.pump(60.0, lambda: driven_for(2.0) or companion.poll() is not None)
-        assert companion.poll() is None, log.read_text()[-3000:]
-        result["killed_at"] = time.monotonic()
-        os.killpg(companion.pid, signal.SIGKILL)
-        companion.wait(10)
-        gcs.pump(1.5)
-        yield result
-    finally:
-        if companion is not None and companion.poll() is None:
+            assert gcs.pump(60.0, lambda: driven_for(2.0) or companion.poll() is not None)
+            assert companion.poll() is None, log.read_text()[-3000:]
+            killed_at = time.monotonic()
             os.killpg(companion.pid, signal.SIGKILL)
             companion.wait(10)
-        sitl.kill()  # ArduCopter before its physics
-        server.stop.set()
-        thread.join(10)
-        gcs.close()
+            gcs.pump(1.5)
+            yield {"physics": physics, "gcs": gcs, "log": log, "killed_at": killed_at}
+        finally:
+            if companion is not None and companion.poll() is None:
+                os.killpg(companion.pid, signal.SIGKILL)
+                companion.wait(10)
 
 
 def test_the_companion_s_commands_reached_the_physics_through_the_script(flight):

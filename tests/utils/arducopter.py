@@ -17,9 +17,11 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections import defaultdict
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -246,3 +248,67 @@ class GroundLink:
         """Arrivals of ``mtype`` over the last ``window_s`` seconds, per second."""
         now = time.monotonic()
         return sum(1 for t, _ in self.seen.get(mtype, []) if t >= now - window_s) / window_s
+
+
+#: The home both ArduCopter and the JSON physics' sensor model use (lat deg, lon deg, alt m).
+JSON_HOME = (47.397742, 8.545594, 488.0)
+
+
+@contextmanager
+def json_physics_rig(
+    workdir: Path,
+    physics: Any,
+    vehicle: str,
+    companion_port: int = 14752,
+    gcs_port: int = 14753,
+    instance: int = 2,
+    need_position: bool = False,
+) -> Iterator[GroundLink]:
+    """ArduCopter (``--model JSON``, ``-I instance``) on ``physics`` (a
+    :class:`sitl_plant.backends.ardupilot_json.JsonPhysics`, served in a thread on
+    127.0.0.1:9002 + 10 instance) with ``vehicle``'s exported script and ``.parm``; serial0
+    to ``companion_port``, serial1 to the yielded ground link, which has armed it (and, with
+    ``need_position``, seen LOCAL_POSITION_NED). ArduCopter is stopped before the physics."""
+    from companion.cli import main as ffb
+    from sitl_plant.backends.ardupilot_json import JsonPhysicsServer, JsonServerConfig, json_port
+
+    out = workdir / "export"
+    if ffb(["export", "ardupilot-lua", "--vehicle", vehicle, "--out", f"{out}/"]) != 0:
+        raise RuntimeError("ffb export ardupilot-lua failed")
+    server = JsonPhysicsServer(physics, JsonServerConfig(port=json_port(9002, instance)))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    gcs = GroundLink(gcs_port)
+    sitl = ArduCopterSitl(
+        workdir / "run",
+        companion_port,
+        instance=instance,
+        model="JSON:127.0.0.1",
+        defaults=[out / "ffb_actuators.parm"],
+        scripts=[out / "ffb_actuators.lua"],
+        serial1_port=gcs_port,
+        home=(*JSON_HOME, 0.0),
+    )
+    sitl.start()
+    try:
+        t0 = time.monotonic()
+        if not gcs.wait_text("ffb: actuator script running", 40.0):
+            raise RuntimeError(f"the script did not start: {gcs.texts}")
+        gcs.set_interval(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10.0)
+        arm = None
+        while time.monotonic() - t0 < 90.0 and arm != M.MAV_RESULT_ACCEPTED:
+            arm = gcs.arm(True)
+            if arm != M.MAV_RESULT_ACCEPTED:
+                gcs.pump(2.0)
+        if arm != M.MAV_RESULT_ACCEPTED:
+            raise RuntimeError(f"not armed: {[t for _, t in gcs.texts[-5:]]}")
+        if need_position and not gcs.pump(
+            90.0, lambda: len(gcs.seen.get("LOCAL_POSITION_NED", [])) >= 5
+        ):
+            raise RuntimeError("no LOCAL_POSITION_NED from ArduCopter")
+        yield gcs
+    finally:
+        sitl.kill()  # ArduCopter before its physics
+        server.stop.set()
+        thread.join(10)
+        gcs.close()

@@ -1,0 +1,75 @@
+"""Flights through the real ArduCopter SITL and the Lua route, the plant as its JSON physics.
+
+Prints the companion's summary (overshoot, rms and max error, model match, failsafe
+events, deadline misses); asserts nothing. Needs ``FFB_FIRMWARE_DIR``. Usage::
+
+    FFB_FIRMWARE_DIR=... python bench/bench_ardupilot_flight.py [--flight trainer-ffb] [--seconds 8]
+
+* ``trainer-ffb`` / ``trainer-fb``: the trainer's square waves, combined or feedback only;
+* ``helix``: the tri-rotor's helix from the ground, once ArduCopter sends LOCAL_POSITION_NED.
+
+ArduCopter 4.6.3 ``--model JSON -I 2`` (speedup 1) on ``ffb-sitl``'s JSON physics in
+this process, with ``ffb export ardupilot-lua``'s script and ``.parm``, armed by a
+ground station on serial1; the companion (``--profile autopilot --output
+ardupilot_lua``) on serial0 takes its state from ArduCopter's EKF.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from sitl_plant.backends.ardupilot_json import JsonPhysics  # noqa: E402
+from sitl_plant.plant import PlantConfig  # noqa: E402
+from sitl_plant.sensors import SensorConfig  # noqa: E402
+from tests.utils.arducopter import JSON_HOME, json_physics_rig  # noqa: E402
+from tests.utils.firmware import arducopter_dir  # noqa: E402
+
+FLIGHTS = {
+    "trainer-ffb": ("quadrotor", ["--mode", "ffb"]),
+    "trainer-fb": ("quadrotor", ["--mode", "fb"]),
+    "helix": ("trirotor", ["--trajectory", "helix"]),
+}
+
+
+def fly(flight: str, seconds: float) -> None:
+    vehicle, options = FLIGHTS[flight]
+    tmp = Path(tempfile.mkdtemp(prefix="bench_ardupilot_flight_"))
+    physics = JsonPhysics(PlantConfig(vehicle=vehicle), SensorConfig(home=JSON_HOME))
+    t0 = time.monotonic()
+    with json_physics_rig(tmp, physics, vehicle, need_position=vehicle == "trirotor") as gcs:
+        print(f"ArduCopter armed and ready after {time.monotonic() - t0:.1f} s")
+        cmd = [
+            sys.executable, "-m", "companion.cli", "companion",
+            "--profile", "autopilot", "--output", "ardupilot_lua", "--vehicle", vehicle,
+            "--mavlink", "udpin:127.0.0.1:14752", "--duration", f"{seconds:g}", *options,
+        ]  # fmt: skip
+        run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=seconds + 120)
+        print(run.stdout)
+        for line in run.stderr.splitlines():
+            if "WARNING" in line or "ERROR" in line:
+                print(line)
+        print("ArduCopter says:", [t for _, t in gcs.texts[-6:]])
+    print(physics.counters)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--flight", choices=tuple(FLIGHTS), default="trainer-ffb")
+    p.add_argument("--seconds", type=float, default=8.0, help="flight length, plant s")
+    args = p.parse_args()
+    if arducopter_dir() is None:
+        print("set FFB_FIRMWARE_DIR to the folder holding arducopter-sitl/")
+        return
+    fly(args.flight, args.seconds)
+
+
+if __name__ == "__main__":
+    main()
