@@ -10,7 +10,8 @@ python-control's checks and bookkeeping on every call. They are wrapped into a
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, NamedTuple
+from collections.abc import Callable
+from typing import TYPE_CHECKING, NamedTuple, TypeVar
 
 import numpy as np
 
@@ -183,26 +184,59 @@ def _connected_components(pattern: np.ndarray) -> tuple[int, np.ndarray]:
     """Connected components of the undirected graph with adjacency ``pattern | pattern.T``.
 
     Returns ``(count, labels)``; components are numbered in the order of their
-    lowest node (breadth-first search from each node not yet labelled).
+    lowest node. Every node starts with its own index as its label and takes the
+    smallest label among its neighbours, and the label of its label (pointer
+    jumping), until nothing changes: then each node holds the lowest node of its
+    component. A few vectorised passes (on a chain their number grows with the
+    logarithm of its length), no loop over the nodes.
     """
-    adjacent = pattern | pattern.T
-    size = adjacent.shape[0]
-    labels = np.full(size, -1)
-    count = 0
-    for start in range(size):
-        if labels[start] >= 0:
-            continue
-        labels[start] = count
-        frontier = np.zeros(size, dtype=bool)
-        frontier[start] = True
-        while True:
-            reached = adjacent[frontier].any(axis=0) & (labels < 0)
-            if not reached.any():
-                break
-            labels[reached] = count
-            frontier = reached
-        count += 1
-    return count, labels
+    rows, cols = np.nonzero(pattern | pattern.T)
+    labels = np.arange(pattern.shape[0])
+    while True:
+        lowest = labels.copy()
+        np.minimum.at(lowest, rows, labels[cols])
+        lowest = lowest[lowest]
+        if np.array_equal(lowest, labels):
+            break
+        labels = lowest
+    roots, numbered = np.unique(labels, return_inverse=True)
+    return len(roots), numbered
+
+
+PartKey = tuple[tuple[int, ...], bytes]
+
+
+def part_key(*arrays: np.ndarray) -> PartKey:
+    """A key equal for equal arrays (same shapes, same values bit for bit)."""
+    shapes = tuple(d for a in arrays for d in a.shape)
+    return shapes, b"".join(np.ascontiguousarray(a).tobytes() for a in arrays)
+
+
+_T = TypeVar("_T")
+
+
+def solve_parts(
+    sys: Matrices,
+    parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+    solve: Callable[[Matrices], _T],
+) -> list[_T]:
+    """``solve(subsystem(sys, *part))`` for each part of ``parts`` (see :func:`components`).
+
+    Parts whose realisations are equal bit for bit (identical decoupled
+    channels, as the tri-rotor's six) are solved once and each of them gets
+    that result: what a part would have got from its own solve, up to the last
+    bit (which optimised BLAS kernels may move with the data's alignment in
+    memory).
+    """
+    done: dict[PartKey, _T] = {}
+    out = []
+    for states, inputs, outputs in parts:
+        sub = subsystem(sys, states, inputs, outputs)
+        key = part_key(*sub)
+        if key not in done:
+            done[key] = solve(sub)
+        out.append(done[key])
+    return out
 
 
 def subsystem(

@@ -8,6 +8,7 @@ from typing import Literal, Protocol
 
 import numpy as np
 
+from companion.design._blas import one_blas_thread
 from companion.design._matrices import Matrices, freqresp
 from companion.design.norms import hinf_norm_matrices
 
@@ -47,6 +48,7 @@ class ClosedLoop(Protocol):
     ) -> Matrices: ...
 
 
+@one_blas_thread
 def loop_norms(ctrl: ClosedLoop, coordinates: Literal["shaped", "physical"]) -> LoopNorms:
     """H-infinity norms of the exact closed loop of ``ctrl`` in ``"shaped"`` or ``"physical"`` coordinates."""
     T_ry, T_ru = split_closed_loop(ctrl.closed_loop_matrices(coordinates), ctrl.noutputs)

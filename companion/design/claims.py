@@ -18,6 +18,7 @@ import control as ct
 import numpy as np
 import scipy.optimize as so
 
+from companion.design._blas import one_blas_thread
 from companion.design._matrices import freqresp
 from companion.design.analysis import bandwidth, split_closed_loop
 from companion.design.ffb import ffb_controller
@@ -85,6 +86,7 @@ def _screen(k: float, z: float, p: float) -> tuple[float, float]:
     return peak, bw
 
 
+@one_blas_thread
 def search_retune(peak_limit_db: float = 0.0, seed_grid: int = 7, progress=None) -> RetuneResult:
     """Search ``(k, z, p)`` for the widest-bandwidth feedback-only design with peak <= limit.
 

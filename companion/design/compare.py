@@ -21,6 +21,7 @@ from typing import Any, Protocol
 import control as ct
 import numpy as np
 
+from companion.design._blas import one_blas_thread
 from companion.design._matrices import Matrices, series, static, vstack
 from companion.design.analysis import ClosedLoop, loop_norms, split_closed_loop
 from companion.design.ffb import ffb_controller
@@ -103,6 +104,7 @@ def _figures(
     return out
 
 
+@one_blas_thread
 def compare_example(ex: Any, rhos: tuple[float, ...] = DEFAULT_RHOS) -> dict[str, Any]:
     """Ff/Fb, feedback-only and 2-DOF loop shaping (each ``rho``) for one paper example."""
     design = loopshape(ex.plant, ex.W1, ex.W2)
@@ -136,6 +138,7 @@ def compare_example(ex: Any, rhos: tuple[float, ...] = DEFAULT_RHOS) -> dict[str
     return result
 
 
+@one_blas_thread
 def nugap_to_uncertainty(ex: Any, delta2: ct.TransferFunction) -> dict[str, float]:
     """``delta_nu(Ps, W2 P Delta^2 W1)`` with ``Delta^2`` on every plant input, and ``b_max``."""
     design = loopshape(ex.plant, ex.W1, ex.W2)

@@ -36,6 +36,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from companion.design._blas import one_blas_thread
+
 if TYPE_CHECKING:
     import control
 
@@ -110,6 +112,7 @@ class DiscreteStateSpace:
         return control.ss(self.A, self.B, self.C, self.D, self.dt)
 
 
+@one_blas_thread
 def discretise(
     sys: control.StateSpace, dt: float, prewarp_rad_s: float | None = None
 ) -> DiscreteStateSpace:
@@ -184,6 +187,7 @@ def hold_compensation(sys: control.StateSpace, dt: float) -> control.StateSpace:
     return control.append(*([lead] * sys.noutputs)) * sys
 
 
+@one_blas_thread
 def discretise_controller(
     sys: control.StateSpace, dt: float, prewarp_rad_s: float | None = None
 ) -> DiscreteStateSpace:

@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
+from companion.design._blas import one_blas_thread
 from companion.design._matrices import (
     Matrices,
     append,
@@ -160,6 +161,7 @@ def _as_filter(f: object, size: int, name: str) -> Matrices:
     return sys
 
 
+@one_blas_thread
 def ffb_controller(
     design: LoopShapingDesign,
     F: np.ndarray | None = None,

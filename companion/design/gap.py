@@ -56,6 +56,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import scipy.linalg as sla
 
+from companion.design._blas import one_blas_thread
 from companion.design._matrices import Matrices, series, static
 from companion.design.ncf import coprime_factors
 from companion.design.norms import hinf_norm_matrices
@@ -219,6 +220,7 @@ def _both_symbols(P1: object, P2: object) -> tuple[tuple[Matrices, Matrices], ..
     return _graph_symbols(A, "P1"), _graph_symbols(B, "P2")
 
 
+@one_blas_thread
 def directed_gap(P1: ct.StateSpace, P2: ct.StateSpace, tol: float = 1e-9) -> float:
     """Directed gap ``inf_{Q in RH_inf} || G1 - G2 Q ||_inf`` from ``P1`` to ``P2``.
 
@@ -258,6 +260,7 @@ def directed_gap(P1: ct.StateSpace, P2: ct.StateSpace, tol: float = 1e-9) -> flo
     return _directed(G1, G2, left2, tol)
 
 
+@one_blas_thread
 def gap(P1: ct.StateSpace, P2: ct.StateSpace, tol: float = 1e-9) -> float:
     """The gap metric ``delta_g(P1, P2) = max(delta_dir(P1, P2), delta_dir(P2, P1))``.
 

@@ -43,7 +43,16 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from companion.design._matrices import Matrices, assemble, components, expand_scalar, series
+from companion.design._blas import one_blas_thread
+from companion.design._matrices import (
+    Matrices,
+    PartKey,
+    assemble,
+    components,
+    expand_scalar,
+    part_key,
+    series,
+)
 from companion.design.ncf import CoprimeFactors, coprime_factors, filter_riccati
 from companion.design.validate import as_matrices, check_stabilisable_detectable, check_weight
 
@@ -172,16 +181,20 @@ def _reduce_descriptor(E, Ak, Bk, Ck, Dk, scale: float) -> Matrices:
     parts = components(pattern)
     reduced = []
     removed = 0
+    done: dict[PartKey, tuple[Matrices, int]] = {}  # equal parts reduced once
     for states, inputs, outputs in parts:
         sub = np.ix_(states, states)
-        part, r = _reduce_part(
+        arrays = (
             E[sub],
             Ak[sub],
             Bk[np.ix_(states, inputs)],
             Ck[np.ix_(outputs, states)],
             Dk[np.ix_(outputs, inputs)],
-            scale,
         )
+        key = part_key(*arrays)
+        if key not in done:
+            done[key] = _reduce_part(*arrays, scale)
+        part, r = done[key]
         reduced.append((part, inputs, outputs))
         removed += r
     if removed == 0:
@@ -222,6 +235,7 @@ def _central_controller(Ps: Matrices, cf: CoprimeFactors, Z: np.ndarray, gamma: 
     return Matrices(np.linalg.solve(E, Ak), np.linalg.solve(E, Bk), Ck, Dk)
 
 
+@one_blas_thread
 def loopshape(
     P: ct.StateSpace,
     W1: object = None,
@@ -294,7 +308,7 @@ def loopshape(
     check_stabilisable_detectable(Pm, "P")
     Ps = shape_plant(Pm, W1m, W2m)
     check_stabilisable_detectable(Ps, "the shaped plant W2 P W1")
-    cf = coprime_factors(Ps, "the shaped plant W2 P W1")
+    cf = coprime_factors(Ps, "the shaped plant W2 P W1", checked=True)
     Z = filter_riccati(Ps) if Ps.nstates else np.zeros((0, 0))
     gmin = gamma_min_of(cf.X, Z)
     gamma = gamma_factor * gmin

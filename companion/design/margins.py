@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
+from companion.design._blas import one_blas_thread
 from companion.design.interconnect import four_block
 from companion.design.norms import hinf_norm_matrices
 from companion.design.validate import as_matrices
@@ -13,6 +14,7 @@ if TYPE_CHECKING:
     import control as ct
 
 
+@one_blas_thread
 def stability_margin(P: ct.StateSpace, K: ct.StateSpace) -> float:
     """Normalised coprime-factor stability margin ``b(P, K)`` for negative feedback ``u = -K y``.
 

@@ -17,13 +17,15 @@ has ``M(inf) = R^-1/2`` symmetric positive definite.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.linalg as sla
 
-from companion.design._matrices import Matrices, components, subsystem
+from companion.design._blas import one_blas_thread
+from companion.design._matrices import Matrices, components, solve_parts
 from companion.design.validate import as_matrices, check_stabilisable_detectable
 
 if TYPE_CHECKING:
@@ -62,16 +64,19 @@ def _inv_sqrt_spd(R: np.ndarray) -> np.ndarray:
     return (V / np.sqrt(w)) @ V.T
 
 
-def _blockwise(P: Matrices, solve) -> np.ndarray:
-    """``solve`` on each decoupled part of ``P`` (exact zeros elsewhere), assembled n x n."""
+def _blockwise(P: Matrices, solve: Callable[[Matrices], np.ndarray]) -> np.ndarray:
+    """``solve`` on each decoupled part of ``P`` (exact zeros elsewhere), assembled n x n.
+
+    Equal parts are solved once (:func:`companion.design._matrices.solve_parts`).
+    """
     parts = components(P)
     if len(parts) == 1:
         return solve(P)
     n = P.nstates
     X = np.zeros((n, n))
-    for states, inputs, outputs in parts:
-        if states.size:
-            X[np.ix_(states, states)] = solve(subsystem(P, states, inputs, outputs))
+    parts = [part for part in parts if part[0].size]  # parts without states add nothing
+    for (states, _, _), Xk in zip(parts, solve_parts(P, parts, solve)):
+        X[np.ix_(states, states)] = Xk
     return X
 
 
@@ -100,11 +105,16 @@ def filter_riccati(P: Matrices) -> np.ndarray:
     return _blockwise(P, _filter_are)
 
 
-def coprime_factors(P: Matrices, name: str = "P") -> CoprimeFactors:
-    """Normalised right coprime factors of a realisation (see module docstring)."""
+def coprime_factors(P: Matrices, name: str = "P", checked: bool = False) -> CoprimeFactors:
+    """Normalised right coprime factors of a realisation (see module docstring).
+
+    ``P`` is checked to be stabilisable and detectable (ValueError naming
+    ``name`` and the mode otherwise) unless the caller has (``checked=True``).
+    """
     A, B, C, D = P
     p, m = D.shape
-    check_stabilisable_detectable(P, name)
+    if not checked:
+        check_stabilisable_detectable(P, name)
     R = np.eye(m) + D.T @ D
     Rh = _inv_sqrt_spd(R)
     if P.nstates == 0:
@@ -118,6 +128,7 @@ def coprime_factors(P: Matrices, name: str = "P") -> CoprimeFactors:
     return CoprimeFactors(factors=factors, X=X, F=F, ninputs=m, noutputs=p)
 
 
+@one_blas_thread
 def ncf(P: ct.StateSpace) -> tuple[ct.StateSpace, ct.StateSpace]:
     """Right normalised coprime factors ``(N, M)`` of ``P``: ``P = N M^-1``, ``N~N + M~M = I``.
 

@@ -31,7 +31,8 @@ import numpy as np
 import scipy.linalg as sla
 from slycot import ab13dd as _ab13dd
 
-from companion.design._matrices import Matrices, components, freqresp, subsystem
+from companion.design._blas import one_blas_thread
+from companion.design._matrices import Matrices, components, freqresp, solve_parts
 from companion.design.validate import as_matrices
 
 if TYPE_CHECKING:
@@ -74,47 +75,6 @@ def _sigma_max_matrix(G: np.ndarray) -> float:
     if not G.size:
         return 0.0
     return float(np.linalg.svd(G, compute_uv=False)[0])
-
-
-def _connected(sys: Matrices) -> bool:
-    """Whether the states, inputs and outputs form one connected graph (see :func:`components`).
-
-    The same graph as :func:`components` (edges: the exactly nonzero entries of
-    ``A``, ``B``, ``C``, ``D``), searched from the first node: a few
-    breadth-first steps (matrix-vector products with the adjacency matrix),
-    then, for long paths, repeated squaring of the adjacency matrix, until
-    the node reaches all others or its reachable set stops growing. A few
-    small matrix products: much cheaper than listing the components of a
-    realisation that has only one (the usual case).
-    """
-    A, B, C, D = sys
-    n, m, p = A.shape[0], B.shape[1], C.shape[0]
-    size = n + m + p
-    adj = np.zeros((size, size))
-    adj[:n, :n] = A != 0
-    adj[:n, n : n + m] = B != 0
-    adj[n + m :, :n] = C != 0
-    adj[n + m :, n : n + m] = D != 0
-    adj += adj.T
-    adj.flat[:: size + 1] = 1.0
-    # A few breadth-first steps from node 0 (enough for the usual small diameters) ...
-    reached = adj[0] > 0
-    for _ in range(4):
-        if reached.all():
-            return True
-        grown = adj @ reached > 0
-        if np.array_equal(grown, reached):
-            return False
-        reached = grown
-    # ... then repeated squaring: after k squarings, paths of up to 2^k edges.
-    reach = adj > 0
-    while not reach[0].all():
-        grown = (adj @ adj) > 0
-        if np.array_equal(grown, reach):
-            return False
-        reach = grown
-        adj = grown.astype(float)
-    return True
 
 
 def _eigenvalues(A: np.ndarray) -> np.ndarray:
@@ -160,13 +120,15 @@ def _imag_axis_frequencies(sys: Matrices, gamma: float) -> np.ndarray:
     return w
 
 
+@one_blas_thread
 def hinf_norm_matrices(
     sys: Matrices, rtol: float = 1e-10, method: Method = "auto"
 ) -> tuple[float, float]:
     """``(||G||_inf, peak frequency in rad/s)`` of a realisation; see :func:`hinf_norm`.
 
     A direct sum of decoupled parts (exact zeros, :func:`components`) is the
-    largest of its parts' norms, each computed on its own (smaller) realisation.
+    largest of its parts' norms, each computed on its own (smaller) realisation
+    (equal parts once, :func:`companion.design._matrices.solve_parts`).
     ``method="hamiltonian"`` always uses the Hamiltonian iteration (results that
     do not depend on SLICOT's tolerance handling, as in the retuning search).
     """
@@ -174,13 +136,11 @@ def hinf_norm_matrices(
         return _hamiltonian_or_inf(sys, rtol)
     if method != "auto":
         raise ValueError(f"method must be 'auto' or 'hamiltonian', got {method!r}")
-    decompose = sys.nstates >= DECOMPOSE_MIN_STATES and not _connected(sys)
-    parts = components(sys) if decompose else []
+    parts = components(sys) if sys.nstates >= DECOMPOSE_MIN_STATES else []
     if len(parts) <= 1:
         return _norm_of_part(sys, rtol)
     best = (0.0, 0.0)
-    for states, inputs, outputs in parts:
-        value, w = _norm_of_part(subsystem(sys, states, inputs, outputs), rtol)
+    for value, w in solve_parts(sys, parts, lambda part: _norm_of_part(part, rtol)):
         if not math.isfinite(value):
             return math.inf, math.nan
         if value > best[0]:
@@ -320,6 +280,7 @@ def _polish(sys: Matrices, gamma: float, w_peak: float) -> tuple[float, float]:
     return gamma, w_peak
 
 
+@one_blas_thread
 def hinf_norm(G: ct.StateSpace, rtol: float = 1e-10) -> tuple[float, float]:
     """H-infinity norm of ``G`` and the frequency where it is attained.
 

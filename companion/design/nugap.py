@@ -37,6 +37,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from companion.design._blas import one_blas_thread
 from companion.design._matrices import Matrices, series, static
 from companion.design.ncf import coprime_factors
 from companion.design.norms import hinf_norm_matrices
@@ -75,6 +76,7 @@ def _winding_condition(G1: Matrices, G2: Matrices) -> tuple[bool, float]:
     return int(np.sum(zeros.real > 0)) == n_rhp_poles, math.nan
 
 
+@one_blas_thread
 def nugap(P1: ct.StateSpace, P2: ct.StateSpace, rtol: float = 1e-10) -> tuple[float, float]:
     """Vinnicombe's nu-gap metric ``delta_nu(P1, P2)`` and the frequency where it is attained.
 

@@ -46,6 +46,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 from slycot import sb10ad
 
+from companion.design._blas import one_blas_thread
 from companion.design._matrices import (
     Matrices,
     append,
@@ -234,6 +235,7 @@ def _synthesise(G: Matrices, nw: int, nz: int, lower: float) -> tuple[Matrices, 
     return assemble(parts, nv, nu), gamma
 
 
+@one_blas_thread
 def loopshape_2dof(
     P: ct.StateSpace,
     W1: object = None,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from companion.design._matrices import Matrices, from_statespace, static
+from companion.design._matrices import Matrices, components, from_statespace, solve_parts, static
 
 
 def as_matrices(sys: object, name: str) -> Matrices:
@@ -79,31 +79,59 @@ def check_weight(weight: Matrices, name: str, size: int) -> None:
             )
 
 
-def _uncontrollable_modes(A: np.ndarray, B: np.ndarray, tol: float) -> list[complex]:
-    """Eigenvalues of ``A`` in the closed right half plane that ``B`` cannot move (PBH test)."""
+def _uncontrollable_modes(A: np.ndarray, B: np.ndarray, tol: float, scale: float) -> list[complex]:
+    """Eigenvalues of ``A`` in the closed right half plane that ``B`` cannot move (PBH test).
+
+    A mode counts as immovable when the smallest singular value of
+    ``[A - lam I, B]`` is at most ``1e-9 scale``; repeated eigenvalues (equal
+    to the last bit) are tested once.
+    """
     n = A.shape[0]
     bad = []
-    scale = max(1.0, float(np.linalg.norm(A, 1)), float(np.linalg.norm(B, 1)))
+    tested: dict[complex, bool] = {}
     for lam in np.linalg.eigvals(A):
         if lam.real < -tol * max(1.0, abs(lam)):
             continue
-        pbh = np.hstack([A - lam * np.eye(n), B])
-        sv = np.linalg.svd(pbh, compute_uv=False)
-        if sv[-1] <= 1e-9 * scale:
-            bad.append(complex(lam))
+        key = complex(lam)
+        if key not in tested:
+            pbh = np.hstack([A - lam * np.eye(n), B])
+            sv = np.linalg.svd(pbh, compute_uv=False)
+            tested[key] = bool(sv[-1] <= 1e-9 * scale)
+        if tested[key]:
+            bad.append(key)
     return bad
 
 
+def _pbh_scale(A: np.ndarray, B: np.ndarray) -> float:
+    return max(1.0, float(np.linalg.norm(A, 1)), float(np.linalg.norm(B, 1)))
+
+
 def check_stabilisable_detectable(sys: Matrices, name: str, tol: float = 1e-9) -> None:
-    """Raise ValueError if ``sys`` has an unstabilisable or undetectable mode."""
+    """Raise ValueError if ``sys`` has an unstabilisable or undetectable mode.
+
+    The PBH test runs on each decoupled part (:func:`components`; equal parts
+    once), with the whole realisation's scale: the rank of ``[A - lam I, B]``
+    is the sum of the parts' ranks, so the verdict is the whole system's.
+    """
     if not sys.nstates:
         return
-    bad = _uncontrollable_modes(sys.A, sys.B, tol)
+    parts = [part for part in components(sys) if part[0].size]
+    A, B, C = sys.A, sys.B, sys.C
+    control_scale, observe_scale = _pbh_scale(A, B), _pbh_scale(A.T, C.T)
+
+    def immovable(part: Matrices) -> tuple[list[complex], list[complex]]:
+        return (
+            _uncontrollable_modes(part.A, part.B, tol, control_scale),
+            _uncontrollable_modes(part.A.T, part.C.T, tol, observe_scale),
+        )
+
+    found = solve_parts(sys, parts, immovable)
+    bad = [lam for uncontrollable, _ in found for lam in uncontrollable]
     if bad:
         raise ValueError(
             f"{name} is not stabilisable: modes {np.round(bad, 6)} cannot be moved by the input"
         )
-    bad = _uncontrollable_modes(sys.A.T, sys.C.T, tol)
+    bad = [lam for _, unobservable in found for lam in unobservable]
     if bad:
         raise ValueError(
             f"{name} is not detectable: modes {np.round(bad, 6)} are invisible at the output"

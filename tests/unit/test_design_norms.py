@@ -12,7 +12,6 @@ from companion.design import hinf_norm, loopshape
 from companion.design._matrices import Matrices, components
 from companion.design.analysis import split_closed_loop
 from companion.design.ffb import ffb_controller
-from companion.design.norms import _connected
 from tests.unit._random_systems import random_stable
 
 
@@ -134,25 +133,39 @@ def _sparse_realisation(seed: int, n: int, density: float) -> Matrices:
     return Matrices(A, B, C, D)
 
 
+def _scipy_part_count(sys: Matrices) -> int:
+    """Connected components of the realisation's graph by scipy (states, inputs, outputs)."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n, m, p = sys.nstates, sys.ninputs, sys.noutputs
+    pattern = np.zeros((n + m + p,) * 2, dtype=bool)
+    pattern[:n, :n] = sys.A != 0
+    pattern[:n, n : n + m] = sys.B != 0
+    pattern[n + m :, :n] = sys.C != 0
+    pattern[n + m :, n : n + m] = sys.D != 0
+    return int(connected_components(csr_matrix(pattern), directed=False)[0])
+
+
 @pytest.mark.parametrize("seed", range(12))
-def test_connectivity_test_agrees_with_graph_components(seed: int) -> None:
-    # The cheap test that skips the search for decoupled parts against scipy's
-    # connected components (of the same exact-zero pattern); chains need many steps.
+def test_decoupled_parts_agree_with_scipy_graph_components(seed: int) -> None:
+    # The parts the norm is split into against scipy's connected components of the
+    # same exact-zero pattern; long chains need many label-propagation passes.
     rng = np.random.default_rng(seed)
     n = int(rng.integers(16, 60))
     for density in (0.0, 0.02, 0.06, 0.3):
         sys = _sparse_realisation(seed, n, density)
-        assert _connected(sys) == (len(components(sys)) == 1)
+        assert len(components(sys)) == _scipy_part_count(sys)
     chain = Matrices(
         np.diag(np.ones(n - 1), -1) - np.eye(n),
         np.eye(n, 1),
         np.eye(1, n, n - 1),
         np.zeros((1, 1)),
     )
-    assert _connected(chain)  # diameter n + 1: the repeated squaring finishes it
+    assert len(components(chain)) == 1  # diameter n + 1
     split = Matrices(chain.A.copy(), chain.B, chain.C, chain.D)
     split.A[n // 2, n // 2 - 1] = 0.0  # two chains, the output on the second
-    assert not _connected(split)
+    assert len(components(split)) == 2 == _scipy_part_count(split)
 
 
 def test_non_finite_statespace_is_rejected_by_name() -> None:
