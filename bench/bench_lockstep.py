@@ -47,7 +47,6 @@ import logging
 import os
 import re
 import statistics
-import struct
 import sys
 import tempfile
 import time
@@ -56,8 +55,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the ffb CLI: before numpy loads BLAS
 
-import numpy as np  # noqa: E402
-
+from bench.machine_speed import REFERENCES, machine_reference_ms  # noqa: E402
 from companion.runtime.config import FailsafeConfig, LinkConfig, LoopConfig  # noqa: E402
 from companion.runtime.loop import Loop  # noqa: E402
 from companion.runtime.plant_process import PlantOptions, PlantProcess  # noqa: E402
@@ -147,34 +145,16 @@ def timed_run(args: argparse.Namespace, vehicle: str, in_process: bool) -> dict[
     return r
 
 
-_REFERENCE_ROW = struct.Struct("<Qfffffff")
 #: a run counts as made at the machine's best speed seen when its reference is within
 #: this factor of the fastest reference of the process
 BEST_SPEED_FACTOR = 1.25
-_REFERENCES: list[float] = []  # every reference timed in this process, ms
-
-
-def machine_reference_ms(repeat: int = 3, iterations: int = 7000) -> float:
-    """CPU ms of a fixed pure-Python workload (the fastest of ``repeat``): the machine's
-    speed for this kind of code right now, to tell a slow machine from a slow loop."""
-    row = _REFERENCE_ROW
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.process_time()
-        acc, store = 0.0, np.zeros(6)
-        for i in range(iterations):
-            acc += row.unpack(row.pack(i, 0.1 * i, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7))[1]
-            store[i % 6] = acc
-        best = min(best, time.process_time() - t0)
-    _REFERENCES.append(best * 1e3)
-    return best * 1e3
 
 
 def _speed_summary(results: list[dict[str, float]]) -> str:
     """The median frame cost of the runs made near the fastest reference of the process
     and of the others (all runs may have been made in a slow period: then the fastest
     reference itself is slow, which its value shows)."""
-    fastest = min(_REFERENCES)
+    fastest = min(REFERENCES)
     limit = BEST_SPEED_FACTOR * fastest
     groups = (
         (

@@ -14,19 +14,20 @@ outermost call. The count is process-wide, not per thread: the thread whose
 call limited it restores it when that call ends, so a call from a second thread
 that overlaps it runs on one BLAS thread while the first call lasts and on the
 caller's count after it; a call that starts while no other is inside limits
-anew. threadpoolctl lets one thread at a time set OpenBLAS's process-wide
-count: while a thread of the caller holds a ``threadpool_limits`` of its own,
-calls from other threads run on the caller's count, unchanged.
+anew.
 
-Cost (measured, ``bench/bench_design.py --threads``): the first call finds the
-libraries (a few ms, once per process); after that about 10 us per outermost
-call, 1 us per nested call, nothing where every library already runs one
-thread (``OPENBLAS_NUM_THREADS=1``, as the ``ffb`` command sets).
+Cost (``bench/bench_design.py`` prints it): the first call finds the libraries
+(a few ms, once per process); after that a get and two sets per library per
+outermost call (about 4 us each on this project's 2-core machine), a counter per
+nested call, only the gets where every library already runs one thread
+(``OPENBLAS_NUM_THREADS=1``, as the ``ffb`` command sets).
 """
 
 from __future__ import annotations
 
+import ctypes
 import functools
+import itertools
 import threading
 from collections.abc import Callable
 from typing import Any, TypeVar
@@ -36,17 +37,52 @@ _F = TypeVar("_F", bound=Callable[..., Any])
 _lock = threading.Lock()
 _owner: int | None = None  # the thread whose call limited the counts
 _owner_depth = 0  # its nesting depth
-_libraries: list[Any] | None = None  # threadpoolctl's per-library controllers, found once
-_restore: list[tuple[Any, int]] = []  # (library, thread count) to set back when the owner leaves
+_libraries: list[_Library] | None = None  # found once
+_restore: list[
+    tuple[_Library, int]
+] = []  # (library, thread count) to set back when the owner leaves
 
 
-def _blas_libraries() -> list[Any]:
+class _Library:
+    """Get and set the thread count of one BLAS library.
+
+    An OpenBLAS built with its own pthreads pool is called directly (its
+    ``openblas_get_num_threads`` and ``openblas_set_num_threads``, with the
+    library's symbol prefix and suffix: about 1 us); any other library through
+    threadpoolctl, which is slower but knows each library's own interface.
+    """
+
+    def __init__(self, controller: Any) -> None:
+        self.controller = controller
+        self.get, self.set = controller.get_num_threads, controller.set_num_threads
+        self.direct = False
+        dynlib = getattr(controller, "dynlib", None)
+        if controller.internal_api == "openblas" and controller.threading_layer == "pthreads":
+            for prefix, suffix in itertools.product(("", "scipy_"), ("", "64_", "_64")):
+                get = getattr(dynlib, f"{prefix}openblas_get_num_threads{suffix}", None)
+                set_ = getattr(dynlib, f"{prefix}openblas_set_num_threads{suffix}", None)
+                if get is not None and set_ is not None:
+                    get.restype, get.argtypes = ctypes.c_int, []
+                    set_.restype, set_.argtypes = None, [ctypes.c_int]
+                    self.get, self.set, self.direct = get, set_, True
+                    break
+
+    def release(self) -> None:
+        """Let other threads set the count through threadpoolctl again (it lets one thread
+        at a time set a process-wide OpenBLAS count, the first to set it, until released)."""
+        release = getattr(self.controller, "clear_controlling_thread", None)
+        if not self.direct and release is not None:
+            release()
+
+
+def _blas_libraries() -> list[_Library]:
     """The BLAS libraries loaded in this process (found on the first call, then kept)."""
     global _libraries
     if _libraries is None:
         from threadpoolctl import ThreadpoolController
 
-        _libraries = list(ThreadpoolController().select(user_api="blas").lib_controllers)
+        controllers = ThreadpoolController().select(user_api="blas").lib_controllers
+        _libraries = [_Library(c) for c in controllers]
     return _libraries
 
 
@@ -56,9 +92,9 @@ def _enter() -> None:
     with _lock:
         if _owner is None:
             for lib in _blas_libraries():
-                count = lib.get_num_threads()
+                count = lib.get()
                 if count is not None and count != 1:
-                    lib.set_num_threads(1)
+                    lib.set(1)
                     _restore.append((lib, count))
             _owner, _owner_depth = me, 0
         if _owner == me:
@@ -74,18 +110,9 @@ def _exit() -> None:
         if _owner_depth == 0:
             while _restore:
                 lib, count = _restore.pop()
-                lib.set_num_threads(count)
-            for lib in _blas_libraries():
-                _release(lib)
+                lib.set(count)
+                lib.release()
             _owner = None
-
-
-def _release(lib: Any) -> None:
-    """Let other threads set ``lib``'s count again (threadpoolctl lets only one thread at a
-    time set a process-wide OpenBLAS count, the first to set it, until it is released)."""
-    release = getattr(lib, "clear_controlling_thread", None)
-    if release is not None:
-        release()
 
 
 def one_blas_thread(fn: _F) -> _F:
@@ -104,4 +131,4 @@ def one_blas_thread(fn: _F) -> _F:
 
 def blas_thread_counts() -> list[int | None]:
     """Current thread count of each BLAS library loaded (for tests and benchmarks)."""
-    return [lib.get_num_threads() for lib in _blas_libraries()]
+    return [lib.get() for lib in _blas_libraries()]

@@ -166,17 +166,19 @@ def components(sys: Matrices) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]
     count, labels = _connected_components(pattern)
     if count == 1:
         return [(np.arange(n), np.arange(m), np.arange(p))]
-    index = np.arange(size)
+    members = np.argsort(labels, kind="stable")  # by component, ascending within each
+    # in each component's run of members: its states, then its inputs, then its outputs
+    counts = zip(
+        np.bincount(labels[:n], minlength=count).tolist(),
+        np.bincount(labels[n : n + m], minlength=count).tolist(),
+        np.bincount(labels[n + m :], minlength=count).tolist(),
+    )
     parts = []
-    for k in range(count):
-        members = index[labels == k]
-        parts.append(
-            (
-                members[members < n],
-                members[(members >= n) & (members < n + m)] - n,
-                members[members >= n + m] - n - m,
-            )
-        )
+    start = 0
+    for n_k, m_k, p_k in counts:
+        i, j, end = start + n_k, start + n_k + m_k, start + n_k + m_k + p_k
+        parts.append((members[start:i], members[i:j] - n, members[j:end] - n - m))
+        start = end
     return parts
 
 
@@ -190,8 +192,10 @@ def _connected_components(pattern: np.ndarray) -> tuple[int, np.ndarray]:
     component. A few vectorised passes (on a chain their number grows with the
     logarithm of its length), no loop over the nodes.
     """
-    rows, cols = np.nonzero(pattern | pattern.T)
-    labels = np.arange(pattern.shape[0])
+    size = pattern.shape[0]
+    one_way = np.divmod(np.flatnonzero(pattern), size)  # as np.nonzero, faster on 2-D
+    rows, cols = np.concatenate(one_way), np.concatenate(one_way[::-1])
+    labels = np.arange(size)
     while True:
         lowest = labels.copy()
         np.minimum.at(lowest, rows, labels[cols])
@@ -199,8 +203,8 @@ def _connected_components(pattern: np.ndarray) -> tuple[int, np.ndarray]:
         if np.array_equal(lowest, labels):
             break
         labels = lowest
-    roots, numbered = np.unique(labels, return_inverse=True)
-    return len(roots), numbered
+    roots = labels == np.arange(size)
+    return int(roots.sum()), (np.cumsum(roots) - 1)[labels]
 
 
 PartKey = tuple[tuple[int, ...], bytes]
@@ -244,10 +248,10 @@ def subsystem(
 ) -> Matrices:
     """The realisation restricted to the given states, inputs and outputs."""
     return Matrices(
-        sys.A[np.ix_(states, states)],
-        sys.B[np.ix_(states, inputs)],
-        sys.C[np.ix_(outputs, states)],
-        sys.D[np.ix_(outputs, inputs)],
+        sys.A[states[:, None], states],  # as np.ix_, without its per-call checks
+        sys.B[states[:, None], inputs],
+        sys.C[outputs[:, None], states],
+        sys.D[outputs[:, None], inputs],
     )
 
 
@@ -259,9 +263,9 @@ def assemble(parts: list[tuple[Matrices, np.ndarray, np.ndarray]], m: int, p: in
     row = 0
     for part, inputs, outputs in parts:
         k = part.nstates
-        B[np.ix_(np.arange(row, row + k), inputs)] = part.B
-        C[np.ix_(outputs, np.arange(row, row + k))] = part.C
-        D[np.ix_(outputs, inputs)] = part.D
+        B[row : row + k, inputs] = part.B
+        C[outputs, row : row + k] = part.C
+        D[outputs[:, None], inputs] = part.D
         row += k
     return Matrices(A, B, C, D)
 

@@ -183,13 +183,13 @@ def _reduce_descriptor(E, Ak, Bk, Ck, Dk, scale: float) -> Matrices:
     removed = 0
     done: dict[PartKey, tuple[Matrices, int]] = {}  # equal parts reduced once
     for states, inputs, outputs in parts:
-        sub = np.ix_(states, states)
+        rows = states[:, None]
         arrays = (
-            E[sub],
-            Ak[sub],
-            Bk[np.ix_(states, inputs)],
-            Ck[np.ix_(outputs, states)],
-            Dk[np.ix_(outputs, inputs)],
+            E[rows, states],
+            Ak[rows, states],
+            Bk[rows, inputs],
+            Ck[outputs[:, None], states],
+            Dk[outputs[:, None], inputs],
         )
         key = part_key(*arrays)
         if key not in done:

@@ -76,7 +76,7 @@ def _blockwise(P: Matrices, solve: Callable[[Matrices], np.ndarray]) -> np.ndarr
     X = np.zeros((n, n))
     parts = [part for part in parts if part[0].size]  # parts without states add nothing
     for (states, _, _), Xk in zip(parts, solve_parts(P, parts, solve)):
-        X[np.ix_(states, states)] = Xk
+        X[states[:, None], states] = Xk
     return X
 
 
