@@ -133,24 +133,16 @@ def bench_norms(repeat: int) -> float:
         f"{'hinf_norm':>20}{'ab13dd':>20}"
     )
     worst = 0.0
-    for name, ex in EXAMPLES.items():
-        design = loopshape(ex.plant, ex.W1, ex.W2)
-        for mode in ("ffb", "fb"):
-            ctrl = ffb_controller(design, mode=mode)
-            for co in ("shaped", "physical"):
-                cl = ctrl.closed_loop_matrices(co)
-                for label, G in zip(("T_ry", "T_ru"), split_closed_loop(cl, ctrl.noutputs)):
-                    Gs = G.to_statespace()
-                    t_ours, t_ref, (ours, _), ref = _timeit_pair(
-                        lambda: hinf_norm(Gs, TOL), lambda: ct.norm(Gs, "inf", tol=TOL), repeat
-                    )
-                    ratio = t_ours / t_ref
-                    worst = max(worst, ratio)
-                    print(
-                        f"{name + ' ' + mode + ' ' + co + ' ' + label:<34}{G.nstates:>7}"
-                        f"{t_ours * 1e3:>14.2f}{t_ref * 1e3:>11.2f}{ratio:>7.2f}"
-                        f"{ours:>20.12g}{float(ref):>20.12g}"
-                    )
+    for label, states, Gs in _loops():
+        t_ours, t_ref, (ours, _), ref = _timeit_pair(
+            lambda: hinf_norm(Gs, TOL), lambda: ct.norm(Gs, "inf", tol=TOL), repeat
+        )
+        ratio = t_ours / t_ref
+        worst = max(worst, ratio)
+        print(
+            f"{label:<34}{states:>7}{t_ours * 1e3:>14.2f}{t_ref * 1e3:>11.2f}{ratio:>7.2f}"
+            f"{ours:>20.12g}{float(ref):>20.12g}"
+        )
     print(f"worst ratio hinf_norm / ab13dd: {worst:.3f} (target <= 1)")
     return worst
 
