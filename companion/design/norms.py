@@ -152,20 +152,51 @@ def _norm_of_part(sys: Matrices, rtol: float) -> tuple[float, float]:
     A, B, C, D = sys
     if sys.nstates == 0:
         return _sigma_max_matrix(D), math.inf
-    poles = _eigenvalues(A)
+    # Both routes get the balanced realisation: on a badly scaled one ab13dd can miss the
+    # global peak and return a lower local one (entries of A spread over 1e-2..1e3).
+    balanced = _balanced(sys)
+    schur = _real_schur(balanced)
+    poles = schur[1] if schur is not None else _eigenvalues(A)
     margin = _axis_margin(poles)
     if margin <= UNSTABLE_MARGIN:
         return math.inf, math.nan
     if not B.any() or not C.any():
         return _sigma_max_matrix(D), math.inf
-    # Both routes get the balanced realisation: on a badly scaled one ab13dd can miss the
-    # global peak and return a lower local one (entries of A spread over 1e-2..1e3).
-    sys = _balanced(sys)
     if margin > NEAR_AXIS:
-        result = _slicot_norm(sys, rtol)
+        result = _slicot_norm(schur[0] if schur is not None else balanced, rtol)
         if result is not None:
             return result
-    return _hamiltonian_norm(sys, rtol, poles, _sigma_max_matrix(D))
+    # near the axis (or ab13dd failed): the poles as the Hamiltonian iteration has always had them
+    return _hamiltonian_norm(balanced, rtol, _eigenvalues(A), _sigma_max_matrix(D))
+
+
+def _real_schur(sys: Matrices) -> tuple[Matrices, np.ndarray] | None:
+    """The realisation in real Schur coordinates and its poles; ``None`` if LAPACK fails.
+
+    ``A = Z T Z'`` with ``Z`` orthogonal and ``T`` upper quasi-triangular (LAPACK
+    ``dgees``): ``(T, Z'B, CZ, D)`` has the same transfer function, its poles are
+    the diagonal blocks' eigenvalues, and ``ab13dd`` skips its own eigenvalue
+    iteration on it (its permutation step isolates the triangular part). One
+    Schur decomposition costs little more than the eigenvalues alone, so the
+    stability check and the norm share it instead of each computing the poles.
+    """
+    A, B, C, D = sys
+    n = A.shape[0]
+    T, _sdim, wr, wi, Z, _work, info = sla.lapack.dgees(
+        _no_sorting, A, compute_v=1, sort_t=0, lwork=_SCHUR_LWORK_PER_STATE * max(n, 1)
+    )
+    if info != 0:
+        return None
+    poles = wr + 1j * wi if wi.any() else wr
+    return Matrices(T, Z.T @ B, C @ Z, D), poles
+
+
+#: ``dgees`` workspace per state (its blocked Hessenberg reduction and QR iteration).
+_SCHUR_LWORK_PER_STATE = 64
+
+
+def _no_sorting(wr: float, wi: float) -> bool:  # dgees's ``select`` (unused: no sorting)
+    return False
 
 
 def _hamiltonian_or_inf(sys: Matrices, rtol: float) -> tuple[float, float]:
