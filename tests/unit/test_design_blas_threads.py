@@ -3,19 +3,20 @@
 from __future__ import annotations
 
 import importlib
+import os
 import threading
 
 import numpy as np
 import pytest
-from threadpoolctl import OpenBLASController, threadpool_limits
+from threadpoolctl import OpenBLASController, threadpool_info, threadpool_limits
 
 from companion.design import hinf_norm, loopshape
-from companion.design._blas import blas_thread_counts, one_blas_thread
+from companion.design._blas import _blas_libraries, blas_thread_counts, one_blas_thread
 from companion.vehicles.paper_examples import EXAMPLES
 
-ncf_module = importlib.import_module(
-    "companion.design.ncf"
-)  # the package's ``ncf`` is the function
+# by name: the package's own ``ncf`` attribute is the function, not the module
+ncf_module = importlib.import_module("companion.design.ncf")
+blas_module = importlib.import_module("companion.design._blas")
 
 
 @pytest.fixture
@@ -29,9 +30,24 @@ def two_threads():
         yield
 
 
-def test_numpy_scipy_and_slycot_blas_are_all_found() -> None:
-    # numpy, scipy and slycot each ship their own OpenBLAS: all three must be limited
-    assert len(blas_thread_counts()) >= 3
+def test_the_libraries_found_are_threadpoolctls() -> None:
+    # numpy, scipy and slycot each ship their own OpenBLAS: all three must be limited. The
+    # dynamic linker's list read directly must find what threadpoolctl's search finds.
+    found = {os.path.realpath(lib.path) for lib in _blas_libraries()}
+    reference = {
+        os.path.realpath(info["filepath"])
+        for info in threadpool_info()
+        if info["user_api"] == "blas"
+    }
+    assert found == reference
+    assert len(found) >= 3
+
+
+def test_threadpoolctl_serves_where_the_linker_list_is_not_read(monkeypatch) -> None:
+    monkeypatch.setattr(blas_module, "_loaded_libraries", lambda: None)
+    libs = blas_module._find_libraries()
+    assert libs and all(isinstance(lib, blas_module._ThreadpoolctlLibrary) for lib in libs)
+    assert [lib.get() for lib in libs] == blas_thread_counts()
 
 
 def test_loopshape_runs_on_one_thread_and_restores_the_count(two_threads, monkeypatch) -> None:
