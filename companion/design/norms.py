@@ -48,6 +48,11 @@ NEAR_AXIS = 1e-6
 #: Smaller realisations are not searched for decoupled parts (the search costs more than it saves).
 DECOMPOSE_MIN_STATES = 16
 
+#: From this many states ab13dd gets the realisation in Schur coordinates (:func:`_real_schur`);
+#: below, the eigenvalues alone and the balanced realisation cost less (8 states: dgeev 32 us,
+#: dgees 59 us, ab13dd 180 us).
+SCHUR_MIN_STATES = 16
+
 
 def _sigma_max(sys: Matrices, w: float) -> float:
     """``sigma_max(G(jw))`` at one frequency ``w`` (rad/s): one complex solve, one SVD."""
@@ -155,7 +160,7 @@ def _norm_of_part(sys: Matrices, rtol: float) -> tuple[float, float]:
     # Both routes get the balanced realisation: on a badly scaled one ab13dd can miss the
     # global peak and return a lower local one (entries of A spread over 1e-2..1e3).
     balanced = _balanced(sys)
-    schur = _real_schur(balanced)
+    schur = _real_schur(balanced) if sys.nstates >= SCHUR_MIN_STATES else None
     poles = schur[1] if schur is not None else _eigenvalues(A)
     margin = _axis_margin(poles)
     if margin <= UNSTABLE_MARGIN:

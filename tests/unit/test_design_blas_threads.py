@@ -140,3 +140,23 @@ def test_a_call_from_a_worker_thread_restores_the_count(two_threads) -> None:
 def _design_then_counts(ex) -> list[int | None]:
     loopshape(ex.plant, ex.W1, ex.W2)
     return blas_thread_counts()
+
+
+def _design_bits() -> list[bytes]:
+    out = []
+    for name in ("trirotor", "quadrotor"):
+        ex = EXAMPLES[name]
+        design = loopshape(ex.plant, ex.W1, ex.W2)
+        out += [np.ascontiguousarray(M).tobytes() for M in design._K]
+        out.append(design.factors.X.tobytes())
+    return out
+
+
+def test_a_design_with_two_blas_threads_outside_is_bit_for_bit_the_one_thread_design(
+    two_threads,
+) -> None:
+    # docs/campaigns.md: a session with OpenBLAS's default threads designs what ffb designs
+    with_two = _design_bits()
+    with threadpool_limits(limits=1, user_api="blas"):
+        with_one = _design_bits()
+    assert with_two == with_one
