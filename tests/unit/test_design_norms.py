@@ -12,6 +12,7 @@ from companion.design import hinf_norm, loopshape
 from companion.design._matrices import Matrices, components
 from companion.design.analysis import split_closed_loop
 from companion.design.ffb import ffb_controller
+from companion.design.norms import SCHUR_MIN_STATES
 from tests.unit._random_systems import random_stable
 
 
@@ -86,6 +87,39 @@ def test_badly_scaled_loop_with_two_peaks_gives_the_higher_one() -> None:
     assert gmax > 1.0049  # the grid alone shows the higher peak
     assert value == pytest.approx(gmax, rel=1e-7)
     assert w_peak == pytest.approx(0.1266, rel=2e-2)  # a flat top: 5e-8 in value is 1 % in w
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_larger_random_systems_in_schur_coordinates_match_slicot_and_grid(seed: int) -> None:
+    # From SCHUR_MIN_STATES states on ab13dd gets the realisation in real Schur coordinates.
+    rng = np.random.default_rng(300 + seed)
+    n = int(rng.integers(SCHUR_MIN_STATES, 40))
+    p, m = int(rng.integers(1, 4)), int(rng.integers(1, 4))
+    G = random_stable(300 + seed, n, p, m, with_d=bool(seed % 2))
+    value, w_peak = hinf_norm(G)
+    assert value == pytest.approx(ct.norm(G, "inf", tol=1e-10), rel=1e-8)
+    assert _grid_max(G, np.logspace(-3, 3, 3000)) <= value * (1 + 1e-9)
+    if math.isfinite(w_peak):
+        assert np.linalg.norm(np.atleast_2d(G(1j * w_peak)), 2) == pytest.approx(value, rel=1e-8)
+
+
+def test_badly_scaled_loop_behind_an_all_pass_in_schur_coordinates_gives_the_higher_peak() -> None:
+    # The two-peak loop above in series with a 12-state all-pass (|H(jw)| = 1): one connected
+    # realisation of more than SCHUR_MIN_STATES states with the same norm, 1.0050 at 0.127 rad/s.
+    k, z, p = 981.5783224042968, 0.01138075721375629, 11.536561735047473
+    W1 = ct.ss(ct.tf([k, 2 * k * z, k * z * z], [1.0, 2 * p, p * p]))
+    d = loopshape(ct.ss(ct.tf([1.0], [1.0, 0.0, 0.0, 0.0])), W1)
+    T_ry, _ = split_closed_loop(ffb_controller(d, mode="fb").closed_loop_matrices("physical"), 1)
+    G = T_ry.to_statespace()
+    all_pass = ct.ss(ct.tf(1, 1))
+    for a in np.geomspace(0.05, 500.0, 12):
+        all_pass = all_pass * ct.ss(ct.tf([1.0, -a], [1.0, a]))
+    big = ct.series(all_pass, G)
+    assert big.nstates >= SCHUR_MIN_STATES
+    value, _ = hinf_norm(big)
+    gmax = _grid_max(G, np.linspace(0.10, 0.16, 6001))
+    assert gmax > 1.0049
+    assert value == pytest.approx(gmax, rel=1e-7)
 
 
 @pytest.mark.slow
