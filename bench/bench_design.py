@@ -28,8 +28,9 @@ Times are CPU time of the measuring process (``time.process_time``: BLAS threads
 spinning for work count, as they cost a shared machine), wall time beside the
 whole design. Beside each figure, the machine's speed: the fixed pure-Python
 reference workload of ``bench/machine_speed.py`` (as ``bench_lockstep.py``),
-timed before and after the measurement, the slower of the two (ms; a larger
-value marks a slower period of a shared machine). The load average is printed.
+timed before and after the measurement, the slower of the two (ms of the
+measuring thread's CPU, so that BLAS threads still spinning in the process do
+not count; a larger value marks a slower period of a shared machine). The load average is printed.
 The "after" side also prints the cost of the design core's BLAS thread limit
 (``companion/design/_blas.py``) per call. ``OPENBLAS_CORETYPE``, where set, is
 left as it is and printed.
@@ -184,9 +185,9 @@ def bench_synthesis(repeat: int) -> None:
 
 def _reference_around(fn):
     """``fn()`` with the machine reference timed before and after: (result, slower reference ms)."""
-    before = machine_reference_ms()
+    before = machine_reference_ms(clock=time.thread_time)
     out = fn()
-    return out, max(before, machine_reference_ms())
+    return out, max(before, machine_reference_ms(clock=time.thread_time))
 
 
 def _cpu_median(fn, repeat: int) -> tuple[float, float]:

@@ -203,6 +203,8 @@ def _connected_components(pattern: np.ndarray) -> tuple[int, np.ndarray]:
         if np.array_equal(lowest, labels):
             break
         labels = lowest
+    if not labels.any():  # every node reached node 0: one component (the usual case)
+        return (1 if size else 0), labels
     roots = labels == np.arange(size)
     return int(roots.sum()), (np.cumsum(roots) - 1)[labels]
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from companion.design._matrices import Matrices, components, from_statespace, solve_parts, static
@@ -49,8 +51,9 @@ def as_matrices(sys: object, name: str) -> Matrices:
             f"{name} is discrete-time (dt={sys.dt}); the design works in continuous time"
         )
     mats = from_statespace(sys)
-    for label, mat in zip("ABCD", mats):
-        _check_finite(mat, name, label)
+    if not math.isfinite(sum(float(mat.sum()) for mat in mats)):  # NaN and inf carry to the sum
+        for label, mat in zip("ABCD", mats):
+            _check_finite(mat, name, label)
     return mats
 
 
