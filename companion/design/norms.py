@@ -9,7 +9,10 @@ python-control's ``norm(G, "inf")`` calls), at the same relative tolerance,
 after a diagonal balancing of ``A``: on a badly scaled realisation ``ab13dd``
 can return a lower local peak instead of the global one (a retuned loop of the
 paper's illustration, with ``A`` entries from 1e-2 to 2e3, gave 0.0018 dB for a
-0.0432 dB peak; balanced, it gives the peak to 5e-8). Realisations with a pole
+0.0432 dB peak; balanced, it gives the peak to 5e-8). From ``SCHUR_MIN_STATES``
+states on, the balanced realisation is brought to real Schur coordinates first:
+one ``dgees`` gives both the poles for the stability check and a realisation on
+which ``ab13dd`` skips its own eigenvalue iteration. Realisations with a pole
 closer to the imaginary axis than ``NEAR_AXIS`` (relative), and any ``ab13dd``
 failure, use this module's own
 Hamiltonian iteration (Bruinsma & Steinbuch, 1990), which is exact for those
