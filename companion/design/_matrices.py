@@ -10,7 +10,8 @@ python-control's checks and bookkeeping on every call. They are wrapped into a
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, NamedTuple
+from collections.abc import Callable
+from typing import TYPE_CHECKING, NamedTuple, TypeVar
 
 import numpy as np
 
@@ -165,17 +166,19 @@ def components(sys: Matrices) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]
     count, labels = _connected_components(pattern)
     if count == 1:
         return [(np.arange(n), np.arange(m), np.arange(p))]
-    index = np.arange(size)
+    members = np.argsort(labels, kind="stable")  # by component, ascending within each
+    # in each component's run of members: its states, then its inputs, then its outputs
+    counts = zip(
+        np.bincount(labels[:n], minlength=count).tolist(),
+        np.bincount(labels[n : n + m], minlength=count).tolist(),
+        np.bincount(labels[n + m :], minlength=count).tolist(),
+    )
     parts = []
-    for k in range(count):
-        members = index[labels == k]
-        parts.append(
-            (
-                members[members < n],
-                members[(members >= n) & (members < n + m)] - n,
-                members[members >= n + m] - n - m,
-            )
-        )
+    start = 0
+    for n_k, m_k, p_k in counts:
+        i, j, end = start + n_k, start + n_k + m_k, start + n_k + m_k + p_k
+        parts.append((members[start:i], members[i:j] - n, members[j:end] - n - m))
+        start = end
     return parts
 
 
@@ -183,26 +186,63 @@ def _connected_components(pattern: np.ndarray) -> tuple[int, np.ndarray]:
     """Connected components of the undirected graph with adjacency ``pattern | pattern.T``.
 
     Returns ``(count, labels)``; components are numbered in the order of their
-    lowest node (breadth-first search from each node not yet labelled).
+    lowest node. Every node starts with its own index as its label and takes the
+    smallest label among its neighbours, and the label of its label (pointer
+    jumping), until nothing changes: then each node holds the lowest node of its
+    component. A few vectorised passes (on a chain their number grows with the
+    logarithm of its length), no loop over the nodes.
     """
-    adjacent = pattern | pattern.T
-    size = adjacent.shape[0]
-    labels = np.full(size, -1)
-    count = 0
-    for start in range(size):
-        if labels[start] >= 0:
-            continue
-        labels[start] = count
-        frontier = np.zeros(size, dtype=bool)
-        frontier[start] = True
-        while True:
-            reached = adjacent[frontier].any(axis=0) & (labels < 0)
-            if not reached.any():
-                break
-            labels[reached] = count
-            frontier = reached
-        count += 1
-    return count, labels
+    size = pattern.shape[0]
+    one_way = np.divmod(np.flatnonzero(pattern), size)  # as np.nonzero, faster on 2-D
+    rows, cols = np.concatenate(one_way), np.concatenate(one_way[::-1])
+    labels = np.arange(size)
+    while True:
+        lowest = labels.copy()
+        np.minimum.at(lowest, rows, labels[cols])
+        lowest = lowest[lowest]
+        if np.array_equal(lowest, labels):
+            break
+        labels = lowest
+    if not labels.any():  # every node reached node 0: one component (the usual case)
+        return (1 if size else 0), labels
+    roots = labels == np.arange(size)
+    return int(roots.sum()), (np.cumsum(roots) - 1)[labels]
+
+
+PartKey = tuple[tuple[int, ...], bytes]
+
+
+def part_key(*arrays: np.ndarray) -> PartKey:
+    """A key equal for equal arrays (same shapes, same values bit for bit)."""
+    shapes = tuple(d for a in arrays for d in a.shape)
+    return shapes, b"".join(np.ascontiguousarray(a).tobytes() for a in arrays)
+
+
+_T = TypeVar("_T")
+
+
+def solve_parts(
+    sys: Matrices,
+    parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+    solve: Callable[[Matrices], _T],
+) -> list[_T]:
+    """``solve(subsystem(sys, *part))`` for each part of ``parts`` (see :func:`components`).
+
+    Parts whose realisations are equal bit for bit (identical decoupled
+    channels, as the tri-rotor's six) are solved once and each of them gets
+    that result: what a part would have got from its own solve, up to the last
+    bit (which optimised BLAS kernels may move with the data's alignment in
+    memory).
+    """
+    done: dict[PartKey, _T] = {}
+    out = []
+    for states, inputs, outputs in parts:
+        sub = subsystem(sys, states, inputs, outputs)
+        key = part_key(*sub)
+        if key not in done:
+            done[key] = solve(sub)
+        out.append(done[key])
+    return out
 
 
 def subsystem(
@@ -210,10 +250,10 @@ def subsystem(
 ) -> Matrices:
     """The realisation restricted to the given states, inputs and outputs."""
     return Matrices(
-        sys.A[np.ix_(states, states)],
-        sys.B[np.ix_(states, inputs)],
-        sys.C[np.ix_(outputs, states)],
-        sys.D[np.ix_(outputs, inputs)],
+        sys.A[states[:, None], states],  # as np.ix_, without its per-call checks
+        sys.B[states[:, None], inputs],
+        sys.C[outputs[:, None], states],
+        sys.D[outputs[:, None], inputs],
     )
 
 
@@ -225,9 +265,9 @@ def assemble(parts: list[tuple[Matrices, np.ndarray, np.ndarray]], m: int, p: in
     row = 0
     for part, inputs, outputs in parts:
         k = part.nstates
-        B[np.ix_(np.arange(row, row + k), inputs)] = part.B
-        C[np.ix_(outputs, np.arange(row, row + k))] = part.C
-        D[np.ix_(outputs, inputs)] = part.D
+        B[row : row + k, inputs] = part.B
+        C[outputs, row : row + k] = part.C
+        D[outputs[:, None], inputs] = part.D
         row += k
     return Matrices(A, B, C, D)
 

@@ -9,7 +9,10 @@ python-control's ``norm(G, "inf")`` calls), at the same relative tolerance,
 after a diagonal balancing of ``A``: on a badly scaled realisation ``ab13dd``
 can return a lower local peak instead of the global one (a retuned loop of the
 paper's illustration, with ``A`` entries from 1e-2 to 2e3, gave 0.0018 dB for a
-0.0432 dB peak; balanced, it gives the peak to 5e-8). Realisations with a pole
+0.0432 dB peak; balanced, it gives the peak to 5e-8). From ``SCHUR_MIN_STATES``
+states on, the balanced realisation is brought to real Schur coordinates first:
+one ``dgees`` gives both the poles for the stability check and a realisation on
+which ``ab13dd`` skips its own eigenvalue iteration. Realisations with a pole
 closer to the imaginary axis than ``NEAR_AXIS`` (relative), and any ``ab13dd``
 failure, use this module's own
 Hamiltonian iteration (Bruinsma & Steinbuch, 1990), which is exact for those
@@ -31,7 +34,8 @@ import numpy as np
 import scipy.linalg as sla
 from slycot import ab13dd as _ab13dd
 
-from companion.design._matrices import Matrices, components, freqresp, subsystem
+from companion.design._blas import one_blas_thread
+from companion.design._matrices import Matrices, components, freqresp, solve_parts
 from companion.design.validate import as_matrices
 
 if TYPE_CHECKING:
@@ -46,6 +50,11 @@ NEAR_AXIS = 1e-6
 
 #: Smaller realisations are not searched for decoupled parts (the search costs more than it saves).
 DECOMPOSE_MIN_STATES = 16
+
+#: From this many states ab13dd gets the realisation in Schur coordinates (:func:`_real_schur`);
+#: below, the eigenvalues alone and the balanced realisation cost less (8 states: dgeev 32 us,
+#: dgees 59 us, ab13dd 180 us).
+SCHUR_MIN_STATES = 16
 
 
 def _sigma_max(sys: Matrices, w: float) -> float:
@@ -74,47 +83,6 @@ def _sigma_max_matrix(G: np.ndarray) -> float:
     if not G.size:
         return 0.0
     return float(np.linalg.svd(G, compute_uv=False)[0])
-
-
-def _connected(sys: Matrices) -> bool:
-    """Whether the states, inputs and outputs form one connected graph (see :func:`components`).
-
-    The same graph as :func:`components` (edges: the exactly nonzero entries of
-    ``A``, ``B``, ``C``, ``D``), searched from the first node: a few
-    breadth-first steps (matrix-vector products with the adjacency matrix),
-    then, for long paths, repeated squaring of the adjacency matrix, until
-    the node reaches all others or its reachable set stops growing. A few
-    small matrix products: much cheaper than listing the components of a
-    realisation that has only one (the usual case).
-    """
-    A, B, C, D = sys
-    n, m, p = A.shape[0], B.shape[1], C.shape[0]
-    size = n + m + p
-    adj = np.zeros((size, size))
-    adj[:n, :n] = A != 0
-    adj[:n, n : n + m] = B != 0
-    adj[n + m :, :n] = C != 0
-    adj[n + m :, n : n + m] = D != 0
-    adj += adj.T
-    adj.flat[:: size + 1] = 1.0
-    # A few breadth-first steps from node 0 (enough for the usual small diameters) ...
-    reached = adj[0] > 0
-    for _ in range(4):
-        if reached.all():
-            return True
-        grown = adj @ reached > 0
-        if np.array_equal(grown, reached):
-            return False
-        reached = grown
-    # ... then repeated squaring: after k squarings, paths of up to 2^k edges.
-    reach = adj > 0
-    while not reach[0].all():
-        grown = (adj @ adj) > 0
-        if np.array_equal(grown, reach):
-            return False
-        reach = grown
-        adj = grown.astype(float)
-    return True
 
 
 def _eigenvalues(A: np.ndarray) -> np.ndarray:
@@ -160,13 +128,15 @@ def _imag_axis_frequencies(sys: Matrices, gamma: float) -> np.ndarray:
     return w
 
 
+@one_blas_thread
 def hinf_norm_matrices(
     sys: Matrices, rtol: float = 1e-10, method: Method = "auto"
 ) -> tuple[float, float]:
     """``(||G||_inf, peak frequency in rad/s)`` of a realisation; see :func:`hinf_norm`.
 
     A direct sum of decoupled parts (exact zeros, :func:`components`) is the
-    largest of its parts' norms, each computed on its own (smaller) realisation.
+    largest of its parts' norms, each computed on its own (smaller) realisation
+    (equal parts once, :func:`companion.design._matrices.solve_parts`).
     ``method="hamiltonian"`` always uses the Hamiltonian iteration (results that
     do not depend on SLICOT's tolerance handling, as in the retuning search).
     """
@@ -174,13 +144,11 @@ def hinf_norm_matrices(
         return _hamiltonian_or_inf(sys, rtol)
     if method != "auto":
         raise ValueError(f"method must be 'auto' or 'hamiltonian', got {method!r}")
-    decompose = sys.nstates >= DECOMPOSE_MIN_STATES and not _connected(sys)
-    parts = components(sys) if decompose else []
+    parts = components(sys) if sys.nstates >= DECOMPOSE_MIN_STATES else []
     if len(parts) <= 1:
         return _norm_of_part(sys, rtol)
     best = (0.0, 0.0)
-    for states, inputs, outputs in parts:
-        value, w = _norm_of_part(subsystem(sys, states, inputs, outputs), rtol)
+    for value, w in solve_parts(sys, parts, lambda part: _norm_of_part(part, rtol)):
         if not math.isfinite(value):
             return math.inf, math.nan
         if value > best[0]:
@@ -192,20 +160,51 @@ def _norm_of_part(sys: Matrices, rtol: float) -> tuple[float, float]:
     A, B, C, D = sys
     if sys.nstates == 0:
         return _sigma_max_matrix(D), math.inf
-    poles = _eigenvalues(A)
+    # Both routes get the balanced realisation: on a badly scaled one ab13dd can miss the
+    # global peak and return a lower local one (entries of A spread over 1e-2..1e3).
+    balanced = _balanced(sys)
+    schur = _real_schur(balanced) if sys.nstates >= SCHUR_MIN_STATES else None
+    poles = schur[1] if schur is not None else _eigenvalues(A)
     margin = _axis_margin(poles)
     if margin <= UNSTABLE_MARGIN:
         return math.inf, math.nan
     if not B.any() or not C.any():
         return _sigma_max_matrix(D), math.inf
-    # Both routes get the balanced realisation: on a badly scaled one ab13dd can miss the
-    # global peak and return a lower local one (entries of A spread over 1e-2..1e3).
-    sys = _balanced(sys)
     if margin > NEAR_AXIS:
-        result = _slicot_norm(sys, rtol)
+        result = _slicot_norm(schur[0] if schur is not None else balanced, rtol)
         if result is not None:
             return result
-    return _hamiltonian_norm(sys, rtol, poles, _sigma_max_matrix(D))
+    # near the axis (or ab13dd failed): the poles as the Hamiltonian iteration has always had them
+    return _hamiltonian_norm(balanced, rtol, _eigenvalues(A), _sigma_max_matrix(D))
+
+
+def _real_schur(sys: Matrices) -> tuple[Matrices, np.ndarray] | None:
+    """The realisation in real Schur coordinates and its poles; ``None`` if LAPACK fails.
+
+    ``A = Z T Z'`` with ``Z`` orthogonal and ``T`` upper quasi-triangular (LAPACK
+    ``dgees``): ``(T, Z'B, CZ, D)`` has the same transfer function, its poles are
+    the diagonal blocks' eigenvalues, and ``ab13dd`` skips its own eigenvalue
+    iteration on it (its permutation step isolates the triangular part). One
+    Schur decomposition costs little more than the eigenvalues alone, so the
+    stability check and the norm share it instead of each computing the poles.
+    """
+    A, B, C, D = sys
+    n = A.shape[0]
+    T, _sdim, wr, wi, Z, _work, info = sla.lapack.dgees(
+        _no_sorting, A, compute_v=1, sort_t=0, lwork=_SCHUR_LWORK_PER_STATE * max(n, 1)
+    )
+    if info != 0:
+        return None
+    poles = wr + 1j * wi if wi.any() else wr
+    return Matrices(T, Z.T @ B, C @ Z, D), poles
+
+
+#: ``dgees`` workspace per state (its blocked Hessenberg reduction and QR iteration).
+_SCHUR_LWORK_PER_STATE = 64
+
+
+def _no_sorting(wr: float, wi: float) -> bool:  # dgees's ``select`` (unused: no sorting)
+    return False
 
 
 def _hamiltonian_or_inf(sys: Matrices, rtol: float) -> tuple[float, float]:
@@ -320,6 +319,7 @@ def _polish(sys: Matrices, gamma: float, w_peak: float) -> tuple[float, float]:
     return gamma, w_peak
 
 
+@one_blas_thread
 def hinf_norm(G: ct.StateSpace, rtol: float = 1e-10) -> tuple[float, float]:
     """H-infinity norm of ``G`` and the frequency where it is attained.
 
