@@ -34,6 +34,9 @@ from companion.telemetry.config import TelemetryConfig, open_session
 
 log = logging.getLogger(__name__)
 
+#: a closing bus stops waiting for a recorder that recorded nothing new for this long, s
+STALL_S = 1.0
+
 
 @dataclass
 class BusStats:
@@ -121,7 +124,10 @@ class TelemetryBus:
         )
         self._maxlen = self.config.queue_size
         self._drop_oldest = self.config.overflow == "drop_oldest"
-        self._wake = threading.Event()
+        # held while the publisher thread sleeps; publish() releases it to wake the thread
+        self._signal = threading.Lock()
+        self._signal.acquire()
+        self._idle = False  # the publisher thread has drained the queue and sleeps
         self._lock = threading.Lock()
         self._closing = False
         self._closed = False
@@ -195,6 +201,12 @@ class TelemetryBus:
                         pass
                 q.append((topic, seq, t, time.time(), fields))
                 self._enqueued += 1
+            if self._idle:  # the first message since the publisher thread ran out of work
+                self._idle = False
+                try:
+                    self._signal.release()
+                except RuntimeError:  # already released by another publishing thread
+                    pass
         except Exception as exc:  # never raise into the control loop
             self._fail(topic, f"publish({topic!r}) failed: {exc!r}")
 
@@ -211,13 +223,15 @@ class TelemetryBus:
     # ------------------------------------------------------ publisher thread
 
     def _run(self) -> None:
-        # Polls rather than being woken by publish(): waking this thread from
-        # the loop thread made the two contend for the GIL right inside the
-        # loop's publish burst (p99 of publish() doubled in the bench).
+        # Sleeps on a lock that publish() releases when it queues the first message
+        # after this thread ran out of work: one release per burst of the loop, no
+        # polling delay. This thread wants the GIL only then, and gets it when the
+        # loop thread next blocks (waiting for the next frame), so it does not cut
+        # into the loop's publish burst.
         q = self._queue
-        interval = self.config.flush_interval_s
+        signal = self._signal
+        patience = self.config.flush_interval_s
         while True:
-            self._wake.wait(interval)
             while q:
                 try:
                     topic, seq, t, wall, fields = q.popleft()
@@ -230,8 +244,16 @@ class TelemetryBus:
                     self._last_sent[topic] = seq
                 except Exception as exc:
                     self._fail(topic, f"encoding or sending seq {seq} failed: {exc!r}")
-            if self._closing and not q:
-                return
+            if self._closing:
+                if not q:
+                    return
+                continue
+            self._idle = True
+            if q:  # queued between the drain and the flag: no release is coming for it
+                self._idle = False
+                continue
+            signal.acquire(timeout=patience)
+            self._idle = False
 
     # -------------------------------------------------------------- design
 
@@ -270,21 +292,27 @@ class TelemetryBus:
             dict(self._seq),
         )
 
-    def close(self, timeout_s: float = 2.0) -> None:
+    def close(self, timeout_s: float = 20.0) -> None:
         """Send what is queued, wait for the recorders to have it, then undeclare and close.
 
-        Both waits together take at most ``timeout_s`` (s). A message put to
-        Zenoh can still be on its way when the session closes, and closing
-        drops it; with reliable transport the bus therefore asks every
-        recorder (:data:`schema.FLUSH_TOPIC`) with the last sequence number
-        it sent on each topic, and closes once each has answered, which a
-        recorder does when it has recorded up to those numbers.
+        Closing a Zenoh session drops what is still on its way (queued in the
+        session, in flight on the link, or received but not yet handed to the
+        subscriber's callback: measured, a subscriber 2 s behind lost the last
+        third of a burst). With reliable transport the bus therefore asks every
+        recorder (:data:`schema.FLUSH_TOPIC`) with the last sequence number it
+        sent on each topic, and closes once each has answered that it has
+        recorded up to those numbers. A recorder that is catching up is waited
+        for; one that recorded nothing new for :data:`STALL_S` is given up on
+        (named in a warning). All of it takes at most ``timeout_s`` (s).
         """
         if self._closed:
             return
         deadline = time.monotonic() + timeout_s
         self._closing = True
-        self._wake.set()  # only close() sets it: ends the poll wait at once
+        try:
+            self._signal.release()  # ends the publisher thread's sleep at once
+        except RuntimeError:
+            pass
         self._thread.join(timeout_s)
         if self._thread.is_alive():
             log.warning(
@@ -293,7 +321,7 @@ class TelemetryBus:
                 timeout_s,
             )
         elif self.config.reliable:
-            self._await_recorders(deadline - time.monotonic())
+            self._await_recorders(deadline, timeout_s)
         self._closed = True
         for ent in (*self._publishers.values(), self._queryable):
             if ent is not None:
@@ -313,39 +341,58 @@ class TelemetryBus:
             st.errors,
         )
 
-    def _await_recorders(self, timeout_s: float) -> None:
-        """Ask every recorder of this vehicle to confirm; wait at most ``timeout_s`` (s)."""
+    def _await_recorders(self, deadline: float, timeout_s: float) -> None:
+        """Ask every recorder of this vehicle to confirm, again while they catch up.
+
+        One round asks with a wait of at most :data:`STALL_S` (s); the rounds go
+        on while a recorder that has not all yet received more than in the round
+        before, until ``deadline`` (monotonic s; ``timeout_s`` after close began).
+        """
         if self.session is None or not self._last_sent:
             return
-        timeout_s = max(timeout_s, 0.05)
-        request = schema.encode_flush_request(dict(self._last_sent), wait_s=0.9 * timeout_s)
-        try:
-            replies = self.session.get(
-                schema.key(self.vehicle_id, schema.FLUSH_TOPIC),
-                target=zenoh.QueryTarget.ALL,
-                consolidation=zenoh.ConsolidationMode.NONE,
-                payload=request,
-                timeout=timeout_s,
-            )
-            failed = []
-            for reply in replies:
-                if reply.err is not None:
-                    failed.append(reply.err.payload.to_string())
-                elif reply.ok is not None:
-                    answer = schema.decode_flush_reply(reply.ok.payload.to_bytes())
-                    if not answer["complete"]:
-                        failed.append(f"it has {answer['received']} messages, not all")
-        except Exception as exc:  # a session closed under us
-            log.warning("telemetry %s: recorders not asked to confirm: %r", self.vehicle_id, exc)
-            return
-        if failed:
-            log.warning(
-                "telemetry %s: a recorder did not confirm within %.1f s (%s); "
-                "the end of this run may be missing from its recording",
-                self.vehicle_id,
-                timeout_s,
-                ", ".join(failed),
-            )
+        key = schema.key(self.vehicle_id, schema.FLUSH_TOPIC)
+        last = dict(self._last_sent)
+        progress = -1
+        while True:
+            remaining = max(deadline - time.monotonic(), 0.05)
+            wait_s = min(STALL_S, 0.9 * remaining)
+            try:
+                replies = self.session.get(
+                    key,
+                    target=zenoh.QueryTarget.ALL,
+                    consolidation=zenoh.ConsolidationMode.NONE,
+                    payload=schema.encode_flush_request(last, wait_s=wait_s),
+                    timeout=wait_s + min(1.0, 0.1 * remaining),
+                )
+                failed, behind = [], 0
+                for reply in replies:
+                    if reply.err is not None:
+                        failed.append(reply.err.payload.to_string())
+                    elif reply.ok is not None:
+                        answer = schema.decode_flush_reply(reply.ok.payload.to_bytes())
+                        if not answer["complete"]:
+                            failed.append(f"it has {answer['received']} messages, not all")
+                            behind += answer["received"]
+            except Exception as exc:  # a session closed under us
+                log.warning(
+                    "telemetry %s: recorders not asked to confirm: %r", self.vehicle_id, exc
+                )
+                return
+            if not failed:
+                return
+            if time.monotonic() >= deadline:
+                why = f"did not confirm within {timeout_s:.1f} s"
+                break
+            if behind <= progress:
+                why = f"recorded nothing new for {wait_s:.1f} s"
+                break
+            progress = behind
+        log.warning(
+            "telemetry %s: a recorder %s (%s); the end of this run may be missing from its recording",
+            self.vehicle_id,
+            why,
+            ", ".join(failed),
+        )
 
     def __enter__(self) -> TelemetryBus:
         return self

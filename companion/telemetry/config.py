@@ -49,9 +49,10 @@ class TelemetryConfig:
         overflow: what a full queue does: ``"drop_oldest"`` (keep the newest,
             default) or ``"drop_newest"``; either way drops are counted and
             show as sequence gaps downstream.
-        flush_interval_s: the publisher thread drains the queue every this
-            many seconds (it polls; publish() never wakes it), s. Adds up to
-            this much latency.
+        flush_interval_s: the longest the publisher thread sleeps between
+            looks at the queue, s. publish() wakes it as soon as a message is
+            queued after it ran dry, so this adds no latency; it only bounds
+            the effect of a lost wake-up.
         reliable: Zenoh reliable transport with congestion control BLOCK on
             the publisher thread (never the loop thread), so nothing is dropped
             in transit while subscribers keep up. False: best effort and DROP.
@@ -64,7 +65,7 @@ class TelemetryConfig:
     rates_hz: dict[str, float | None] = field(default_factory=dict)
     queue_size: int = 8192
     overflow: str = "drop_oldest"
-    flush_interval_s: float = 0.001
+    flush_interval_s: float = 0.05
     reliable: bool = True
 
     def __post_init__(self) -> None:
