@@ -242,6 +242,110 @@ def bench_publish(steps: int) -> None:
             )
 
 
+# ------------------------------------- 5. publish -> subscriber, before / after
+
+
+class PollingBus(TelemetryBus):
+    """The publisher thread of earlier releases, for the comparison only: it is never
+    woken by publish() and looks at the queue every ``poll_s`` (1 ms)."""
+
+    poll_s = 0.001
+
+    def _run(self) -> None:
+        q = self._queue
+        while True:
+            self._signal.acquire(timeout=self.poll_s)  # close() releases it
+            while q:
+                topic, seq, t, wall, fields = q.popleft()
+                data = schema.encode(schema.make_payload(seq, t, wall, fields))
+                self._publishers[topic].put(data)
+                self._sent += 1
+                self._last_sent[topic] = seq
+            if self._closing and not q:
+                return
+
+
+def _latency_subscriber(port: int, indirect: bool, ready: mp.Event, out: mp.Queue) -> None:
+    """Another process: a plain Zenoh subscriber callback, latency = receive wall - ``wall``."""
+    import zenoh
+
+    sess = open_session(TelemetryConfig.loopback(port, listen=False))
+    lat: list[float] = []
+    seqs: dict[str, list[int]] = {}
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        now = time.time()
+        p = schema.decode(sample.payload.to_bytes())
+        lat.append(now - p["wall"])
+        seqs.setdefault(str(sample.key_expr).rsplit("/", 1)[-1], []).append(p["seq"])
+
+    sub = sess.declare_subscriber(
+        schema.subscription_key(None), zenoh.handlers.Callback(on_sample, indirect=indirect)
+    )
+    ready.set()
+    expected = out.get()  # the parent sends the number of messages it published
+    end = time.monotonic() + 10
+    while len(lat) < expected and time.monotonic() < end:
+        time.sleep(0.01)
+    sub.undeclare()
+    sess.close()
+    out.put({"latency": lat, "seqs": seqs})
+
+
+def _gaps(seqs: dict[str, list[int]]) -> int:
+    """Sequence numbers missing across all topics (each stream starts at 0)."""
+    return sum(max(v) + 1 - len(set(v)) for v in seqs.values() if v)
+
+
+def bench_latency(seconds: float, rate_hz: float = 250.0) -> None:
+    """The loop's topics at ``rate_hz`` (state, reference, error, actuators every step,
+    loop at 10 Hz) for ``seconds``; a subscriber in another process; each way of
+    draining the bus measured with the machine's reference workload around it."""
+    from bench_lockstep import machine_reference_ms
+
+    print(
+        f"\n5. publish() -> subscriber callback in another process (loopback), "
+        f"{rate_hz:.0f} Hz loop, {seconds:.0f} s each; reference = the machine's speed "
+        "(bench_lockstep's pure-Python workload, CPU ms, lower is faster)"
+    )
+    ctx = mp.get_context("spawn")
+    steps = int(seconds * rate_hz)
+    cases = [
+        ("before: drain polled every 1 ms", PollingBus, True),
+        ("after: drain woken by publish()", TelemetryBus, True),
+        ("after, subscriber callback direct", TelemetryBus, False),
+    ]
+    for label, bus_cls, indirect in cases:
+        ref_before = machine_reference_ms()
+        port = free_port()
+        bus = bus_cls("bench-lat", TelemetryConfig.loopback(port, listen=True))
+        ready, out = ctx.Event(), ctx.Queue()
+        proc = ctx.Process(target=_latency_subscriber, args=(port, indirect, ready, out))
+        proc.start()
+        try:
+            ready.wait(20)
+            time.sleep(1.0)
+            d = paced_loop(bus, steps, rate_hz)
+            bus.close(timeout_s=5.0)
+            st = bus.stats()
+            out.put(st.sent)
+            res = out.get(timeout=30)
+        finally:
+            proc.join(10)
+            if proc.is_alive():
+                proc.kill()
+        ref_after = machine_reference_ms()
+        lat = np.asarray(res["latency"]) * 1e6
+        got = len(lat)
+        print(
+            f"   {label:<36} latency p50 {pct(lat, 50):6.0f} us  p99 {pct(lat, 99):6.0f} us  "
+            f"max {lat.max():7.0f} us | publish() p50 {pct(d, 50) * 1e6:4.1f} us  "
+            f"p99 {pct(d, 99) * 1e6:5.1f} us | sent {st.sent}, received {got}, "
+            f"gaps {_gaps(res['seqs'])}, bus drops {st.dropped} | reference "
+            f"{ref_before:.1f} / {ref_after:.1f} ms"
+        )
+
+
 # ------------------------------------------------- 4. recorder throughput
 
 
@@ -310,10 +414,24 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("--quick", action="store_true", help="fewer iterations")
+    ap.add_argument(
+        "--only",
+        choices=("encoding", "publish", "recorder", "latency"),
+        default=None,
+        help="run one section only",
+    )
+    ap.add_argument(
+        "--latency-seconds", type=float, default=10.0, help="length of each latency case, s"
+    )
     args = ap.parse_args()
-    bench_encoding(2000 if args.quick else 20000)
-    bench_publish(1000 if args.quick else 5000)
-    bench_recorder([5000, 10000, 20000, 30000], 2.0 if args.quick else 4.0)
+    if args.only in (None, "encoding"):
+        bench_encoding(2000 if args.quick else 20000)
+    if args.only in (None, "publish"):
+        bench_publish(1000 if args.quick else 5000)
+    if args.only in (None, "recorder"):
+        bench_recorder([5000, 10000, 20000, 30000], 2.0 if args.quick else 4.0)
+    if args.only in (None, "latency"):
+        bench_latency(3.0 if args.quick else args.latency_seconds)
 
 
 if __name__ == "__main__":

@@ -11,9 +11,13 @@ channel ``ffb/<vehicle>/design``. The same flight is also drawn on the
 (:mod:`foxglove_scene`: frame transforms, a 3D scene, plots), so the file opens
 straight into the 3D panel.
 
-The file is chunked (``chunk_size`` bytes, lz4) and every chunk is flushed to
-the OS as soon as it is complete, so a recorder killed mid-run leaves a file
-readable up to its last complete chunk (:func:`read_mcap` reads such files).
+The file is chunked (``chunk_size`` bytes, lz4) and every chunk is handed to
+the OS as soon as it is complete; a chunk is also closed once it is
+``chunk_interval_s`` (0.5 s) old, however few messages it holds. A recorder
+killed mid-run (SIGKILL, no summary written) so leaves a file readable up to
+its last complete chunk, which loses at most the last 0.5 s of messages
+(:func:`read_mcap` reads such files, as does any MCAP reader that reads
+without the summary).
 
 A long recording can be split (``split_size`` bytes or ``split_duration_s``
 seconds of wall time per part): ``RUN.mcap`` becomes ``RUN-0001.mcap``,
@@ -56,6 +60,8 @@ from companion.telemetry.gaps import GapTracker
 log = logging.getLogger(__name__)
 
 DEFAULT_CHUNK_SIZE = 128 * 1024  # bytes of uncompressed messages per chunk
+#: a chunk is written once it is this old (s), full or not: what a SIGKILL can lose
+DEFAULT_CHUNK_INTERVAL_S = 0.5
 _DESIGN_SCHEMA = {
     "title": "ffb.design",
     "type": "object",
@@ -199,6 +205,12 @@ class McapTelemetryWriter:
                 ch = self._channels[topic] = self._writer.register_channel(topic, "json", sid)
             self._writer.add_message(ch, log_time_ns, json.dumps(message).encode(), log_time_ns)
 
+    def close_chunk(self) -> None:
+        """Write the chunk in progress to the file now (nothing if it holds no message)."""
+        with self._lock:
+            if not self._closed:
+                self._writer.flush()
+
     def close(self) -> None:
         """Finish the file (summary, index, footer)."""
         with self._lock:
@@ -225,6 +237,9 @@ class Recorder:
             for in-process recording); not closed by the recorder.
         vehicle: record only this vehicle id (default: all).
         chunk_size: MCAP chunk size, bytes.
+        chunk_interval_s: a chunk is written once it is this old, full or not,
+            s: at most this much of the recording is lost if the recorder is
+            killed (SIGKILL).
         split_size: start a new part once a part holds this many bytes (it
             ends at the first whole chunk past it), bytes.
         split_duration_s: start a new part every this many seconds of wall
@@ -245,6 +260,7 @@ class Recorder:
         session: zenoh.Session | None = None,
         vehicle: str | None = None,
         chunk_size: int = DEFAULT_CHUNK_SIZE,
+        chunk_interval_s: float = DEFAULT_CHUNK_INTERVAL_S,
         split_size: int | None = None,
         split_duration_s: float | None = None,
         duration_s: float | None = None,
@@ -253,6 +269,7 @@ class Recorder:
             ("split_size", split_size),
             ("split_duration_s", split_duration_s),
             ("duration_s", duration_s),
+            ("chunk_interval_s", chunk_interval_s),
         ):
             if value is not None and not value > 0:
                 raise ValueError(f"{name} must be positive, got {value}")
@@ -269,6 +286,9 @@ class Recorder:
         self._given_session = session
         self._session: zenoh.Session | None = None
         self._chunk_size = chunk_size
+        self._chunk_interval_s = chunk_interval_s
+        self._chunker: threading.Thread | None = None
+        self._stopping = threading.Event()
         self._writer: McapTelemetryWriter | None = None
         self._sub: Any = None
         self._flush: Any = None
@@ -299,8 +319,17 @@ class Recorder:
             schema.subscription_key(self.vehicle, schema.FLUSH_TOPIC), self._on_flush
         )
         self._t0 = time.time()
+        self._chunker = threading.Thread(target=self._close_chunks, name="mcap-chunks", daemon=True)
+        self._chunker.start()
         self._query_design(self.vehicle)
         return self
+
+    def _close_chunks(self) -> None:
+        """Write the chunk in progress every ``chunk_interval_s`` (a SIGKILL loses no more)."""
+        while not self._stopping.wait(self._chunk_interval_s):
+            with self._write_lock:
+                if self._writer is not None:
+                    self._writer.close_chunk()
 
     @property
     def split(self) -> bool:
@@ -484,6 +513,9 @@ class Recorder:
                 except Exception:  # the shared session was closed first (bus.close())
                     pass
         self._sub = self._flush = None
+        self._stopping.set()
+        if self._chunker is not None:
+            self._chunker.join(5.0)
         if self._given_session is None and self._session is not None:
             self._session.close()
         self._session = None
