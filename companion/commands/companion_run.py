@@ -303,10 +303,12 @@ class Telemetry:
     def close(self) -> str | None:
         """Close the bus (flushing it) and stop the recorder; returns the recorder's report."""
         report = None
-        if self.bus is not None:
-            self.bus.close()
-        if self.recorder is not None:
-            report = self.recorder.stop().report()
+        try:
+            if self.bus is not None:
+                self.bus.close()
+        finally:  # a second Ctrl-C during the close still finishes the recording
+            if self.recorder is not None:
+                report = self.recorder.stop().report()
         return report
 
 
@@ -358,13 +360,14 @@ def _run(args: argparse.Namespace) -> int:
     if args.check:
         return _check(link, args)
     try:
-        tel = Telemetry(args, args.vehicle)
+        tel = Telemetry(args, args.vehicle, record=args.record)
     except Exception as exc:
         print(f"ffb companion: error: telemetry: {exc}")
         return 2
     try:
         realtime_priority(args, tel)
     except (ValueError, RealtimeError) as exc:
+        tel.close()
         print(f"ffb companion: error: {exc}")
         return 2
     try:
@@ -374,7 +377,9 @@ def _run(args: argparse.Namespace) -> int:
         print(f"ffb companion: error: {exc}")
         return 1
     finally:
-        tel.close()
+        report = tel.close()
+        if report:
+            print(report, flush=True)
     print(format_table(result.summary))
     if args.json:
         write_json(args.json, result.summary)
@@ -481,5 +486,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--trajectory",
         default=None,
         help="helix (tri-rotor default), square (trainer default), hold, or a waypoint FILE.csv",
+    )
+    p.add_argument(
+        "--record",
+        metavar="RUN.mcap",
+        default=None,
+        help="record the run's telemetry to MCAP in this process (every message, on every stop)",
     )
     p.set_defaults(func=_run)
