@@ -655,3 +655,81 @@ def test_close_warns_when_a_recorder_does_not_confirm_in_time(
     finally:
         bus.close()
         rec.stop(design_wait_s=0.1)
+
+
+class _Unseekable(io.RawIOBase):
+    """A file read as a stream (a pipe, a socket): MCAP readers must do without the summary."""
+
+    def __init__(self, path: Path) -> None:
+        self._f = open(path, "rb")  # noqa: SIM115 - closed in close()
+
+    def readable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return False
+
+    def readinto(self, b: Any) -> int:
+        return self._f.readinto(b)
+
+    def close(self) -> None:
+        self._f.close()
+        super().close()
+
+
+def test_record_cli_sigkilled_loses_at_most_its_last_chunk_interval(
+    port: int, tmp_path: Path
+) -> None:
+    """SIGKILL `ffb record` while a slow stream (state at 20 Hz, 128 kB would take seconds
+    to fill a chunk) goes on: the file reads without its summary - with the recorder's
+    reader and with the mcap library's own non-seeking reader - as a gap-free prefix that
+    ends less than 1 s (the 0.5 s chunk interval plus writing) before the kill."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from mcap.exceptions import EndOfFile
+    from mcap.reader import make_reader
+
+    out = tmp_path / "killed-slow.mcap"
+    bus = TelemetryBus("tri-9", TelemetryConfig.loopback(port, listen=True))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "companion.cli", "record", "--out", str(out),
+         "--zenoh-endpoint", f"tcp/127.0.0.1:{port}"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+    )  # fmt: skip
+    try:
+        assert wait_subscribed(bus.session, schema.key("tri-9", "state"), 20)
+        fields = topic_fields(1)["state"]
+        t0 = time.monotonic()
+        k = 0
+        while time.monotonic() - t0 < 3.0:
+            bus.publish("state", k * 0.05, **fields)
+            k += 1
+            time.sleep(0.05)
+        killed_at = time.time()
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(10)
+        bus.close(timeout_s=0.5)
+    rec = read_mcap(out)
+    assert rec.truncated  # no summary: the recorder never finished the file
+    seqs = [m.payload["seq"] for m in rec.messages]
+    assert seqs and seqs == list(range(seqs[0], seqs[0] + len(seqs)))  # gap-free prefix
+    newest = max(m.payload["wall"] for m in rec.messages)
+    assert killed_at - newest < 1.0, f"{killed_at - newest:.2f} s of messages lost"
+    stream = io.BufferedReader(_Unseekable(out))
+    seen = []
+    try:
+        for _schema, channel, message in make_reader(stream).iter_messages(log_time_order=False):
+            if channel.topic == schema.key("tri-9", "state"):
+                seen.append(message.sequence)
+    except EndOfFile:  # the cut end of the file; everything before it was read
+        pass
+    finally:
+        stream.close()
+    assert seen == seqs
