@@ -19,6 +19,13 @@ the recorder keeps up with 20,000 messages/s.
 4. Recorder throughput: another process publishes ``state`` at a fixed rate
    for a few seconds; the recorder (MCAP writer, this process) counts
    messages, gaps and how long after the last publish it caught up.
+5. publish() -> subscriber callback in another process, before and after side
+   by side: the loop's topics at 250 Hz through the publisher thread of earlier
+   releases (drain polled every 1 ms, :class:`PollingBus`, kept here only for
+   the comparison) and through today's (woken by publish()), to a plain
+   callback and to one run on Zenoh's own thread; the cases take turns, with
+   the machine's speed (bench_lockstep's reference workload) and load average
+   beside each. Target: p99 < 300 us, nothing dropped, publish() p99 < 20 us.
 """
 
 from __future__ import annotations
@@ -26,13 +33,16 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
+import os
 import random
 import socket
+import statistics
 import sys
 import tempfile
 import time
 import timeit
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -265,84 +275,110 @@ class PollingBus(TelemetryBus):
                 return
 
 
-def _latency_subscriber(port: int, indirect: bool, ready: mp.Event, out: mp.Queue) -> None:
-    """Another process: a plain Zenoh subscriber callback, latency = receive wall - ``wall``."""
+#: (label, bus class, subscriber callback on a thread of its own) of each latency case
+LATENCY_CASES = (
+    ("before: drain polled every 1 ms", "poll", True),
+    ("after: drain woken by publish()", "woken", True),
+    ("after, callback on Zenoh's thread", "direct", False),
+)
+
+
+def _latency_subscriber(port: int, ready: mp.Event, out: mp.Queue) -> None:
+    """Another process: one plain Zenoh subscriber callback per case (vehicle id
+    ``lat-<case>``); latency = receive wall time - the payload's ``wall``."""
     import zenoh
 
     sess = open_session(TelemetryConfig.loopback(port, listen=False))
-    lat: list[float] = []
-    seqs: dict[str, list[int]] = {}
+    lat: dict[str, list[float]] = {}
+    seqs: dict[tuple[str, str], list[int]] = {}
 
-    def on_sample(sample: zenoh.Sample) -> None:
-        now = time.time()
-        p = schema.decode(sample.payload.to_bytes())
-        lat.append(now - p["wall"])
-        seqs.setdefault(str(sample.key_expr).rsplit("/", 1)[-1], []).append(p["seq"])
+    def handler(case: str) -> Any:
+        got = lat.setdefault(case, [])
 
-    sub = sess.declare_subscriber(
-        schema.subscription_key(None), zenoh.handlers.Callback(on_sample, indirect=indirect)
-    )
+        def on_sample(sample: zenoh.Sample) -> None:
+            now = time.time()
+            p = schema.decode(sample.payload.to_bytes())
+            got.append(now - p["wall"])
+            seqs.setdefault((case, str(sample.key_expr)), []).append(p["seq"])
+
+        return on_sample
+
+    subs = [
+        sess.declare_subscriber(
+            schema.subscription_key(f"lat-{case}"),
+            zenoh.handlers.Callback(handler(case), indirect=indirect),
+        )
+        for _label, case, indirect in LATENCY_CASES
+    ]
     ready.set()
-    expected = out.get()  # the parent sends the number of messages it published
-    end = time.monotonic() + 10
-    while len(lat) < expected and time.monotonic() < end:
+    expected = out.get()  # the parent sends the number of messages it sent per case
+    end = time.monotonic() + 20
+    while time.monotonic() < end and any(len(lat.get(c, [])) < n for c, n in expected.items()):
         time.sleep(0.01)
-    sub.undeclare()
+    for sub in subs:
+        sub.undeclare()
     sess.close()
-    out.put({"latency": lat, "seqs": seqs})
+    gaps = {c: 0 for c in expected}
+    for (c, _key), v in seqs.items():
+        gaps[c] += max(v) + 1 - len(set(v))
+    out.put({"latency": lat, "gaps": gaps})
 
 
-def _gaps(seqs: dict[str, list[int]]) -> int:
-    """Sequence numbers missing across all topics (each stream starts at 0)."""
-    return sum(max(v) + 1 - len(set(v)) for v in seqs.values() if v)
-
-
-def bench_latency(seconds: float, rate_hz: float = 250.0) -> None:
+def bench_latency(seconds: float, rounds: int, rate_hz: float = 250.0) -> None:
     """The loop's topics at ``rate_hz`` (state, reference, error, actuators every step,
-    loop at 10 Hz) for ``seconds``; a subscriber in another process; each way of
-    draining the bus measured with the machine's reference workload around it."""
+    loop at 10 Hz) to a subscriber in another process. The cases take turns, ``rounds``
+    times ``seconds`` each, so that a change in the shared machine's load falls on all of
+    them; the machine's speed is timed around every turn."""
     from bench_lockstep import machine_reference_ms
 
     print(
-        f"\n5. publish() -> subscriber callback in another process (loopback), "
-        f"{rate_hz:.0f} Hz loop, {seconds:.0f} s each; reference = the machine's speed "
-        "(bench_lockstep's pure-Python workload, CPU ms, lower is faster)"
+        f"\n5. publish() -> subscriber callback in another process (loopback), {rate_hz:.0f} Hz "
+        f"loop, {rounds} turns of {seconds:g} s per case; reference = the machine's speed "
+        "(bench_lockstep's pure-Python workload, CPU ms, lower is faster; median of the turns)"
     )
     ctx = mp.get_context("spawn")
-    steps = int(seconds * rate_hz)
-    cases = [
-        ("before: drain polled every 1 ms", PollingBus, True),
-        ("after: drain woken by publish()", TelemetryBus, True),
-        ("after, subscriber callback direct", TelemetryBus, False),
-    ]
-    for label, bus_cls, indirect in cases:
-        ref_before = machine_reference_ms()
-        port = free_port()
-        bus = bus_cls("bench-lat", TelemetryConfig.loopback(port, listen=True))
-        ready, out = ctx.Event(), ctx.Queue()
-        proc = ctx.Process(target=_latency_subscriber, args=(port, indirect, ready, out))
-        proc.start()
-        try:
-            ready.wait(20)
-            time.sleep(1.0)
-            d = paced_loop(bus, steps, rate_hz)
-            bus.close(timeout_s=5.0)
-            st = bus.stats()
-            out.put(st.sent)
-            res = out.get(timeout=30)
-        finally:
-            proc.join(10)
-            if proc.is_alive():
-                proc.kill()
-        ref_after = machine_reference_ms()
-        lat = np.asarray(res["latency"]) * 1e6
-        got = len(lat)
+    port = free_port()
+    session = open_session(TelemetryConfig.loopback(port, listen=True))
+    ready, out = ctx.Event(), ctx.Queue()
+    proc = ctx.Process(target=_latency_subscriber, args=(port, ready, out))
+    proc.start()
+    classes = {"poll": PollingBus, "woken": TelemetryBus, "direct": TelemetryBus}
+    durations: dict[str, list[float]] = {c: [] for _l, c, _i in LATENCY_CASES}
+    refs: dict[str, list[float]] = {c: [] for _l, c, _i in LATENCY_CASES}
+    loads: dict[str, list[float]] = {c: [] for _l, c, _i in LATENCY_CASES}
+    sent = {c: 0 for _l, c, _i in LATENCY_CASES}
+    dropped = dict(sent)
+    try:
+        ready.wait(30)
+        time.sleep(1.0)
+        for _ in range(rounds):
+            for _label, case, _indirect in LATENCY_CASES:
+                bus = classes[case](f"lat-{case}", TelemetryConfig(), session=session)
+                ref = machine_reference_ms()
+                durations[case] += paced_loop(bus, int(seconds * rate_hz), rate_hz)
+                refs[case].append(max(ref, machine_reference_ms()))
+                loads[case].append(os.getloadavg()[0])
+                bus.close(timeout_s=5.0)
+                st = bus.stats()
+                sent[case] += st.sent
+                dropped[case] += st.dropped
+                time.sleep(0.2)
+        out.put(sent)
+        res = out.get(timeout=60)
+    finally:
+        proc.join(30)
+        if proc.is_alive():
+            proc.kill()
+        session.close()
+    for label, case, _indirect in LATENCY_CASES:
+        lat = np.asarray(res["latency"].get(case, [])) * 1e6
+        d = durations[case]
         print(
-            f"   {label:<36} latency p50 {pct(lat, 50):6.0f} us  p99 {pct(lat, 99):6.0f} us  "
-            f"max {lat.max():7.0f} us | publish() p50 {pct(d, 50) * 1e6:4.1f} us  "
-            f"p99 {pct(d, 99) * 1e6:5.1f} us | sent {st.sent}, received {got}, "
-            f"gaps {_gaps(res['seqs'])}, bus drops {st.dropped} | reference "
-            f"{ref_before:.1f} / {ref_after:.1f} ms"
+            f"   {label:<34} latency p50 {pct(lat, 50):5.0f} us  p99 {pct(lat, 99):6.0f} us  "
+            f"max {lat.max():6.0f} us | publish() p50 {pct(d, 50) * 1e6:4.1f} us  "
+            f"p99 {pct(d, 99) * 1e6:5.1f} us | sent {sent[case]}, received {len(lat)}, "
+            f"gaps {res['gaps'].get(case, 0)}, bus drops {dropped[case]} | reference "
+            f"{statistics.median(refs[case]):.1f} ms, load {statistics.median(loads[case]):.1f}"
         )
 
 
@@ -421,8 +457,9 @@ def main() -> None:
         help="run one section only",
     )
     ap.add_argument(
-        "--latency-seconds", type=float, default=10.0, help="length of each latency case, s"
+        "--latency-seconds", type=float, default=2.0, help="length of one latency turn, s"
     )
+    ap.add_argument("--latency-rounds", type=int, default=5, help="turns per latency case")
     args = ap.parse_args()
     if args.only in (None, "encoding"):
         bench_encoding(2000 if args.quick else 20000)
@@ -431,7 +468,7 @@ def main() -> None:
     if args.only in (None, "recorder"):
         bench_recorder([5000, 10000, 20000, 30000], 2.0 if args.quick else 4.0)
     if args.only in (None, "latency"):
-        bench_latency(3.0 if args.quick else args.latency_seconds)
+        bench_latency(args.latency_seconds, 2 if args.quick else args.latency_rounds)
 
 
 if __name__ == "__main__":
