@@ -35,7 +35,7 @@ from companion.telemetry.config import TelemetryConfig, open_session
 log = logging.getLogger(__name__)
 
 #: a closing bus stops waiting for a recorder that recorded nothing new for this long, s
-STALL_S = 2.0
+STALL_S = 5.0
 
 
 @dataclass

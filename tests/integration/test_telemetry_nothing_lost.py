@@ -83,6 +83,8 @@ def test_recorder_gets_every_message_of_a_long_run(tmp_path: Path) -> None:
         if proc.poll() is None:
             proc.kill()
             proc.wait(10)
+        if proc.returncode != 0:  # the recorder's session is not left open past the test
+            rec.stop(design_wait_s=0.0)
     pub = json.loads(out.strip().splitlines()[-1])
     expected = {
         "state": STEPS,
@@ -93,11 +95,11 @@ def test_recorder_gets_every_message_of_a_long_run(tmp_path: Path) -> None:
     }
     total = sum(expected.values())
     assert total >= 100_000
-    assert pub["dropped"] == 0 and pub["sent"] == total
     end = time.monotonic() + 20
     while rec.snapshot().gaps.total < total and time.monotonic() < end:
         time.sleep(0.05)
     summary = rec.stop(design_wait_s=0.1)
+    assert pub["dropped"] == 0 and pub["sent"] == total, pub
     for topic, n in expected.items():
         tr = summary.gaps.tracks[("sim-1", topic)]
         assert (tr.count, tr.first, tr.last, tr.gaps, tr.out_of_order) == (n, 0, n - 1, [], 0), (
