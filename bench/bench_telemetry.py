@@ -20,9 +20,9 @@ the recorder keeps up with 20,000 messages/s.
    for a few seconds; the recorder (MCAP writer, this process) counts
    messages, gaps and how long after the last publish it caught up.
 5. publish() -> subscriber callback in another process, before and after side
-   by side: the loop's topics at 250 Hz through the publisher thread of earlier
-   releases (drain polled every 1 ms, :class:`PollingBus`, kept here only for
-   the comparison) and through today's (woken by publish()), to a plain
+   by side: the loop's topics at 250 Hz through the publisher thread polling its
+   queue every 1 ms (as earlier releases did; ``wake_on_publish=False``) and
+   woken by publish() (today's default), to a plain
    callback and to one run on Zenoh's own thread; the cases take turns, with
    the machine's speed (bench_lockstep's reference workload) and load average
    beside each. Target: p99 < 300 us, nothing dropped, publish() p99 < 20 us.
@@ -255,27 +255,7 @@ def bench_publish(steps: int) -> None:
 # ------------------------------------- 5. publish -> subscriber, before / after
 
 
-class PollingBus(TelemetryBus):
-    """The publisher thread of earlier releases, for the comparison only: it is never
-    woken by publish() and looks at the queue every ``poll_s`` (1 ms)."""
-
-    poll_s = 0.001
-
-    def _run(self) -> None:
-        q = self._queue
-        while True:
-            self._signal.acquire(timeout=self.poll_s)  # close() releases it
-            while q:
-                topic, seq, t, wall, fields = q.popleft()
-                data = schema.encode(schema.make_payload(seq, t, wall, fields))
-                self._publishers[topic].put(data)
-                self._sent += 1
-                self._last_sent[topic] = seq
-            if self._closing and not q:
-                return
-
-
-#: (label, bus class, subscriber callback on a thread of its own) of each latency case
+#: (label, case, subscriber callback on a thread of its own) of each latency case
 LATENCY_CASES = (
     ("before: drain polled every 1 ms", "poll", True),
     ("after: drain woken by publish()", "woken", True),
@@ -342,7 +322,7 @@ def bench_latency(seconds: float, rounds: int, rate_hz: float = 250.0) -> None:
     ready, out = ctx.Event(), ctx.Queue()
     proc = ctx.Process(target=_latency_subscriber, args=(port, ready, out))
     proc.start()
-    classes = {"poll": PollingBus, "woken": TelemetryBus, "direct": TelemetryBus}
+    wake = {"poll": False, "woken": True, "direct": True}  # TelemetryConfig.wake_on_publish
     durations: dict[str, list[float]] = {c: [] for _l, c, _i in LATENCY_CASES}
     refs: dict[str, list[float]] = {c: [] for _l, c, _i in LATENCY_CASES}
     loads: dict[str, list[float]] = {c: [] for _l, c, _i in LATENCY_CASES}
@@ -353,7 +333,8 @@ def bench_latency(seconds: float, rounds: int, rate_hz: float = 250.0) -> None:
         time.sleep(1.0)
         for _ in range(rounds):
             for _label, case, _indirect in LATENCY_CASES:
-                bus = classes[case](f"lat-{case}", TelemetryConfig(), session=session)
+                cfg = TelemetryConfig(wake_on_publish=wake[case])
+                bus = TelemetryBus(f"lat-{case}", cfg, session=session)
                 ref = machine_reference_ms()
                 durations[case] += paced_loop(bus, int(seconds * rate_hz), rate_hz)
                 refs[case].append(max(ref, machine_reference_ms()))

@@ -36,6 +36,9 @@ log = logging.getLogger(__name__)
 
 #: a closing bus stops waiting for a recorder that recorded nothing new for this long, s
 STALL_S = 5.0
+#: the longest a woken publisher thread sleeps between looks at its queue (a lost
+#: wake-up costs no more), s
+WAKE_PATIENCE_S = 0.05
 
 
 @dataclass
@@ -223,14 +226,16 @@ class TelemetryBus:
     # ------------------------------------------------------ publisher thread
 
     def _run(self) -> None:
-        # Sleeps on a lock that publish() releases when it queues the first message
-        # after this thread ran out of work: one release per burst of the loop, no
-        # polling delay. This thread wants the GIL only then, and gets it when the
-        # loop thread next blocks (waiting for the next frame), so it does not cut
-        # into the loop's publish burst.
+        # Woken (the default): sleeps on a lock that publish() releases when it queues
+        # the first message after this thread ran out of work - one release per burst
+        # of the loop, no polling delay. This thread wants the GIL only then, and gets
+        # it when the loop thread next blocks (waiting for the next frame), so it does
+        # not cut into the loop's publish burst. Polled (wake_on_publish=False): looks
+        # at the queue every flush_interval_s and is never woken by publish().
         q = self._queue
         signal = self._signal
-        patience = self.config.flush_interval_s
+        woken = self.config.wake_on_publish
+        patience = WAKE_PATIENCE_S if woken else self.config.flush_interval_s
         while True:
             while q:
                 try:
@@ -248,11 +253,12 @@ class TelemetryBus:
                 if not q:
                     return
                 continue
-            self._idle = True
-            if q:  # queued between the drain and the flag: no release is coming for it
-                self._idle = False
-                continue
-            signal.acquire(timeout=patience)
+            if woken:
+                self._idle = True
+                if q:  # queued between the drain and the flag: no release is coming for it
+                    self._idle = False
+                    continue
+            signal.acquire(timeout=patience)  # close() releases it too
             self._idle = False
 
     # -------------------------------------------------------------- design

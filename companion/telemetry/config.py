@@ -49,10 +49,15 @@ class TelemetryConfig:
         overflow: what a full queue does: ``"drop_oldest"`` (keep the newest,
             default) or ``"drop_newest"``; either way drops are counted and
             show as sequence gaps downstream.
-        flush_interval_s: the longest the publisher thread sleeps between
-            looks at the queue, s. publish() wakes it as soon as a message is
-            queued after it ran dry, so this adds no latency; it only bounds
-            the effect of a lost wake-up.
+        wake_on_publish: publish() wakes the publisher thread when it queues
+            the first message after the thread ran dry (default): no polling
+            delay, and the first publish() of each burst pays for the wake-up
+            (a futex wake; measured 8 us median on a shared 2-core VM). False:
+            the thread polls the queue every ``flush_interval_s`` instead,
+            which costs the loop thread nothing and adds half that interval of
+            latency on average.
+        flush_interval_s: with ``wake_on_publish=False``, the publisher thread
+            drains the queue every this many seconds, s.
         reliable: Zenoh reliable transport with congestion control BLOCK on
             the publisher thread (never the loop thread), so nothing is dropped
             in transit while subscribers keep up. False: best effort and DROP.
@@ -65,7 +70,8 @@ class TelemetryConfig:
     rates_hz: dict[str, float | None] = field(default_factory=dict)
     queue_size: int = 8192
     overflow: str = "drop_oldest"
-    flush_interval_s: float = 0.05
+    wake_on_publish: bool = True
+    flush_interval_s: float = 0.001
     reliable: bool = True
 
     def __post_init__(self) -> None:

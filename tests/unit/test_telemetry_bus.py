@@ -244,3 +244,42 @@ def test_sequence_numbers_stay_exact_with_several_publishing_threads() -> None:
         __import__("sys").setswitchinterval(sys_switch)
     bus.close()
     assert sorted(p["seq"] for p in s.of("events")) == list(range(8000))
+
+
+def _delivery_delays(bus: TelemetryBus, s: FakeSession, bursts: int) -> list[float]:
+    """Seconds from the first publish() of each burst of 5 to its last message's put."""
+    delays = []
+    for k in range(bursts):
+        t0 = time.monotonic()
+        for _ in range(5):
+            bus.publish("events", float(k), kind="saturation", detail="", count=k)
+        while len(s.of("events")) < 5 * (k + 1) and time.monotonic() - t0 < 5.0:
+            time.sleep(0.0002)
+        delays.append(time.monotonic() - t0)
+        time.sleep(0.002)  # the rest of the loop's period: the publisher thread goes idle
+    return delays
+
+
+def test_publish_wakes_the_publisher_thread_at_once() -> None:
+    """Woken (the default): every burst goes out at once, not after a poll or the
+    thread's 50 ms safety timeout (a lost wake-up would show as ~50 ms)."""
+    s = FakeSession()
+    bus = make_bus(s, flush_interval_s=1.0)  # no poll with a wake
+    try:
+        delays = _delivery_delays(bus, s, 100)
+    finally:
+        bus.close()
+    assert float(np.median(delays)) < 0.010, f"median {np.median(delays) * 1e3:.1f} ms"
+    assert [p["seq"] for p in s.of("events")] == list(range(500))
+
+
+def test_polled_publisher_thread_is_not_woken_by_publish() -> None:
+    """wake_on_publish=False: the thread looks at the queue every flush_interval_s only."""
+    s = FakeSession()
+    bus = make_bus(s, wake_on_publish=False, flush_interval_s=0.3)
+    try:
+        delays = _delivery_delays(bus, s, 5)
+    finally:
+        bus.close()
+    assert min(delays) > 0.1  # waited for the next poll (0.3 s apart), woken by nothing
+    assert [p["seq"] for p in s.of("events")] == list(range(25))
