@@ -733,3 +733,28 @@ def test_record_cli_sigkilled_loses_at_most_its_last_chunk_interval(
     finally:
         stream.close()
     assert seen == seqs
+
+
+def test_close_keeps_waiting_while_the_recorder_catches_up(port: int, tmp_path: Path) -> None:
+    """A recorder 7 s behind at close (1 ms per message, 7,000 messages): longer than one
+    round of the barrier (STALL_S, 5 s), so the bus asks again because the recorder made
+    progress, and closes once it has all; the default close, as ffb companion does."""
+    from companion.telemetry.bus import STALL_S
+
+    n = 7000
+    rec = slowed_recorder(tmp_path / "behind.mcap", port, 0.001)
+    bus = TelemetryBus("tri-7", TelemetryConfig.loopback(port, listen=False, queue_size=n))
+    try:
+        assert wait_subscribed(bus.session, schema.key("tri-7", "state"))
+        f = topic_fields(1)["state"]
+        for k in range(n):
+            bus.publish("state", k * 0.002, **f)
+        t0 = time.monotonic()
+        bus.close()
+        took = time.monotonic() - t0
+        track = rec.snapshot().gaps.tracks[("tri-7", "state")]
+        assert (track.count, track.first, track.last, track.gaps) == (n, 0, n - 1, [])
+        assert took > STALL_S  # more than one round of the barrier
+    finally:
+        bus.close()
+        rec.stop(design_wait_s=0.1)
