@@ -758,3 +758,39 @@ def test_close_keeps_waiting_while_the_recorder_catches_up(port: int, tmp_path: 
     finally:
         bus.close()
         rec.stop(design_wait_s=0.1)
+
+
+def test_record_cli_sigterm_finishes_the_file(port: int, tmp_path: Path) -> None:
+    """SIGTERM (as a service manager stops it): `ffb record` writes the summary, exit 0."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    out = tmp_path / "term.mcap"
+    bus = TelemetryBus("tri-8", TelemetryConfig.loopback(port, listen=True))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "companion.cli", "record", "--out", str(out),
+         "--zenoh-endpoint", f"tcp/127.0.0.1:{port}"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
+    )  # fmt: skip
+    try:
+        assert wait_subscribed(bus.session, schema.key("tri-8", "state"), 20)
+        fields = topic_fields(1)["state"]
+        for k in range(200):
+            bus.publish("state", k * 0.004, **fields)
+            time.sleep(0.004)
+        bus.close()  # every message is recorded before the recorder is stopped
+        proc.send_signal(signal.SIGTERM)
+        report, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(10)
+        bus.close()
+    assert proc.returncode == 0, report
+    back = read_mcap(out)
+    assert not back.truncated
+    tr = back.gaps.tracks[("tri-8", "state")]
+    assert (tr.count, tr.first, tr.last, tr.gaps) == (200, 0, 199, []), report
+    assert re.search(r"\n  state +200 messages  seq 0\.\.199  gaps: none\n", report), report
