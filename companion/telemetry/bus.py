@@ -308,8 +308,10 @@ class TelemetryBus:
         recorder (:data:`schema.FLUSH_TOPIC`) with the last sequence number it
         sent on each topic, and closes once each has answered that it has
         recorded up to those numbers. A recorder that is catching up is waited
-        for; one that recorded nothing new for :data:`STALL_S` is given up on
-        (named in a warning). All of it takes at most ``timeout_s`` (s).
+        for (the query reaches it behind the data, once it has read that); one
+        that answers but recorded nothing new for :data:`STALL_S` is given up
+        on, one that does not answer at all at the end of ``timeout_s``; either
+        is named in a warning. All of it takes at most ``timeout_s`` (s).
         """
         if self._closed:
             return
@@ -350,25 +352,31 @@ class TelemetryBus:
     def _await_recorders(self, deadline: float, timeout_s: float) -> None:
         """Ask every recorder of this vehicle to confirm, again while they catch up.
 
-        One round asks with a wait of at most :data:`STALL_S` (s); the rounds go
-        on while a recorder that has not all yet received more than in the round
-        before, until ``deadline`` (monotonic s; ``timeout_s`` after close began).
+        The first round asks at once, every further one with a wait of at most
+        :data:`STALL_S` (s); the rounds go on until every recorder confirms, until ``deadline`` (monotonic s;
+        ``timeout_s`` after close began), or until the recorders that have not
+        all yet recorded nothing new for :data:`STALL_S`.
         """
         if self.session is None or not self._last_sent:
             return
         key = schema.key(self.vehicle_id, schema.FLUSH_TOPIC)
         last = dict(self._last_sent)
-        progress = -1
+        progress = -1  # messages the unconfirmed recorders had at the last answer
+        progressed_at = time.monotonic()
         while True:
             remaining = max(deadline - time.monotonic(), 0.05)
-            wait_s = min(STALL_S, 0.9 * remaining)
+            # the first round asks at once: everything, or each recorder's count to judge
+            # the next rounds' progress by
+            wait_s = 0.0 if progress < 0 else min(STALL_S, 0.9 * remaining)
             try:
                 replies = self.session.get(
                     key,
                     target=zenoh.QueryTarget.ALL,
                     consolidation=zenoh.ConsolidationMode.NONE,
                     payload=schema.encode_flush_request(last, wait_s=wait_s),
-                    timeout=wait_s + min(1.0, 0.1 * remaining),
+                    # the query travels behind the data on the link: it reaches a recorder
+                    # that is behind only once that recorder has read what came before it
+                    timeout=remaining,
                 )
                 failed, behind = [], 0
                 for reply in replies:
@@ -386,13 +394,16 @@ class TelemetryBus:
                 return
             if not failed:
                 return
-            if time.monotonic() >= deadline:
+            now = time.monotonic()
+            if behind > progress:
+                progressed_at = now
+            progress = behind
+            if now >= deadline:
                 why = f"did not confirm within {timeout_s:.1f} s"
                 break
-            if behind <= progress:
-                why = f"recorded nothing new for {wait_s:.1f} s"
+            if now - progressed_at >= STALL_S:
+                why = f"recorded nothing new for {STALL_S:.1f} s"
                 break
-            progress = behind
         log.warning(
             "telemetry %s: a recorder %s (%s); the end of this run may be missing from its recording",
             self.vehicle_id,

@@ -736,9 +736,9 @@ def test_record_cli_sigkilled_loses_at_most_its_last_chunk_interval(
 
 
 def test_close_keeps_waiting_while_the_recorder_catches_up(port: int, tmp_path: Path) -> None:
-    """A recorder 7 s behind at close (1 ms per message, 7,000 messages): longer than one
-    round of the barrier (STALL_S, 5 s), so the bus asks again because the recorder made
-    progress, and closes once it has all; the default close, as ffb companion does."""
+    """A recorder 7 s behind at close (1 ms per message, 7,000 messages), longer than the
+    barrier's stall limit (STALL_S, 5 s): the flush query reaches it behind the data, and
+    the default close (as ffb companion's) waits for it to have all."""
     from companion.telemetry.bus import STALL_S
 
     n = 7000
@@ -754,7 +754,7 @@ def test_close_keeps_waiting_while_the_recorder_catches_up(port: int, tmp_path: 
         took = time.monotonic() - t0
         track = rec.snapshot().gaps.tracks[("tri-7", "state")]
         assert (track.count, track.first, track.last, track.gaps) == (n, 0, n - 1, [])
-        assert took > STALL_S  # more than one round of the barrier
+        assert took > STALL_S  # longer than the stall limit: waited, not given up
     finally:
         bus.close()
         rec.stop(design_wait_s=0.1)
