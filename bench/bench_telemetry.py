@@ -263,7 +263,7 @@ LATENCY_CASES = (
 )
 
 
-def _latency_subscriber(port: int, ready: mp.Event, out: mp.Queue) -> None:
+def _latency_subscriber(port: int, ready: mp.Event, ask: mp.Queue, out: mp.Queue) -> None:
     """Another process: one plain Zenoh subscriber callback per case (vehicle id
     ``lat-<case>``); latency = receive wall time - the payload's ``wall``."""
     import zenoh
@@ -291,7 +291,7 @@ def _latency_subscriber(port: int, ready: mp.Event, out: mp.Queue) -> None:
         for _label, case, indirect in LATENCY_CASES
     ]
     ready.set()
-    expected = out.get()  # the parent sends the number of messages it sent per case
+    expected = ask.get()  # the parent sends the number of messages it sent per case
     end = time.monotonic() + 20
     while time.monotonic() < end and any(len(lat.get(c, [])) < n for c, n in expected.items()):
         time.sleep(0.01)
@@ -319,8 +319,8 @@ def bench_latency(seconds: float, rounds: int, rate_hz: float = 250.0) -> None:
     ctx = mp.get_context("spawn")
     port = free_port()
     session = open_session(TelemetryConfig.loopback(port, listen=True))
-    ready, out = ctx.Event(), ctx.Queue()
-    proc = ctx.Process(target=_latency_subscriber, args=(port, ready, out))
+    ready, ask, out = ctx.Event(), ctx.Queue(), ctx.Queue()
+    proc = ctx.Process(target=_latency_subscriber, args=(port, ready, ask, out))
     proc.start()
     wake = {"poll": False, "woken": True, "direct": True}  # TelemetryConfig.wake_on_publish
     durations: dict[str, list[float]] = {c: [] for _l, c, _i in LATENCY_CASES}
@@ -344,7 +344,7 @@ def bench_latency(seconds: float, rounds: int, rate_hz: float = 250.0) -> None:
                 sent[case] += st.sent
                 dropped[case] += st.dropped
                 time.sleep(0.2)
-        out.put(sent)
+        ask.put(sent)
         res = out.get(timeout=60)
     finally:
         proc.join(30)
