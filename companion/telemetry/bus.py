@@ -34,6 +34,12 @@ from companion.telemetry.config import TelemetryConfig, open_session
 
 log = logging.getLogger(__name__)
 
+#: a closing bus stops waiting for a recorder that recorded nothing new for this long, s
+STALL_S = 5.0
+#: the longest a woken publisher thread sleeps between looks at its queue (a lost
+#: wake-up costs no more), s
+WAKE_PATIENCE_S = 0.05
+
 
 @dataclass
 class BusStats:
@@ -121,7 +127,10 @@ class TelemetryBus:
         )
         self._maxlen = self.config.queue_size
         self._drop_oldest = self.config.overflow == "drop_oldest"
-        self._wake = threading.Event()
+        # held while the publisher thread sleeps; publish() releases it to wake the thread
+        self._signal = threading.Lock()
+        self._signal.acquire()
+        self._idle = False  # the publisher thread has drained the queue and sleeps
         self._lock = threading.Lock()
         self._closing = False
         self._closed = False
@@ -195,6 +204,12 @@ class TelemetryBus:
                         pass
                 q.append((topic, seq, t, time.time(), fields))
                 self._enqueued += 1
+            if self._idle:  # the first message since the publisher thread ran out of work
+                self._idle = False
+                try:
+                    self._signal.release()
+                except RuntimeError:  # already released by another publishing thread
+                    pass
         except Exception as exc:  # never raise into the control loop
             self._fail(topic, f"publish({topic!r}) failed: {exc!r}")
 
@@ -211,13 +226,17 @@ class TelemetryBus:
     # ------------------------------------------------------ publisher thread
 
     def _run(self) -> None:
-        # Polls rather than being woken by publish(): waking this thread from
-        # the loop thread made the two contend for the GIL right inside the
-        # loop's publish burst (p99 of publish() doubled in the bench).
+        # Woken (the default): sleeps on a lock that publish() releases when it queues
+        # the first message after this thread ran out of work - one release per burst
+        # of the loop, no polling delay. This thread wants the GIL only then, and gets
+        # it when the loop thread next blocks (waiting for the next frame), so it does
+        # not cut into the loop's publish burst. Polled (wake_on_publish=False): looks
+        # at the queue every flush_interval_s and is never woken by publish().
         q = self._queue
-        interval = self.config.flush_interval_s
+        signal = self._signal
+        woken = self.config.wake_on_publish
+        patience = WAKE_PATIENCE_S if woken else self.config.flush_interval_s
         while True:
-            self._wake.wait(interval)
             while q:
                 try:
                     topic, seq, t, wall, fields = q.popleft()
@@ -230,8 +249,17 @@ class TelemetryBus:
                     self._last_sent[topic] = seq
                 except Exception as exc:
                     self._fail(topic, f"encoding or sending seq {seq} failed: {exc!r}")
-            if self._closing and not q:
-                return
+            if self._closing:
+                if not q:
+                    return
+                continue
+            if woken:
+                self._idle = True
+                if q:  # queued between the drain and the flag: no release is coming for it
+                    self._idle = False
+                    continue
+            signal.acquire(timeout=patience)  # close() releases it too
+            self._idle = False
 
     # -------------------------------------------------------------- design
 
@@ -270,21 +298,29 @@ class TelemetryBus:
             dict(self._seq),
         )
 
-    def close(self, timeout_s: float = 2.0) -> None:
+    def close(self, timeout_s: float = 20.0) -> None:
         """Send what is queued, wait for the recorders to have it, then undeclare and close.
 
-        Both waits together take at most ``timeout_s`` (s). A message put to
-        Zenoh can still be on its way when the session closes, and closing
-        drops it; with reliable transport the bus therefore asks every
-        recorder (:data:`schema.FLUSH_TOPIC`) with the last sequence number
-        it sent on each topic, and closes once each has answered, which a
-        recorder does when it has recorded up to those numbers.
+        Closing a Zenoh session drops what is still on its way (queued in the
+        session, in flight on the link, or received but not yet handed to the
+        subscriber's callback: measured, a subscriber 2 s behind lost the last
+        third of a burst). With reliable transport the bus therefore asks every
+        recorder (:data:`schema.FLUSH_TOPIC`) with the last sequence number it
+        sent on each topic, and closes once each has answered that it has
+        recorded up to those numbers. A recorder that is catching up is waited
+        for (the query reaches it behind the data, once it has read that); one
+        that answers but recorded nothing new for :data:`STALL_S` is given up
+        on, one that does not answer at all at the end of ``timeout_s``; either
+        is named in a warning. All of it takes at most ``timeout_s`` (s).
         """
         if self._closed:
             return
         deadline = time.monotonic() + timeout_s
         self._closing = True
-        self._wake.set()  # only close() sets it: ends the poll wait at once
+        try:
+            self._signal.release()  # ends the publisher thread's sleep at once
+        except RuntimeError:
+            pass
         self._thread.join(timeout_s)
         if self._thread.is_alive():
             log.warning(
@@ -293,7 +329,7 @@ class TelemetryBus:
                 timeout_s,
             )
         elif self.config.reliable:
-            self._await_recorders(deadline - time.monotonic())
+            self._await_recorders(deadline, timeout_s)
         self._closed = True
         for ent in (*self._publishers.values(), self._queryable):
             if ent is not None:
@@ -313,39 +349,67 @@ class TelemetryBus:
             st.errors,
         )
 
-    def _await_recorders(self, timeout_s: float) -> None:
-        """Ask every recorder of this vehicle to confirm; wait at most ``timeout_s`` (s)."""
+    def _await_recorders(self, deadline: float, timeout_s: float) -> None:
+        """Ask every recorder of this vehicle to confirm, again while they catch up.
+
+        The first round asks at once, every further one with a wait of at most
+        :data:`STALL_S` (s); the rounds go on until every recorder confirms, until ``deadline`` (monotonic s;
+        ``timeout_s`` after close began), or until the recorders that have not
+        all yet recorded nothing new for :data:`STALL_S`.
+        """
         if self.session is None or not self._last_sent:
             return
-        timeout_s = max(timeout_s, 0.05)
-        request = schema.encode_flush_request(dict(self._last_sent), wait_s=0.9 * timeout_s)
-        try:
-            replies = self.session.get(
-                schema.key(self.vehicle_id, schema.FLUSH_TOPIC),
-                target=zenoh.QueryTarget.ALL,
-                consolidation=zenoh.ConsolidationMode.NONE,
-                payload=request,
-                timeout=timeout_s,
-            )
-            failed = []
-            for reply in replies:
-                if reply.err is not None:
-                    failed.append(reply.err.payload.to_string())
-                elif reply.ok is not None:
-                    answer = schema.decode_flush_reply(reply.ok.payload.to_bytes())
-                    if not answer["complete"]:
-                        failed.append(f"it has {answer['received']} messages, not all")
-        except Exception as exc:  # a session closed under us
-            log.warning("telemetry %s: recorders not asked to confirm: %r", self.vehicle_id, exc)
-            return
-        if failed:
-            log.warning(
-                "telemetry %s: a recorder did not confirm within %.1f s (%s); "
-                "the end of this run may be missing from its recording",
-                self.vehicle_id,
-                timeout_s,
-                ", ".join(failed),
-            )
+        key = schema.key(self.vehicle_id, schema.FLUSH_TOPIC)
+        last = dict(self._last_sent)
+        progress = -1  # messages the unconfirmed recorders had at the last answer
+        progressed_at = time.monotonic()
+        while True:
+            remaining = max(deadline - time.monotonic(), 0.05)
+            # the first round asks at once: everything, or each recorder's count to judge
+            # the next rounds' progress by
+            wait_s = 0.0 if progress < 0 else min(STALL_S, 0.9 * remaining)
+            try:
+                replies = self.session.get(
+                    key,
+                    target=zenoh.QueryTarget.ALL,
+                    consolidation=zenoh.ConsolidationMode.NONE,
+                    payload=schema.encode_flush_request(last, wait_s=wait_s),
+                    # the query travels behind the data on the link: it reaches a recorder
+                    # that is behind only once that recorder has read what came before it
+                    timeout=remaining,
+                )
+                failed, behind = [], 0
+                for reply in replies:
+                    if reply.err is not None:
+                        failed.append(reply.err.payload.to_string())
+                    elif reply.ok is not None:
+                        answer = schema.decode_flush_reply(reply.ok.payload.to_bytes())
+                        if not answer["complete"]:
+                            failed.append(f"it has {answer['received']} messages, not all")
+                            behind += answer["received"]
+            except Exception as exc:  # a session closed under us
+                log.warning(
+                    "telemetry %s: recorders not asked to confirm: %r", self.vehicle_id, exc
+                )
+                return
+            if not failed:
+                return
+            now = time.monotonic()
+            if behind > progress:
+                progressed_at = now
+            progress = behind
+            if now >= deadline:
+                why = f"did not confirm within {timeout_s:.1f} s"
+                break
+            if now - progressed_at >= STALL_S:
+                why = f"recorded nothing new for {STALL_S:.1f} s"
+                break
+        log.warning(
+            "telemetry %s: a recorder %s (%s); the end of this run may be missing from its recording",
+            self.vehicle_id,
+            why,
+            ", ".join(failed),
+        )
 
     def __enter__(self) -> TelemetryBus:
         return self
