@@ -207,3 +207,7 @@ def bundled_text(name: str) -> str:
 def definition(name: str) -> MessageDefinition:
     """The parsed bundled message ``name`` (cached)."""
     return parse_msg(bundled_text(name), name, f"px4_msgs/msg/{name}.msg")
+
+
+#: Where the bundled definitions come from (their hashes identify a PX4 built from them).
+DEFINITIONS_FROM = "PX4 main 92fa89d (after v1.17.0; reports 1.18.0 dev)"
