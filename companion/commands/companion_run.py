@@ -14,10 +14,16 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from companion.commands import px4_zenoh_options
 from companion.commands.argtypes import positive_float
 from companion.commands.config_file import add_config_argument
 from companion.runtime.config import VEHICLES, FailsafeConfig, LinkConfig, LoopConfig
 from companion.runtime.link import LinkError
+from companion.runtime.px4_zenoh import (
+    close_route_session,
+    open_route_session,
+    shared_telemetry_session,
+)
 from companion.runtime.realtime import RealtimeError, apply_realtime_priority
 from companion.runtime.run import CompanionRun
 from companion.runtime.summary import format_table
@@ -285,7 +291,13 @@ def loop_config(args: argparse.Namespace, record: bool = False) -> LoopConfig:
 class Telemetry:
     """The Zenoh bus (and optional in-process MCAP recorder), or a null object."""
 
-    def __init__(self, args: argparse.Namespace, vehicle: str, record: str | None = None) -> None:
+    def __init__(
+        self,
+        args: argparse.Namespace,
+        vehicle: str,
+        record: str | None = None,
+        session: Any = None,
+    ) -> None:
         self.bus: Any = None
         self.recorder: Any = None
         if getattr(args, "no_telemetry", False):
@@ -293,7 +305,7 @@ class Telemetry:
                 raise ValueError("--record needs telemetry: drop --no-telemetry")
             return
         vid = getattr(args, "vehicle_id", None) or f"{vehicle}-1"
-        self.bus = TelemetryBus(vehicle_id=vid, config=tel_config.from_args(args))
+        self.bus = TelemetryBus(vehicle_id=vid, config=tel_config.from_args(args), session=session)
         if record:
             from companion.telemetry.recorder import Recorder  # mcap: imported only to record
 
@@ -333,8 +345,11 @@ def write_json(path: str, summary: dict) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    px4_zenoh = args.output == px4_zenoh_options.ROUTE
     try:
-        if not args.mavlink:
+        if px4_zenoh and args.profile != "autopilot":
+            raise ValueError("--output px4_zenoh needs --profile autopilot")
+        if not args.mavlink and not px4_zenoh:
             raise ValueError(
                 '--mavlink CONNECTION is required (or `mavlink = "..."` in the --config file)'
             )
@@ -342,8 +357,9 @@ def _run(args: argparse.Namespace) -> int:
         profile = vehicle_profile(args)
         traj = trajectory_from_args(args, args.trajectory or profile.default_trajectory)
         output = args.output or ("hil" if args.profile == "sitl" else "set_actuator_control_target")
+        route = px4_zenoh_options.options(args, profile) if px4_zenoh else None
         link = LinkConfig(
-            connection=args.mavlink,
+            connection=args.zenoh_router if px4_zenoh else args.mavlink,
             target_system=args.target_system,
             target_component=args.target_component,
             profile=args.profile,
@@ -356,25 +372,38 @@ def _run(args: argparse.Namespace) -> int:
         print(f"ffb companion: error: {exc}")
         return 2
     if args.check:
-        return _check(link, args)
+        return _check(link, args, route)
+    route_session = None
     try:
-        tel = Telemetry(args, args.vehicle)
+        if route is not None:  # the route's router first: telemetry may share it (same locator)
+            route_session = open_route_session(route)
+        tel = Telemetry(
+            args, args.vehicle, session=shared_telemetry_session(args, route, route_session)
+        )
+    except LinkError as exc:
+        print(f"ffb companion: error: {exc}")
+        return 1
     except Exception as exc:
         print(f"ffb companion: error: telemetry: {exc}")
+        close_route_session(route_session)
         return 2
     try:
         realtime_priority(args, tel)
     except (ValueError, RealtimeError) as exc:
         print(f"ffb companion: error: {exc}")
+        close_route_session(route_session)
         return 2
     try:
         with stop_on_signals() as stop:
-            result = CompanionRun(cfg, link, traj, telemetry=tel.bus).run(stop_event=stop)
+            result = CompanionRun(
+                cfg, link, traj, telemetry=tel.bus, px4_zenoh=route, route_session=route_session
+            ).run(stop_event=stop)
     except LinkError as exc:
         print(f"ffb companion: error: {exc}")
         return 1
     finally:
         tel.close()
+        close_route_session(route_session)
     print(format_table(result.summary))
     if args.json:
         write_json(args.json, result.summary)
@@ -392,8 +421,12 @@ def autopilot_link_options(args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
-def _check(link: LinkConfig, args: argparse.Namespace) -> int:
+def _check(link: LinkConfig, args: argparse.Namespace, route: Any = None) -> int:
     """``--check``: identify, request the streams, measure, report; no actuator command."""
+    if route is not None:
+        from companion.runtime.px4_zenoh_check import check_main
+
+        return check_main(link, route, args)
     from companion.runtime.check import run_check
 
     try:
@@ -457,12 +490,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--output",
-        choices=("set_actuator_control_target", "do_set_actuator", "ardupilot_lua"),
+        choices=("set_actuator_control_target", "do_set_actuator", "ardupilot_lua", "px4_zenoh"),
         default=None,
         help="autopilot profile: actuator message (default set_actuator_control_target; "
-        "ardupilot_lua: SET_ACTUATOR_CONTROL_TARGET for the script of `ffb export ardupilot-lua`)",
+        "ardupilot_lua: SET_ACTUATOR_CONTROL_TARGET for the script of `ffb export ardupilot-lua`; "
+        "px4_zenoh: PX4's Zenoh bridge, OffboardControlMode + ActuatorMotors/Servos, no --mavlink)",
     )
     add_autopilot_arguments(p)
+    px4_zenoh_options.add_arguments(p)
     p.add_argument(
         "--target-system",
         type=int,

@@ -29,7 +29,7 @@ from collections.abc import Callable
 
 from pymavlink import mavutil
 
-from companion.runtime.commands_ack import CommandTracker, LinkEvent, enum_name
+from companion.runtime.commands_ack import CommandTracker, EventQueue, LinkEvent, enum_name
 from companion.runtime.identity import (
     PX4_MAIN_MODE_OFFBOARD,
     PX4_MAIN_MODES,
@@ -80,7 +80,7 @@ class StreamMonitor:
         return len(self._times) / RATE_WINDOW_S
 
 
-class AutopilotSession:
+class AutopilotSession(EventQueue):
     """Streams, identification, arming and mode of one vehicle; see the module docstring.
 
     Args:
@@ -167,16 +167,6 @@ class AutopilotSession:
         """Measured rate of each requested stream, Hz."""
         return {name: m.rate_hz(now) for name, m in self.monitors.items()}
 
-    def take_events(self) -> list[LinkEvent]:
-        """The events since the last call (oldest first)."""
-        ev, self._events = self._events, []
-        return ev
-
-    def say(self, kind: str, detail: str, level: int = logging.INFO) -> None:
-        """Log ``detail`` and queue it as a :class:`LinkEvent` of ``kind``."""
-        _log.log(level, "%s", detail)
-        self._events.append(LinkEvent(kind, detail))
-
     # -- requests ---------------------------------------------------------------------------
     def request_streams(self, now: float, why: str) -> None:
         """Ask for every stream at :attr:`rate_hz` (and AUTOPILOT_VERSION)."""
@@ -243,16 +233,7 @@ class AutopilotSession:
             self._reboot(now, f"HEARTBEAT back after {gap:.1f} s of silence")
         if armed != self.armed:
             self.armed = armed
-            if armed:
-                self.say("vehicle_armed", "vehicle armed")
-            else:
-                self.say(
-                    "vehicle_disarmed",
-                    "vehicle disarmed: actuator commands stopped"
-                    if not self.bench
-                    else "vehicle disarmed (bench: commands continue)",
-                    logging.WARNING,
-                )
+            self.say_arming(armed, self.bench)
         if self.mode_name != mode_before:
             self.say("vehicle_mode", f"vehicle mode {mode_before} -> {self.mode_name}")
         if self.engaged and not was_engaged:

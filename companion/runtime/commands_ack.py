@@ -34,6 +34,35 @@ class LinkEvent:
     detail: str
 
 
+class EventQueue:
+    """Events an autopilot session queues for the log and telemetry (:class:`LinkEvent`)."""
+
+    _events: list[LinkEvent]
+
+    def take_events(self) -> list[LinkEvent]:
+        """The events since the last call (oldest first)."""
+        ev, self._events = self._events, []
+        return ev
+
+    def say(self, kind: str, detail: str, level: int = logging.INFO) -> None:
+        """Log ``detail`` and queue it as a :class:`LinkEvent` of ``kind``."""
+        _log.log(level, "%s", detail)
+        self._events.append(LinkEvent(kind, detail))
+
+    def say_arming(self, armed: bool, bench: bool) -> None:
+        """The vehicle armed (``vehicle_armed``) or disarmed (``vehicle_disarmed``, a warning)."""
+        if armed:
+            self.say("vehicle_armed", "vehicle armed")
+        else:
+            self.say(
+                "vehicle_disarmed",
+                "vehicle disarmed: actuator commands stopped"
+                if not bench
+                else "vehicle disarmed (bench: commands continue)",
+                logging.WARNING,
+            )
+
+
 def enum_name(enum: str, value: int) -> str:
     """The dialect's name of ``value`` in ``enum`` (``MAV_RESULT_DENIED``), or the number."""
     entry = _M.enums.get(enum, {}).get(int(value))

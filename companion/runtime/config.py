@@ -11,7 +11,7 @@ from vehicle_defs import FAMILIES
 VEHICLES = FAMILIES
 MODES = ("ffb", "fb")
 PROFILES = ("sitl", "autopilot")
-OUTPUTS = ("hil", "set_actuator_control_target", "do_set_actuator", "ardupilot_lua")
+OUTPUTS = ("hil", "set_actuator_control_target", "do_set_actuator", "ardupilot_lua", "px4_zenoh")
 
 
 @dataclass(frozen=True)
@@ -27,9 +27,10 @@ class LinkConfig:
         source_component: the companion's component (191, MAV_COMP_ID_ONBOARD_COMPUTER).
         profile: ``sitl`` or ``autopilot``.
         output: ``hil`` (HIL_ACTUATOR_CONTROLS, the sitl profile's),
-            ``set_actuator_control_target``, ``do_set_actuator`` or ``ardupilot_lua``
-            (SET_ACTUATOR_CONTROL_TARGET read by the bundled ArduPilot Lua script) for the
-            autopilot profile.
+            ``set_actuator_control_target``, ``do_set_actuator``, ``ardupilot_lua``
+            (SET_ACTUATOR_CONTROL_TARGET read by the bundled ArduPilot Lua script) or
+            ``px4_zenoh`` (PX4's Zenoh bridge, :mod:`companion.runtime.px4_zenoh`; then
+            ``connection`` names the Zenoh router) for the autopilot profile.
         heartbeat_period_s: HEARTBEAT period, s.
         require_position: autopilot profile: emit frames only once a
             LOCAL_POSITION_NED has arrived (the tri-rotor needs position).
@@ -73,8 +74,8 @@ class LinkConfig:
             raise ValueError("the sitl profile sends HIL_ACTUATOR_CONTROLS (output 'hil')")
         if self.profile == "autopilot" and self.output == "hil":
             raise ValueError(
-                "the autopilot profile sends set_actuator_control_target, do_set_actuator or "
-                "ardupilot_lua"
+                "the autopilot profile sends set_actuator_control_target, do_set_actuator, "
+                "ardupilot_lua or px4_zenoh"
             )
         if not 1 <= self.target_system <= 255:
             raise ValueError(f"target system must be 1..255, got {self.target_system}")

@@ -34,6 +34,7 @@ from companion.runlog import RunLog, RunLogBuilder, Sample
 from companion.runtime.config import LoopConfig
 from companion.runtime.failsafe import Failsafe, FailsafeCause, Transition
 from companion.runtime.link import LinkError, MavlinkLink, StateFrame
+from companion.runtime.px4_zenoh import Px4ZenohLink
 from companion.runtime.summary import RunStatistics, summarize
 from companion.telemetry.bus import NullTelemetry
 from companion.trajectories.template import Trajectory
@@ -96,7 +97,7 @@ class Loop:
     def __init__(
         self,
         cfg: LoopConfig,
-        link: MavlinkLink,
+        link: MavlinkLink | Px4ZenohLink,
         law: ControlLaw,
         trajectory: Trajectory,
         telemetry=None,
@@ -515,12 +516,13 @@ class Loop:
             return  # nothing was commanded yet / lockstep: the plant stops with the companion
         now = self.clock()
         try:
-            self.link.send_actuators(
-                self.law.normalise(
-                    self.failsafe.safe_output(self._output_clock(now, self._last_us))
-                ),
-                self._last_us,
-            )
+            if getattr(self.link, "safe_output_on_stop", True):  # PX4 Zenoh: hand over instead
+                self.link.send_actuators(
+                    self.law.normalise(
+                        self.failsafe.safe_output(self._output_clock(now, self._last_us))
+                    ),
+                    self._last_us,
+                )
             self.link.release_outputs(self._last_us)
         except Exception as exc:  # the link may be the reason for the stop
             _log.warning("could not send the safe output on stop: %s", exc)

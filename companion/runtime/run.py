@@ -14,6 +14,7 @@ from companion.runtime.config import LinkConfig, LoopConfig
 from companion.runtime.controller import build_law
 from companion.runtime.link import MavlinkLink
 from companion.runtime.loop import Loop, RunResult
+from companion.runtime.px4_zenoh import Px4ZenohLink, Px4ZenohOptions
 from companion.telemetry.bus import NullTelemetry
 from companion.trajectories import Trajectory
 from companion.vehicles.design_file import load_design
@@ -31,6 +32,8 @@ class CompanionRun:
     trajectory: Trajectory
     telemetry: Any = None  # a TelemetryBus (or a null stand-in) when given
     label: str = "nominal"
+    px4_zenoh: Px4ZenohOptions | None = None  # output px4_zenoh: the route's options
+    route_session: Any = None  # output px4_zenoh: an open Zenoh session for the route
 
     def design_summary(self, law_summary: dict, law) -> dict:
         s = dict(law_summary)
@@ -58,7 +61,13 @@ class CompanionRun:
         )
         tel = self.telemetry if self.telemetry is not None else NullTelemetry()
         tel.serve_design(self.design_summary(law_summary, law))
-        link = MavlinkLink(self.link_cfg)
+        link: MavlinkLink | Px4ZenohLink
+        if self.link_cfg.output == "px4_zenoh":
+            link = Px4ZenohLink(
+                self.link_cfg, self.px4_zenoh or Px4ZenohOptions(), self.route_session
+            )
+        else:
+            link = MavlinkLink(self.link_cfg)
         # the loop (which collects the design's garbage) exists before the plant hears us: a
         # collection pause after the first HEARTBEAT would leave a real-time plant without commands
         loop = Loop(
