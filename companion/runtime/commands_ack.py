@@ -45,8 +45,8 @@ class EventQueue:
         return ev
 
     def say(self, kind: str, detail: str, level: int = logging.INFO) -> None:
-        """Log ``detail`` and queue it as a :class:`LinkEvent` of ``kind``."""
-        _log.log(level, "%s", detail)
+        """Log ``detail`` (under the session's module) and queue it as a :class:`LinkEvent`."""
+        logging.getLogger(type(self).__module__).log(level, "%s", detail)
         self._events.append(LinkEvent(kind, detail))
 
     def say_arming(self, armed: bool, bench: bool) -> None:

@@ -45,7 +45,7 @@ import zenoh
 
 from companion.runtime.config import LinkConfig
 from companion.runtime.link import LinkCounters, LinkError, StateFrame
-from companion.runtime.px4_zenoh_session import STATE_TOPICS, Px4ZenohSession
+from companion.runtime.px4_zenoh_session import COMMAND_TOPICS, STATE_TOPICS, Px4ZenohSession
 from companion.runtime.px4_zenoh_state import Px4StateSource
 from px4_msgs.cdr import CdrError, codec
 from px4_msgs.keys import LIVELINESS_PREFIX
@@ -201,6 +201,7 @@ class Px4ZenohLink:
         self._token_sub: Any = None
         self._subs: list[Any] = []
         self._pubs: dict[str, Any] = {}
+        self._keyexprs: list[Any] = []
         self._keys: dict[str, str] | None = None
         self._ocm = codec("OffboardControlMode")
         self._motors = codec("ActuatorMotors")
@@ -248,7 +249,13 @@ class Px4ZenohLink:
                 ent.undeclare()
             except Exception:  # pragma: no cover
                 pass
-        self._subs, self._pubs, self._keys = [], {}, None
+        for ke in self._keyexprs:
+            try:
+                assert self._zsession is not None
+                self._zsession.undeclare(ke)
+            except Exception:  # pragma: no cover
+                pass
+        self._subs, self._pubs, self._keys, self._keyexprs = [], {}, None, []
 
     # -- zenoh callbacks (Zenoh's threads: queue only) --------------------------------------
     def _on_token(self, sample: zenoh.Sample) -> None:
@@ -275,27 +282,27 @@ class Px4ZenohLink:
         s = self.session
         assert self._zsession is not None and s.resolved is not None
         self._undeclare()
-        keys = {
-            name: s.key(name)
-            for name in (
-                "offboard_control_mode",
-                "actuator_motors",
-                "actuator_servos",
-                "vehicle_command",
-                *STATE_TOPICS,
-            )
-        }
+        keys = {name: s.key(name) for name in (*COMMAND_TOPICS, *STATE_TOPICS)}
         for name in STATE_TOPICS:
             self._subs.append(self._zsession.declare_subscriber(keys[name], self._subscriber(name)))
+        # Measured with PX4 main after v1.17.0 (SIH, a loaded 2-core machine): with its
+        # full rmw key in every sample PX4's zenoh-pico bridge stops taking samples at all
+        # after a few seconds of OffboardControlMode + ActuatorMotors + ActuatorServos at
+        # 250 Hz; with the keys declared (a numeric id on the wire) it takes all of them.
+        # Never express: PX4's bridge drops express samples, and every later one of that
+        # session.
+        z = self._zsession
+        declared = {name: z.declare_keyexpr(keys[name]) for name in COMMAND_TOPICS}
+        self._keyexprs = list(declared.values())
         for name in ("offboard_control_mode", "actuator_motors", "actuator_servos"):
-            self._pubs[name] = self._zsession.declare_publisher(
-                keys[name],
+            self._pubs[name] = z.declare_publisher(
+                declared[name],
                 congestion_control=zenoh.CongestionControl.DROP,
                 priority=zenoh.Priority.REAL_TIME,
-                express=True,
             )
-        self._pubs["vehicle_command"] = self._zsession.declare_publisher(
-            keys["vehicle_command"], priority=zenoh.Priority.INTERACTIVE_HIGH
+        self._pubs["vehicle_command"] = z.declare_publisher(
+            declared["vehicle_command"],
+            congestion_control=zenoh.CongestionControl.BLOCK,
         )
         self._keys = keys
         _log.info("PX4 route keys: %s", ", ".join(keys.values()))
@@ -491,7 +498,11 @@ class Px4ZenohLink:
                 HAND_OVER_WAIT_S,
             )
         else:
-            _log.info("stop: PX4 handed over to %s", s.mode_name)
+            _log.info(
+                "stop: PX4 handed over to %s %.3f s after the request",
+                s.mode_name,
+                time.monotonic() - now,
+            )
 
 
 def open_route_session(options: Px4ZenohOptions) -> zenoh.Session:

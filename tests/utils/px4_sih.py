@@ -24,7 +24,13 @@ RELIABLE_FIX_PARAM = ("ZENOH_PUB_REL", "1")
 class Px4Sih:
     """One PX4 SIH process; use as a context manager or call :meth:`stop`."""
 
-    def __init__(self, workdir: Path, instance: int = 0, env: dict[str, str] | None = None) -> None:
+    def __init__(
+        self,
+        workdir: Path,
+        instance: int = 0,
+        env: dict[str, str] | None = None,
+        zenoh_port: int = 7447,
+    ) -> None:
         root = px4_dir()
         if root is None:  # pragma: no cover - guarded by needs_px4
             raise RuntimeError("no PX4 SITL build (FFB_FIRMWARE_DIR)")
@@ -37,6 +43,8 @@ class Px4Sih:
         self.env = dict(os.environ, PX4_SIM_MODEL="sihsim_quadx", PX4_SIMULATOR="sihsim")
         self.env.update(env or {})
         self.proc: subprocess.Popen | None = None
+        #: the router port PX4's bridge connects to (its ``zenoh/net.txt``; PX4's default 7447)
+        self.zenoh_port = zenoh_port
 
     def _links(self) -> None:
         self.bin.mkdir(parents=True, exist_ok=True)
@@ -103,16 +111,19 @@ class Px4Sih:
 
     def zenoh_restart(self, best_effort: bool = False) -> None:
         """``px4-zenoh stop; px4-zenoh start`` (PX4 does not reconnect to a new router by
-        itself); with ``best_effort`` the reliable-publisher fix is applied first
-        (ZENOH_PUB_REL 1 and ``rel=best_effort`` in ``zenoh/pub.csv``)."""
+        itself), connecting to ``tcp/127.0.0.1:<zenoh_port>``; with ``best_effort`` the
+        reliable-publisher fix is applied first (ZENOH_PUB_REL 1 and ``rel=best_effort``
+        in ``zenoh/pub.csv``)."""
         self.shell("zenoh", "stop")
+        folder = self.rootfs / "zenoh"
+        if not (folder / "pub.csv").exists():  # the bridge writes its files on the first start
+            self.shell("zenoh", "start")
+            time.sleep(0.5)
+            self.shell("zenoh", "stop")
+        (folder / "net.txt").write_text(f"client;tcp/127.0.0.1:{self.zenoh_port}")
         if best_effort:
             self.param_set(*RELIABLE_FIX_PARAM)
-            pub = self.rootfs / "zenoh" / "pub.csv"
-            if not pub.exists():  # written by the first start
-                self.shell("zenoh", "start")
-                time.sleep(0.5)
-                self.shell("zenoh", "stop")
+            pub = folder / "pub.csv"
             pub.write_text(pub.read_text().replace("rel=reliable", "rel=best_effort"))
         self.shell("zenoh", "start")
 

@@ -1,0 +1,202 @@
+"""Helpers of the PX4 Zenoh route's real-firmware tests: a ground station and a spy session.
+
+* :class:`GroundStation`: pymavlink on PX4's ground-station link (``udpin:127.0.0.1:14550``,
+  system 255), read in a thread: PX4's newest HEARTBEAT (mode), SERVO_OUTPUT_RAW,
+  COMMAND_ACKs; arms and switches modes as a ground station would.
+* :class:`Spy`: a Zenoh client of the companion's router that records every sample
+  published on ``fmu/in/**`` (what the companion sends PX4), with arrival times.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import zenoh
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+
+_M = mavutil.mavlink
+#: PX4 custom_mode main modes (HEARTBEAT.custom_mode bits 16-23) and AUTO sub modes (24-31).
+PX4_MAIN_OFFBOARD = 6
+PX4_MAIN_AUTO = 4
+PX4_SUB_LOITER = 3
+
+
+def main_mode(custom_mode: int) -> int:
+    return (int(custom_mode) >> 16) & 0xFF
+
+
+def sub_mode(custom_mode: int) -> int:
+    return (int(custom_mode) >> 24) & 0xFF
+
+
+class GroundStation:
+    """A ground station on PX4's 14550 link; see the module docstring."""
+
+    def __init__(self, address: str = "udpin:127.0.0.1:14550") -> None:
+        self.conn = mavutil.mavlink_connection(address, source_system=255, source_component=190)
+        self.lock = threading.Lock()
+        self.heartbeats: deque[tuple[float, int, int]] = deque(maxlen=10_000)  # t, base, custom
+        self.servo: deque[tuple[float, list[int]]] = deque(maxlen=20_000)
+        self.acks: deque[tuple[float, int, int]] = deque(maxlen=1000)
+        self.texts: deque[str] = deque(maxlen=200)
+        self._stop = threading.Event()
+        self._last_hb_sent = 0.0
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if now - self._last_hb_sent > 0.5:
+                self._last_hb_sent = now
+                try:
+                    self.conn.mav.heartbeat_send(_M.MAV_TYPE_GCS, _M.MAV_AUTOPILOT_INVALID, 0, 0, 4)
+                except OSError:
+                    pass  # nothing heard yet on udpin
+            m = self.conn.recv_match(blocking=True, timeout=0.05)
+            if m is None:
+                continue
+            t = time.monotonic()
+            kind = m.get_type()
+            with self.lock:
+                if kind == "HEARTBEAT" and m.get_srcSystem() == 1 and m.get_srcComponent() == 1:
+                    self.heartbeats.append((t, int(m.base_mode), int(m.custom_mode)))
+                elif kind == "SERVO_OUTPUT_RAW":
+                    self.servo.append((t, [getattr(m, f"servo{i}_raw") for i in range(1, 9)]))
+                elif kind == "COMMAND_ACK":
+                    self.acks.append((t, int(m.command), int(m.result)))
+                elif kind == "STATUSTEXT":
+                    self.texts.append(str(m.text))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
+        self.conn.close()
+
+    # -- state ------------------------------------------------------------------------------
+    def wait_heard(self, timeout: float = 20.0) -> None:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            with self.lock:
+                if self.heartbeats:
+                    return
+            time.sleep(0.05)
+        raise AssertionError("no HEARTBEAT from PX4 on 14550")
+
+    @property
+    def armed(self) -> bool:
+        with self.lock:
+            return bool(self.heartbeats) and bool(
+                self.heartbeats[-1][1] & _M.MAV_MODE_FLAG_SAFETY_ARMED
+            )
+
+    @property
+    def custom_mode(self) -> int:
+        with self.lock:
+            return self.heartbeats[-1][2] if self.heartbeats else 0
+
+    def in_offboard(self) -> bool:
+        return main_mode(self.custom_mode) == PX4_MAIN_OFFBOARD
+
+    def servo_after(self, t: float) -> list[tuple[float, list[int]]]:
+        with self.lock:
+            return [s for s in self.servo if s[0] >= t]
+
+    def mode_changes_after(self, t: float) -> list[tuple[float, int, int]]:
+        """``(time, main mode, sub mode)`` whenever the mode changed after ``t``."""
+        out: list[tuple[float, int, int]] = []
+        with self.lock:
+            hbs = list(self.heartbeats)
+        last = None
+        for ht, _base, custom in hbs:
+            mode = (main_mode(custom), sub_mode(custom))
+            if mode != last and ht >= t:
+                out.append((ht, *mode))
+            last = mode
+        return out
+
+    # -- commands ---------------------------------------------------------------------------
+    def command(self, command: int, *params: float, timeout: float = 3.0) -> int | None:
+        """COMMAND_LONG to PX4; its ack's result (None: no ack)."""
+        p = list(params) + [0.0] * (7 - len(params))
+        start = time.monotonic()
+        self.conn.mav.command_long_send(1, 1, command, 0, *p)
+        end = start + timeout
+        while time.monotonic() < end:
+            with self.lock:
+                for t, cmd, result in self.acks:
+                    if t >= start and cmd == command:
+                        return result
+            time.sleep(0.02)
+        return None
+
+    def request_servo_outputs(self, rate_hz: float = 50.0) -> None:
+        """SERVO_OUTPUT_RAW at ``rate_hz`` (PX4 sends one when its outputs update)."""
+        for _ in range(5):
+            if self.command(_M.MAV_CMD_SET_MESSAGE_INTERVAL, 36, 1e6 / rate_hz) == 0:
+                return
+        raise AssertionError("PX4 refused SET_MESSAGE_INTERVAL SERVO_OUTPUT_RAW")
+
+    def arm(self, timeout: float = 30.0) -> None:
+        """Arm, retrying while PX4's preflight checks still fail (estimator settling)."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if self.command(_M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == _M.MAV_RESULT_ACCEPTED:
+                return
+            time.sleep(1.0)
+        raise AssertionError(f"PX4 refused to arm: {list(self.texts)[-5:]}")
+
+    def offboard(self) -> int | None:
+        """DO_SET_MODE custom main mode 6 (OFFBOARD); the ack result."""
+        return self.command(_M.MAV_CMD_DO_SET_MODE, 1, PX4_MAIN_OFFBOARD)
+
+    def wait(self, predicate, timeout: float, what: str) -> float:
+        """Wait until ``predicate()``; the time it became true."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if predicate():
+                return time.monotonic()
+            time.sleep(0.01)
+        raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+
+
+@dataclass
+class Sample:
+    t: float
+    topic: str
+    payload: bytes
+
+
+class Spy:
+    """A Zenoh client of the router at ``endpoint`` recording ``*/fmu/in/**``."""
+
+    def __init__(self, endpoint: str = "tcp/127.0.0.1:7447", key: str = "*/fmu/in/**") -> None:
+        conf = {
+            "mode": "client",
+            "connect": {"endpoints": [endpoint]},
+            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        }
+        self.session = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
+        self.lock = threading.Lock()
+        self.samples: list[Sample] = []
+        self._sub = self.session.declare_subscriber(key, self._on)
+
+    def _on(self, sample: zenoh.Sample) -> None:
+        topic = str(sample.key_expr).split("/")[3]  # <domain>/fmu/in/<topic>/...
+        with self.lock:
+            self.samples.append(Sample(time.monotonic(), topic, sample.payload.to_bytes()))
+
+    def of(self, topic: str, after: float = 0.0, before: float = float("inf")) -> list[Sample]:
+        with self.lock:
+            return [s for s in self.samples if s.topic == topic and after <= s.t < before]
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self.session.close()
