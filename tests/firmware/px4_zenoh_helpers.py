@@ -11,6 +11,9 @@ from __future__ import annotations
 
 import json
 import os
+import socket
+import subprocess
+import sys
 import threading
 import time
 from collections import deque
@@ -200,3 +203,36 @@ class Spy:
     def close(self) -> None:
         self._sub.undeclare()
         self.session.close()
+
+
+def companion_command(endpoint: str, vehicle: str, *extra: str) -> list[str]:
+    """``ffb companion --profile autopilot --output px4_zenoh`` serving ``endpoint``."""
+    return [
+        sys.executable,
+        "-m",
+        "companion.cli",
+        "companion",
+        "--profile",
+        "autopilot",
+        "--output",
+        "px4_zenoh",
+        "--vehicle",
+        vehicle,
+        "--no-telemetry",
+        "--zenoh-router",
+        endpoint,
+        *extra,
+    ]
+
+
+def wait_router(port: int, proc: subprocess.Popen, timeout: float = 60.0) -> None:
+    """Until something listens on ``127.0.0.1:port`` (AssertionError if ``proc`` ends first)."""
+    end = time.monotonic() + timeout
+    while True:
+        with socket.socket() as s:
+            s.settimeout(0.2)
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        assert proc.poll() is None, "the companion ended before serving the router"
+        assert time.monotonic() < end, f"nothing listens on port {port} after {timeout:g} s"
+        time.sleep(0.1)

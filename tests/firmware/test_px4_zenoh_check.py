@@ -12,14 +12,12 @@ from __future__ import annotations
 import os
 import re
 import signal
-import socket
 import subprocess
-import sys
 import tempfile
-import time
 from pathlib import Path
 
 import pytest
+from px4_zenoh_helpers import companion_command, wait_router
 
 from tests.utils.firmware import needs_px4
 from tests.utils.px4_sih import Px4Sih
@@ -46,38 +44,20 @@ def px4():
 
 def run_check(px4: Px4Sih) -> tuple[int, str]:
     """The check as a user runs it; PX4's bridge started once the router listens."""
-    cmd = [
-        sys.executable,
-        "-m",
-        "companion.cli",
-        "companion",
-        "--profile",
-        "autopilot",
-        "--output",
-        "px4_zenoh",
-        "--check",
-        "--vehicle",
-        "quadrotor",
-        "--no-telemetry",
-        "--zenoh-router",
+    cmd = companion_command(
         ENDPOINT,
+        "quadrotor",
+        "--check",
         "--mavlink",
         "udpin:127.0.0.1:14540",
         "--connect-timeout",
         "20",
-    ]
+    )
     proc = subprocess.Popen(
         cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True
     )
     try:
-        end = time.monotonic() + 30
-        while True:
-            with socket.socket() as s:
-                s.settimeout(0.2)
-                if s.connect_ex(("127.0.0.1", PORT)) == 0:
-                    break
-            assert proc.poll() is None and time.monotonic() < end, "the check serves no router"
-            time.sleep(0.1)
+        wait_router(PORT, proc, 30.0)
         px4.shell("zenoh", "start")
         out, _ = proc.communicate(timeout=60)
         return proc.returncode, out

@@ -22,9 +22,7 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
-import sys
 import tempfile
 import time
 from contextlib import contextmanager
@@ -32,7 +30,14 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from px4_zenoh_helpers import PX4_MAIN_AUTO, PX4_SUB_LOITER, GroundStation, Spy
+from px4_zenoh_helpers import (
+    PX4_MAIN_AUTO,
+    PX4_SUB_LOITER,
+    GroundStation,
+    Spy,
+    companion_command,
+    wait_router,
+)
 
 from px4_msgs import BUNDLED, codec, definition, type_hash
 from px4_msgs.keys import endpoints_of, px4_endpoints
@@ -43,7 +48,6 @@ pytestmark = [needs_px4, pytest.mark.timeout(240)]
 
 #: The router port of these tests (PX4's default is 7447, which telemetry tests may hold).
 PORT = 17447
-ROUTER = ("127.0.0.1", PORT)
 ENDPOINT = f"tcp/127.0.0.1:{PORT}"
 #: PX4's offboard loss timeout (default COM_OF_LOSS_T), s.
 COM_OF_LOSS_T = 1.0
@@ -84,43 +88,19 @@ def gcs(px4):
         g.close()
 
 
-def _router_up() -> bool:
-    with socket.socket() as s:
-        s.settimeout(0.2)
-        return s.connect_ex(ROUTER) == 0
-
-
-def start_companion(px4: Px4Sih, log: Path, *extra: str) -> subprocess.Popen:
+def start_companion(px4: Px4Sih, log: Path) -> subprocess.Popen:
     """``ffb companion --output px4_zenoh`` (tri-rotor, helix) serving the router; PX4's
     bridge restarted to connect to it."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    cmd = [
-        sys.executable,
-        "-m",
-        "companion.cli",
-        "companion",
-        "--profile",
-        "autopilot",
-        "--output",
-        "px4_zenoh",
-        "--vehicle",
-        "trirotor",
-        "--no-telemetry",
-        "--connect-timeout",
-        "60",
-        "--zenoh-router",
-        ENDPOINT,
-        *extra,
-    ]
+    cmd = companion_command(ENDPOINT, "trirotor", "--connect-timeout", "60")
     proc = subprocess.Popen(
         cmd, env=env, stdout=log.open("wb"), stderr=subprocess.STDOUT, start_new_session=True
     )
-    end = time.monotonic() + 60
-    while not _router_up():
-        if proc.poll() is not None or time.monotonic() > end:
-            stop(proc)
-            raise AssertionError(f"companion did not serve the router:\n{log.read_text()}")
-        time.sleep(0.1)
+    try:
+        wait_router(PORT, proc)
+    except AssertionError:
+        stop(proc)
+        raise AssertionError(f"companion did not serve the router:\n{log.read_text()}") from None
     px4.zenoh_restart()
     return proc
 
