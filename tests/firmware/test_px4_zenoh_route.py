@@ -275,3 +275,19 @@ def test_sigkill_leaves_px4_to_its_offboard_loss_failsafe(px4, gcs, tmp_path):
         assert COM_OF_LOSS_T - 0.05 <= delay <= COM_OF_LOSS_T + 0.5
         assert int(status["nav_state"]) != 14
         assert t_left > t_kill
+
+
+def test_px4_leaving_the_router_and_coming_back_is_followed(px4, tmp_path):
+    """PX4's bridge stopped and started again (as after a PX4 restart): the companion says
+    PX4 left, keeps waiting, and resolves the keys again when it is back."""
+    log = tmp_path / "companion.log"
+    with companion(px4, log) as (proc, _spy):
+        wait_log(log, "PX4 disarmed", 20)
+        px4.shell("zenoh", "stop")
+        wait_log(log, "PX4 left the Zenoh router (its tokens were withdrawn)", 10)
+        px4.shell("zenoh", "start")
+        end = time.monotonic() + 20
+        while log.read_text().count("PX4 route keys") < 2:
+            assert time.monotonic() < end, log.read_text()[-2000:]
+            time.sleep(0.1)
+        assert proc.poll() is None  # still running, waiting for arming
