@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from companion.runtime.px4_zenoh import DEFAULT_ROUTER, Px4ZenohOptions
+from companion.runtime.px4_zenoh import DEFAULT_ROUTER, STATE_SOURCES, Px4ZenohOptions
 from companion.vehicles.profile import VehicleProfile
 
 ROUTE = "px4_zenoh"
@@ -34,6 +34,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "docs/autopilot.md); must keep multicast scouting off",
     )
     g.add_argument(
+        "--px4-state",
+        choices=STATE_SOURCES,
+        default="zenoh",
+        help="where the state comes from: zenoh (VehicleAttitude + VehicleLocalPosition, "
+        "default) or mavlink (ATTITUDE + LOCAL_POSITION_NED at the loop rate on --mavlink); "
+        "arming, mode and acks come over Zenoh either way",
+    )
+    g.add_argument(
         "--accept-hash-mismatch",
         action="store_true",
         help="use PX4's keys even where its message type hash differs from the bundled "
@@ -49,4 +57,6 @@ def options(args: argparse.Namespace, profile: VehicleProfile) -> Px4ZenohOption
         config_file=args.zenoh_router_config,
         accept_hash_mismatch=args.accept_hash_mismatch,
         outputs=profile.vehicle.outputs,
+        state_source=args.px4_state,
+        mavlink=args.mavlink,
     )

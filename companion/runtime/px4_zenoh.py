@@ -13,8 +13,11 @@ actuator setpoints, hand over on stop, close):
   a topic PX4 does not declare, or declares with another type hash, stops the run
   with an error naming it (:class:`~companion.runtime.link.LinkError`).
 * **State** (:mod:`companion.runtime.px4_zenoh_state`): VehicleAttitude and
-  VehicleLocalPosition (NED/FRD) to frames in the paper's NWU/FLU; VehicleStatus
-  for arming and ``nav_state``; VehicleCommandAck for every VehicleCommand.
+  VehicleLocalPosition (NED/FRD) to frames in the paper's NWU/FLU, or (state source
+  ``mavlink``) ATTITUDE and LOCAL_POSITION_NED through a
+  :class:`~companion.runtime.link.MavlinkLink` that never sends a setpoint;
+  VehicleStatus for arming and ``nav_state`` and VehicleCommandAck for every
+  VehicleCommand over Zenoh either way.
 * **Commands** (CDR, :mod:`px4_msgs.cdr`): while armed (or ``bench``) OffboardControlMode
   with ``direct_actuator`` at the loop rate (every :meth:`send_actuators`): PX4 enters
   OFFBOARD only while this stream arrives. ActuatorMotors and ActuatorServos follow
@@ -44,7 +47,7 @@ import numpy as np
 import zenoh
 
 from companion.runtime.config import LinkConfig
-from companion.runtime.link import LinkCounters, LinkError, StateFrame
+from companion.runtime.link import LinkCounters, LinkError, MavlinkLink, StateFrame
 from companion.runtime.px4_zenoh_session import COMMAND_TOPICS, STATE_TOPICS, Px4ZenohSession
 from companion.runtime.px4_zenoh_state import Px4StateSource
 from px4_msgs.cdr import CdrError, codec
@@ -63,6 +66,8 @@ HAND_OVER_WAIT_S = 0.5
 #: Samples queued between two polls before the oldest are dropped (counted in bad_data).
 RX_QUEUE = 4096
 _LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "[::1]")
+#: Where the route's state frames come from.
+STATE_SOURCES = ("zenoh", "mavlink")
 
 
 @dataclass(frozen=True)
@@ -80,6 +85,10 @@ class Px4ZenohOptions:
         accept_hash_mismatch: use PX4's keys where its type hash differs from the
             bundled definition's (a warning instead of an error).
         outputs: the vehicle file's output map, in wire order.
+        state_source: ``zenoh`` (VehicleAttitude + VehicleLocalPosition) or ``mavlink``
+            (ATTITUDE + LOCAL_POSITION_NED requested at the loop rate on ``mavlink``;
+            arming, mode and acks still come over Zenoh).
+        mavlink: the pymavlink connection of the ``mavlink`` state source.
     """
 
     router: str = DEFAULT_ROUTER
@@ -87,6 +96,14 @@ class Px4ZenohOptions:
     config_file: str | None = None
     accept_hash_mismatch: bool = False
     outputs: tuple[Output, ...] = field(default_factory=tuple)
+    state_source: str = "zenoh"
+    mavlink: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.state_source not in STATE_SOURCES:
+            raise ValueError(f"state source must be one of {', '.join(STATE_SOURCES)}")
+        if self.state_source == "mavlink" and not self.mavlink:
+            raise ValueError("the mavlink state source needs --mavlink CONNECTION")
 
 
 def zenoh_config(options: Px4ZenohOptions) -> zenoh.Config:
@@ -192,6 +209,21 @@ class Px4ZenohLink:
             accept_hash_mismatch=options.accept_hash_mismatch,
         )
         self.state = Px4StateSource(require_position=cfg.require_position)
+        #: the MAVLink state source (ATTITUDE, LOCAL_POSITION_NED), if chosen
+        self.mavlink: MavlinkLink | None = None
+        if options.state_source == "mavlink":
+            assert options.mavlink is not None
+            self.mavlink = MavlinkLink(
+                LinkConfig(
+                    connection=options.mavlink,
+                    target_system=cfg.target_system,
+                    target_component=cfg.target_component,
+                    profile="autopilot",
+                    output="set_actuator_control_target",  # never sent: state only
+                    require_position=cfg.require_position,
+                    stream_rate_hz=cfg.stream_rate_hz,
+                )
+            )
         self._zsession: zenoh.Session | None = session
         self._own_session = session is None
         self._lock = threading.Lock()
@@ -223,12 +255,16 @@ class Px4ZenohLink:
         """
         if self._zsession is None:
             self._zsession = open_route_session(self.options)
+        if self.mavlink is not None:
+            self.mavlink.open()
         self._token_sub = self._zsession.liveliness().declare_subscriber(
             f"{LIVELINESS_PREFIX}/**", self._on_token, history=True
         )
 
     def close(self) -> None:
         """Undeclare everything and close the session if it is ours. Idempotent."""
+        if self.mavlink is not None:
+            self.mavlink.close()
         self._undeclare()
         if self._token_sub is not None:
             try:
@@ -333,7 +369,8 @@ class Px4ZenohLink:
         return self.session.waiting_for()
 
     def take_link_events(self):
-        return self.session.take_events()
+        events = self.session.take_events()
+        return events + self.mavlink.take_link_events() if self.mavlink is not None else events
 
     def take_vehicle_reports(self) -> tuple[None, list[tuple[int, str]]]:
         """Nothing: PX4 sends no STATUSTEXT over this route."""
@@ -348,11 +385,16 @@ class Px4ZenohLink:
         _log.log(logging.WARNING if severity <= 4 else logging.INFO, "%s", text)
 
     def request_streams(self, rate_hz: float) -> None:
-        """Nothing to ask: PX4 publishes its topics at its own rates."""
+        """Zenoh: nothing to ask (PX4 publishes at its own rates); the MAVLink state source
+        asks for ATTITUDE and LOCAL_POSITION_NED at ``rate_hz``."""
+        if self.mavlink is not None:
+            self.mavlink.request_streams(rate_hz)
 
     def heartbeat_if_due(self, now: float) -> None:
         """Service the session (key resolution, command resends) on the loop's clock."""
         self._service(now)
+        if self.mavlink is not None:
+            self.mavlink.heartbeat_if_due(now)
 
     # -- receive ----------------------------------------------------------------------------
     def _service(self, now: float) -> None:
@@ -391,12 +433,15 @@ class Px4ZenohLink:
                 frame = self._handle(name, data, rx_time, clock)
                 if frame is not None:
                     frames.append(frame)
+            if self.mavlink is not None:
+                frames += self.mavlink.poll(min(max(0.0, deadline - clock()), 0.002), clock)
             if frames:
                 return frames
             remaining = deadline - clock()
             if remaining <= 0:
                 return frames
-            self._wake.wait(remaining)
+            if self.mavlink is None:
+                self._wake.wait(remaining)
 
     def _handle(self, name: str, data: bytes, rx_time: float, clock) -> StateFrame | None:
         c = self.counters
@@ -417,6 +462,8 @@ class Px4ZenohLink:
             s.on_ack(values, now)
             return None
         s.arrived(name, now)
+        if self.mavlink is not None:
+            return None  # the state comes over MAVLink
         if name == "vehicle_local_position":
             self.state.on_local_position(values)
             return None

@@ -16,6 +16,7 @@ definitions' version).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import threading
 import time
 from dataclasses import dataclass, field
@@ -195,8 +196,9 @@ def check_main(link: LinkConfig, route: Px4ZenohOptions, args: argparse.Namespac
             target=_mavlink_version, args=(args.mavlink, args.connect_timeout, got), daemon=True
         )
         thread.start()
-    try:
-        report = run_px4_check(link, route, connect_timeout_s=args.connect_timeout)
+    try:  # the state itself is not needed: --mavlink serves AUTOPILOT_VERSION only
+        zenoh_only = dataclasses.replace(route, state_source="zenoh")
+        report = run_px4_check(link, zenoh_only, connect_timeout_s=args.connect_timeout)
     except LinkError as exc:
         print(f"ffb companion: error: {exc}")
         return 1

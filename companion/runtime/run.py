@@ -50,8 +50,9 @@ class CompanionRun:
     def run(self, stop_event: threading.Event | None = None) -> RunResult:
         """Build, connect, run and close. Raises ``LinkError`` for an unusable link."""
         cfg = self.loop_cfg
+        profile = load_profile(cfg.vehicle, cfg.vehicle_file)
         law, law_summary = build_law(
-            load_profile(cfg.vehicle, cfg.vehicle_file),
+            profile,
             cfg.mode,
             cfg.dt,
             cfg.prewarp_rad_s,
@@ -63,9 +64,8 @@ class CompanionRun:
         tel.serve_design(self.design_summary(law_summary, law))
         link: MavlinkLink | Px4ZenohLink
         if self.link_cfg.output == "px4_zenoh":
-            link = Px4ZenohLink(
-                self.link_cfg, self.px4_zenoh or Px4ZenohOptions(), self.route_session
-            )
+            options = self.px4_zenoh or Px4ZenohOptions(outputs=profile.vehicle.outputs)
+            link = Px4ZenohLink(self.link_cfg, options, self.route_session)
         else:
             link = MavlinkLink(self.link_cfg)
         # the loop (which collects the design's garbage) exists before the plant hears us: a

@@ -63,7 +63,10 @@ class GroundStation:
                     self.conn.mav.heartbeat_send(_M.MAV_TYPE_GCS, _M.MAV_AUTOPILOT_INVALID, 0, 0, 4)
                 except OSError:
                     pass  # nothing heard yet on udpin
-            m = self.conn.recv_match(blocking=True, timeout=0.05)
+            try:
+                m = self.conn.recv_match(blocking=True, timeout=0.05)
+            except Exception:  # a bad datagram must not end the ground station
+                continue
             if m is None:
                 continue
             t = time.monotonic()
@@ -155,6 +158,16 @@ class GroundStation:
                 return
             time.sleep(1.0)
         raise AssertionError(f"PX4 refused to arm: {list(self.texts)[-5:]}")
+
+    def disarm(self) -> None:
+        """Disarm (forced: PX4 may think it flies), so the next test starts on the ground."""
+        result = self.command(_M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196)
+        try:
+            self.wait(lambda: not self.armed, 5.0, "disarmed")
+        except AssertionError:
+            raise AssertionError(
+                f"PX4 did not disarm (ack {result}): {list(self.texts)[-4:]}"
+            ) from None
 
     def offboard(self) -> int | None:
         """DO_SET_MODE custom main mode 6 (OFFBOARD); the ack result."""

@@ -44,6 +44,9 @@ from px4_msgs.keys import endpoints_of, px4_endpoints
 from tests.utils.firmware import needs_px4
 from tests.utils.px4_sih import Px4Sih
 
+#: A SIH airframe too heavy to lift and too stiff to tip over within a test (kg, kg m^2).
+STIFF = (("SIH_MASS", "20"), ("SIH_IXX", "50"), ("SIH_IYY", "50"), ("SIH_IZZ", "50"))
+
 pytestmark = [needs_px4, pytest.mark.timeout(240)]
 
 #: The router port of these tests (PX4's default is 7447, which telemetry tests may hold).
@@ -88,11 +91,11 @@ def gcs(px4):
         g.close()
 
 
-def start_companion(px4: Px4Sih, log: Path) -> subprocess.Popen:
+def start_companion(px4: Px4Sih, log: Path, *extra: str) -> subprocess.Popen:
     """``ffb companion --output px4_zenoh`` (tri-rotor, helix) serving the router; PX4's
     bridge restarted to connect to it."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    cmd = companion_command(ENDPOINT, "trirotor", "--connect-timeout", "60")
+    cmd = companion_command(ENDPOINT, "trirotor", "--connect-timeout", "60", *extra)
     proc = subprocess.Popen(
         cmd, env=env, stdout=log.open("wb"), stderr=subprocess.STDOUT, start_new_session=True
     )
@@ -106,10 +109,10 @@ def start_companion(px4: Px4Sih, log: Path) -> subprocess.Popen:
 
 
 @contextmanager
-def companion(px4: Px4Sih, log: Path):
+def companion(px4: Px4Sih, log: Path, *extra: str):
     """A running companion (:func:`start_companion`) and a :class:`Spy` on its router; both
     stopped (SIGKILL if still running) and PX4's bridge stopped at the end."""
-    proc = start_companion(px4, log)
+    proc = start_companion(px4, log, *extra)
     spy = None
     try:
         spy = Spy(ENDPOINT)
@@ -244,6 +247,27 @@ def test_companion_route_order_outputs_and_stop(px4, gcs, tmp_path):
         assert spy.of("actuator_motors", t_stop + 1.0) == []
 
 
+def test_state_over_mavlink_with_commands_over_zenoh(px4, gcs, tmp_path):
+    """--px4-state mavlink: ATTITUDE/LOCAL_POSITION_NED from PX4's 14540 link drive the loop,
+    the commands still go over Zenoh, and the stop still hands over to Hold."""
+    log = tmp_path / "companion.log"
+    extra = ("--px4-state", "mavlink", "--mavlink", "udpin:127.0.0.1:14540")
+    with companion(px4, log, *extra) as (proc, spy):
+        wait_log(log, "SET_MESSAGE_INTERVAL ATTITUDE 250 Hz: accepted", 20)
+        if not gcs.armed:
+            gcs.arm()
+        gcs.wait(lambda: len(spy.of("offboard_control_mode")) > 50, 5, "OffboardControlMode")
+        assert gcs.offboard() == 0
+        gcs.wait(gcs.in_offboard, 3.0, "OFFBOARD")
+        wait_log(log, "armed and OFFBOARD: commands follow the trajectory", 5)
+        t0 = time.monotonic()
+        time.sleep(1.0)
+        assert len(spy.of("actuator_motors", t0)) > 100
+        assert stop(proc) == 0
+        gcs.wait(lambda: not gcs.in_offboard(), 3.0, "PX4 leaving OFFBOARD")
+        assert "stop: PX4 handed over to AUTO_LOITER" in log.read_text()
+
+
 def test_sigkill_leaves_px4_to_its_offboard_loss_failsafe(px4, gcs, tmp_path):
     """No hand-over possible: PX4 leaves OFFBOARD by itself after COM_OF_LOSS_T."""
     log = tmp_path / "companion.log"
@@ -282,7 +306,7 @@ def test_px4_leaving_the_router_and_coming_back_is_followed(px4, tmp_path):
     PX4 left, keeps waiting, and resolves the keys again when it is back."""
     log = tmp_path / "companion.log"
     with companion(px4, log) as (proc, _spy):
-        wait_log(log, "PX4 disarmed", 20)
+        wait_log(log, "companion.runtime.px4_zenoh_session: PX4 ", 20)
         px4.shell("zenoh", "stop")
         wait_log(log, "PX4 left the Zenoh router (its tokens were withdrawn)", 10)
         px4.shell("zenoh", "start")

@@ -32,6 +32,9 @@ from tests.utils.firmware import needs_px4
 from tests.utils.px4_sih import Px4Sih
 from vehicle_defs import default_outputs
 
+#: A SIH airframe too heavy to lift and too stiff to tip over within a test (kg, kg m^2).
+STIFF = (("SIH_MASS", "20"), ("SIH_IXX", "50"), ("SIH_IYY", "50"), ("SIH_IZZ", "50"))
+
 pytestmark = [
     needs_px4,
     pytest.mark.timeout(240),
