@@ -24,7 +24,8 @@ actuator setpoints, hand over on stop, close):
   only while OFFBOARD is active (or ``bench``): outside it PX4's own allocator
   publishes those topics, and two writers would fight. The vehicle file's output map
   (:attr:`vehicle_defs.VehicleFile.outputs`: ``px4_group``, ``px4_index``) places each
-  normalised setpoint; unused entries are NaN (stopped).
+  normalised setpoint; unused entries are NaN (stopped); a vehicle without servos
+  publishes no ActuatorServos.
 * **Stop** (:meth:`release_outputs`): no last "safe" actuator sample (for the trainer
   that is 0 V, motors stopped in the air). The route asks PX4 to leave OFFBOARD for
   Hold (VehicleCommand DO_SET_MODE, AUTO/LOITER) and stops streaming, so PX4's own
@@ -240,7 +241,7 @@ class Px4ZenohLink:
         self._servos = codec("ActuatorServos")
         self._command = codec("VehicleCommand")
         self._decoders = {name: codec(need.message) for name, need in STATE_TOPICS.items()}
-        self._last_ocm = -math.inf
+        self._has_servos = any(o.px4_group == "servo" for o in options.outputs)
         self._handed_over = False
         self._vehicle_heard = False
         self.actuator_samples = 0  # ActuatorMotors published
@@ -520,7 +521,8 @@ class Px4ZenohLink:
         self._put(
             "actuator_motors", self._motors.encode(control=motors, reversible_flags=reversible)
         )
-        self._put("actuator_servos", self._servos.encode(control=servos))
+        if self._has_servos:  # a vehicle without servos leaves PX4's servos to PX4
+            self._put("actuator_servos", self._servos.encode(control=servos))
         self.actuator_samples += 1
 
     def release_outputs(self, time_usec: int) -> None:
