@@ -14,15 +14,14 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from px4_msgs import BUNDLED, CdrError, codec, definition, type_hash
 from px4_msgs.cdr import CDR_LE_HEADER
 from px4_msgs.definitions import (
     MessageDefinitionError,
-    bundled_text,
     parse_msg,
 )
+from tests.utils.px4_rosbags import px4_typestore
 
 _INT_RANGES = {
     "int8": (-(2**7), 2**7 - 1),
@@ -53,12 +52,7 @@ _NUMPY = {
 
 @pytest.fixture(scope="module")
 def store():
-    ts = get_typestore(Stores.EMPTY)
-    types = {}
-    for name in BUNDLED:
-        types.update(get_types_from_msg(bundled_text(name), f"px4_msgs/msg/{name}"))
-    ts.register(types)
-    return ts
+    return px4_typestore()
 
 
 def _scalar(type_: str) -> st.SearchStrategy:

@@ -15,13 +15,12 @@ import time
 import numpy as np
 import pytest
 import zenoh
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from companion.runtime.config import LinkConfig
 from companion.runtime.px4_zenoh import Px4ZenohLink, Px4ZenohOptions
 from companion.runtime.px4_zenoh_session import ROUTE_TOPICS
-from px4_msgs import BUNDLED, definition, type_hash
-from px4_msgs.definitions import bundled_text
+from px4_msgs import definition, type_hash
+from tests.utils.px4_rosbags import px4_typestore
 from vehicle_defs import default_outputs
 
 pytestmark = pytest.mark.slow
@@ -33,12 +32,7 @@ NODE = "px4_feedfeed000000000000000000000000"
 
 @pytest.fixture(scope="module")
 def store():
-    ts = get_typestore(Stores.EMPTY)
-    types = {}
-    for name in BUNDLED:
-        types.update(get_types_from_msg(bundled_text(name), f"px4_msgs/msg/{name}"))
-    ts.register(types)
-    return ts
+    return px4_typestore()
 
 
 def key(need) -> str:
