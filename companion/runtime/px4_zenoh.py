@@ -257,7 +257,11 @@ class Px4ZenohLink:
         if self._zsession is None:
             self._zsession = open_route_session(self.options)
         if self.mavlink is not None:
-            self.mavlink.open()
+            try:
+                self.mavlink.open()
+            except LinkError:
+                self.close()
+                raise
         self._token_sub = self._zsession.liveliness().declare_subscriber(
             f"{LIVELINESS_PREFIX}/**", self._on_token, history=True
         )
