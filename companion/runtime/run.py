@@ -14,6 +14,7 @@ from companion.runtime.config import LinkConfig, LoopConfig
 from companion.runtime.controller import build_law
 from companion.runtime.link import MavlinkLink
 from companion.runtime.loop import Loop, RunResult, result_of
+from companion.runtime.px4_zenoh import Px4ZenohLink, Px4ZenohOptions
 from companion.runtime.summary_file import PeriodicSummaryWriter
 from companion.telemetry.bus import NullTelemetry
 from companion.trajectories import Trajectory
@@ -34,6 +35,8 @@ class CompanionRun:
     label: str = "nominal"
     summary_path: str | None = None
     """Where the run summary goes (``--json``): rewritten during the run, written on every stop."""
+    px4_zenoh: Px4ZenohOptions | None = None  # output px4_zenoh: the route's options
+    route_session: Any = None  # output px4_zenoh: an open Zenoh session for the route
 
     def design_summary(self, law_summary: dict, law) -> dict:
         s = dict(law_summary)
@@ -57,8 +60,9 @@ class CompanionRun:
         that cannot be written is logged and its reason kept in ``RunResult.summary_error``.
         """
         cfg = self.loop_cfg
+        profile = load_profile(cfg.vehicle, cfg.vehicle_file)
         law, law_summary = build_law(
-            load_profile(cfg.vehicle, cfg.vehicle_file),
+            profile,
             cfg.mode,
             cfg.dt,
             cfg.prewarp_rad_s,
@@ -68,7 +72,12 @@ class CompanionRun:
         )
         tel = self.telemetry if self.telemetry is not None else NullTelemetry()
         tel.serve_design(self.design_summary(law_summary, law))
-        link = MavlinkLink(self.link_cfg)
+        link: MavlinkLink | Px4ZenohLink
+        if self.link_cfg.output == "px4_zenoh":
+            options = self.px4_zenoh or Px4ZenohOptions(outputs=profile.vehicle.outputs)
+            link = Px4ZenohLink(self.link_cfg, options, self.route_session)
+        else:
+            link = MavlinkLink(self.link_cfg)
         writer = None
         if self.summary_path is not None:
             writer = PeriodicSummaryWriter(self.summary_path, extra={"design": law_summary})
