@@ -312,7 +312,80 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("DEBUG", "INFO", "WARNING", "ERROR"),
         help="stderr log level (default WARNING)",
     )
+    _add_px4_simulator_options(p)
     return p
+
+
+# ---- PX4's simulator (simulator_mavlink over TCP) ---------------------------------------
+
+
+def _add_px4_simulator_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group(
+        "PX4's simulator",
+        "serve PX4 SITL as its simulator_mavlink physics (TCP, lockstep, paced to real time) "
+        "instead of the companion-facing MAVLink server (docs/sitl_plant.md)",
+    )
+    g.add_argument(
+        "--px4-simulator",
+        action="store_true",
+        help="listen for PX4 SITL's simulator connection (HIL_SENSOR/HIL_GPS out, "
+        "HIL_ACTUATOR_CONTROLS in, through the vehicle file's output map)",
+    )
+    g.add_argument(
+        "--px4-port",
+        type=int,
+        default=4560,
+        metavar="PORT",
+        help="TCP port PX4 connects to: 4560 + its instance (default 4560)",
+    )
+    g.add_argument(
+        "--px4-host", default="127.0.0.1", metavar="ADDR", help="listen address (default 127.0.0.1)"
+    )
+    g.add_argument(
+        "--px4-home",
+        metavar="LAT,LON,ALT",
+        type=lambda t: _triple(t, "--px4-home"),
+        default=None,
+        help="home point: latitude, longitude (deg), altitude AMSL (m) (default PX4's, Zurich)",
+    )
+    g.add_argument(
+        "--px4-gps-rate-hz",
+        type=float,
+        default=10.0,
+        metavar="HZ",
+        help="HIL_GPS rate in plant time, a divisor of 250 Hz (default 10)",
+    )
+
+
+def _run_px4_simulator(args: argparse.Namespace, plant_cfg: PlantConfig) -> int:
+    """``--px4-simulator``: serve PX4 until SIGINT/SIGTERM; ValueError on bad options."""
+    from sitl_plant.backends.px4_simulator import Px4SimulatorConfig, Px4SimulatorServer
+
+    if args.autopilot is not None or args.lockstep:
+        raise ValueError(
+            "--px4-simulator is its own lockstep with PX4: no --autopilot, no --lockstep"
+        )
+    home = {} if args.px4_home is None else {"home": args.px4_home}
+    cfg = Px4SimulatorConfig(
+        host=args.px4_host,
+        port=args.px4_port,
+        gps_rate_hz=args.px4_gps_rate_hz,
+        duration_s=args.duration,
+        **home,
+    )
+    stop = threading.Event()
+    server = Px4SimulatorServer(plant_cfg, cfg, stop=stop)
+    _stop_on_signals(stop)
+    return server.run()
+
+
+def _stop_on_signals(stop: threading.Event) -> None:
+    def _stop(signum: int, _frame: object) -> None:
+        logging.getLogger("sitl_plant").info("signal %d: stopping", signum)
+        stop.set()
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
 
 
 def impairment_from_args(args: argparse.Namespace) -> ImpairmentSpec | None:
@@ -407,6 +480,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         plant_cfg, server_cfg = configs_from_args(args)
     except ValueError as exc:
         parser.error(str(exc))
+    if args.px4_simulator:
+        try:
+            return _run_px4_simulator(args, plant_cfg)
+        except ValueError as exc:
+            parser.error(str(exc))
+        except OSError as exc:
+            print(
+                f"ffb-sitl: cannot listen on {args.px4_host}:{args.px4_port}: {exc}",
+                file=sys.stderr,
+            )
+            return 1
     stop = threading.Event()
     try:
         server = PlantServer(plant_cfg, server_cfg, stop=stop)  # binds the link now
@@ -416,12 +500,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"ffb-sitl: cannot open {server_cfg.connection}: {exc}", file=sys.stderr)
         return 1
 
-    def _stop(signum: int, _frame: object) -> None:
-        logging.getLogger("sitl_plant").info("signal %d: stopping", signum)
-        stop.set()
-
-    signal.signal(signal.SIGINT, _stop)
-    signal.signal(signal.SIGTERM, _stop)
+    _stop_on_signals(stop)
     return server.run()
 
 

@@ -1,0 +1,1 @@
+"""Physics backends: the plant serving a real autopilot as its simulator."""
