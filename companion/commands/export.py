@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from companion.ardupilot import LuaConfig, render_script
+from companion.px4_airframe import register as register_px4_airframe
 
 #: Normalised range per control of each vehicle (the ffb wire contract, docs/CONTRACTS.md):
 #: tri-rotor motor speeds in [0, 1], servo angles in [-1, 1]; trainer voltages in [-1, 1].
@@ -116,4 +117,5 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="write outputs while disarmed too (bench tests with propellers off)",
     )
     lua.set_defaults(func=_run)
+    register_px4_airframe(what)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])

@@ -9,108 +9,22 @@ NED). A ground station (pymavlink, system 255) listens on 14541.
 from __future__ import annotations
 
 import math
-import os
-import queue
-import threading
 import time
 
 import pytest
 
-os.environ.setdefault("MAVLINK20", "1")
-
-from pymavlink import mavutil
-
-from sitl_plant.backends.px4_simulator import Px4SimulatorConfig, Px4SimulatorServer
 from sitl_plant.plant import PlantConfig
-from tests.firmware.px4_process import Px4Process
+from tests.firmware.px4_rig import Px4Rig
 from tests.utils.firmware import needs_px4
 
 pytestmark = needs_px4
 
-INSTANCE = 1
-SIM_PORT = 4560 + INSTANCE
-GCS_PORT = 14540 + INSTANCE
-PX4_SYSTEM = INSTANCE + 1
 YAW_NWU = 0.6
-
-
-class Rig:
-    """PX4 + plant + ground station, with what each saw."""
-
-    def __init__(self) -> None:
-        self.truth: list[tuple[float, int, tuple[float, ...], tuple[float, ...]]] = []
-        self.server = Px4SimulatorServer(
-            PlantConfig(vehicle="trirotor", initial_attitude=(0.0, 0.0, YAW_NWU)),
-            Px4SimulatorConfig(port=SIM_PORT, sessions=1),
-            on_step=self._on_step,
-        )
-        self.thread = threading.Thread(target=self.server.run, daemon=True)
-        self.gcs = mavutil.mavlink_connection(
-            f"udpin:127.0.0.1:{GCS_PORT}", source_system=255, source_component=190
-        )
-        self.px4 = Px4Process(
-            INSTANCE, env={"PX4_SYS_AUTOSTART": "10016", "PX4_SIM_HOST_ADDR": "127.0.0.1"}
-        )
-        self.connected_at: float | None = None
-        self.messages: queue.Queue = queue.Queue()
-        self.first_seen: dict[str, float] = {}
-        self._closing = threading.Event()
-        self.reader = threading.Thread(target=self._read, daemon=True)
-
-    def _on_step(self, t_us, readings, setpoints) -> None:
-        if self.connected_at is None:
-            self.connected_at = time.monotonic()
-        plant = self.server.plant
-        y = plant.spec.outputs(plant.x)
-        ned = (y[6], -y[7], -y[8])
-        euler_ned = (y[0], -y[1], -y[2])
-        self.truth.append((time.monotonic(), t_us, ned + euler_ned, tuple(setpoints)))
-
-    def latest_truth(self) -> tuple[float, ...]:
-        return self.truth[-1][2]
-
-    def _read(self) -> None:
-        """Reader thread: every message into the queue; the first time each kind arrives
-        (the first GLOBAL_POSITION_INT only once it holds a position)."""
-        while not self._closing.is_set():
-            m = self.gcs.recv_match(blocking=True, timeout=0.2)
-            if m is None:
-                continue
-            kind = m.get_type()
-            if kind == "GLOBAL_POSITION_INT" and m.lat == 0:
-                kind = "GLOBAL_POSITION_INT (no position)"
-            self.first_seen.setdefault(kind, time.monotonic())
-            self.messages.put(m)
-
-    def recv(self, kinds: list[str], timeout: float):
-        """The next message of one of ``kinds`` (others dropped), or None."""
-        end = time.monotonic() + timeout
-        while (left := end - time.monotonic()) > 0:
-            try:
-                m = self.messages.get(timeout=left)
-            except queue.Empty:
-                return None
-            if m.get_type() in kinds:
-                return m
-        return None
-
-    def start(self) -> None:
-        self.thread.start()
-        self.reader.start()
-        self.px4.start()
-
-    def stop(self) -> None:
-        self.server.stop.set()
-        self.px4.stop()
-        self.thread.join(5)
-        self._closing.set()
-        self.reader.join(5)
-        self.gcs.close()
 
 
 @pytest.fixture(scope="module")
 def rig():
-    r = Rig()
+    r = Px4Rig(PlantConfig(vehicle="trirotor", initial_attitude=(0.0, 0.0, YAW_NWU)))
     r.start()
     try:
         yield r
@@ -122,7 +36,7 @@ def _wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
-def test_ekf_converges_to_the_plants_position(rig: Rig) -> None:
+def test_ekf_converges_to_the_plants_position(rig: Px4Rig) -> None:
     first = None
     deadline = time.monotonic() + 30
     while time.monotonic() < deadline and first is None:
@@ -147,7 +61,7 @@ def test_ekf_converges_to_the_plants_position(rig: Rig) -> None:
     assert converged_s < 20
 
 
-def test_ekf_global_position_is_the_plants_home(rig: Rig) -> None:
+def test_ekf_global_position_is_the_plants_home(rig: Px4Rig) -> None:
     lat0, lon0, alt0 = rig.server.cfg.home
     found = None
     deadline = time.monotonic() + 30
@@ -171,7 +85,7 @@ def test_ekf_global_position_is_the_plants_home(rig: Rig) -> None:
     assert abs(north) < 0.5 and abs(east) < 0.5 and abs(up) < 0.5
 
 
-def test_attitude_matches_the_plants_including_the_heading(rig: Rig) -> None:
+def test_attitude_matches_the_plants_including_the_heading(rig: Px4Rig) -> None:
     diffs = []
     end = time.monotonic() + 15.0
     while time.monotonic() < end and len(diffs) < 100:
@@ -191,25 +105,13 @@ def test_attitude_matches_the_plants_including_the_heading(rig: Rig) -> None:
     assert worst[0] < 0.02 and worst[1] < 0.02 and worst[2] < 0.05
 
 
-def test_px4_arms_for_a_ground_station_and_its_outputs_reach_the_plant(rig: Rig) -> None:
+def test_px4_arms_for_a_ground_station_and_its_outputs_reach_the_plant(rig: Px4Rig) -> None:
     answers_before = rig.server.counters.answers
     disarmed = [s for *_, s in rig.truth[-250:]]
     assert all(all(v == 0.0 for v in s) for s in disarmed)  # disarmed: PX4 sends zeros
-    ack = None
-    for _ in range(20):  # PX4 may still deny while its checks settle
-        rig.gcs.mav.command_long_send(PX4_SYSTEM, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
-        ack = rig.recv(["COMMAND_ACK"], 1.0)
-        if ack is not None and ack.command == 400 and ack.result == 0:
-            break
-        time.sleep(0.5)
+    ack = rig.arm()
     assert ack is not None and ack.result == 0, f"arming refused: {ack}\n{rig.px4.log()[-2000:]}"
-    hb = None
-    end = time.monotonic() + 3
-    while time.monotonic() < end:
-        hb = rig.recv(["HEARTBEAT"], 1.0)
-        if hb is not None and hb.get_srcSystem() == PX4_SYSTEM and hb.base_mode & 128:
-            break
-    assert hb is not None and hb.base_mode & 128, "no armed HEARTBEAT"
+    assert rig.armed(), "no armed HEARTBEAT"
     time.sleep(1.0)
     armed = [s for *_, s in rig.truth[-100:]]
     motors = [s[0:3] for s in armed]
@@ -223,4 +125,4 @@ def test_px4_arms_for_a_ground_station_and_its_outputs_reach_the_plant(rig: Rig)
         f"{c.answers_missed} missed, {c.malformed} malformed, {c.slips} slips"
     )
     assert c.malformed == 0
-    rig.gcs.mav.command_long_send(PX4_SYSTEM, 1, 400, 0, 0, 0, 0, 0, 0, 0, 0)
+    rig.command(400, 0.0)
