@@ -9,7 +9,10 @@ from __future__ import annotations
 
 import math
 import os
+import signal
 import socket
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Sequence
@@ -335,3 +338,63 @@ def test_real_time_pacing_holds_plant_time_to_the_wall_clock() -> None:
         px4.close()
     assert wall == pytest.approx(0.5, abs=0.05)  # after a 0.1 s stall (synced): no catching up
     assert run.server.counters.slips >= 1
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.slow
+def test_ffb_sitl_px4_simulator_serves_a_session_and_exits_at_its_duration() -> None:
+    port = _free_port()
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "sitl_plant.cli",
+            "--px4-simulator",
+            "--px4-port",
+            str(port),
+            "--duration",
+            "0.5",
+            "--log-level",
+            "INFO",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        px4 = None
+        end = time.monotonic() + 20
+        while px4 is None and time.monotonic() < end:
+            try:
+                px4 = FakePx4(("127.0.0.1", port))
+            except OSError:
+                time.sleep(0.1)
+        assert px4 is not None, "ffb-sitl did not listen"
+        m = px4.synced()
+        while m is not None:
+            m = px4.step([0.0] * 6)
+        px4.close()
+        proc.send_signal(signal.SIGINT)  # the session ended at 0.5 s; stop listening
+        out, err = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "duration 0.5 s reached" in err
+    assert out == ""
+
+
+def test_ffb_sitl_px4_simulator_refuses_the_companion_lockstep() -> None:
+    r = subprocess.run(
+        [sys.executable, "-m", "sitl_plant.cli", "--px4-simulator", "--lockstep"],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=60,
+    )
+    assert r.returncode == 2 and "--px4-simulator" in r.stderr
