@@ -25,11 +25,15 @@ noise). PX4 answers a step with ``HIL_ACTUATOR_CONTROLS`` once its controllers h
 on it. Lockstep: before PX4's first answer (while it boots) the steps are paced at the
 configured speed without waiting; from the first answer on, each step waits for the
 answer to the step just sent (its ``time_usec`` is PX4's clock, the step's own stamp),
-applies its controls for one sensor period and sends the next step. An answer that does
-not come within :attr:`Px4SimulatorConfig.answer_timeout_s` wall seconds is counted
-(``answers_missed``) and the step runs on the last controls. Steps are paced to real
-time (``speed`` 1) by default: the companion's commands reach PX4 outside this lockstep,
-on wall time.
+applies its controls for one sensor period and sends the next step. Steps are paced to
+real time (``speed`` 1) by default, and a step waits for its answer until the next step
+is due plus :attr:`Px4SimulatorConfig.answer_timeout_s` (10 ms), never longer: an answer
+missing by then is counted (``answers_missed``) and the next step runs on the last
+controls. That keeps PX4's clock on wall time when its answers depend on something
+outside the lockstep: in OFFBOARD with direct actuators PX4 answers when the
+companion's ActuatorMotors arrive (over Zenoh, on wall time), not when its own
+controllers have run. Unpaced (``speed`` None, tests), a step waits
+``answer_timeout_s`` from its sending.
 
 Actuator outputs: ``HIL_ACTUATOR_CONTROLS.controls[i]`` is PX4's actuator *output* ``i + 1``
 (the output whose function is ``PWM_MAIN_FUNC{i+1}``), scaled by PX4 from that output's
@@ -116,7 +120,8 @@ class Px4SimulatorConfig:
         home: (latitude deg, longitude deg, altitude m AMSL) of the home point.
         speed: plant seconds per wall second (1 = real time); None = unpaced (as fast as
             PX4 answers; only for tests against a fake PX4).
-        answer_timeout_s: wall seconds a step waits for PX4's HIL_ACTUATOR_CONTROLS.
+        answer_timeout_s: wall seconds a step waits for PX4's HIL_ACTUATOR_CONTROLS beyond
+            the time the next step is due (paced) or from its sending (unpaced).
         duration_s: end a session after this much plant time, s; None = until PX4 leaves.
         sessions: stop after this many PX4 connections; None = serve until stopped.
         landing_speed_m_s: a touchdown at most this fast (m/s) is a landing, not a crash.
@@ -129,7 +134,7 @@ class Px4SimulatorConfig:
     gps_rate_hz: float = 10.0
     home: tuple[float, float, float] = SensorConfig().home
     speed: float | None = 1.0
-    answer_timeout_s: float = 1.0
+    answer_timeout_s: float = 0.01
     duration_s: float | None = None
     sessions: int | None = None
     landing_speed_m_s: float = 1.0
@@ -545,7 +550,9 @@ class _Session:
             if self._closed:
                 break
             if self.first_answer:
-                deadline = s.clock() + cfg.answer_timeout_s
+                now = s.clock()
+                due = now if cfg.speed is None else wall0 + self.t_us / 1e6 / cfg.speed
+                deadline = max(now, due) + cfg.answer_timeout_s
                 while self.answered_k < self.k and not self._closed and not s.stop.is_set():
                     left = deadline - s.clock()
                     if left <= 0:
