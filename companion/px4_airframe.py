@@ -32,7 +32,9 @@ flight controller, named ``<SYS_AUTOSTART>_<name>``) holding:
   SITL build has no such parameters (its simulated outputs are normalised).
 
 * **Checks**: no RC on this vehicle (``COM_RC_IN_MODE 4``, offboard keeps flying on RC
-  loss: ``COM_RCL_EXCEPT`` offboard bit), the offboard signal lost after
+  loss: ``COM_RCL_EXCEPT`` offboard bit, and no RC-loss action: ``NAV_RCL_ACT 0``; with
+  the default Return, measured on PX4 SITL, PX4 left OFFBOARD for Return 3.5 s after
+  entering it although the offboard exception was set), the offboard signal lost after
   ``COM_OF_LOSS_T``. The hinged trainer cannot translate or take off, so what PX4 would
   decide from flight phases is switched off: auto-disarm before take-off and after a
   landing (``COM_DISARM_PRFLT``, ``COM_DISARM_LAND`` -1) and the attitude failure
@@ -218,6 +220,9 @@ def check_params(family: str) -> list[Param]:
     params = [
         Param("COM_RC_IN_MODE", 4, "no RC on this vehicle"),
         Param("COM_RCL_EXCEPT", 4, "RC loss: offboard keeps going"),
+        Param(
+            "NAV_RCL_ACT", 0, "no RC, so no RC-loss action (PX4 left OFFBOARD for Return without)"
+        ),
         Param("COM_OF_LOSS_T", 1.0, "s without the offboard signal before the failsafe"),
     ]
     if family == "quadrotor":

@@ -111,6 +111,7 @@ def test_trainer_has_reversible_rotors_and_no_flight_phase_checks() -> None:
     assert p["COM_DISARM_PRFLT"] == -1.0 and p["COM_DISARM_LAND"] == -1.0
     assert p["FD_FAIL_R"] == 0 and p["FD_FAIL_P"] == 0
     assert "COM_DISARM_PRFLT" not in _params(bundled("trirotor"))
+    assert _params(bundled("trirotor"))["NAV_RCL_ACT"] == 0  # no RC: no RC-loss Return
 
 
 def test_hardware_target_adds_the_pwm_limits_of_each_output() -> None:
