@@ -73,9 +73,15 @@ class Px4Rig:
 
     def _read(self) -> None:
         """Every message into the queue; the first time each kind arrives (the first
-        GLOBAL_POSITION_INT only once it holds a position)."""
+        GLOBAL_POSITION_INT only once it holds a position). Sends the ground station's
+        HEARTBEAT at 2 Hz once PX4 was heard (without it PX4 declares the link lost)."""
+        last_hb = 0.0
         while not self._closing.is_set():
-            m = self.gcs.recv_match(blocking=True, timeout=0.2)
+            now = time.monotonic()
+            if now - last_hb >= 0.5 and self.first_seen:  # a ground station's heartbeat (2 Hz)
+                last_hb = now
+                self.gcs.mav.heartbeat_send(6, 8, 0, 0, 4)  # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID
+            m = self.gcs.recv_match(blocking=True, timeout=0.1)
             if m is None:
                 continue
             kind = m.get_type()
