@@ -398,3 +398,19 @@ def test_ffb_sitl_px4_simulator_refuses_the_companion_lockstep() -> None:
         timeout=60,
     )
     assert r.returncode == 2 and "--px4-simulator" in r.stderr
+
+
+def test_a_slow_touchdown_rests_on_the_ground_a_fast_one_crashes() -> None:
+    from sitl_plant.backends.px4_simulator import GroundedPlant
+
+    stopped = [0.0] * 6
+    for z0, crashes in ((0.02, False), (2.0, True)):  # free fall: 0.6 m/s, 6.3 m/s at impact
+        plant = GroundedPlant(PlantConfig(vehicle="trirotor", initial_position=(0.0, 0.0, z0)), 1.0)
+        plant.x[12:18] = [0.0] * 6  # motors stopped
+        for _ in range(1000):  # 1 s at 1 kHz
+            plant.advance(stopped, 1)
+        assert plant.crash_reason is not None if crashes else plant.crash_reason is None, z0
+        if not crashes:
+            assert plant.resting and plant.crashed  # supported: reads as held at rest
+            assert plant.spec.outputs(plant.x)[8] == 0.0
+            assert plant.spec.outputs(plant.x)[11] == 0.0
