@@ -15,6 +15,7 @@ from pathlib import Path
 
 from companion.ardupilot import SCRIPT_NAME, LuaConfig, lua_config_for, render_script
 from companion.ardupilot.parameters import render_parm, route_parameters
+from companion.px4_airframe import register as register_px4_airframe
 from vehicle_defs import VehicleFile, VehicleFileError, bundled_names, resolve
 
 
@@ -184,4 +185,5 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="write outputs while disarmed too (bench tests with propellers off)",
     )
     lua.set_defaults(func=_run)
+    register_px4_airframe(what)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
