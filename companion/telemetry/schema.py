@@ -148,6 +148,9 @@ EVENT_KINDS = (
     "vehicle_armed",
     "vehicle_mode",
     "vehicle_reboot",
+    "vehicle_lost",
+    "vehicle_status",
+    "hash_mismatch",
 )
 
 TOPICS: dict[str, Topic] = {

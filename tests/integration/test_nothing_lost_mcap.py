@@ -245,12 +245,12 @@ def test_companion_record_keeps_every_message_when_the_run_fails(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
     """A fatal error inside the run (here: the run itself raises after 500 steps of
-    telemetry) propagates out of ``ffb companion``, and the recording is complete."""
+    telemetry) ends ``ffb companion`` with exit 1, and the recording is complete."""
     from companion import cli
     from companion.commands import companion_run
 
     class FailingRun:
-        def __init__(self, cfg: Any, link: Any, traj: Any, telemetry: Any) -> None:
+        def __init__(self, cfg: Any, link: Any, traj: Any, telemetry: Any, **_: Any) -> None:
             self.bus = telemetry
 
         def run(self, stop_event: Any) -> None:
@@ -262,9 +262,10 @@ def test_companion_record_keeps_every_message_when_the_run_fails(
     monkeypatch.setattr(companion_run, "CompanionRun", FailingRun)
     mcap = tmp_path / "error.mcap"
     port = free_tcp_port()
-    with caplog.at_level("INFO", logger="companion.telemetry"), pytest.raises(RuntimeError):
-        cli.main(
+    with caplog.at_level("INFO", logger="companion.telemetry"):
+        code = cli.main(
             ["companion", "--vehicle", "quadrotor", "--mavlink", "udpout:127.0.0.1:9",
              "--record", str(mcap), "--zenoh-endpoint", f"tcp/127.0.0.1:{port}"]
         )  # fmt: skip
+    assert code == 1
     assert assert_recording_complete(mcap, caplog.text) == 500

@@ -114,6 +114,8 @@ def test_every_event_kind_the_companion_publishes_is_known() -> None:
     root = Path(companion.__file__).parent
     found = set()
     for path in root.rglob("*.py"):
+        if "design" in path.relative_to(root).parts:
+            continue  # pure math, no I/O: publishes nothing (numpy's sort kind="..." is not an event)
         text = path.read_text()
         found |= set(re.findall(r'kind="([a-z_]+)"', text))
         found |= set(re.findall(r'Transition\("([a-z_]+)"', text))
