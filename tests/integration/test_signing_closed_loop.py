@@ -245,7 +245,11 @@ def test_c_forged_far_future_packets_mid_run_are_counted_and_the_loop_keeps_runn
     assert 1 <= len(events) <= 3 and [e["count"] for e in events] == sorted(
         {e["count"] for e in events}
     )
-    assert all(b["wall"] - a["wall"] >= 0.99 for a, b in zip(events, events[1:]))
+    # the run's own reports at most once per wall second; the last one may be the end-of-run
+    # flush, which waives the limit (Loop._flush_rejection_events): in lockstep the 2 s of
+    # plant time after the forgery can take well under a wall second
+    during = events[:-1]
+    assert all(b["wall"] - a["wall"] >= 0.99 for a, b in zip(during, during[1:]))
     loops = back.of("sig-1", "loop")
     assert loops[0]["rx_rejected_signing"] == 0 and loops[-1]["rx_rejected_signing"] == 3
     assert (
