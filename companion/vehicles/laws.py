@@ -104,10 +104,8 @@ class TriRotorLaw:
         self.actuator_source = actuator_source
         self.used_estimate_steps = 0
         # the compiled law (numba, imported here: not on the design CLI's path) and its inputs
-        from companion.vehicles import trirotor_kernel
-
-        self._kernel = trirotor_kernel
-        self._constants = trirotor_kernel.model_constants(self.params)
+        self._kernel = tr.compiled_law()
+        self._constants = self._kernel.model_constants(self.params)
         self._act_e, self._act_gain = tr.actuator_discretisation(self.params, dt)
         self._work = np.zeros((9, 6))
         self.lower = np.ascontiguousarray(self.lower, dtype=float)

@@ -1,19 +1,18 @@
-"""Compiled (numba) kernels of the tri-rotor feedback-linearisation law.
+"""The tri-rotor feedback-linearisation law, written once in the numba subset of Python.
 
-The same chain rule as :func:`companion.vehicles.trirotor.output_derivative_terms`
-(docs/method.md section 5; frames and state layout as in
+What flies and what a reader reads: the functions marked
+:func:`~companion.vehicles.compiled.kernel` are plain Python here (importing
+this module does not import numba; the design path calls them so), and the
+control loop runs them compiled, from the same code, through
+:func:`companion.vehicles.compiled.compiled` (``compiled(trirotor_kernel)``).
+The chain rule of docs/method.md section 5 (frames and state layout as in
 :mod:`companion.vehicles.trirotor`), on float64 numpy arrays, with the law's
 guards, the conditioning check and the 6x6 solve (Gaussian elimination with
-partial pivoting) in the same compiled call: one call per control step. The
+partial pivoting) in the same call: one call per control step. The
 check is exact: ``sigma_max / sigma_min <= max_cond``, decided by the cheap
 upper bound ``||beta||_F ||beta^-1||_F`` (from the LU factors) when that is
 already within the limit, and otherwise by the singular values (one-sided
 Jacobi rotations).
-
-This module imports numba; import it only where a law is built (the design
-library and the CLI's start-up never import it). ``cache=True`` keeps the
-compiled code in ``__pycache__`` so only the first run after an install pays
-the compilation.
 
 Model constants are packed in one vector (:func:`model_constants`)::
 
@@ -28,8 +27,9 @@ from __future__ import annotations
 import math
 from typing import Protocol
 
-import numba
 import numpy as np
+
+from companion.vehicles.compiled import kernel
 
 
 class ModelParams(Protocol):
@@ -88,7 +88,7 @@ def model_constants(p: ModelParams) -> np.ndarray:
     return k
 
 
-@numba.njit(cache=True)
+@kernel
 def _g_times(k, off, v):
     """``G @ v`` (a 3-tuple) for the 3x6 ``G`` stored row-major at ``k[off:off + 18]``."""
     s0 = 0.0
@@ -101,14 +101,21 @@ def _g_times(k, off, v):
     return s0, s1, s2
 
 
-@numba.njit(cache=True)
+@kernel
 def derivative_terms(x, k, motor_floor, beta, drift):
     """``beta`` (6x6) and ``drift`` (6), written in place, with ``y''' = beta u_a + drift``.
 
     ``x`` is the 18-state, ``k`` the constants vector. Motor speeds below
     ``motor_floor`` (rad/s) are raised to it in ``J(x_a)`` (not in ``rho``).
-    Returns True if a speed was floored. Notation as in
-    :func:`companion.vehicles.trirotor.output_derivative_terms`.
+    Returns True if a speed was floored.
+
+    Notation: ``Psi`` (body rates -> ZYX Euler-angle rates) and its partial
+    derivatives act on a body-rate vector ``a`` only through
+    ``P = sin(phi) a_y + cos(phi) a_z`` and ``Q = cos(phi) a_y - sin(phi) a_z``;
+    the position part uses
+    ``R_dd v + 2 R_d v' + R v'' = R (w x (w x v) + w' x v + 2 w x v' + v'')``
+    with ``R_d = R S(w)``, ``R_dd = R (S(w)^2 + S(w'))`` and
+    ``R = Rz(psi) Ry(theta) Rx(phi)`` (body FLU -> earth NWU).
     """
     vx, vy, vz = x[0], x[1], x[2]
     wx, wy, wz = x[3], x[4], x[5]
@@ -240,7 +247,7 @@ def derivative_terms(x, k, motor_floor, beta, drift):
     return floored
 
 
-@numba.njit(cache=True)
+@kernel
 def singular_values(a, sv):
     """Singular values of the square ``a`` into ``sv``, largest first (``a`` is not changed).
 
@@ -289,7 +296,7 @@ def singular_values(a, sv):
         sv[i + 1] = v
 
 
-@numba.njit(cache=True)
+@kernel
 def lu_factor(a, lu, piv):
     """LU factors of the square ``a`` with partial pivoting, into ``lu`` and ``piv``.
 
@@ -322,7 +329,7 @@ def lu_factor(a, lu, piv):
     return True
 
 
-@numba.njit(cache=True)
+@kernel
 def lu_solve(lu, piv, b, out):
     """``out = a^-1 b`` from :func:`lu_factor`'s factors of ``a`` (``b`` is not changed)."""
     n = lu.shape[0]
@@ -344,7 +351,7 @@ def lu_solve(lu, piv, b, out):
         out[i] = s / lu[i, i]
 
 
-@numba.njit(cache=True)
+@kernel
 def solve(a, b, out):
     """``out = a^-1 b`` for a square ``a`` (Gaussian elimination, partial pivoting).
 
@@ -360,7 +367,7 @@ def solve(a, b, out):
     return True
 
 
-@numba.njit(cache=True)
+@kernel
 def condition_bound(a, lu, piv):
     """``||a||_F ||a^-1||_F`` from :func:`lu_factor`'s factors of ``a``.
 
@@ -384,7 +391,7 @@ def condition_bound(a, lu, piv):
     return math.sqrt(fa) * math.sqrt(fi)
 
 
-@numba.njit(cache=True)
+@kernel
 def feedback_linearise(x, nu, k, motor_floor, max_tilt, max_cond, beta, drift, sv, u_a):
     """The law at state ``x`` for virtual input ``nu``: ``u_a`` with ``beta u_a + drift = nu``.
 
@@ -426,7 +433,7 @@ def feedback_linearise(x, nu, k, motor_floor, max_tilt, max_cond, beta, drift, s
     return OK, floored
 
 
-@numba.njit(cache=True)
+@kernel
 def state_vector(attitude, rates, position, velocity_earth, xa, yaw, x):
     """The 18-state ``x`` (written in place) of the nominal model from a state frame.
 
@@ -439,7 +446,7 @@ def state_vector(attitude, rates, position, velocity_earth, xa, yaw, x):
     st, ct = math.sin(theta), math.cos(theta)
     sp, cp = math.sin(yaw), math.cos(yaw)
     vx, vy, vz = velocity_earth[0], velocity_earth[1], velocity_earth[2]
-    # columns of R = rows of R^T (R as in companion.vehicles.trirotor.rotation)
+    # columns of R = Rz(psi) Ry(theta) Rx(phi) (body FLU -> earth NWU) = rows of R^T
     x[0] = cp * ct * vx + sp * ct * vy + -st * vz
     x[1] = (cp * st * sf - sp * cf) * vx + (sp * st * sf + cp * cf) * vy + ct * sf * vz
     x[2] = (cp * st * cf + sp * sf) * vx + (sp * st * cf - cp * sf) * vy + ct * cf * vz
@@ -451,7 +458,7 @@ def state_vector(attitude, rates, position, velocity_earth, xa, yaw, x):
         x[12 + i] = xa[i]
 
 
-@numba.njit(cache=True)
+@kernel
 def actuate(
     x, nu, k, motor_floor, max_tilt, max_cond, lower, upper, act_e, act_gain, ws, out, saturated
 ):

@@ -1,12 +1,16 @@
-"""The compiled control step agrees with the numpy form of the same step on recorded-like runs.
+"""The compiled control step against independent forms of the same step on recorded-like runs.
 
-The reference is written here with :class:`DiscreteStateSpace`'s numpy
-``output``/``advance`` and the tri-rotor law's readable float algebra
-(:func:`companion.vehicles.trirotor.output_derivative_terms`) solved by
-``numpy.linalg.solve``: deviation coordinates, back-calculation anti-windup
-``x <- A x + B e + L (u_sat - u)``, clamping, the actuator estimate. Both run the
-same sequence of references and frames (noisy, saturating, with and without
-measured actuator states) and must agree step by step.
+References: ``scipy.signal.dlsim`` of the controller's and the nominal model's
+discrete matrices (the anti-windup correction as a second input), and a numpy
+form of the whole step written here with :class:`DiscreteStateSpace`'s
+``output``/``advance``: deviation coordinates, back-calculation anti-windup
+``x <- A x + B e + L (u_sat - u)``, clamping, the actuator estimate. In the
+tri-rotor step's reference ``beta`` and ``drift`` come from the law
+(:func:`companion.vehicles.trirotor.output_derivative_terms`, checked against
+an independent model in test_trirotor_law_kernel.py) and are solved by
+``numpy.linalg.solve``; what is checked here is the step around them. Both run
+the same sequence of references and frames (noisy, saturating, with and
+without measured actuator states) and must agree step by step.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from companion.runtime.controller import FfFbCore, QuadrotorLaw, TriRotorLaw
 from companion.runtime.link import StateFrame
 from companion.vehicles import trirotor as tr
 from companion.vehicles.profile import load_profile
+from tests.utils import trirotor_reference as ref_model
 
 DT = 1 / 250
 TRI = load_profile("trirotor")
@@ -96,6 +101,42 @@ def test_core_matches_the_numpy_state_space_updates():
     assert 100 < n_corrected < 1400
 
 
+def test_core_is_the_state_space_simulation_of_its_matrices():
+    """``scipy.signal.dlsim`` of the same discrete matrices gives the core's outputs.
+
+    The back-calculation correction ``L (u_sat - u)`` enters as a second input of
+    the simulated system (``x <- A x + [B L] [e; u_sat - u]``, ``u = C x + [D 0] [e; .]``),
+    fed with the sequence the run produced; the nominal model is simulated on the
+    reference's deviation ``r - y0``.
+    """
+    from scipy.signal import dlsim
+
+    rng = np.random.default_rng(14)
+    core, _ = _core_pair(rng, p=3, m=4)
+    c, nm = copy.deepcopy(core.controller), copy.deepcopy(core.nominal_model)
+    y0 = rng.standard_normal(3)
+    core.reset(y0)
+    steps = 800
+    e, d, u_run, y_nom = np.zeros((steps, 6)), np.zeros((steps, 4)), [], []
+    for k in range(steps):
+        r = y0 + np.sin(0.01 * k) + 0.1 * rng.standard_normal(3)
+        y = y0 + 0.1 * rng.standard_normal(3)
+        e[k] = np.concatenate([r - y0, y - y0])
+        u = core.compute(r, y)
+        u_sat = np.clip(u, -4.0, 4.0)
+        d[k] = u_sat - u
+        core.commit(u, u_sat)
+        u_run.append(u)
+        y_nom.append(core.nominal())
+    assert 50 < int(np.count_nonzero(d.any(axis=1))) < steps - 50  # saturated and not
+    L = core.L
+    sim = (c.A, np.hstack([c.B, L]), c.C, np.hstack([c.D, np.zeros((4, 4))]), DT)
+    _, u_ref, _ = dlsim(sim, np.hstack([e, d]))
+    _close(np.array(u_run), u_ref, tol=1e-10)
+    _, n_ref, _ = dlsim((nm.A, nm.B, nm.C, nm.D, DT), e[:, :3])
+    _close(np.array(y_nom), n_ref + y0, tol=1e-10)
+
+
 def test_core_without_antiwindup_and_without_states():
     rng = np.random.default_rng(11)
     ctrl = _random_stable(rng, 5, 2, 4)
@@ -128,7 +169,7 @@ def _reference_tri_step(ref: _ReferenceCore, xa_est, r, f: StateFrame, params, c
     """The tri-rotor step on numpy and the float-algebra law; returns its figures."""
     xa = np.asarray(f.actuators, dtype=float) if f.actuators is not None else xa_est
     x = np.concatenate(
-        [tr.earth_to_body(f.attitude, f.velocity), f.rates, f.attitude, f.position, xa]
+        [ref_model.rotation(f.attitude).T @ f.velocity, f.rates, f.attitude, f.position, xa]
     )
     x[8] = r[2] + math.remainder(x[8] - r[2], 2 * math.pi)
     y = x[6:12].copy()

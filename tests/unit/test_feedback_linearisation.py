@@ -1,7 +1,7 @@
 """The tri-rotor feedback-linearisation law makes every output's third derivative equal nu.
 
 The check is independent of the code under test: the nominal model is written
-again here from docs/CONTRACTS.md (rotation matrices built from elementary
+again in tests/utils/trirotor_reference.py from docs/method.md (rotation matrices built from elementary
 rotations, Euler rates from the inverse of the rate map), integrated with a
 high-accuracy RK method forwards and backwards from the state, and ``y'''(0)``
 is taken by a central finite difference of the simulated outputs.
@@ -16,100 +16,18 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from companion.vehicles import trirotor as tr
+from tests.utils import trirotor_reference as ref
 
-M, L, KF, KT, G = 1.5, 0.25, 1.8e-5, 2.88e-7, 9.81
-INERTIA = np.diag([0.02, 0.02, 0.035])
-CM, KM, CS, KS = -20.0, 20.0, -50.0, 50.0
-
-
-def _rx(a):
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-
-
-def _ry(a):
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-
-
-def _rz(a):
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-
-
-def _ref_rhs(_t, x, u):
-    """Independent nominal model: body FLU, earth NWU, ZYX Euler angles."""
-    v, w, eta, xa = x[0:3], x[3:6], x[6:9], x[12:18]
-    phi, th, psi = eta
-    R = _rz(psi) @ _ry(th) @ _rx(phi)
-    wm, al = xa[:3], xa[3:]
-    # per-motor thrust direction in body frame and position on the arm
-    force = np.zeros(3)
-    torque = np.zeros(3)
-    for i, ang in enumerate((0.0, 2 * math.pi / 3, 4 * math.pi / 3)):
-        radial = np.array([math.cos(ang), math.sin(ang), 0.0])
-        tangential = np.array([-math.sin(ang), math.cos(ang), 0.0])
-        # tilt about the arm: thrust = kf w^2 (sin a * tangential + cos a * z)
-        thrust = (
-            KF
-            * wm[i] ** 2
-            * (math.sin(al[i]) * tangential + math.cos(al[i]) * np.array([0, 0, 1.0]))
-        )
-        force += thrust
-        torque += np.cross(L * radial, thrust)
-        # drag torque opposes the rotor spin, along the thrust axis (sign as the model's -kt H_f)
-        torque -= KT / KF * thrust
-    grav_body = R.T @ np.array([0, 0, -G])
-    vd = grav_body - np.cross(w, v) + force / M
-    wd = np.linalg.solve(INERTIA, torque - np.cross(w, INERTIA @ w))
-    # Euler rates: solve w = E(eta) eta_dot, E built from the ZYX composition
-    E = np.column_stack([[1, 0, 0], _rx(phi).T @ [0, 1, 0], _rx(phi).T @ _ry(th).T @ [0, 0, 1]])
-    etad = np.linalg.solve(E, w)
-    lamd = R @ v
-    xad = np.concatenate([CM * wm + KM * u[:3], CS * al + KS * u[3:]])
-    return np.concatenate([vd, wd, etad, lamd, xad])
-
-
-def _third_derivative_stencil(x0, u, h):
-    """Central 4-point stencil of y''' at t = 0 with u held, from RK (DOP853) runs both ways."""
-    ts = np.array([2 * h, h])
-
-    def run(sign):
-        sol = solve_ivp(
-            _ref_rhs,
-            (0, sign * 2 * h),
-            x0,
-            args=(u,),
-            method="DOP853",
-            t_eval=sign * ts[::-1],
-            rtol=1e-13,
-            atol=1e-13,
-        )
-        return sol.y.T  # rows at sign*h, sign*2h
-
-    fwd, bwd = run(1.0), run(-1.0)
-
-    def y(x):
-        return np.concatenate([x[6:9], x[9:12]])
-
-    y1, y2 = y(fwd[0]), y(fwd[1])
-    ym1, ym2 = y(bwd[0]), y(bwd[1])
-    return (y2 - 2 * y1 + 2 * ym1 - ym2) / (2 * h**3)
-
-
-def _third_derivative(x0, u, h=2e-3):
-    """Richardson extrapolation of the O(h^2) stencil: error O(h^4)."""
-    return (4 * _third_derivative_stencil(x0, u, h / 2) - _third_derivative_stencil(x0, u, h)) / 3
+_third_derivative = ref.third_derivative
 
 
 def test_reference_model_agrees_with_the_contract_allocation():
     """Sanity of the independent model: at hover trim it is in equilibrium."""
-    a = math.atan(KT / (L * KF))
-    w = math.sqrt(M * G / (3 * KF * math.cos(a)))
+    w, a = ref.hover()
     x = np.zeros(18)
     x[12:15] = w
     x[15:18] = a
-    xd = _ref_rhs(0, x, np.concatenate([[w] * 3, [a] * 3]))
+    xd = ref.rhs(0, x, np.concatenate([[w] * 3, [a] * 3]))
     assert np.max(np.abs(xd)) < 1e-9
     assert w == pytest.approx(522.6, abs=0.1) and a == pytest.approx(0.06391, abs=1e-5)
 
@@ -135,14 +53,6 @@ def test_law_makes_every_third_derivative_equal_nu(seed):
     assert not res.floored
     y3 = _third_derivative(x, res.u_a)
     assert np.max(np.abs(y3 - nu)) < 1e-3, (y3, nu)
-
-
-def test_nominal_dynamics_matches_the_independent_model():
-    rng = np.random.default_rng(42)
-    for _ in range(5):
-        x = _random_state(rng)
-        u = rng.uniform(0, 800, 6)
-        np.testing.assert_allclose(tr.dynamics(x, u), _ref_rhs(0, x, u), rtol=1e-9, atol=1e-9)
 
 
 def test_hover_needs_hover_setpoints():
@@ -188,7 +98,7 @@ def test_actuator_estimate_is_the_exact_first_order_response():
     u = np.array([500.0, 500, 500, 0.0, 0.0, 0.0])
     dt = 0.004
     sol = solve_ivp(
-        lambda t, z: np.concatenate([CM * z[:3] + KM * u[:3], CS * z[3:] + KS * u[3:]]),
+        lambda t, z: ref.rhs(t, np.concatenate([np.zeros(12), z]), u)[12:],
         (0, dt),
         xa,
         rtol=1e-12,

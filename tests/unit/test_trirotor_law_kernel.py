@@ -1,22 +1,26 @@
-"""The compiled tri-rotor law agrees with the readable float algebra and numpy's LAPACK.
+"""The tri-rotor law (one source, :mod:`companion.vehicles.trirotor_kernel`) against independent references.
 
-References: :func:`companion.vehicles.trirotor.output_derivative_terms` (the chain
-rule on plain floats, itself checked against an independent model by finite
-differences in test_feedback_linearisation.py), ``numpy.linalg.svd`` /
-``numpy.linalg.solve`` (LAPACK) for the conditioning check and the 6x6 solve,
-and the numpy form of the clamping and the actuator estimate.
+References: the law's defining property, ``y''' = beta u_a + drift``, checked by
+finite differences of an independent model (:mod:`tests.utils.trirotor_reference`);
+``numpy.linalg.svd`` / ``numpy.linalg.solve`` (LAPACK) for the conditioning check
+and the 6x6 solve; the numpy form of the clamping and the actuator estimate; and
+the same functions run interpreted (``.py_func``) against their compiled form.
 """
 
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
 from companion.vehicles import trirotor as tr
-from companion.vehicles import trirotor_kernel as tk
+from companion.vehicles import trirotor_kernel as plain
+from tests.utils import trirotor_reference as ref
 
+tk = tr.compiled_law()  # the kernels of trirotor_kernel, compiled
 K = tk.model_constants(tr.NOMINAL)
 CFG = tr.FLConfig()
 
@@ -38,20 +42,81 @@ def _rel(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
 
 
-def test_derivative_terms_match_the_float_algebra_on_random_states():
+def _moderate_state(rng: np.random.Generator) -> np.ndarray:
+    """A state where the law is exact (no floored speed), tilts up to 0.5 rad."""
+    hover = tr.NOMINAL.hover_actuators()
+    x = np.zeros(18)
+    x[0:3] = rng.uniform(-2, 2, 3)
+    x[3:6] = rng.uniform(-1, 1, 3)
+    x[6:9] = rng.uniform([-0.5, -0.5, -math.pi], [0.5, 0.5, math.pi])
+    x[9:12] = rng.uniform(-10, 10, 3)
+    x[12:15] = hover[:3] * rng.uniform(0.6, 1.4, 3)
+    x[15:18] = rng.uniform(-0.5, 0.5, 3)
+    return x
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_derivative_terms_are_the_models_third_derivative(seed):
+    """``y''' = beta u_a + drift``: against finite differences of an independent model.
+
+    ``y'''`` is affine in ``u_a`` (the setpoints enter only the actuator rates), so
+    ``drift`` is ``y'''`` at ``u_a = 0`` and column ``j`` of ``beta`` is the change of
+    ``y'''`` per unit of ``u_a[j]`` (measured over a step of 100 rad/s or 0.2 rad).
+    """
+    rng = np.random.default_rng(100 + seed)
+    x = _moderate_state(rng)
+    beta, drift, floored = tr.output_derivative_terms(x, tr.NOMINAL, 100.0)
+    assert not floored
+    y3_zero = ref.third_derivative(x, np.zeros(6))
+    assert np.max(np.abs(y3_zero - drift)) < 1e-3 * max(1.0, np.max(np.abs(drift)))
+    for j, step in enumerate([100.0] * 3 + [0.2] * 3):
+        u = np.zeros(6)
+        u[j] = step
+        column = (ref.third_derivative(x, u) - y3_zero) / step
+        scale = np.max(np.abs(beta[:, j]))
+        assert np.max(np.abs(column - beta[:, j])) < 3e-4 * scale, (j, column, beta[:, j])
+
+
+def test_interpreted_law_is_the_compiled_law():
+    """The one source run two ways: plain Python (the module) and compiled agree."""
+    for name in ("derivative_terms", "feedback_linearise", "actuate", "state_vector"):
+        assert getattr(tk, name).py_func.__code__ is getattr(plain, name).__code__
     rng = np.random.default_rng(1)
     n_floored = 0
-    for _ in range(400):
+    for _ in range(100):
         x = _random_state(rng)
-        beta_ref, drift_ref, floored_ref = tr.output_derivative_terms(x, tr.NOMINAL, 100.0)
+        nu = rng.uniform(-5, 5, 6)
         beta, drift = np.empty((6, 6)), np.empty(6)
+        beta_py, drift_py = np.empty((6, 6)), np.empty(6)
         floored = tk.derivative_terms(x, K, 100.0, beta, drift)
-        assert floored == floored_ref
+        assert plain.derivative_terms(x, K, 100.0, beta_py, drift_py) == floored
         n_floored += floored
         for i in range(6):  # row by row: angle rows and position rows differ in scale
-            assert _rel(beta[i], beta_ref[i]) < 1e-12
-        assert _rel(drift, drift_ref) < 1e-12
-    assert 50 < n_floored < 350  # both branches exercised
+            assert _rel(beta_py[i], beta[i]) < 1e-13
+        assert _rel(drift_py, drift) < 1e-13
+        out = [np.empty((6, 6)), np.empty(6), np.empty(6), np.empty(6)]
+        out_py = [np.empty((6, 6)), np.empty(6), np.empty(6), np.empty(6)]
+        args = (x, nu, K, CFG.motor_floor, CFG.max_tilt, CFG.max_cond)
+        status = tk.feedback_linearise(*args, *out)
+        assert plain.feedback_linearise(*args, *out_py) == status
+        if status[0] == tk.OK:
+            assert _rel(out_py[3], out[3]) < 1e-12
+    assert 10 < n_floored < 90  # both branches of the motor floor
+
+
+def test_the_design_path_runs_the_law_without_numba():
+    """Loading a tri-rotor vehicle (its hover beta) runs the plain law: numba stays unimported."""
+    code = "\n".join(
+        [
+            "import sys",
+            "from companion.vehicles.profile import hover_beta, load_profile",
+            "profile = load_profile('trirotor')",
+            "assert abs(hover_beta(profile.params)).max() > 0",
+            "assert 'numba' not in sys.modules, 'numba imported'",
+        ]
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
 
 
 def test_singular_values_match_lapack_including_ill_conditioned():
@@ -153,7 +218,7 @@ def test_state_vector_is_the_body_velocity_and_the_frame():
         x = np.empty(18)
         tk.state_vector(att, rates, pos, vel, xa, yaw, x)
         eta = np.array([att[0], att[1], yaw])
-        np.testing.assert_allclose(x[0:3], tr.rotation(eta).T @ vel, rtol=1e-13, atol=1e-14)
+        np.testing.assert_allclose(x[0:3], ref.rotation(eta).T @ vel, rtol=1e-13, atol=1e-14)
         np.testing.assert_array_equal(x[3:], np.concatenate([rates, eta, pos, xa]))
 
 
