@@ -10,7 +10,9 @@ Prints numbers; asserts nothing. Usage::
   modules' cached code first (``*.nbi``, ``*.nbc``), as after an install;
 * per call (CPU time, this process, cache warm): the tri-rotor law kernel
   (``actuate``: feedback linearisation, clamping, actuator estimate), the
-  controller's output and advance, the nominal model's step, and ``law.step``.
+  controller's output and advance, the nominal model's step, and ``law.step``;
+  and the law's ``beta`` and ``drift`` from the same source run as plain Python
+  (``output_derivative_terms``, what the design path runs without numba).
 """
 
 from __future__ import annotations
@@ -123,6 +125,15 @@ def per_call(calls: int) -> None:
         for _ in range(calls):
             fn()
         print(f"  {name:<22}{(time.process_time() - t) / calls * 1e6:8.2f}")
+    # the same law's source run as plain Python (the design path: hover beta, no numba)
+    from companion.vehicles import trirotor as tr
+
+    plain = max(1, calls // 50)
+    t = time.process_time()
+    for _ in range(plain):
+        tr.output_derivative_terms(x, law.params, fl.motor_floor)
+    per = (time.process_time() - t) / plain * 1e6
+    print(f"  {'plain Python beta, drift':<22}{per:8.2f}   ({plain} calls, not compiled)")
 
 
 def main(argv: list[str] | None = None) -> int:

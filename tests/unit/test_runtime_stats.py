@@ -204,3 +204,39 @@ def test_run_statistics_refuse_a_sample_of_the_wrong_size() -> None:
     with pytest.raises(ValueError, match=r"command 2"):
         stats.add(Sample(0.1, z2, z2, z2, z2, np.zeros(3, bool), z3, False, 1.0, 1.0))
     assert stats.steps == 1 and stats.step_us.count == 1
+
+
+def test_run_statistics_are_numpy_on_the_whole_arrays() -> None:
+    """The streamed summary against numpy over the run's arrays at once (no recurrence):
+    ``sqrt(mean(e^2))``, ``max|e|``, ``max|y - y_nominal|`` from the settling time,
+    ``max|command|``, and the step-time percentiles within the histogram's 0.5 %."""
+    from companion.runlog import Sample
+    from companion.runtime.summary import RunStatistics
+
+    rng = np.random.default_rng(21)
+    n, p, m, settle = 5000, 6, 6, 2.0
+    t = np.arange(n) * 0.004
+    r, y, yn = rng.normal(0, 1, (n, p)), rng.normal(0, 1, (n, p)), rng.normal(0, 1, (n, p))
+    cmd = rng.normal(0, 300, (n, m))
+    failsafe = rng.random(n) < 0.05
+    step_us = rng.lognormal(4.0, 0.5, n)
+    stats = RunStatistics([f"c{j}" for j in range(p)], np.ones((m, 2)), lambda h: [], settle)
+    for k in range(n):
+        stats.add(
+            Sample(
+                t[k], r[k], y[k], yn[k], cmd[k], np.zeros(m, bool), np.zeros(m),
+                bool(failsafe[k]), step_us[k], 2.0 * step_us[k],
+            )
+        )  # fmt: skip
+    ok = ~failsafe
+    e = (r - y)[ok]
+    match = np.abs(y - yn)[ok & (t >= settle)]
+    np.testing.assert_array_equal(stats.actuator_peak, np.max(np.abs(cmd), axis=0))
+    for j in range(p):
+        figures = stats.channel(f"c{j}", t[-1])
+        assert figures["rms_error"] == pytest.approx(np.sqrt(np.mean(e[:, j] ** 2)), rel=1e-13)
+        assert figures["max_error"] == np.max(np.abs(e[:, j]))
+        assert figures["model_match_max"] == np.max(match[:, j])
+    for q in (0.5, 0.99):
+        exact = np.percentile(step_us, 100 * q)
+        assert abs(stats.step_us.quantile(q) - exact) <= 0.005 * exact
