@@ -67,11 +67,6 @@ class TriRotorParams(TrirotorFields):
     model's matrices; from a vehicle file with :meth:`from_vehicle`."""
 
     @property
-    def I(self) -> np.ndarray:  # noqa: E743 - the physics symbol
-        """Inertia matrix, kg m^2."""
-        return np.diag(self.inertia)
-
-    @property
     def G_t(self) -> np.ndarray:
         """Torque map ``l kf H_t - kt H_f`` (3x6), N m per (rad/s)^2."""
         return self.arm * self.kf * H_T - self.kt * H_F
@@ -80,16 +75,6 @@ class TriRotorParams(TrirotorFields):
     def G_f(self) -> np.ndarray:
         """Specific-force map ``(kf / M) H_f`` (3x6), m/s^2 per (rad/s)^2."""
         return (self.kf / self.mass) * H_F
-
-    @property
-    def A_a(self) -> np.ndarray:
-        """Actuator state matrix ``diag(c_m I3, c_s I3)``, 1/s."""
-        return np.diag([self.c_m] * 3 + [self.c_s] * 3)
-
-    @property
-    def B_a(self) -> np.ndarray:
-        """Actuator input matrix ``diag(k_m I3, k_s I3)``, 1/s."""
-        return np.diag([self.k_m] * 3 + [self.k_s] * 3)
 
     @property
     def lower(self) -> np.ndarray:
@@ -232,27 +217,14 @@ def feedback_linearise(
     return FLResult(u_a=u_a, beta=beta, drift=drift, floored=floored)
 
 
-def actuator_estimate_step(
-    xa: np.ndarray, u_a: np.ndarray, dt: float, p: TriRotorParams = NOMINAL
-) -> np.ndarray:
-    """Advance the actuator model exactly over ``dt`` s with ``u_a`` held (zero-order hold).
-
-    Used when the vehicle does not report its actuator states: the companion
-    estimates them from its own (clamped) commands.
-    """
-    e, gain = _actuator_discrete(p, dt)
-    return e * xa + gain * u_a
-
-
 def actuator_discretisation(p: TriRotorParams, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """``(e, gain)`` of :func:`actuator_estimate_step`: ``xa' = e xa + gain u_a`` per actuator."""
-    e, gain = _actuator_discrete(p, dt)
-    return e.copy(), gain.copy()
+    """``(e, gain)``: the actuator model over ``dt`` s with ``u_a`` held (zero-order hold).
 
-
-@lru_cache(maxsize=8)
-def _actuator_discrete(p: TriRotorParams, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """``exp(c dt)`` and ``(1 - exp(c dt)) (-k / c)`` per actuator, once per model and step."""
+    ``xa[k+1] = e xa[k] + gain u_a[k]`` per actuator, exact for ``xa' = c xa + k u_a``:
+    ``e = exp(c dt)``, ``gain = (1 - e) (-k / c)``. The law advances its estimate of
+    the actuator states so (:func:`companion.vehicles.trirotor_kernel.actuate`) when
+    the vehicle does not report them.
+    """
     c = np.array([p.c_m] * 3 + [p.c_s] * 3)
     k = np.array([p.k_m] * 3 + [p.k_s] * 3)
     e = np.exp(c * dt)

@@ -179,7 +179,7 @@ def _reference_tri_step(ref: _ReferenceCore, xa_est, r, f: StateFrame, params, c
     cmd = np.clip(u_a, params.lower, params.upper)
     sat = cmd != u_a
     ref.commit(nu, beta @ cmd + drift if sat.any() else nu)
-    return cmd, sat, y, nu, tr.actuator_estimate_step(x[12:18], cmd, DT, params)
+    return cmd, sat, y, nu, ref_model.actuator_step(x[12:18], cmd, DT)
 
 
 def test_trirotor_step_matches_the_numpy_law_on_a_recorded_like_run():

@@ -104,6 +104,5 @@ def test_actuator_estimate_is_the_exact_first_order_response():
         rtol=1e-12,
         atol=1e-12,
     )
-    np.testing.assert_allclose(
-        tr.actuator_estimate_step(xa, u, dt), sol.y[:, -1], rtol=1e-9, atol=1e-9
-    )
+    e, gain = tr.actuator_discretisation(tr.NOMINAL, dt)
+    np.testing.assert_allclose(e * xa + gain * u, sol.y[:, -1], rtol=1e-9, atol=1e-9)

@@ -243,7 +243,5 @@ def test_actuate_clamps_and_reports_what_the_clamp_achieves():
         n_sat += sat.any()
         ref_ach = beta @ ref_cmd + drift if sat.any() else nu
         assert _rel(nu_ach, ref_ach) < 1e-12
-        np.testing.assert_allclose(
-            xa_next, tr.actuator_estimate_step(x[12:18], ref_cmd, 0.004, p), rtol=1e-12
-        )
+        np.testing.assert_allclose(xa_next, ref.actuator_step(x[12:18], ref_cmd, 0.004), rtol=1e-12)
     assert 20 < n_sat < 190

@@ -110,3 +110,10 @@ def _stencil(x0: np.ndarray, u: np.ndarray, h: float) -> np.ndarray:
 def third_derivative(x0: np.ndarray, u: np.ndarray, h: float = 2e-3) -> np.ndarray:
     """``y'''(0)`` (rad/s^3, m/s^3) at state ``x0`` with setpoints ``u`` held."""
     return (4 * _stencil(x0, u, h / 2) - _stencil(x0, u, h)) / 3
+
+
+def actuator_step(xa: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+    """The first-order actuators ``xa' = c xa + k u`` over ``dt`` s with ``u`` held, closed form."""
+    c = np.array([CM] * 3 + [CS] * 3)
+    k = np.array([KM] * 3 + [KS] * 3)
+    return np.exp(c * dt) * xa + (np.exp(c * dt) - 1.0) / c * k * u
