@@ -129,8 +129,9 @@ class PeriodicSummaryWriter:
                         write_summary(self.path, {**summary, **self.extra})
                         self.writes += 1
                     except (OSError, ValueError) as exc:
-                        self.failures += 1
+                        # logged before it is counted: a reader of ``failures`` finds the log
                         _log.error("could not write the run summary to %s: %s", self.path, exc)
+                        self.failures += 1
             if closed:
                 return
 
