@@ -37,10 +37,13 @@ import os
 import random
 import socket
 import statistics
+import struct
 import sys
 import tempfile
+import threading
 import time
 import timeit
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -50,7 +53,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from companion.telemetry import schema  # noqa: E402
 from companion.telemetry.bus import TelemetryBus  # noqa: E402
-from companion.telemetry.config import TelemetryConfig, open_session  # noqa: E402
+from companion.telemetry.config import (  # noqa: E402
+    TelemetryConfig,
+    open_session,
+    peer_config_dict,
+)
 from companion.telemetry.recorder import Recorder  # noqa: E402
 
 
@@ -252,28 +259,107 @@ def bench_publish(steps: int) -> None:
             )
 
 
-# ------------------------------------- 5. publish -> subscriber, before / after
+# ------------------------------------- 5. publish -> subscriber, the options side by side
 
 
-#: (label, case, subscriber callback on a thread of its own) of each latency case
+@dataclass(frozen=True)
+class LatencyCase:
+    """One way of getting the loop's telemetry to a subscriber in another process.
+
+    ``transport``: a key of :data:`TRANSPORTS` (Zenoh sessions) or ``bare-tcp`` /
+    ``bare-unix`` (a plain socket written from the loop thread: the kernel's floor);
+    ``bus``: :class:`TelemetryConfig` fields; ``indirect``: the subscriber's callback
+    on a thread of its own (zenoh-python's default) rather than on Zenoh's.
+    """
+
+    label: str
+    name: str
+    transport: str
+    bus: tuple[tuple[str, Any], ...] = ()
+    indirect: bool = True
+
+
+#: Zenoh transports: endpoint kind and extra session configuration (both sides).
+TRANSPORTS: dict[str, tuple[str, dict[str, Any]]] = {
+    "tcp": ("tcp", {}),
+    "tcp-lowlatency": (
+        "tcp",
+        {"transport": {"unicast": {"lowlatency": True, "qos": {"enabled": False}}}},
+    ),
+    "unix": ("unix", {}),
+}
+
 LATENCY_CASES = (
-    ("before: drain polled every 1 ms", "poll", True),
-    ("after: drain woken by publish()", "woken", True),
-    ("after, callback on Zenoh's thread", "direct", False),
+    LatencyCase("before: today's default (TCP)", "default", "tcp"),
+    LatencyCase("drain polled every 1 ms", "poll", "tcp", (("wake_on_publish", False),)),
+    LatencyCase("callback on Zenoh's thread", "direct", "tcp", indirect=False),
+    LatencyCase("express", "express", "tcp", (("express", True),)),
+    LatencyCase(
+        "express, priority real_time",
+        "realtime",
+        "tcp",
+        (("express", True), ("priority", "real_time")),
+    ),
+    LatencyCase("Zenoh low-latency transport", "lowlat", "tcp-lowlatency"),
+    LatencyCase("unix socket transport", "unix", "unix"),
+    LatencyCase(
+        "unix, express, Zenoh's thread", "unix-x", "unix", (("express", True),), indirect=False
+    ),
+    LatencyCase("floor: bare TCP socket pair", "bare-tcp", "bare-tcp"),
+    LatencyCase("floor: bare unix socket pair", "bare-unix", "bare-unix"),
 )
 
+#: bytes of one message on a bare socket: wall time (f64), case index, sequence, padding
+#: to the size of a telemetry payload
+BARE_MESSAGE = struct.Struct("<dii240x")
 
-def _latency_subscriber(port: int, ready: mp.Event, ask: mp.Queue, out: mp.Queue) -> None:
-    """Another process: one plain Zenoh subscriber callback per case (vehicle id
-    ``lat-<case>``); latency = receive wall time - the payload's ``wall``."""
+
+def _zenoh_session(transport: str, address: str, *, listen: bool) -> Any:
+    """A loopback Zenoh peer for ``transport`` at ``address`` (port or socket path):
+    multicast and gossip scouting off, one explicit endpoint."""
     import zenoh
 
-    sess = open_session(TelemetryConfig.loopback(port, listen=False))
-    lat: dict[str, list[float]] = {}
+    kind, extra = TRANSPORTS[transport]
+    ep = f"tcp/127.0.0.1:{address}" if kind == "tcp" else f"unixsock-stream/{address}"
+    d = peer_config_dict([ep] if listen else [], [] if listen else [ep])
+    d["scouting"]["gossip"]["enabled"] = False
+    d.update(extra)
+    return zenoh.open(zenoh.Config.from_json5(json.dumps(d)))
+
+
+def _read_bare(sock: socket.socket, on_message: Any) -> None:
+    """Read :data:`BARE_MESSAGE` records from ``sock`` until it closes."""
+    size, buf = BARE_MESSAGE.size, b""
+    while True:
+        try:
+            chunk = sock.recv(65536)
+        except OSError:
+            return
+        if not chunk:
+            return
+        now = time.time()
+        buf += chunk
+        while len(buf) >= size:
+            on_message(now, *BARE_MESSAGE.unpack_from(buf))
+            buf = buf[size:]
+
+
+def _latency_subscriber(
+    addresses: dict[str, str], ready: mp.Event, ask: mp.Queue, out: mp.Queue
+) -> None:
+    """Another process: one subscriber per case (vehicle id ``lat-<case>``); latency =
+    receive wall time - the payload's ``wall``. Bare sockets: connected to the parent's."""
+    import zenoh
+
+    cases = [c for c in LATENCY_CASES if c.transport in addresses]
+    lat: dict[str, list[float]] = {c.name: [] for c in cases}
     seqs: dict[tuple[str, str], list[int]] = {}
+    sessions = {
+        t: _zenoh_session(t, a, listen=False) for t, a in addresses.items() if t in TRANSPORTS
+    }
 
     def handler(case: str) -> Any:
-        got = lat.setdefault(case, [])
+        got = lat[case]
 
         def on_sample(sample: zenoh.Sample) -> None:
             now = time.time()
@@ -284,31 +370,81 @@ def _latency_subscriber(port: int, ready: mp.Event, ask: mp.Queue, out: mp.Queue
         return on_sample
 
     subs = [
-        sess.declare_subscriber(
-            schema.subscription_key(f"lat-{case}"),
-            zenoh.handlers.Callback(handler(case), indirect=indirect),
+        sessions[c.transport].declare_subscriber(
+            schema.subscription_key(f"lat-{c.name}"),
+            zenoh.handlers.Callback(handler(c.name), indirect=c.indirect),
         )
-        for _label, case, indirect in LATENCY_CASES
+        for c in cases
+        if c.transport in TRANSPORTS
     ]
+    names = [c.name for c in LATENCY_CASES]
+
+    def on_bare(now: float, wall: float, index: int, seq: int) -> None:
+        lat[names[index]].append(now - wall)
+        seqs.setdefault((names[index], "bare"), []).append(seq)
+
+    readers = []
+    for t in ("bare-tcp", "bare-unix"):
+        if t not in addresses:
+            continue
+        if t == "bare-tcp":
+            sock = socket.create_connection(("127.0.0.1", int(addresses[t])))
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        else:
+            sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            sock.connect(addresses[t])
+        th = threading.Thread(target=_read_bare, args=(sock, on_bare), daemon=True)
+        th.start()
+        readers.append((sock, th))
     ready.set()
     expected = ask.get()  # the parent sends the number of messages it sent per case
     end = time.monotonic() + 20
-    while time.monotonic() < end and any(len(lat.get(c, [])) < n for c, n in expected.items()):
+    while time.monotonic() < end and any(len(lat[c]) < n for c, n in expected.items()):
         time.sleep(0.01)
     for sub in subs:
         sub.undeclare()
-    sess.close()
+    for sess in sessions.values():
+        sess.close()
+    for sock, _th in readers:
+        sock.close()
     gaps = {c: 0 for c in expected}
     for (c, _key), v in seqs.items():
         gaps[c] += max(v) + 1 - len(set(v))
     out.put({"latency": lat, "gaps": gaps})
 
 
+class _BareSocketBus:
+    """A bus stand-in for :func:`paced_loop`: each publish() is one send of
+    :data:`BARE_MESSAGE` on a connected stream socket, from the loop thread."""
+
+    def __init__(self, sock: socket.socket, index: int) -> None:
+        self.sock, self.index, self.sent, self.dropped = sock, index, 0, 0
+
+    def publish(self, topic: str, plant_time_s: float, /, **fields: Any) -> None:
+        self.sock.sendall(BARE_MESSAGE.pack(time.time(), self.index, self.sent))
+        self.sent += 1
+
+
+def _accept_bare(kind: str, tmp: str) -> tuple[str, socket.socket]:
+    """A listening bare socket of ``kind`` on loopback; (address for the child, socket)."""
+    if kind == "bare-tcp":
+        srv = socket.socket()
+        srv.bind(("127.0.0.1", 0))
+        address = str(srv.getsockname()[1])
+    else:
+        address = os.path.join(tmp, "bare.sock")
+        srv = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        srv.bind(address)
+    srv.listen(1)
+    return address, srv
+
+
 def bench_latency(seconds: float, rounds: int, rate_hz: float = 250.0) -> None:
     """The loop's topics at ``rate_hz`` (state, reference, error, actuators every step,
-    loop at 10 Hz) to a subscriber in another process. The cases take turns, ``rounds``
-    times ``seconds`` each, so that a change in the shared machine's load falls on all of
-    them; the machine's speed is timed around every turn."""
+    loop at 10 Hz) to a subscriber in another process, every option of
+    :data:`LATENCY_CASES`. The cases take turns, ``rounds`` times ``seconds`` each, so
+    that a change in the shared machine's load falls on all of them; the machine's
+    speed is timed around every turn."""
     from bench_lockstep import machine_reference_ms
 
     print(
@@ -317,49 +453,76 @@ def bench_latency(seconds: float, rounds: int, rate_hz: float = 250.0) -> None:
         "(bench_lockstep's pure-Python workload, CPU ms, lower is faster; median of the turns)"
     )
     ctx = mp.get_context("spawn")
-    port = free_port()
-    session = open_session(TelemetryConfig.loopback(port, listen=True))
-    ready, ask, out = ctx.Event(), ctx.Queue(), ctx.Queue()
-    proc = ctx.Process(target=_latency_subscriber, args=(port, ready, ask, out))
-    proc.start()
-    wake = {"poll": False, "woken": True, "direct": True}  # TelemetryConfig.wake_on_publish
-    durations: dict[str, list[float]] = {c: [] for _l, c, _i in LATENCY_CASES}
-    refs: dict[str, list[float]] = {c: [] for _l, c, _i in LATENCY_CASES}
-    loads: dict[str, list[float]] = {c: [] for _l, c, _i in LATENCY_CASES}
-    sent = {c: 0 for _l, c, _i in LATENCY_CASES}
-    dropped = dict(sent)
-    try:
-        ready.wait(30)
-        time.sleep(1.0)
-        for _ in range(rounds):
-            for _label, case, _indirect in LATENCY_CASES:
-                cfg = TelemetryConfig(wake_on_publish=wake[case])
-                bus = TelemetryBus(f"lat-{case}", cfg, session=session)
-                ref = machine_reference_ms()
-                durations[case] += paced_loop(bus, int(seconds * rate_hz), rate_hz)
-                refs[case].append(max(ref, machine_reference_ms()))
-                loads[case].append(os.getloadavg()[0])
-                bus.close(timeout_s=5.0)
-                st = bus.stats()
-                sent[case] += st.sent
-                dropped[case] += st.dropped
-                time.sleep(0.2)
-        ask.put(sent)
-        res = out.get(timeout=60)
-    finally:
-        proc.join(30)
-        if proc.is_alive():
-            proc.kill()
-        session.close()
-    for label, case, _indirect in LATENCY_CASES:
-        lat = np.asarray(res["latency"].get(case, [])) * 1e6
-        d = durations[case]
+    with tempfile.TemporaryDirectory(prefix="bench_telemetry_") as tmp:
+        addresses: dict[str, str] = {}
+        sessions: dict[str, Any] = {}
+        for t, (kind, _extra) in TRANSPORTS.items():
+            addresses[t] = str(free_port()) if kind == "tcp" else os.path.join(tmp, f"{t}.sock")
+            sessions[t] = _zenoh_session(t, addresses[t], listen=True)
+        servers = {}
+        for kind in ("bare-tcp", "bare-unix"):
+            addresses[kind], servers[kind] = _accept_bare(kind, tmp)
+        ready, ask, out = ctx.Event(), ctx.Queue(), ctx.Queue()
+        proc = ctx.Process(target=_latency_subscriber, args=(addresses, ready, ask, out))
+        proc.start()
+        bare = {}
+        for kind, srv in servers.items():
+            srv.settimeout(30)
+            bare[kind] = srv.accept()[0]
+            if kind == "bare-tcp":
+                bare[kind].setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        names = [c.name for c in LATENCY_CASES]
+        durations: dict[str, list[float]] = {n: [] for n in names}
+        refs: dict[str, list[float]] = {n: [] for n in names}
+        loads: dict[str, list[float]] = {n: [] for n in names}
+        sent = {n: 0 for n in names}
+        dropped = dict(sent)
+        bare_buses: dict[str, _BareSocketBus] = {}
+        try:
+            ready.wait(30)
+            time.sleep(1.0)
+            for _ in range(rounds):
+                for index, case in enumerate(LATENCY_CASES):
+                    if case.transport in bare:  # one per case: its sequence runs on
+                        bus: Any = bare_buses.setdefault(
+                            case.name, _BareSocketBus(bare[case.transport], index)
+                        )
+                    else:
+                        cfg = TelemetryConfig(**dict(case.bus))
+                        bus = TelemetryBus(
+                            f"lat-{case.name}", cfg, session=sessions[case.transport]
+                        )
+                    ref = machine_reference_ms()
+                    durations[case.name] += paced_loop(bus, int(seconds * rate_hz), rate_hz)
+                    refs[case.name].append(max(ref, machine_reference_ms()))
+                    loads[case.name].append(os.getloadavg()[0])
+                    if isinstance(bus, TelemetryBus):
+                        bus.close(timeout_s=5.0)
+                        st = bus.stats()
+                        sent[case.name] += st.sent
+                        dropped[case.name] += st.dropped
+                    else:
+                        sent[case.name] = bus.sent
+                    time.sleep(0.2)
+            ask.put(sent)
+            res = out.get(timeout=60)
+        finally:
+            proc.join(30)
+            if proc.is_alive():
+                proc.kill()
+            for sock in (*bare.values(), *servers.values()):
+                sock.close()
+            for sess in sessions.values():
+                sess.close()
+    for case in LATENCY_CASES:
+        lat = np.asarray(res["latency"].get(case.name, [])) * 1e6
+        d = durations[case.name]
         print(
-            f"   {label:<34} latency p50 {pct(lat, 50):5.0f} us  p99 {pct(lat, 99):6.0f} us  "
+            f"   {case.label:<34} latency p50 {pct(lat, 50):5.0f} us  p99 {pct(lat, 99):6.0f} us  "
             f"max {lat.max():6.0f} us | publish() p50 {pct(d, 50) * 1e6:4.1f} us  "
-            f"p99 {pct(d, 99) * 1e6:5.1f} us | sent {sent[case]}, received {len(lat)}, "
-            f"gaps {res['gaps'].get(case, 0)}, bus drops {dropped[case]} | reference "
-            f"{statistics.median(refs[case]):.1f} ms, load {statistics.median(loads[case]):.1f}"
+            f"p99 {pct(d, 99) * 1e6:5.1f} us | sent {sent[case.name]}, received {len(lat)}, "
+            f"gaps {res['gaps'].get(case.name, 0)}, bus drops {dropped[case.name]} | reference "
+            f"{statistics.median(refs[case.name]):.1f} ms, load {statistics.median(loads[case.name]):.1f}"
         )
 
 

@@ -150,6 +150,8 @@ class TelemetryBus:
                 reliability=zenoh.Reliability.RELIABLE
                 if reliable
                 else zenoh.Reliability.BEST_EFFORT,
+                express=self.config.express,
+                priority=getattr(zenoh.Priority, self.config.priority.upper()),
             )
             for name in schema.TOPICS
         }

@@ -27,6 +27,16 @@ log = logging.getLogger(__name__)
 
 DEFAULT_HUB_ENDPOINT = "tcp/127.0.0.1:7447"
 OVERFLOW_POLICIES = ("drop_oldest", "drop_newest")
+#: Zenoh priorities a bus may publish at (``TelemetryConfig.priority``), highest first.
+PRIORITIES = (
+    "real_time",
+    "interactive_high",
+    "interactive_low",
+    "data_high",
+    "data",
+    "data_low",
+    "background",
+)
 
 
 @dataclass
@@ -61,6 +71,10 @@ class TelemetryConfig:
         reliable: Zenoh reliable transport with congestion control BLOCK on
             the publisher thread (never the loop thread), so nothing is dropped
             in transit while subscribers keep up. False: best effort and DROP.
+        express: Zenoh's express flag on every message: sent on its own at once
+            instead of waiting to be batched with the ones behind it.
+        priority: Zenoh priority of the messages, one of :data:`PRIORITIES`
+            (``"data"``: Zenoh's default).
     """
 
     hub_endpoint: str = DEFAULT_HUB_ENDPOINT
@@ -73,6 +87,8 @@ class TelemetryConfig:
     wake_on_publish: bool = True
     flush_interval_s: float = 0.001
     reliable: bool = True
+    express: bool = False
+    priority: str = "data"
 
     def __post_init__(self) -> None:
         if self.queue_size < 1:
@@ -84,6 +100,10 @@ class TelemetryConfig:
         if not 0 < self.flush_interval_s <= 1.0:
             raise ValueError(
                 f"TelemetryConfig.flush_interval_s must be in (0, 1] s, got {self.flush_interval_s}"
+            )
+        if self.priority not in PRIORITIES:
+            raise ValueError(
+                f"TelemetryConfig.priority must be one of {PRIORITIES}, got {self.priority!r}"
             )
         for topic, rate in self.rates_hz.items():
             if topic not in schema.TOPICS:

@@ -1,0 +1,314 @@
+"""State sent -> actuator command received, measured from outside the companion, before and after.
+
+Run: ``python bench/bench_latency.py [--seconds 30] [--rounds 1] [--before REF] [--no-flood]``
+
+The companion runs as a user types it: ``ffb companion --mavlink udpout:127.0.0.1:PORT``
+in a child process (default threads, no pinning, the normal scheduler, telemetry on,
+publishing to a Zenoh hub of its own on a free loopback port). This process plays
+the plant: the bundled plant's real-time server (:class:`sitl_plant.server.PlantServer`,
+the loop ``ffb-sitl`` runs, physics included) on ``udpin:127.0.0.1:PORT``, with two
+stamps added from outside its code: the monotonic time just before the write of the
+last datagram of each state frame, and the time the plant's receive of the datagrams
+waiting on its socket began, for each actuator command among them (matched to its
+frame by the ``time_usec`` it echoes). The first ``--warm-up`` seconds of every run
+are left out.
+
+Conditions, taking turns with the sides: ``idle`` (nothing else on the companion's
+port) and ``flood`` (``bench/bench_flood.py`` at its default rate, 7500 datagrams/s of
+foreign and junk MAVLink, in a process of its own aimed at the companion's port for
+the whole run). Sides: ``before`` is the companion of git revision ``--before``
+(exported with ``git archive``; its numba kernels are compiled by a discarded first
+run), ``after`` this tree; the plant is this tree's on both. Beside every figure: the
+load average and the machine's speed (:func:`machine_speed.machine_reference_ms`, CPU
+ms of a fixed workload, lower is faster) timed before and after the run.
+
+Targets: latency p99 < 300 us idle and < 500 us under the flood. Prints numbers;
+asserts nothing. Loopback only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from machine_speed import machine_reference_ms  # noqa: E402
+
+from sitl_plant.plant import PlantConfig  # noqa: E402
+from sitl_plant.server import PlantServer, ServerConfig  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+#: the last revision before the real-time companion's latency work
+BEFORE = "61ce01949ff6b6d7ed14cf6c7e6a08ea2d09bd22"
+#: how long the companion may take from its start to its first packet (design, kernels), s
+START_TIMEOUT_S = 240.0
+
+
+def free_port(kind: int = socket.SOCK_DGRAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass
+class RunFigures:
+    """One run: latencies (us) of the frames answered after the warm-up, and the context."""
+
+    side: str
+    condition: str
+    latency_us: np.ndarray
+    frames: int
+    answered: int
+    reference_ms: float
+    load: float
+    flood: dict[str, Any] = field(default_factory=dict)
+    companion: dict[str, Any] = field(default_factory=dict)
+
+
+class StampedPlant:
+    """The plant's real-time server with the two outside stamps (see the module docstring)."""
+
+    def __init__(self, vehicle: str, port: int, rate_hz: int, duration_s: float) -> None:
+        self.server = PlantServer(
+            PlantConfig(vehicle=vehicle),
+            ServerConfig(
+                connection=f"udpin:127.0.0.1:{port}",
+                control_rate_hz=rate_hz,
+                duration_s=duration_s,
+            ),
+            on_frame=self._on_frame,
+        )
+        self.sent_ns: dict[int, int] = {}  # frame time_usec -> its last datagram's write
+        self.answered_ns: dict[int, int] = {}  # time_usec -> first command for it received
+        self.on_first_frame: Any = None
+        self._last_write = 0
+        conn = self.server.link.conn  # every datagram of the plant is written by it
+        write = conn.write
+
+        def stamped_write(buf: bytes) -> None:
+            self._last_write = time.perf_counter_ns()
+            write(buf)
+
+        conn.write = stamped_write
+        receive = self.server.receive_waiting
+
+        def stamped_receive() -> list:
+            t = time.perf_counter_ns()
+            commands = receive()
+            for c in commands:
+                self.answered_ns.setdefault(c.time_usec, t)
+            return commands
+
+        self.server.receive_waiting = stamped_receive  # type: ignore[method-assign]
+
+    def _on_frame(self, time_usec: int, _y: Any, _act: Any) -> None:
+        self.sent_ns[time_usec] = self._last_write
+        if self.on_first_frame is not None:
+            hook, self.on_first_frame = self.on_first_frame, None
+            hook()
+
+    def latencies_us(self, after_us: int) -> tuple[np.ndarray, int, int]:
+        """(latencies us, frames, answered) of the frames stamped after ``after_us``."""
+        frames = [t for t in self.sent_ns if t >= after_us]
+        lat = [
+            (self.answered_ns[t] - self.sent_ns[t]) / 1e3 for t in frames if t in self.answered_ns
+        ]
+        return np.asarray(lat), len(frames), len(lat)
+
+
+def _stop_group(proc: subprocess.Popen, grace_s: float = 10.0) -> None:
+    """SIGTERM to ``proc``'s process group (started by this bench), then SIGKILL."""
+    if proc.poll() is None:
+        try:
+            os.killpg(proc.pid, signal.SIGTERM)
+            proc.wait(grace_s)
+        except (ProcessLookupError, subprocess.TimeoutExpired):
+            pass
+    if proc.poll() is None:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        proc.wait(5)
+
+
+def one_run(
+    tree: Path, side: str, condition: str, args: argparse.Namespace, tmp: Path
+) -> RunFigures:
+    """One companion run of ``tree`` against the stamped plant; ``condition`` idle or flood."""
+    port = free_port()
+    total_s = args.warm_up + args.seconds
+    plant = StampedPlant(args.vehicle, port, args.rate_hz, total_s)
+    summary_path = tmp / f"summary-{side}-{condition}.json"
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    cmd = [
+        str(Path(sys.executable).parent / "ffb"),
+        "companion",
+        "--vehicle",
+        args.vehicle,
+        "--rate-hz",
+        str(args.rate_hz),
+        "--mavlink",
+        f"udpout:127.0.0.1:{port}",
+        "--duration",
+        str(total_s + 30),
+        "--connect-timeout",
+        str(START_TIMEOUT_S),
+        "--zenoh-endpoint",
+        f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}",
+        "--json",
+        str(summary_path),
+    ]
+    log = open(tmp / f"companion-{side}-{condition}.log", "w")  # noqa: SIM115 (closed below)
+    companion = subprocess.Popen(
+        cmd, cwd=tmp, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+    )
+    flood_proc: subprocess.Popen | None = None
+    flood_out = tmp / f"flood-{side}-{condition}.json"
+
+    def start_flood() -> None:
+        nonlocal flood_proc
+        peer = plant.server.link.peer
+        flood_proc = subprocess.Popen(
+            [
+                sys.executable,
+                str(REPO / "bench" / "bench_flood.py"),
+                "--port",
+                str(peer[1]),
+                "--seconds",
+                str(total_s + 1),
+                "--max-count",
+                str(int(7500 * (total_s + 2))),
+                "--json",
+            ],
+            cwd=tmp,
+            env=dict(os.environ, PYTHONPATH=str(REPO)),
+            stdout=open(flood_out, "w"),  # noqa: SIM115 (the child owns it)
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,
+        )
+
+    if condition == "flood":
+        plant.on_first_frame = start_flood
+    guard = threading.Timer(START_TIMEOUT_S + total_s + 30, plant.server.stop.set)
+    guard.start()
+    ref = machine_reference_ms()
+    try:
+        plant.server.run()
+    finally:
+        guard.cancel()
+        load = os.getloadavg()[0]
+        ref = max(ref, machine_reference_ms())
+        _stop_group(companion)
+        log.close()
+        if flood_proc is not None:
+            _stop_group(flood_proc)
+    lat, frames, answered = plant.latencies_us(int(args.warm_up * 1e6))
+    flood = {}
+    if flood_out.exists() and flood_out.stat().st_size:
+        flood = json.loads(flood_out.read_text().strip().splitlines()[-1])
+    companion_summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+    return RunFigures(side, condition, lat, frames, answered, ref, load, flood, companion_summary)
+
+
+def _export(ref: str, into: Path) -> Path:
+    from bench_design import _export as export
+
+    return export(ref, into)
+
+
+def _line(r: RunFigures) -> str:
+    lat = r.latency_us
+    if lat.size == 0:
+        return f"   {r.side:<7}{r.condition:<7} no command answered ({r.frames} frames)"
+    loop = r.companion.get("loop", {})
+    flood = f", flood {r.flood.get('achieved_rate_hz', 0):.0f}/s" if r.flood else ""
+    return (
+        f"   {r.side:<7}{r.condition:<7}{np.percentile(lat, 50):8.0f}{np.percentile(lat, 99):8.0f}"
+        f"{lat.max():9.0f}{r.answered:>9d}/{r.frames:<6d}"
+        f"{loop.get('p99_step_us', float('nan')):9.0f}{loop.get('deadline_misses', -1):8d}"
+        f"{r.reference_ms:8.1f}{r.load:7.1f}{flood}"
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument("--vehicle", choices=("trirotor", "quadrotor"), default="trirotor")
+    ap.add_argument("--rate-hz", type=int, default=250)
+    ap.add_argument("--seconds", type=float, default=30.0, help="measured length of a run, s")
+    ap.add_argument("--warm-up", type=float, default=3.0, help="left out at a run's start, s")
+    ap.add_argument("--rounds", type=int, default=1, help="runs per side and condition")
+    ap.add_argument("--before", default=BEFORE, help="git revision of the 'before' side")
+    ap.add_argument("--after-only", action="store_true", help="this tree only")
+    ap.add_argument("--no-flood", action="store_true", help="the idle condition only")
+    args = ap.parse_args(argv)
+    conditions = ("idle",) if args.no_flood else ("idle", "flood")
+    print(
+        f"state frame sent -> actuator command received, {args.vehicle} at {args.rate_hz} Hz, "
+        f"{args.seconds:g} s per run after {args.warm_up:g} s warm-up; companion as typed "
+        f"(child process); before = {args.before[:12]}, after = this tree"
+    )
+    runs: list[RunFigures] = []
+    with tempfile.TemporaryDirectory(prefix="bench_latency_") as tmp_name:
+        tmp = Path(tmp_name)
+        trees = {"after": REPO}
+        if not args.after_only:
+            trees = {"before": _export(args.before, tmp / "before"), **trees}
+        prime = argparse.Namespace(**{**vars(args), "seconds": 2.0, "warm_up": 1.0})
+        for side, tree in trees.items():  # numba caches of a fresh tree; the design's imports
+            (tmp / f"prime-{side}").mkdir()
+            one_run(tree, side, "prime", prime, tmp / f"prime-{side}")
+        for k in range(args.rounds):
+            for condition in conditions:
+                sides = list(trees) if k % 2 == 0 else list(reversed(trees))
+                for side in sides:
+                    run_dir = tmp / f"{side}-{condition}-{k}"
+                    run_dir.mkdir()
+                    runs.append(one_run(trees[side], side, condition, args, run_dir))
+                    print(_line(runs[-1]), flush=True)
+    print(
+        f"\n   {'side':<7}{'cond.':<7}{'p50 us':>8}{'p99 us':>8}{'max us':>9}"
+        f"{'answered/frames':>16}{'step p99':>9}{'misses':>8}{'ref ms':>8}{'load':>7}"
+    )
+    for r in runs:
+        print(_line(r))
+    print("\n   pooled over the rounds (p50 / p99 / max us; median reference ms and load):")
+    for side in ("before", "after"):
+        for condition in conditions:
+            sel = [r for r in runs if r.side == side and r.condition == condition]
+            if not sel:
+                continue
+            lat = np.concatenate([r.latency_us for r in sel])
+            if lat.size == 0:
+                continue
+            target = 300 if condition == "idle" else 500
+            print(
+                f"   {side:<7}{condition:<7}{np.percentile(lat, 50):6.0f} / "
+                f"{np.percentile(lat, 99):5.0f} / {lat.max():6.0f}   target p99 < {target}   "
+                f"(reference {statistics.median(r.reference_ms for r in sel):.1f} ms, "
+                f"load {statistics.median(r.load for r in sel):.1f})"
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
