@@ -1,6 +1,6 @@
 """State sent -> actuator command received, measured from outside the companion, before and after.
 
-Run: ``python bench/bench_latency.py [--seconds 30] [--rounds 1] [--before REF] [--no-flood]``
+Run: ``python bench/bench_latency.py [--seconds 30] [--rounds 1] [--before REF] [--conditions idle,flood]``
 
 The companion runs as a user types it: ``ffb companion --mavlink udpout:127.0.0.1:PORT``
 in a child process (default threads, no pinning, the normal scheduler, telemetry on,
@@ -14,7 +14,8 @@ frame by the ``time_usec`` it echoes). The first ``--warm-up`` seconds of every 
 are left out.
 
 Conditions, taking turns with the sides: ``idle`` (nothing else on the companion's
-port) and ``flood`` (``bench/bench_flood.py`` at its default rate, 7500 datagrams/s of
+port), ``quiet`` (idle with ``--no-telemetry``: what telemetry costs the loop) and
+``flood`` (``bench/bench_flood.py`` at its default rate, 7500 datagrams/s of
 foreign and junk MAVLink, in a process of its own aimed at the companion's port for
 the whole run). Sides: ``before`` is the companion of git revision ``--before``
 (exported with ``git archive``; its numba kernels are compiled by a discarded first
@@ -55,7 +56,7 @@ from sitl_plant.server import PlantServer, ServerConfig  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 #: the last revision before the real-time companion's latency work
-BEFORE = "61ce01949ff6b6d7ed14cf6c7e6a08ea2d09bd22"
+BEFORE = "61ce019391848cc9f01f0b90253e50a2e7a47e02"
 #: how long the companion may take from its start to its first packet (design, kernels), s
 START_TIMEOUT_S = 240.0
 
@@ -175,6 +176,8 @@ def one_run(
         "--json",
         str(summary_path),
     ]
+    if condition == "quiet":  # idle, telemetry off
+        cmd.append("--no-telemetry")
     log = open(tmp / f"companion-{side}-{condition}.log", "w")  # noqa: SIM115 (closed below)
     companion = subprocess.Popen(
         cmd, cwd=tmp, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
@@ -230,6 +233,7 @@ def one_run(
 def _export(ref: str, into: Path) -> Path:
     from bench_design import _export as export
 
+    into.mkdir()
     return export(ref, into)
 
 
@@ -259,9 +263,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", type=int, default=1, help="runs per side and condition")
     ap.add_argument("--before", default=BEFORE, help="git revision of the 'before' side")
     ap.add_argument("--after-only", action="store_true", help="this tree only")
-    ap.add_argument("--no-flood", action="store_true", help="the idle condition only")
+    ap.add_argument(
+        "--conditions",
+        default="idle,flood",
+        help="comma-separated, of idle, flood and quiet (idle with --no-telemetry)",
+    )
     args = ap.parse_args(argv)
-    conditions = ("idle",) if args.no_flood else ("idle", "flood")
+    conditions = tuple(c.strip() for c in args.conditions.split(","))
+    if not conditions or set(conditions) - {"idle", "flood", "quiet"}:
+        ap.error(f"--conditions {args.conditions!r}: expected some of idle, flood, quiet")
     print(
         f"state frame sent -> actuator command received, {args.vehicle} at {args.rate_hz} Hz, "
         f"{args.seconds:g} s per run after {args.warm_up:g} s warm-up; companion as typed "
@@ -300,7 +310,7 @@ def main(argv: list[str] | None = None) -> int:
             lat = np.concatenate([r.latency_us for r in sel])
             if lat.size == 0:
                 continue
-            target = 300 if condition == "idle" else 500
+            target = 500 if condition == "flood" else 300
             print(
                 f"   {side:<7}{condition:<7}{np.percentile(lat, 50):6.0f} / "
                 f"{np.percentile(lat, 99):5.0f} / {lat.max():6.0f}   target p99 < {target}   "

@@ -185,8 +185,14 @@ def _subscriber_proc(
 # --------------------------------------------------- 2./3. publish cost
 
 
-def paced_loop(bus: TelemetryBus, steps: int, rate_hz: float) -> list[float]:
-    """Run ``steps`` steps at ``rate_hz``, sleeping between them; publish() durations in s."""
+def paced_loop(
+    bus: TelemetryBus, steps: int, rate_hz: float, flushes: list[float] | None = None
+) -> list[float]:
+    """Run ``steps`` steps at ``rate_hz``, sleeping between them; publish() durations in s.
+
+    With ``flushes`` (a list), each step ends with ``bus.flush()`` as the control loop's
+    does before it waits, and its durations (s) are appended there.
+    """
     rng = random.Random(2)
     pre = [step_fields(k, rng) for k in range(min(steps, 500))]
     durations = []
@@ -199,6 +205,10 @@ def paced_loop(bus: TelemetryBus, steps: int, rate_hz: float) -> list[float]:
             a = time.perf_counter_ns()
             bus.publish(topic, t, **dict(f))
             durations.append((time.perf_counter_ns() - a) * 1e-9)
+        if flushes is not None:
+            a = time.perf_counter_ns()
+            bus.flush()
+            flushes.append((time.perf_counter_ns() - a) * 1e-9)
         nxt = t0 + (k + 1) * dt
         delay = nxt - time.perf_counter()
         if delay > 0:
@@ -269,7 +279,9 @@ class LatencyCase:
     ``transport``: a key of :data:`TRANSPORTS` (Zenoh sessions) or ``bare-tcp`` /
     ``bare-unix`` (a plain socket written from the loop thread: the kernel's floor);
     ``bus``: :class:`TelemetryConfig` fields; ``indirect``: the subscriber's callback
-    on a thread of its own (zenoh-python's default) rather than on Zenoh's.
+    on a thread of its own (zenoh-python's default) rather than on Zenoh's; ``flush``:
+    every step ends with ``bus.flush()``, as the control loop's does (without it, the
+    first publish() of each step wakes the publisher thread, as before flush()).
     """
 
     label: str
@@ -277,6 +289,7 @@ class LatencyCase:
     transport: str
     bus: tuple[tuple[str, Any], ...] = ()
     indirect: bool = True
+    flush: bool = True
 
 
 #: Zenoh transports: endpoint kind and extra session configuration (both sides).
@@ -290,8 +303,11 @@ TRANSPORTS: dict[str, tuple[str, dict[str, Any]]] = {
 }
 
 LATENCY_CASES = (
-    LatencyCase("before: today's default (TCP)", "default", "tcp"),
-    LatencyCase("drain polled every 1 ms", "poll", "tcp", (("wake_on_publish", False),)),
+    LatencyCase("before: woken by publish() (TCP)", "before", "tcp", flush=False),
+    LatencyCase("after: woken by flush() (TCP)", "default", "tcp"),
+    LatencyCase(
+        "drain polled every 1 ms", "poll", "tcp", (("wake_on_publish", False),), flush=False
+    ),
     LatencyCase("callback on Zenoh's thread", "direct", "tcp", indirect=False),
     LatencyCase("express", "express", "tcp", (("express", True),)),
     LatencyCase(
@@ -473,6 +489,7 @@ def bench_latency(seconds: float, rounds: int, rate_hz: float = 250.0) -> None:
                 bare[kind].setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         names = [c.name for c in LATENCY_CASES]
         durations: dict[str, list[float]] = {n: [] for n in names}
+        flushes: dict[str, list[float]] = {n: [] for n in names}
         refs: dict[str, list[float]] = {n: [] for n in names}
         loads: dict[str, list[float]] = {n: [] for n in names}
         sent = {n: 0 for n in names}
@@ -493,7 +510,12 @@ def bench_latency(seconds: float, rounds: int, rate_hz: float = 250.0) -> None:
                             f"lat-{case.name}", cfg, session=sessions[case.transport]
                         )
                     ref = machine_reference_ms()
-                    durations[case.name] += paced_loop(bus, int(seconds * rate_hz), rate_hz)
+                    durations[case.name] += paced_loop(
+                        bus,
+                        int(seconds * rate_hz),
+                        rate_hz,
+                        flushes[case.name] if case.flush and case.transport in TRANSPORTS else None,
+                    )
                     refs[case.name].append(max(ref, machine_reference_ms()))
                     loads[case.name].append(os.getloadavg()[0])
                     if isinstance(bus, TelemetryBus):
@@ -516,11 +538,12 @@ def bench_latency(seconds: float, rounds: int, rate_hz: float = 250.0) -> None:
                 sess.close()
     for case in LATENCY_CASES:
         lat = np.asarray(res["latency"].get(case.name, [])) * 1e6
-        d = durations[case.name]
+        d, f = durations[case.name], flushes[case.name]
+        flush = f" flush() p99 {pct(f, 99) * 1e6:5.1f} us" if f else ""
         print(
             f"   {case.label:<34} latency p50 {pct(lat, 50):5.0f} us  p99 {pct(lat, 99):6.0f} us  "
             f"max {lat.max():6.0f} us | publish() p50 {pct(d, 50) * 1e6:4.1f} us  "
-            f"p99 {pct(d, 99) * 1e6:5.1f} us | sent {sent[case.name]}, received {len(lat)}, "
+            f"p99 {pct(d, 99) * 1e6:5.1f} us{flush} | sent {sent[case.name]}, received {len(lat)}, "
             f"gaps {res['gaps'].get(case.name, 0)}, bus drops {dropped[case.name]} | reference "
             f"{statistics.median(refs[case.name]):.1f} ms, load {statistics.median(loads[case.name]):.1f}"
         )

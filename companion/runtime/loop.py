@@ -661,11 +661,13 @@ class Loop:
         pending = [first]
         aborted: str | None = None
         ended = ("signal", "")
+        flush_telemetry = getattr(self.tel, "flush", lambda: None)
         try:
             while not self.stop_event.is_set():
                 if pending:
                     frames, pending = pending, []
                 else:
+                    flush_telemetry()  # the step's telemetry to its thread, as the loop waits
                     frames = self.link.poll(cfg.dt, self.clock)
                 now = self.clock()
                 self.link.heartbeat_if_due(now)

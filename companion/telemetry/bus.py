@@ -13,6 +13,7 @@ Usage (see ``docs/CONTRACTS.md``)::
 
     bus = TelemetryBus(vehicle_id="trirotor-1", config=TelemetryConfig())
     bus.publish("state", t, attitude=[...], rates=[...], ...)
+    bus.flush()  # optional: done publishing for now (see flush())
     bus.serve_design(summary)
     bus.close()
 """
@@ -74,6 +75,9 @@ class NullTelemetry:
     def publish(self, topic: str, plant_time_s: float, /, **fields: Any) -> None:
         """Do nothing."""
 
+    def flush(self) -> None:
+        """Do nothing."""
+
     def serve_design(self, summary: dict[str, Any]) -> None:
         """Do nothing."""
 
@@ -131,6 +135,9 @@ class TelemetryBus:
         self._signal = threading.Lock()
         self._signal.acquire()
         self._idle = False  # the publisher thread has drained the queue and sleeps
+        # the caller calls flush() when it is done publishing (the loop, before it waits for
+        # the next frame): from the first call on, publish() leaves the wake-up to flush()
+        self._flushed_by_caller = False
         self._lock = threading.Lock()
         self._closing = False
         self._closed = False
@@ -206,14 +213,35 @@ class TelemetryBus:
                         pass
                 q.append((topic, seq, t, time.time(), fields))
                 self._enqueued += 1
-            if self._idle:  # the first message since the publisher thread ran out of work
-                self._idle = False
-                try:
-                    self._signal.release()
-                except RuntimeError:  # already released by another publishing thread
-                    pass
+            if self._idle and not self._flushed_by_caller:
+                self._wake()  # the first message since the publisher thread ran out of work
         except Exception as exc:  # never raise into the control loop
             self._fail(topic, f"publish({topic!r}) failed: {exc!r}")
+
+    def flush(self) -> None:
+        """Hand what publish() queued to the publisher thread now; never blocks, never raises.
+
+        For a caller that publishes in bursts and then waits (the control loop, before
+        it waits for the next frame): once it has called this, publish() no longer
+        wakes the publisher thread itself, so the wake-up (a futex wake, and the
+        context switches it may cause) falls here, where the caller is about to wait
+        anyway, instead of inside its first publish() of each burst. Only with
+        ``wake_on_publish`` (the polled thread needs no wake-up).
+        """
+        try:
+            self._flushed_by_caller = True
+            if self._idle and self._queue:
+                self._wake()
+        except Exception as exc:  # never raise into the control loop
+            self._fail("flush", f"flush() failed: {exc!r}")
+
+    def _wake(self) -> None:
+        """Wake the sleeping publisher thread (it has drained the queue)."""
+        self._idle = False
+        try:
+            self._signal.release()
+        except RuntimeError:  # already released by another publishing thread
+            pass
 
     def _fail(self, topic: str, message: str) -> None:
         self._errors += 1

@@ -74,6 +74,18 @@ def test_publishers_are_reliable_blocking_with_encoding() -> None:
     assert str(kw["encoding"]) == schema.ENCODING
     assert kw["congestion_control"] == zenoh.CongestionControl.BLOCK
     assert kw["reliability"] == zenoh.Reliability.RELIABLE
+    assert kw["express"] is False and kw["priority"] == zenoh.Priority.DATA
+
+
+def test_express_and_priority_reach_every_publisher() -> None:
+    import zenoh
+
+    s = FakeSession()
+    make_bus(s, express=True, priority="real_time").close()
+    for kw in (p.kwargs for p in s.publishers.values()):
+        assert kw["express"] is True and kw["priority"] == zenoh.Priority.REAL_TIME
+    with pytest.raises(ValueError, match="priority must be one of"):
+        TelemetryConfig(priority="urgent")
 
 
 def test_decimation_in_plant_time() -> None:
@@ -192,7 +204,7 @@ def test_null_telemetry_has_the_same_api() -> None:
     n.serve_design({"mode": "ffb"})
     assert n.stats().sent == 0
     n.close()
-    for name in ("publish", "serve_design", "close", "stats"):
+    for name in ("publish", "flush", "serve_design", "close", "stats"):
         assert callable(getattr(TelemetryBus, name)) and callable(getattr(NullTelemetry, name))
 
 
@@ -246,13 +258,18 @@ def test_sequence_numbers_stay_exact_with_several_publishing_threads() -> None:
     assert sorted(p["seq"] for p in s.of("events")) == list(range(8000))
 
 
-def _delivery_delays(bus: TelemetryBus, s: FakeSession, bursts: int) -> list[float]:
-    """Seconds from the first publish() of each burst of 5 to its last message's put."""
+def _delivery_delays(
+    bus: TelemetryBus, s: FakeSession, bursts: int, flush: bool = False
+) -> list[float]:
+    """Seconds from the first publish() of each burst of 5 to its last message's put
+    (``flush``: each burst ends with ``bus.flush()``, as the control loop's steps do)."""
     delays = []
     for k in range(bursts):
         t0 = time.monotonic()
         for _ in range(5):
             bus.publish("events", float(k), kind="saturation", detail="", count=k)
+        if flush:
+            bus.flush()
         while len(s.of("events")) < 5 * (k + 1) and time.monotonic() - t0 < 5.0:
             time.sleep(0.0002)
         delays.append(time.monotonic() - t0)
@@ -271,6 +288,39 @@ def test_publish_wakes_the_publisher_thread_at_once() -> None:
         bus.close()
     assert float(np.median(delays)) < 0.010, f"median {np.median(delays) * 1e3:.1f} ms"
     assert [p["seq"] for p in s.of("events")] == list(range(500))
+
+
+def test_after_a_flush_the_wake_up_is_flush_s_not_publish_s() -> None:
+    """A caller that calls flush() after its bursts (the loop): publish() stops waking the
+    publisher thread (no futex wake inside it), flush() wakes it once per burst, and
+    every burst still goes out at once (a lost wake-up would show as the 50 ms timeout)."""
+    s = FakeSession()
+    bus = make_bus(s, flush_interval_s=1.0)
+    wakes: list[str] = []
+    wake = bus._wake
+
+    def counted() -> None:
+        wakes.append("flush" if bus._flushed_by_caller else "publish")
+        wake()
+
+    bus._wake = counted  # type: ignore[method-assign]
+    try:
+        delays = _delivery_delays(bus, s, 50, flush=True)
+    finally:
+        bus.close()
+    # only before the first flush() may publish() have woken the thread
+    assert "publish" not in wakes[1:], wakes
+    assert 40 <= wakes.count("flush") <= 50  # once per burst that found the thread asleep
+    assert float(np.median(delays)) < 0.010, f"median {np.median(delays) * 1e3:.1f} ms"
+    assert [p["seq"] for p in s.of("events")] == list(range(250))
+
+
+def test_flush_never_raises_and_the_null_bus_has_it() -> None:
+    s = FakeSession()
+    bus = make_bus(s)
+    bus.close()
+    bus.flush()  # closed: nothing to do, no error
+    NullTelemetry().flush()
 
 
 def test_polled_publisher_thread_is_not_woken_by_publish() -> None:
