@@ -14,10 +14,12 @@ frame by the ``time_usec`` it echoes). The first ``--warm-up`` seconds of every 
 are left out.
 
 Conditions, taking turns with the sides: ``idle`` (nothing else on the companion's
-port), ``quiet`` (idle with ``--no-telemetry``: what telemetry costs the loop) and
+port), ``quiet`` (idle with ``--no-telemetry``: what telemetry costs the loop),
 ``flood`` (``bench/bench_flood.py`` at its default rate, 7500 datagrams/s of
 foreign and junk MAVLink, in a process of its own aimed at the companion's port for
-the whole run). Sides: ``before`` is the companion of git revision ``--before``
+the whole run) and ``floor`` (no companion: a minimal Python responder answers each
+frame at once with the hover trim, :func:`echo_responder`: what this machine gives
+any Python process on the same two UDP sockets right now). Sides: ``before`` is the companion of git revision ``--before``
 (exported with ``git archive``; its numba kernels are compiled by a discarded first
 run), ``after`` this tree; the plant is this tree's on both. Beside every figure: the
 load average and the machine's speed (:func:`machine_speed.machine_reference_ms`, CPU
@@ -178,6 +180,18 @@ def one_run(
     ]
     if condition == "quiet":  # idle, telemetry off
         cmd.append("--no-telemetry")
+    if condition == "floor":  # no companion: the minimal responder
+        cmd = [
+            sys.executable,
+            str(Path(__file__).resolve()),
+            "--echo-to",
+            str(port),
+            "--vehicle",
+            args.vehicle,
+            "--seconds",
+            str(total_s + 30),
+        ]
+        env = dict(os.environ, PYTHONPATH=str(REPO))
     log = open(tmp / f"companion-{side}-{condition}.log", "w")  # noqa: SIM115 (closed below)
     companion = subprocess.Popen(
         cmd, cwd=tmp, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
@@ -230,6 +244,41 @@ def one_run(
     return RunFigures(side, condition, lat, frames, answered, ref, load, flood, companion_summary)
 
 
+def echo_responder(port: int, vehicle: str, seconds: float) -> None:
+    """The floor: a minimal Python stand-in for the companion (no control law, no
+    telemetry) that answers every state frame's FFB_ACTUATOR_STATE at once with
+    HIL_ACTUATOR_CONTROLS at the vehicle's hover trim, echoing its ``time_usec``."""
+    from mavlink_defs import load_dialect
+    from sitl_plant.vehicles import vehicle_spec
+
+    d = load_dialect()
+    spec = vehicle_spec(vehicle)
+    trim = [u / s for u, s in zip(spec.u_trim, spec.scale)]
+    controls = trim + [0.0] * (16 - len(trim))
+    mav = d.MAVLink(None, srcSystem=1, srcComponent=191)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        sock.connect(("127.0.0.1", port))
+        sock.settimeout(0.5)
+        hb = mav.heartbeat_encode(d.MAV_TYPE_ONBOARD_CONTROLLER, d.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        sock.send(hb.pack(mav))
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            try:
+                data = sock.recv(65535)
+            except TimeoutError:
+                continue
+            except ConnectionRefusedError:  # the plant has not bound yet, or has gone
+                sock.send(hb.pack(mav))
+                continue
+            for m in mav.parse_buffer(data) or []:
+                if m.get_type() == "FFB_ACTUATOR_STATE":
+                    msg = mav.hil_actuator_controls_encode(
+                        m.time_usec, controls, d.MAV_MODE_FLAG_SAFETY_ARMED, 0
+                    )
+                    sock.send(msg.pack(mav))
+
+
 def _export(ref: str, into: Path) -> Path:
     from bench_design import _export as export
 
@@ -266,12 +315,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--conditions",
         default="idle,flood",
-        help="comma-separated, of idle, flood and quiet (idle with --no-telemetry)",
+        help="comma-separated, of idle, flood, quiet (idle with --no-telemetry) and floor "
+        "(a minimal responder instead of the companion)",
     )
+    ap.add_argument("--echo-to", type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.echo_to is not None:  # the floor's responder, a child of this bench
+        echo_responder(args.echo_to, args.vehicle, args.seconds)
+        return 0
     conditions = tuple(c.strip() for c in args.conditions.split(","))
-    if not conditions or set(conditions) - {"idle", "flood", "quiet"}:
-        ap.error(f"--conditions {args.conditions!r}: expected some of idle, flood, quiet")
+    if not conditions or set(conditions) - {"idle", "flood", "quiet", "floor"}:
+        ap.error(f"--conditions {args.conditions!r}: expected some of idle, flood, quiet, floor")
     print(
         f"state frame sent -> actuator command received, {args.vehicle} at {args.rate_hz} Hz, "
         f"{args.seconds:g} s per run after {args.warm_up:g} s warm-up; companion as typed "
@@ -284,12 +338,15 @@ def main(argv: list[str] | None = None) -> int:
         if not args.after_only:
             trees = {"before": _export(args.before, tmp / "before"), **trees}
         prime = argparse.Namespace(**{**vars(args), "seconds": 2.0, "warm_up": 1.0})
-        for side, tree in trees.items():  # numba caches of a fresh tree; the design's imports
+        primed = trees if set(conditions) - {"floor"} else {}
+        for side, tree in primed.items():  # numba caches of a fresh tree; the design's imports
             (tmp / f"prime-{side}").mkdir()
             one_run(tree, side, "prime", prime, tmp / f"prime-{side}")
         for k in range(args.rounds):
             for condition in conditions:
                 sides = list(trees) if k % 2 == 0 else list(reversed(trees))
+                if condition == "floor":  # no companion: one side
+                    sides = ["after"]
                 for side in sides:
                     run_dir = tmp / f"{side}-{condition}-{k}"
                     run_dir.mkdir()

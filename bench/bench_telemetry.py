@@ -3,7 +3,7 @@
 Run: ``python bench/bench_telemetry.py [--quick]`` after ``pip install -e '.[bench]'``
 (the CBOR comparison needs ``cbor2``). Loopback only
 (``tcp/127.0.0.1`` on free ports, multicast scouting off). Prints numbers;
-asserts nothing. Targets: publish p99 < 50 us on the loop thread;
+asserts nothing. Targets: publish p99 < 20 us on the loop thread;
 the recorder keeps up with 20,000 messages/s.
 
 1. Encoding: JSON vs MessagePack vs CBOR, encode + decode time and size of a
@@ -19,13 +19,17 @@ the recorder keeps up with 20,000 messages/s.
 4. Recorder throughput: another process publishes ``state`` at a fixed rate
    for a few seconds; the recorder (MCAP writer, this process) counts
    messages, gaps and how long after the last publish it caught up.
-5. publish() -> subscriber callback in another process, before and after side
-   by side: the loop's topics at 250 Hz through the publisher thread polling its
-   queue every 1 ms (as earlier releases did; ``wake_on_publish=False``) and
-   woken by publish() (today's default), to a plain
-   callback and to one run on Zenoh's own thread; the cases take turns, with
-   the machine's speed (bench_lockstep's reference workload) and load average
-   beside each. Target: p99 < 300 us, nothing dropped, publish() p99 < 20 us.
+5. publish() -> subscriber callback in another process, every option side by side:
+   the loop's topics at 250 Hz, before (the publisher thread woken by the first
+   publish() of each step) and after (woken by ``bus.flush()`` at the end of the
+   step, as the control loop does now), the thread polling every 1 ms
+   (``wake_on_publish=False``), the subscriber's callback on Zenoh's own thread,
+   Zenoh's express flag and real-time priority, its low-latency transport, the
+   unix socket transport, and the floors: a bare TCP and a bare unix stream
+   socket pair between the same two processes, written from the loop thread. The
+   cases take turns, with the machine's speed (bench_lockstep's reference
+   workload) and load average beside each. Target: p99 < 300 us, nothing
+   dropped, publish() p99 < 20 us.
 """
 
 from __future__ import annotations
