@@ -309,6 +309,14 @@ TRANSPORTS: dict[str, tuple[str, dict[str, Any]]] = {
 LATENCY_CASES = (
     LatencyCase("before: woken by publish() (TCP)", "before", "tcp", flush=False),
     LatencyCase("after: woken by flush() (TCP)", "default", "tcp"),
+    LatencyCase("flush(), thread SCHED_BATCH", "batch", "tcp", (("batch_thread", True),)),
+    LatencyCase(
+        "publish(), thread SCHED_BATCH",
+        "batch-publish",
+        "tcp",
+        (("batch_thread", True),),
+        flush=False,
+    ),
     LatencyCase(
         "drain polled every 1 ms", "poll", "tcp", (("wake_on_publish", False),), flush=False
     ),

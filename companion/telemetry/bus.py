@@ -23,6 +23,7 @@ from __future__ import annotations
 import collections
 import logging
 import math
+import os
 import threading
 import time
 from dataclasses import dataclass
@@ -61,6 +62,17 @@ class BusStats:
     sent: int
     errors: int
     seq: dict[str, int]
+
+
+def _batch_policy() -> None:
+    """The calling thread under ``SCHED_BATCH`` (Linux; elsewhere, or refused: unchanged)."""
+    policy = getattr(os, "SCHED_BATCH", None)
+    if policy is None:
+        return
+    try:
+        os.sched_setscheduler(threading.get_native_id(), policy, os.sched_param(0))
+    except OSError as exc:
+        log.info("telemetry: publisher thread keeps its scheduling policy (%s)", exc)
 
 
 class NullTelemetry:
@@ -262,6 +274,8 @@ class TelemetryBus:
         # it when the loop thread next blocks (waiting for the next frame), so it does
         # not cut into the loop's publish burst. Polled (wake_on_publish=False): looks
         # at the queue every flush_interval_s and is never woken by publish().
+        if self.config.batch_thread:
+            _batch_policy()
         q = self._queue
         signal = self._signal
         woken = self.config.wake_on_publish

@@ -75,6 +75,11 @@ class TelemetryConfig:
             instead of waiting to be batched with the ones behind it.
         priority: Zenoh priority of the messages, one of :data:`PRIORITIES`
             (``"data"``: Zenoh's default).
+        batch_thread: run the publisher thread under Linux's ``SCHED_BATCH``
+            policy (default; no privilege needed): waking it never preempts the
+            loop thread that woke it, which would only hand the core to a thread
+            that then waits for the GIL the loop holds; it runs when the loop
+            thread waits. Ignored where the policy does not exist.
     """
 
     hub_endpoint: str = DEFAULT_HUB_ENDPOINT
@@ -89,6 +94,7 @@ class TelemetryConfig:
     reliable: bool = True
     express: bool = False
     priority: str = "data"
+    batch_thread: bool = True
 
     def __post_init__(self) -> None:
         if self.queue_size < 1:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from typing import Any
@@ -313,6 +314,28 @@ def test_after_a_flush_the_wake_up_is_flush_s_not_publish_s() -> None:
     assert 40 <= wakes.count("flush") <= 50  # once per burst that found the thread asleep
     assert float(np.median(delays)) < 0.010, f"median {np.median(delays) * 1e3:.1f} ms"
     assert [p["seq"] for p in s.of("events")] == list(range(250))
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_BATCH"), reason="Linux scheduling policy")
+@pytest.mark.parametrize("batch", [True, False])
+def test_publisher_thread_scheduling_policy(batch: bool) -> None:
+    """SCHED_BATCH on the publisher thread only (default), never on the caller's thread."""
+    s = FakeSession()
+    before = os.sched_getscheduler(0)
+    bus = make_bus(s, batch_thread=batch)
+    try:
+        bus.publish("events", 0.0, kind="saturation", detail="", count=1)
+        bus.flush()
+        deadline = time.monotonic() + 5.0
+        while not s.of("events") and time.monotonic() < deadline:  # the thread has started
+            time.sleep(0.001)
+        tid = bus._thread.native_id
+        assert tid is not None
+        assert (os.sched_getscheduler(tid) == os.SCHED_BATCH) is batch
+        assert os.sched_getscheduler(0) == before
+    finally:
+        bus.close()
+    assert TelemetryConfig().batch_thread is True
 
 
 def test_flush_never_raises_and_the_null_bus_has_it() -> None:
