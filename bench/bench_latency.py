@@ -25,7 +25,9 @@ run), ``after`` this tree; the plant is this tree's on both. Beside every figure
 load average and the machine's speed (:func:`machine_speed.machine_reference_ms`, CPU
 ms of a fixed workload, lower is faster) timed before and after the run.
 
-Targets: latency p99 < 300 us idle and < 500 us under the flood. Prints numbers;
+``--receive-cost``: the CPU the companion's receive path spends per flood datagram,
+in this process (no scheduling in it). Targets: latency p99 < 300 us idle and < 500
+us under the flood. Prints numbers;
 asserts nothing. Loopback only.
 """
 
@@ -279,6 +281,46 @@ def echo_responder(port: int, vehicle: str, seconds: float) -> None:
                     sock.send(msg.pack(mav))
 
 
+def receive_cost(passes: int = 3) -> None:
+    """CPU of the companion's receive path per flood datagram, in this process: the
+    pool of ``bench_flood.py`` (default mix) sent in bursts of 100 to a
+    :class:`MavlinkLink` on loopback, which reads them as its loop's poll does."""
+    from bench_flood import FloodConfig, build_pool
+
+    from companion.runtime.config import LinkConfig
+    from companion.runtime.link import MavlinkLink
+
+    with (
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as plant,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx,
+    ):
+        plant.bind(("127.0.0.1", 0))
+        tx.bind(("127.0.0.1", 0))
+        plant.settimeout(10)
+        link = MavlinkLink(LinkConfig(connection=f"udpout:127.0.0.1:{plant.getsockname()[1]}"))
+        link.open()
+        try:
+            addr = plant.recvfrom(65535)[1]  # the companion's HEARTBEAT: its address
+            pool = build_pool(FloodConfig(port=addr[1]))
+            print(f"receive path, {len(pool)} flood datagrams per pass (CPU us per datagram):")
+            for k in range(passes):
+                cpu = 0.0
+                for i in range(0, len(pool), 100):
+                    for _kind, frame in pool[i : i + 100]:
+                        tx.sendto(frame, addr)
+                    t0 = time.process_time()
+                    while link.poll(0.0, time.monotonic) or link._more_queued(link._conn):
+                        pass
+                    cpu += time.process_time() - t0
+                print(
+                    f"   pass {k + 1}: {cpu / len(pool) * 1e6:5.1f} us "
+                    f"(reference {machine_reference_ms():.1f} ms, load {os.getloadavg()[0]:.1f})"
+                )
+            print(f"   link counters: {link.counters.rejections()}")
+        finally:
+            link.close()
+
+
 def _export(ref: str, into: Path) -> Path:
     from bench_design import _export as export
 
@@ -319,7 +361,15 @@ def main(argv: list[str] | None = None) -> int:
         "(a minimal responder instead of the companion)",
     )
     ap.add_argument("--echo-to", type=int, default=None, help=argparse.SUPPRESS)
+    ap.add_argument(
+        "--receive-cost",
+        action="store_true",
+        help="only the receive path's CPU per flood datagram, in this process",
+    )
     args = ap.parse_args(argv)
+    if args.receive_cost:
+        receive_cost()
+        return 0
     if args.echo_to is not None:  # the floor's responder, a child of this bench
         echo_responder(args.echo_to, args.vehicle, args.seconds)
         return 0
