@@ -13,6 +13,7 @@ Usage (see ``docs/CONTRACTS.md``)::
 
     bus = TelemetryBus(vehicle_id="trirotor-1", config=TelemetryConfig())
     bus.publish("state", t, attitude=[...], rates=[...], ...)
+    bus.flush()  # optional: done publishing for now (see flush())
     bus.serve_design(summary)
     bus.close()
 """
@@ -22,6 +23,7 @@ from __future__ import annotations
 import collections
 import logging
 import math
+import os
 import threading
 import time
 from dataclasses import dataclass
@@ -62,6 +64,17 @@ class BusStats:
     seq: dict[str, int]
 
 
+def _batch_policy() -> None:
+    """The calling thread under ``SCHED_BATCH`` (Linux; elsewhere, or refused: unchanged)."""
+    policy = getattr(os, "SCHED_BATCH", None)
+    if policy is None:
+        return
+    try:
+        os.sched_setscheduler(threading.get_native_id(), policy, os.sched_param(0))
+    except OSError as exc:
+        log.info("telemetry: publisher thread keeps its scheduling policy (%s)", exc)
+
+
 class NullTelemetry:
     """Same API as :class:`TelemetryBus`, publishes nothing (telemetry off)."""
 
@@ -72,6 +85,9 @@ class NullTelemetry:
     enabled: bool = False
 
     def publish(self, topic: str, plant_time_s: float, /, **fields: Any) -> None:
+        """Do nothing."""
+
+    def flush(self) -> None:
         """Do nothing."""
 
     def serve_design(self, summary: dict[str, Any]) -> None:
@@ -131,6 +147,9 @@ class TelemetryBus:
         self._signal = threading.Lock()
         self._signal.acquire()
         self._idle = False  # the publisher thread has drained the queue and sleeps
+        # the caller calls flush() when it is done publishing (the loop, before it waits for
+        # the next frame): from the first call on, publish() leaves the wake-up to flush()
+        self._flushed_by_caller = False
         self._lock = threading.Lock()
         self._closing = False
         self._closed = False
@@ -150,6 +169,8 @@ class TelemetryBus:
                 reliability=zenoh.Reliability.RELIABLE
                 if reliable
                 else zenoh.Reliability.BEST_EFFORT,
+                express=self.config.express,
+                priority=getattr(zenoh.Priority, self.config.priority.upper()),
             )
             for name in schema.TOPICS
         }
@@ -204,14 +225,35 @@ class TelemetryBus:
                         pass
                 q.append((topic, seq, t, time.time(), fields))
                 self._enqueued += 1
-            if self._idle:  # the first message since the publisher thread ran out of work
-                self._idle = False
-                try:
-                    self._signal.release()
-                except RuntimeError:  # already released by another publishing thread
-                    pass
+            if self._idle and not self._flushed_by_caller:
+                self._wake()  # the first message since the publisher thread ran out of work
         except Exception as exc:  # never raise into the control loop
             self._fail(topic, f"publish({topic!r}) failed: {exc!r}")
+
+    def flush(self) -> None:
+        """Hand what publish() queued to the publisher thread now; never blocks, never raises.
+
+        For a caller that publishes in bursts and then waits (the control loop, before
+        it waits for the next frame): once it has called this, publish() no longer
+        wakes the publisher thread itself, so the wake-up (a futex wake, and the
+        context switches it may cause) falls here, where the caller is about to wait
+        anyway, instead of inside its first publish() of each burst. Only with
+        ``wake_on_publish`` (the polled thread needs no wake-up).
+        """
+        try:
+            self._flushed_by_caller = True
+            if self._idle and self._queue:
+                self._wake()
+        except Exception as exc:  # never raise into the control loop
+            self._fail("flush", f"flush() failed: {exc!r}")
+
+    def _wake(self) -> None:
+        """Wake the sleeping publisher thread (it has drained the queue)."""
+        self._idle = False
+        try:
+            self._signal.release()
+        except RuntimeError:  # already released by another publishing thread
+            pass
 
     def _fail(self, topic: str, message: str) -> None:
         self._errors += 1
@@ -232,6 +274,8 @@ class TelemetryBus:
         # it when the loop thread next blocks (waiting for the next frame), so it does
         # not cut into the loop's publish burst. Polled (wake_on_publish=False): looks
         # at the queue every flush_interval_s and is never woken by publish().
+        if self.config.batch_thread:
+            _batch_policy()
         q = self._queue
         signal = self._signal
         woken = self.config.wake_on_publish
