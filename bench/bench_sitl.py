@@ -1,8 +1,8 @@
 """Benchmark of the SITL plant: simulated seconds per wall second.
 
-1. Physics alone at 1 kHz (RK4 of the bare Python model, and the full plant step
-   with the paper's uncertainty, compiled, as the Python model, and as one
-   ``Plant.advance`` per 250 Hz control period), both vehicles.
+1. Physics alone at 1 kHz (the full plant step, nominal and with the paper's
+   uncertainty: compiled, the same model interpreted, and as one ``Plant.advance``
+   per 250 Hz control period), both vehicles.
 2. Lockstep over loopback UDP at 250 Hz: ``ffb-sitl --lockstep`` as a child
    process, a pymavlink client here answering every state frame.
 
@@ -21,21 +21,10 @@ import subprocess
 import sys
 import time
 
-from sitl_plant.dynamics.integrate import rk4_step
 from sitl_plant.loopback import FrameClient
 from sitl_plant.plant import Plant, PlantConfig
 from sitl_plant.uncertainty import UncertaintySpec
 from sitl_plant.vehicles import vehicle_spec
-
-
-def bench_rk4(vehicle: str, seconds: float) -> float:
-    spec = vehicle_spec(vehicle)
-    x = spec.initial_state(None, (0.0, 0.0, 0.0))
-    u, f, n = list(spec.u_trim), spec.rhs, round(seconds * 1000)
-    t0 = time.perf_counter()
-    for _ in range(n):
-        x = rk4_step(f, x, u, 1e-3)
-    return seconds / (time.perf_counter() - t0)
 
 
 def bench_plant(
@@ -43,7 +32,7 @@ def bench_plant(
 ) -> float:
     """Full plant step (uncertainty filter, saturation, RK4, ground check) holding trim,
     ``per_call`` steps per call (1: ``Plant.step``, else ``Plant.advance``, as the server's
-    control period), compiled kernels or the Python model.
+    control period), the model compiled or interpreted.
 
     The paper's uncertainty acts on the trim-relative input, so holding trim
     keeps the vehicle flying (a disturbance would make the open-loop
@@ -172,13 +161,13 @@ def main() -> None:
     print(f"SITL plant benchmark, {s:g} simulated s per case (x = simulated s per wall s)")
     for vehicle, target in (("quadrotor", 50), ("trirotor", 20)):
         print(
-            f"  physics 1 kHz {vehicle:9s}: bare RK4 {bench_rk4(vehicle, s):6.1f}x, "
+            f"  physics 1 kHz {vehicle:9s}: "
             f"plant step {bench_plant(vehicle, s, False):6.1f}x, "
             f"with paper uncertainty {bench_plant(vehicle, s, True):6.1f}x  (target >= {target}x)"
         )
         print(
-            f"    {vehicle:9s} with paper uncertainty: Python model "
-            f"{bench_plant(vehicle, s, True, compiled=False):6.1f}x, compiled advance of 4 steps "
+            f"    {vehicle:9s} with paper uncertainty: interpreted model "
+            f"{bench_plant(vehicle, s / 10, True, compiled=False):6.1f}x, compiled advance of 4 steps "
             f"(one control period) {bench_plant(vehicle, s, True, per_call=4):7.1f}x"
         )
     for vehicle in ("quadrotor", "trirotor"):

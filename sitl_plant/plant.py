@@ -20,8 +20,8 @@ the same reason: on the setpoints, the cancellation turns it into a step of
 
 and publishes its state in the paper's frames (optionally with sensor noise).
 Plant time is an integer count of physics steps, so time stamps are exact.
-The whole path per step runs in compiled kernels (numba) where the vehicle
-has them, bit-identical to the Python model (:class:`Plant`).
+The whole path per step is the vehicle's model (:mod:`sitl_plant.dynamics`),
+run compiled by numba or the same functions interpreted (:class:`Plant`).
 """
 
 from __future__ import annotations
@@ -33,7 +33,6 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 from sitl_plant.dynamics.compiled import GROUND, OK
-from sitl_plant.dynamics.integrate import rk4_step
 from sitl_plant.uncertainty import (
     DisturbanceSpec,
     InputDisturbance,
@@ -43,14 +42,12 @@ from sitl_plant.uncertainty import (
     UncertaintySpec,
     rng_streams,
 )
-from sitl_plant.vehicles import VehicleSpec, clamp, is_finite, vehicle_spec
+from sitl_plant.vehicles import VehicleSpec, vehicle_spec
 
 if TYPE_CHECKING:
     from sitl_plant.dynamics.compiled import PlantKernel
 
 _log = logging.getLogger(__name__)
-#: |cos(theta)| below this counts as the Euler singularity (state frozen, reported).
-_COS_THETA_MIN = 1e-6
 #: With ground contact: the fastest descent (m/s) and the largest roll or pitch (rad) at
 #: which the ground carries the vehicle instead of a crash.
 TOUCHDOWN_SPEED_MAX = 1.0
@@ -113,12 +110,11 @@ class Plant:
     """The simulated vehicle. Call :meth:`step` once per physics step, or :meth:`advance`
     for several steps with a held command.
 
-    With ``compiled`` (default) the physics and the per-step input pipeline run in numba
-    kernels (:attr:`VehicleSpec.model_kernel`: both vehicles, with or without a
-    second-order ``Delta^2`` and the disturbance), compiled or loaded from numba's disk
-    cache here (the first build in a process with an empty cache takes a few seconds);
-    every state is bit-identical to the Python model's. ``compiled=False``, or a
-    ``Delta^2`` of another order, runs the Python model.
+    The physics and the per-step input pipeline are the vehicle's model
+    (:attr:`VehicleSpec.model_kernel`), written once: with ``compiled`` (default) numba's
+    compiled functions, compiled or loaded from numba's disk cache here (the first build
+    in a process with an empty cache takes a few seconds); ``compiled=False`` runs the
+    same functions interpreted (the same bits, far slower: analysis and tests).
     """
 
     def __init__(self, config: PlantConfig, compiled: bool = True) -> None:
@@ -138,22 +134,20 @@ class Plant:
         self.on_ground = False
         dist_rng, noise_rng = rng_streams(config.seed, 2)
         n = self.spec.n_inputs
-        self._rhs = self.spec.rhs
-        self._filter: InputFilter | None = None
+        in_model = self.spec.n_rho > 0  # the model error acts on rho inside the model
+        input_filter: InputFilter | None = None
         #: filter states of an uncertainty inside the model (tri-rotor), integrated with x
         self.x_filter: list[float] = []
-        #: tri-rotor: the disturbance's factors on each component of rho (updated in place)
+        #: tri-rotor: the disturbance's factors ``1 + d`` on each component of rho
         self.rho_gain: list[float] | None = None
-        in_model = self.spec.model_rhs is not None
         form = (
             config.uncertainty.companion_form()
             if config.uncertainty is not None and in_model
             else None
         )
         if config.uncertainty is not None and not in_model:
-            self._filter = InputFilter(config.uncertainty, n, self.dt)
+            input_filter = InputFilter(config.uncertainty, n, self.dt)
         self._disturbance = None
-        self._disturbance_relative = config.disturbance is not None and config.disturbance.relative
         if config.disturbance is not None:
             channels = self.spec.n_rho if in_model else n
             if len(config.disturbance.amplitude) != channels:
@@ -168,24 +162,21 @@ class Plant:
                     )
                 self.rho_gain = [1.0] * channels
             self._disturbance = InputDisturbance(config.disturbance, dist_rng, self.dt)
-        if self.spec.model_rhs is not None and (form is not None or self.rho_gain is not None):
-            self._rhs = self.spec.model_rhs(form, self.rho_gain)
         if form is not None:
             self.x_filter = [0.0] * (self.spec.n_rho * form.order)
         self._noise = SensorNoise(config.noise, noise_rng) if config.noise.enabled else None
-        self._trim = self.spec.u_trim
-        self._lo, self._hi = self.spec.u_min, self.spec.u_max
-        self._kernel: PlantKernel | None = None
+        self._compiled = compiled
+        self._kernel: PlantKernel = self.spec.model_kernel(
+            form, input_filter, config.disturbance, compiled
+        )
         self._kernel_offsets: list[float] | None = None  # the disturbance the kernel holds
-        if compiled and self.spec.model_kernel is not None:
-            self._kernel = self.spec.model_kernel(form, self._filter, config.disturbance)
-            if self._kernel is not None:
-                self._kernel.warm_up()
+        if compiled:
+            self._kernel.warm_up()
 
     @property
     def compiled(self) -> bool:
-        """Whether the physics runs in compiled kernels (see the class docstring)."""
-        return self._kernel is not None
+        """Whether the model runs compiled (see the class docstring)."""
+        return self._compiled
 
     @property
     def time_s(self) -> float:
@@ -197,37 +188,12 @@ class Plant:
         """True once the vehicle hit the ground or the integration diverged (state frozen)."""
         return self.crash_reason is not None
 
-    def applied_input(self, u_cmd: Sequence[float]) -> list[float]:
-        """The input the model sees this step for command ``u_cmd`` (physical units):
-        trainer's uncertainty on the trim-relative part, plus disturbance, then saturation.
-        Advances the filter and disturbance state (call once per step)."""
-        u = u_cmd
-        trim = self._trim
-        if self._filter is not None:
-            u = [t + y for t, y in zip(trim, self._filter.step([a - t for a, t in zip(u, trim)]))]
-        if self._disturbance is not None:
-            offsets = self._disturbance.at_step(self.steps)
-            if self.rho_gain is not None:  # tri-rotor: on rho inside the model, setpoints untouched
-                self.rho_gain[:] = [1.0 + d for d in offsets]
-            elif self._disturbance_relative:
-                u = [a * (1.0 + d) for a, d in zip(u, offsets)]
-            else:
-                u = [a + d for a, d in zip(u, offsets)]
-        u, self.saturated = clamp(u, self._lo, self._hi)
-        return u
-
     def advance(self, u_cmd: Sequence[float], n: int) -> bool:
         """Advance ``n`` physics steps (``n dt`` s) holding command ``u_cmd`` (physical units):
-        the same as ``n`` calls of :meth:`step`, in one kernel call per disturbance segment
-        when compiled. Returns whether any step's applied input hit a limit
-        (:attr:`saturated` is the last step's)."""
+        the same as ``n`` calls of :meth:`step`, in one model call per disturbance segment.
+        Returns whether any step's applied input hit a limit (:attr:`saturated` is the
+        last step's)."""
         kernel = self._kernel
-        if kernel is None:
-            sat = False
-            for _ in range(n):
-                self.step(u_cmd)
-                sat = sat or self.saturated
-            return sat
         if n <= 0:
             return False
         kernel.u_cmd[:] = u_cmd
@@ -271,29 +237,7 @@ class Plant:
 
     def step(self, u_cmd: Sequence[float]) -> None:
         """Advance one physics step (``dt`` s) holding command ``u_cmd`` (physical units)."""
-        if self._kernel is not None:
-            self.advance(u_cmd, 1)
-            return
-        u = self.applied_input(u_cmd)
-        self.u_applied = u
-        self.steps += 1
-        if self.crash_reason is not None:
-            return
-        x_filter = self.x_filter
-        if x_filter:  # the model's own uncertainty states, integrated in the same RK4 step
-            x_new = rk4_step(self._rhs, self.x + x_filter, u, self.dt)
-            x_new, x_filter = x_new[: self.spec.n_states], x_new[self.spec.n_states :]
-            finite = is_finite(x_new) and is_finite(x_filter)
-        else:
-            x_new = rk4_step(self._rhs, self.x, u, self.dt)
-            finite = is_finite(x_new)
-        if not finite or abs(math.cos(x_new[7 if self.spec.has_ground else 1])) < _COS_THETA_MIN:
-            self._reject(x_new, ground=False)
-        elif self.spec.has_ground and x_new[11] < 0.0:
-            self._reject(x_new, ground=True)
-        else:
-            self.x, self.x_filter = x_new, x_filter
-            self.on_ground = False
+        self.advance(u_cmd, 1)
 
     def _reject(self, x_new: list[float], ground: bool) -> None:
         """The step to ``x_new`` failed its checks (from :attr:`x`; :attr:`steps` already
@@ -344,7 +288,7 @@ class Plant:
         the last step, through the same model the steps integrate (with the model's own
         uncertainty states and disturbance gain). A physics backend's accelerometer
         reads it (:mod:`sitl_plant.sensors`)."""
-        xdot = self._rhs(self.x + self.x_filter, self.u_applied)
+        xdot = self._kernel.derivative(self.x, self.x_filter, self.u_applied)
         return xdot[: self.spec.n_states]
 
     def observe(self) -> list[float]:

@@ -154,10 +154,13 @@ def parse_uncertainty(text: str, vehicle: str) -> UncertaintySpec | None:
 
 
 class InputFilter:
-    """``Delta^2`` applied to each of ``channels`` inputs, discretised (ZOH) at step ``dt`` (s).
+    """``Delta^2`` for the inputs, discretised exactly with a zero-order hold at step ``dt`` (s).
 
-    ``step(e)`` takes the trim-relative inputs over the coming step and returns
-    the filtered ones; plain Python floats (hot path).
+    Per channel with trim-relative input ``e`` held over a step and state ``z``
+    (``order`` entries, at rest at the start): ``y = C z + D e``, then
+    ``z <- A z + B e``. The plant's model applies it
+    (:func:`sitl_plant.dynamics.quadrotor_kernel.applied_input_into`); this class
+    holds the discretisation (:attr:`matrices`).
     """
 
     def __init__(self, spec: UncertaintySpec, channels: int, dt: float) -> None:
@@ -170,61 +173,20 @@ class InputFilter:
             ad, bd, cd, dd, _ = signal.cont2discrete((a, b, c, d), dt, method="zoh")
         else:
             ad, bd, cd, dd = a, b, c, d
-        self._n = ad.shape[0]
-        self._ad, self._bd, self._cd, self._d = (
-            ad,
-            bd[:, 0],
-            cd[0, :] if self._n else cd,
-            float(dd[0, 0]),
+        self.channels = channels
+        n = ad.shape[0]
+        #: ``(A (n x n), B (n), C (n), D)`` of one channel
+        self.matrices: tuple[np.ndarray, np.ndarray, np.ndarray, float] = (
+            np.asarray(ad, float).reshape(n, n),
+            np.asarray(bd, float).reshape(n),
+            np.asarray(cd, float).reshape(n),
+            float(np.asarray(dd).reshape(-1)[0]),
         )
-        self._xs = np.zeros((self._n, channels))  # general path: one column per channel
-        if self._n == 2:  # the usual Delta^2: unrolled on floats (hot path, ~1 us per channel)
-            (self._a00, self._a01), (self._a10, self._a11) = ad.tolist()
-            self._b0, self._b1 = bd[:, 0].tolist()
-            self._c0, self._c1 = cd[0, :].tolist()
-            self._x0 = [0.0] * channels
-            self._x1 = [0.0] * channels
 
-    def unrolled(
-        self,
-    ) -> tuple[tuple[float, ...], tuple[list[float], list[float]]] | None:
-        """The second-order form, for a compiled copy of :meth:`step`:
-        ``((a00, a01, a10, a11, b0, b1, c0, c1, d), (x0, x1))``, the discrete
-        coefficients and the two state lists (one entry per channel, updated in place
-        by :meth:`step`); None for other orders."""
-        if self._n != 2:
-            return None
-        coefficients = (
-            self._a00,
-            self._a01,
-            self._a10,
-            self._a11,
-            self._b0,
-            self._b1,
-            self._c0,
-            self._c1,
-            self._d,
-        )
-        return coefficients, (self._x0, self._x1)
-
-    def step(self, e: Sequence[float]) -> list[float]:
-        """Filter one step: ``y = C x + D e``, then ``x <- A x + B e`` per channel."""
-        if self._n != 2:
-            ea = np.asarray(e, float)
-            y = (self._cd @ self._xs if self._n else 0.0) + self._d * ea
-            if self._n:
-                self._xs = self._ad @ self._xs + np.outer(self._bd, ea)
-            return np.broadcast_to(y, ea.shape).tolist()
-        a00, a01, a10, a11 = self._a00, self._a01, self._a10, self._a11
-        b0, b1, c0, c1, d = self._b0, self._b1, self._c0, self._c1, self._d
-        xs0, xs1 = self._x0, self._x1
-        out = []
-        for i, ei in enumerate(e):
-            x0, x1 = xs0[i], xs1[i]
-            out.append(c0 * x0 + c1 * x1 + d * ei)
-            xs0[i] = a00 * x0 + a01 * x1 + b0 * ei
-            xs1[i] = a10 * x0 + a11 * x1 + b1 * ei
-        return out
+    @property
+    def order(self) -> int:
+        """Number of states per channel."""
+        return int(self.matrices[1].size)
 
 
 @dataclass(frozen=True)

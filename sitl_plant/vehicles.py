@@ -8,7 +8,6 @@ state is published. Frames: paper (earth NWU, body FLU).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -20,8 +19,6 @@ from vehicle_defs.scaling import scaled
 
 if TYPE_CHECKING:
     from sitl_plant.dynamics.compiled import PlantKernel
-
-Rhs = Callable[[Sequence[float], Sequence[float]], list[float]]
 
 VEHICLES = FAMILIES
 
@@ -35,7 +32,6 @@ class VehicleSpec:
         params: the model's parameters (:class:`trirotor.TrirotorParams` or
             :class:`quadrotor.QuadrotorParams`) from ``vehicle``.
         vehicle: the vehicle file they come from.
-        rhs: fast ``f(x, u) -> xdot`` on lists of floats.
         n_states, n_inputs: sizes of ``x`` and ``u``.
         u_min, u_max: physical actuator setpoint limits (rad/s, rad or V).
         u_trim: the trim inputs (the trainer's uncertainty is relative to them).
@@ -46,26 +42,20 @@ class VehicleSpec:
         paper_disturbance_relative: whether the paper's disturbance is relative (tri-rotor).
         has_ground: whether the ground plane z = 0 applies (free-flying vehicle).
         input_names: actuator channel names with units.
-        model_rhs: ``model_rhs(form, rho_gain)``: ``rhs`` with the model error inside the
-            model (tri-rotor, on the thrust vector ``rho``): the multiplicative
-            uncertainty ``form`` (its states appended to ``x``, ``n_rho`` channels of
-            ``form.order`` states each, starting at rest) and/or the relative
-            disturbance ``rho_gain`` (``n_rho`` factors, a list the plant updates in
-            place); None when both act on the inputs (trainer).
-        n_rho: number of channels of ``model_rhs`` (0 when None).
-        model_kernel: ``model_kernel(form, input_filter, disturbance)``: the compiled
+        n_rho: number of components of the thrust vector rho on which the tri-rotor's
+            model error acts inside the model (0: the trainer's acts on its inputs).
+        model_kernel: ``model_kernel(form, input_filter, disturbance, compiled)``: the
             model (:class:`sitl_plant.dynamics.compiled.PlantKernel`) with the plant's
-            per-step input pipeline: tri-rotor ``model_rhs(form, gain)`` (the gain when
-            ``disturbance`` is given) and the setpoint clamp; trainer ``rhs`` with
-            ``input_filter`` and ``disturbance`` on the voltages and the clamp. It
-            returns None for a filter order it does not cover (the plant uses the
-            Python model).
+            per-step input pipeline: tri-rotor with the multiplicative uncertainty
+            ``form`` and the relative disturbance (when ``disturbance`` is given) on
+            rho, and the setpoint clamp; trainer with ``input_filter`` and
+            ``disturbance`` on the voltages and the clamp. ``compiled``: numba's
+            compiled functions or the same interpreted.
     """
 
     name: str
     params: trirotor.TrirotorParams | quadrotor.QuadrotorParams
     vehicle: VehicleFile
-    rhs: Callable[[Sequence[float], Sequence[float]], list[float]]
     n_states: int
     n_inputs: int
     u_min: tuple[float, ...]
@@ -75,15 +65,11 @@ class VehicleSpec:
     paper_disturbance: tuple[float, ...]
     has_ground: bool
     input_names: tuple[str, ...]
-    model_rhs: Callable[[CompanionForm | None, list[float] | None], Rhs] | None = None
+    model_kernel: Callable[
+        [CompanionForm | None, InputFilter | None, DisturbanceSpec | None, bool], PlantKernel
+    ]
     n_rho: int = 0
     paper_disturbance_relative: bool = False
-    model_kernel: (
-        Callable[
-            [CompanionForm | None, InputFilter | None, DisturbanceSpec | None], PlantKernel | None
-        ]
-        | None
-    ) = None
 
     @property
     def norm_min(self) -> tuple[float, ...]:
@@ -117,7 +103,7 @@ class VehicleSpec:
         position (earth NWU, m), velocity (earth NWU, m/s). Trainer: position and
         velocity are zero (fixed pivot)."""
         if self.name == "trirotor":
-            return [*x[6:9], *x[3:6], *x[9:12], *trirotor.earth_velocity(x)]
+            return trirotor.outputs(x)
         return [*x[0:6], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 
     def actuator_values(self, x: Sequence[float], u_applied: Sequence[float]) -> list[float]:
@@ -136,7 +122,6 @@ def _trirotor_spec(vehicle: VehicleFile) -> VehicleSpec:
         name="trirotor",
         params=p,
         vehicle=vehicle,
-        rhs=trirotor.make_rhs(p),
         n_states=trirotor.N_STATES,
         n_inputs=trirotor.N_INPUTS,
         u_min=p.input_min,
@@ -155,10 +140,9 @@ def _trirotor_spec(vehicle: VehicleFile) -> VehicleSpec:
             "a_sp2 [rad]",
             "a_sp3 [rad]",
         ),
-        model_rhs=lambda form, gain: trirotor.make_rhs(p, rho_filter=form, rho_gain=gain),
         n_rho=trirotor.N_RHO,
-        model_kernel=lambda form, _filter, disturbance: trirotor.make_kernel(
-            p, form, disturbance is not None
+        model_kernel=lambda form, _filter, disturbance, compiled: trirotor.make_kernel(
+            p, form, disturbance is not None, compiled
         ),
     )
 
@@ -170,7 +154,6 @@ def _quadrotor_spec(vehicle: VehicleFile) -> VehicleSpec:
         name="quadrotor",
         params=p,
         vehicle=vehicle,
-        rhs=quadrotor.make_rhs(p),
         n_states=quadrotor.N_STATES,
         n_inputs=quadrotor.N_INPUTS,
         u_min=p.input_min,
@@ -180,8 +163,8 @@ def _quadrotor_spec(vehicle: VehicleFile) -> VehicleSpec:
         paper_disturbance=(1.0,) * 4,
         has_ground=False,
         input_names=("V1 [V]", "V2 [V]", "V3 [V]", "V4 [V]"),
-        model_kernel=lambda _form, input_filter, disturbance: quadrotor.make_kernel(
-            p, trim, input_filter, disturbance
+        model_kernel=lambda _form, input_filter, disturbance, compiled: quadrotor.make_kernel(
+            p, trim, input_filter, disturbance, compiled
         ),
     )
 
@@ -226,20 +209,3 @@ def failsafe_setpoints(
             return spec.u_trim
         return (0.0,) * spec.n_inputs
     return (0.0,) * spec.n_inputs
-
-
-def clamp(u: Sequence[float], lo: Sequence[float], hi: Sequence[float]) -> tuple[list[float], bool]:
-    """Clamp each entry to ``[lo, hi]``; returns the result and whether anything was clamped."""
-    # conditionals, not min(max()): the same values (NaN passes through) without two calls
-    # per entry; the plant clamps every physics step
-    out = [a if v < a else b if v > b else v for v, a, b in zip(u, lo, hi)]
-    return out, out != list(u)
-
-
-def is_finite(values: Sequence[float]) -> bool:
-    """True when every entry is finite (no NaN, no +-Inf).
-
-    A NaN or infinite entry always makes the sum non-finite; the only false
-    alarm is a sum overflowing past 1e308, which is a diverged state anyway.
-    """
-    return math.isfinite(sum(values))

@@ -1,34 +1,29 @@
-"""The hinged quadrotor trainer (Quanser 3 DOF Hover): a rigid body on a pivot.
+"""The hinged quadrotor trainer (Quanser 3 DOF Hover): parameters and initial state.
 
-Frames: earth NWU (z up), body FLU, Euler angles ZYX as everywhere in the
-project. The pivot is at the centre of mass, so gravity exerts no torque and
-the body has exactly three rotational degrees of freedom. State (SI units)::
+A rigid body on a pivot at its centre of mass (no gravity torque, three rotational
+degrees of freedom), driven by four rotor voltages; the equations are written
+once, in :mod:`sitl_plant.dynamics.quadrotor_kernel`: the plant flies them compiled
+by numba, and :func:`rhs` (analysis) and ``Plant(config, compiled=False)`` run the
+same functions interpreted. Frames: earth NWU (z up), body FLU, Euler angles ZYX.
+State (SI units)::
 
     x = (phi, theta, psi (rad), p, q, r (body rates, rad/s))
 
-Input: the four rotor voltages actually applied (V, after saturation to
-+-24 V). Rotor thrust and drag torque are proportional to voltage (the
-Quanser model), fixed in the body, so the body torque is::
-
-    tau = (l kf (V4 - V2),  l kf (V3 - V1),  kt (-V1 + V2 - V3 + V4))   (N m)
-
-and the motion is Euler's equations ``J w' = tau - w x J w`` with Euler-angle
-kinematics ``eta' = Psi(eta) w``. At the origin ``Psi = I`` and ``w x J w`` is
-second order, so the linearisation from voltages to (roll, pitch, yaw) is
-``J^-1 T / s^2``: exactly Eq. 32 of the paper.
+Input: the four rotor voltages applied (V, after saturation to +-24 V). At the
+origin ``Psi = I`` and ``w x J w`` is second order, so the linearisation from
+voltages to (roll, pitch, yaw) is ``J^-1 T / s^2``: Eq. 32 of the paper.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from sitl_plant.dynamics.integrate import evaluate_numpy
-from sitl_plant.dynamics.kinematics import euler_rates
+from sitl_plant.dynamics.compiled import as_arrays
 from vehicle_defs import bundled
 from vehicle_defs.params import QuadrotorFields
 
@@ -72,49 +67,21 @@ def nominal_params() -> QuadrotorParams:
     return QuadrotorParams.from_vehicle(bundled("quadrotor"))
 
 
-def make_rhs(p: QuadrotorParams) -> Callable[[Sequence[float], Sequence[float]], list[float]]:
-    """Return the fast right-hand side ``f(x, u) -> xdot`` on lists of floats."""
-    lkf, kt = p.arm * p.kf, p.kt
-    jx, jy, jz = p.inertia
-    sin, cos = math.sin, math.cos
-
-    def rhs(x: Sequence[float], u: Sequence[float]) -> list[float]:
-        ph, th, _ps, wx, wy, wz = x
-        v1, v2, v3, v4 = u
-        tx = lkf * (v4 - v2)
-        ty = lkf * (v3 - v1)
-        tz = kt * (v2 + v4 - v1 - v3)
-        sph, cph, sth, cth = sin(ph), cos(ph), sin(th), cos(th)
-        dph, dth, dps = euler_rates(sph, cph, sth, cth, wx, wy, wz)
-        return [
-            dph,
-            dth,
-            dps,
-            (tx - (jz - jy) * wy * wz) / jx,
-            (ty - (jx - jz) * wz * wx) / jy,
-            (tz - (jy - jx) * wx * wy) / jz,
-        ]
-
-    return rhs
-
-
 def make_kernel(
     p: QuadrotorParams,
     u_trim: Sequence[float],
-    input_filter: InputFilter | None,
-    disturbance: DisturbanceSpec | None,
-) -> QuadrotorKernel | None:
-    """The compiled trainer (:class:`sitl_plant.dynamics.quadrotor_kernel.QuadrotorKernel`,
-    bit-identical to :func:`make_rhs` with the plant's input pipeline): ``Delta^2``
-    ``input_filter`` on the voltages (sharing its states), ``disturbance`` added (or
-    relative), the voltage clamp; ``Delta^2`` acts on the voltages relative to ``u_trim``
-    (V). None for filter orders it does not cover.
+    input_filter: InputFilter | None = None,
+    disturbance: DisturbanceSpec | None = None,
+    compiled: bool = True,
+) -> QuadrotorKernel:
+    """The model of :mod:`sitl_plant.dynamics.quadrotor_kernel` for ``p`` with the plant's
+    input pipeline (:class:`~sitl_plant.dynamics.quadrotor_kernel.QuadrotorKernel`):
+    ``Delta^2`` ``input_filter`` (any order) on the voltages relative to ``u_trim`` (V),
+    ``disturbance`` added (or relative), the voltage clamp; numba's compiled functions
+    or, with ``compiled=False``, the same interpreted.
 
     Imports numba on the first call (not when this module is imported).
     """
-    unrolled = input_filter.unrolled() if input_filter is not None else None
-    if input_filter is not None and unrolled is None:
-        return None
     from sitl_plant.dynamics import quadrotor_kernel as qk
 
     mode = (
@@ -124,22 +91,24 @@ def make_kernel(
         if disturbance.relative
         else qk.ADDITIVE
     )
-    return qk.QuadrotorKernel(
+    par = qk.pack_params(
         (p.arm * p.kf, p.kt, *p.inertia),
-        u_trim,
-        p.input_min,
-        p.input_max,
-        unrolled[0] if unrolled is not None else None,
-        unrolled[1] if unrolled is not None else None,
-        mode,
+        None if input_filter is None else input_filter.matrices,
     )
+    return qk.QuadrotorKernel(par, u_trim, p.input_min, p.input_max, mode, compiled)
 
 
-def rhs(x: np.ndarray, u: np.ndarray, params: QuadrotorParams | None = None) -> np.ndarray:
-    """``xdot = f(x, u, params)`` on numpy arrays (analysis and tests; slow path);
-    ``params`` defaults to :func:`nominal_params`."""
+def rhs(x: object, u: object, params: QuadrotorParams | None = None) -> np.ndarray:
+    """``xdot = f(x, u)`` on numpy arrays (analysis and tests), through the model's one
+    source interpreted; ``params`` defaults to :func:`nominal_params`.
+
+    Raises:
+        ValueError: ``x`` or ``u`` of the wrong shape.
+    """
     p = nominal_params() if params is None else params
-    return evaluate_numpy(make_rhs(p), x, u, N_STATES, N_INPUTS, "trainer")
+    xa, ua = as_arrays(x, u, N_STATES, N_INPUTS, "trainer")
+    kernel = make_kernel(p, (0.0,) * N_INPUTS, compiled=False)
+    return np.array(kernel.derivative(xa, (), ua))
 
 
 def initial_state(attitude: Sequence[float] = (0.0, 0.0, 0.0)) -> list[float]:

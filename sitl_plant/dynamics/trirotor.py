@@ -1,48 +1,31 @@
-"""The tilt-rotor tri-rotor: 18-state nonlinear model (docs/method.md section 5).
+"""The tilt-rotor tri-rotor: parameters, hover trim and initial state of the 18-state model.
 
-Frames: earth NWU (x north, y west, z up), body FLU; Euler angles ZYX,
-``R_b^e = Rz(psi) Ry(theta) Rx(phi)``. State order (SI units)::
+The equations are written once, in :mod:`sitl_plant.dynamics.trirotor_kernel`
+(docs/method.md section 5): the plant flies them compiled by numba, and
+:func:`rhs` (analysis) and ``Plant(config, compiled=False)`` run the same
+functions interpreted. Frames: earth NWU (x north, y west, z up), body FLU;
+Euler angles ZYX, ``R_b^e = Rz(psi) Ry(theta) Rx(phi)``. State order (SI units)::
 
     x = (v (3, body, m/s), w (3, body rates, rad/s), eta = (phi, theta, psi) (rad),
          lambda = (x, y, z) (earth NWU, m),
          x_a = (w_m1, w_m2, w_m3 (motor speeds, rad/s), a_1, a_2, a_3 (servo tilts, rad)))
 
-Input ``u`` = the six actuator *setpoints* actually applied (after disturbance
-and saturation): ``(w_sp1..3 rad/s, a_sp1..3 rad)``. The paper's multiplicative
-uncertainty acts on the thrust vector ``rho``, not on ``u``
-(``make_rhs(p, rho_filter)``, docs/CONTRACTS.md).
-
-Equations (docs/CONTRACTS.md: the paper's model with an explicit arm length)::
-
-    v'      = g_b(eta) - w x v + (kf / M) H_f rho
-    w'      = I^-1 (tau - w x I w),   tau = (l kf H_t - kt H_f) rho
-    eta'    = Psi(eta) w
-    lambda' = R_b^e(eta) v
-    w_mi'   = c_m w_mi + k_m w_spi,   a_i' = c_s a_i + k_s a_spi
-    rho     = (w_m1^2 sin a1, w_m2^2 sin a2, w_m3^2 sin a3,
-               w_m1^2 cos a1, w_m2^2 cos a2, w_m3^2 cos a3)
-
-Gravity is the standard body-frame direction ``g_b = R^T (0, 0, -g) =
-g (sin th, -sin ph cos th, -cos ph cos th)``. The paper prints
-``(sin th, -sin th cos th, -cos ph cos th)`` (docs/method.md section 5); its middle
-entry does not come from any rotation of the gravity vector (at ``ph != 0,
-th = 0`` it would give no lateral component although the body is rolled), so
-it is taken as a typo, and the companion's linearisation and feedback
-linearisation use the same standard form.
+Input ``u`` = the six actuator *setpoints* actually applied (after saturation):
+``(w_sp1..3 rad/s, a_sp1..3 rad)``. The paper's multiplicative uncertainty and the
+relative disturbance act on the thrust vector ``rho``, not on ``u``
+(docs/CONTRACTS.md).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from sitl_plant.dynamics.integrate import evaluate_numpy
-from sitl_plant.dynamics.kinematics import body_to_earth, euler_rates
-from sitl_plant.dynamics.trirotor_fused import make_fused_rhs
+from sitl_plant.dynamics.compiled import as_arrays
 from vehicle_defs import bundled
 from vehicle_defs.params import TrirotorFields
 
@@ -63,7 +46,6 @@ V, W, ETA, POS, MOTORS, SERVOS = (
     slice(12, 15),
     slice(15, 18),
 )
-_S32 = math.sqrt(3.0) / 2.0
 
 
 @dataclass(frozen=True)
@@ -141,242 +123,56 @@ def thrust_trim(p: TrirotorParams) -> tuple[float, ...]:
 
 def model_constants(p: TrirotorParams) -> tuple[float, ...]:
     """``(g, kf / M, l kf, kt, ix, iy, iz, c_m, k_m, c_s, k_s)`` (SI units): the constants
-    of the flat forms (:mod:`sitl_plant.dynamics.trirotor_fused`, the compiled kernel)."""
+    of the model (:func:`sitl_plant.dynamics.trirotor_kernel.pack_params`)."""
     return (p.g, p.kf / p.mass, p.arm * p.kf, p.kt, *p.inertia, p.c_m, p.k_m, p.c_s, p.k_s)
 
 
-def filter2_coefficients(
-    rho_filter: CompanionForm | None,
-) -> tuple[float, float, float, float, float] | None:
-    """``(a_1, a_2, c_1, c_2, d)`` of a second-order ``Delta^2``; None for the nominal model.
-
-    Raises:
-        ValueError: ``rho_filter`` is not of order 2.
-    """
-    if rho_filter is None:
-        return None
-    if rho_filter.order != 2:
-        raise ValueError(
-            f"the flat forms cover a second-order Delta^2, got order {rho_filter.order}"
-        )
-    (fa1, fa2), (fc1, fc2) = rho_filter.a, rho_filter.c
-    return (fa1, fa2, fc1, fc2, rho_filter.d)
-
-
 def make_kernel(
-    p: TrirotorParams, rho_filter: CompanionForm | None, disturbed: bool
-) -> TrirotorKernel | None:
-    """The compiled model (:class:`sitl_plant.dynamics.trirotor_kernel.TrirotorKernel`,
-    bit-identical to :func:`make_rhs`) with ``Delta^2`` ``rho_filter`` on rho and, when
-    ``disturbed``, the relative disturbance gain; None for filter orders it does not cover.
+    p: TrirotorParams,
+    rho_filter: CompanionForm | None = None,
+    disturbed: bool = False,
+    compiled: bool = True,
+) -> TrirotorKernel:
+    """The model of :mod:`sitl_plant.dynamics.trirotor_kernel` for ``p``
+    (:class:`~sitl_plant.dynamics.trirotor_kernel.TrirotorKernel`): with ``Delta^2``
+    ``rho_filter`` (any order) on rho and, when ``disturbed``, the relative disturbance
+    gain; numba's compiled functions or, with ``compiled=False``, the same interpreted.
 
     Imports numba on the first call (not when this module is imported).
     """
-    if rho_filter is not None and rho_filter.order != 2:
-        return None
-    from sitl_plant.dynamics.trirotor_kernel import TrirotorKernel
+    from sitl_plant.dynamics import trirotor_kernel as tk
 
-    return TrirotorKernel(
-        model_constants(p),
-        thrust_trim(p),
-        filter2_coefficients(rho_filter),
-        disturbed,
-        p.input_min,
-        p.input_max,
-    )
+    delta2 = None if rho_filter is None else (rho_filter.a, rho_filter.c, rho_filter.d)
+    par = tk.pack_params(model_constants(p), thrust_trim(p), delta2, disturbed)
+    return tk.TrirotorKernel(par, p.input_min, p.input_max, compiled)
 
 
-def make_rhs(
-    p: TrirotorParams,
+def rhs(
+    x: object,
+    u: object,
+    params: TrirotorParams | None = None,
     rho_filter: CompanionForm | None = None,
-    rho_gain: list[float] | None = None,
-    fused: bool = True,
-) -> Callable[[Sequence[float], Sequence[float]], list[float]]:
-    """Return the fast right-hand side ``f(x, u) -> xdot`` on lists of floats.
+    rho_offsets: Sequence[float] | None = None,
+) -> np.ndarray:
+    """``xdot = f(x, u)`` on numpy arrays (analysis and tests), through the model's one
+    source interpreted: ``x`` the 18 states followed by ``Delta^2``'s (with
+    ``rho_filter``), ``u`` the six setpoints; ``rho_offsets`` the relative disturbance
+    ``d`` per component of rho. ``params`` defaults to :func:`nominal_params`.
 
-    The parameters are bound once as closure constants (the hot path of the
-    plant calls this four times per RK4 step).
-
-    With ``rho_filter`` (the paper's multiplicative uncertainty ``Delta^2``,
-    docs/CONTRACTS.md) the rigid body sees
-    ``rho_applied = rho_trim + Delta^2(s) (rho - rho_trim)`` instead of ``rho``,
-    each of the six components filtered separately, and the state is extended by
-    the filter states: ``x = (the 18 states above, z)``, ``z`` = ``rho_filter.order``
-    states per component in the order of ``rho`` (units (rad/s)^2 s^k). The
-    actuator states stay the true motor speeds and tilts.
-
-    With ``rho_gain`` (the paper's relative input disturbance, docs/CONTRACTS.md)
-    the deviation of each component of ``rho`` from hover trim (after the
-    uncertainty, if any) is multiplied by ``rho_gain[k]`` (dimensionless, 1 = no
-    disturbance): ``rho_trim + rho_gain (rho - rho_trim)``, the input of the
-    linearised design plant scaled by ``1 + d``. The list is read on every call,
-    so the caller updates it in place (the plant redraws it every ``hold_s``
-    seconds); the actuator states stay the true ones.
-
-    With ``fused`` (default) the nominal model and the second-order ``Delta^2``
-    come as one flat function
-    (:func:`sitl_plant.dynamics.trirotor_fused.make_fused_rhs`, bit-identical,
-    several times cheaper to call); ``fused=False`` gives the composed form below.
+    Raises:
+        ValueError: ``x`` or ``u`` of the wrong shape, or ``rho_offsets`` not six values.
     """
-    if rho_gain is not None and len(rho_gain) != N_RHO:
-        raise ValueError(
-            f"rho_gain needs {N_RHO} entries (one per component of rho), got {len(rho_gain)}"
-        )
-    if fused and (rho_filter is None or rho_filter.order == 2):
-        filter2 = filter2_coefficients(rho_filter)
-        return make_fused_rhs(model_constants(p), thrust_trim(p), filter2, rho_gain)
-    g = p.g
-    kf_m = p.kf / p.mass
-    lkf = p.arm * p.kf
-    kt = p.kt
-    ix, iy, iz = p.inertia
-    c_m, k_m, c_s, k_s = p.c_m, p.k_m, p.c_s, p.k_s
-    sin, cos = math.sin, math.cos
-
-    def thrust(x: Sequence[float]) -> tuple[float, float, float, float, float, float]:
-        """``rho`` of the actuator states in ``x`` ((rad/s)^2)."""
-        m1, m2, m3, a1, a2, a3 = x[12:18]
-        q1, q2, q3 = m1 * m1, m2 * m2, m3 * m3
-        return q1 * sin(a1), q2 * sin(a2), q3 * sin(a3), q1 * cos(a1), q2 * cos(a2), q3 * cos(a3)
-
-    def body(
-        x: Sequence[float],
-        u: Sequence[float],
-        h1: float,
-        h2: float,
-        h3: float,
-        c1: float,
-        c2: float,
-        c3: float,
-    ) -> list[float]:
-        """``xdot`` (18 entries) with the rigid body driven by ``rho = (h1, h2, h3, c1, c2, c3)``."""
-        (vx, vy, vz, wx, wy, wz, ph, th, ps, _px, _py, _pz, m1, m2, m3, a1, a2, a3) = x[:18]
-        # H_f rho and H_t rho
-        fx = _S32 * (h3 - h2)
-        fy = h1 - 0.5 * (h2 + h3)
-        fz = c1 + c2 + c3
-        tx = lkf * (_S32 * (c2 - c3)) - kt * fx
-        ty = lkf * (0.5 * (c2 + c3) - c1) - kt * fy
-        tz = lkf * (h1 + h2 + h3) - kt * fz
-        sph, cph = sin(ph), cos(ph)
-        sth, cth = sin(th), cos(th)
-        sps, cps = sin(ps), cos(ps)
-        # v' = g_b - w x v + (kf/M) F
-        dvx = g * sth - (wy * vz - wz * vy) + kf_m * fx
-        dvy = -g * sph * cth - (wz * vx - wx * vz) + kf_m * fy
-        dvz = -g * cph * cth - (wx * vy - wy * vx) + kf_m * fz
-        # w' = I^-1 (tau - w x I w)
-        dwx = (tx - (iz - iy) * wy * wz) / ix
-        dwy = (ty - (ix - iz) * wz * wx) / iy
-        dwz = (tz - (iy - ix) * wx * wy) / iz
-        # eta' = Psi(eta) w (ZYX)
-        dph, dth, dps = euler_rates(sph, cph, sth, cth, wx, wy, wz)
-        dpx, dpy, dpz = body_to_earth(sph, cph, sth, cth, sps, cps, vx, vy, vz)
-        return [
-            dvx,
-            dvy,
-            dvz,
-            dwx,
-            dwy,
-            dwz,
-            dph,
-            dth,
-            dps,
-            dpx,
-            dpy,
-            dpz,
-            c_m * m1 + k_m * u[0],
-            c_m * m2 + k_m * u[1],
-            c_m * m3 + k_m * u[2],
-            c_s * a1 + k_s * u[3],
-            c_s * a2 + k_s * u[4],
-            c_s * a3 + k_s * u[5],
-        ]
-
-    rho_trim = thrust_trim(p)
-    drive = body  # the rigid body driven by the rho it is given
-    if rho_gain is not None:
-        gain = rho_gain
-        t1, t2, t3, t4, t5, t6 = rho_trim
-
-        def disturbed_body(
-            x: Sequence[float],
-            u: Sequence[float],
-            h1: float,
-            h2: float,
-            h3: float,
-            c1: float,
-            c2: float,
-            c3: float,
-        ) -> list[float]:
-            """:func:`body` with each component of rho's deviation from trim scaled by ``gain``."""
-            g1, g2, g3, g4, g5, g6 = gain
-            return body(
-                x,
-                u,
-                t1 + g1 * (h1 - t1),
-                t2 + g2 * (h2 - t2),
-                t3 + g3 * (h3 - t3),
-                t4 + g4 * (c1 - t4),
-                t5 + g5 * (c2 - t5),
-                t6 + g6 * (c3 - t6),
-            )
-
-        drive = disturbed_body
-
-    if rho_filter is None:
-
-        def rhs(x: Sequence[float], u: Sequence[float]) -> list[float]:
-            return drive(x, u, *thrust(x))
-
-        return rhs
-
-    fa, fc, fd, n = rho_filter.a, rho_filter.c, rho_filter.d, rho_filter.order
-
-    if n == 2:  # every Delta^2 = (1 + a/(s+b))^2: unrolled (hot path)
-        (a1, a2), (f1, f2) = fa, fc
-
-        def rhs_second_order(x: Sequence[float], u: Sequence[float]) -> list[float]:
-            applied: list[float] = []
-            dz: list[float] = []
-            for r, r0, z1, z2 in zip(thrust(x), rho_trim, x[18::2], x[19::2]):
-                e = r - r0
-                applied.append(r0 + f1 * z1 + f2 * z2 + fd * e)
-                dz += (e - a1 * z1 - a2 * z2, z1)
-            out = drive(x, u, *applied)
-            out += dz
-            return out
-
-        return rhs_second_order
-
-    channels = tuple(zip(rho_trim, range(N_STATES, N_STATES + N_RHO * n, n)))
-
-    def rhs_uncertain(x: Sequence[float], u: Sequence[float]) -> list[float]:
-        applied: list[float] = []
-        dz: list[float] = []
-        for r, (r0, k) in zip(thrust(x), channels):
-            z = x[k : k + n]
-            e = r - r0
-            y = fd * e
-            z1dot = e
-            for ai, ci, zi in zip(fa, fc, z):
-                y += ci * zi
-                z1dot -= ai * zi
-            applied.append(r0 + y)
-            dz.append(z1dot)
-            dz.extend(z[:-1])
-        out = drive(x, u, *applied)
-        out.extend(dz)
-        return out
-
-    return rhs_uncertain
-
-
-def rhs(x: np.ndarray, u: np.ndarray, params: TrirotorParams | None = None) -> np.ndarray:
-    """``xdot = f(x, u, params)`` on numpy arrays (analysis and tests; slow path);
-    ``params`` defaults to :func:`nominal_params`."""
     p = nominal_params() if params is None else params
-    return evaluate_numpy(make_rhs(p), x, u, N_STATES, N_INPUTS, "tri-rotor")
+    n = N_STATES + (0 if rho_filter is None else N_RHO * rho_filter.order)
+    xa, ua = as_arrays(x, u, n, N_INPUTS, "tri-rotor")
+    if rho_offsets is not None and len(rho_offsets) != N_RHO:
+        raise ValueError(
+            f"rho_offsets needs {N_RHO} entries (one per component of rho), got {len(rho_offsets)}"
+        )
+    kernel = make_kernel(p, rho_filter, rho_offsets is not None, compiled=False)
+    if rho_offsets is not None:
+        kernel.set_disturbance(rho_offsets)
+    return np.array(kernel.derivative(xa[:N_STATES], xa[N_STATES:], ua))
 
 
 def initial_state(
@@ -400,17 +196,12 @@ def initial_state(
     return [0.0] * 6 + att + pos + [trim.omega] * 3 + [trim.alpha] * 3
 
 
-def earth_velocity(x: Sequence[float]) -> tuple[float, float, float]:
-    """Earth-frame (NWU) velocity ``R_b^e v`` (m/s) of a tri-rotor state."""
-    ph, th, ps = x[6], x[7], x[8]
-    return body_to_earth(
-        math.sin(ph),
-        math.cos(ph),
-        math.sin(th),
-        math.cos(th),
-        math.sin(ps),
-        math.cos(ps),
-        x[0],
-        x[1],
-        x[2],
-    )
+def outputs(x: Sequence[float]) -> list[float]:
+    """The published 12-vector of the 18 model states ``x`` (paper frames): attitude (rad),
+    body rates (rad/s), position and velocity (earth NWU, m, m/s), by
+    :func:`sitl_plant.dynamics.trirotor_kernel.outputs_into` (compiled)."""
+    from sitl_plant.dynamics import trirotor_kernel as tk
+
+    y = np.zeros(12)
+    tk.outputs_into(np.array(x[:N_STATES], dtype=np.float64), y)
+    return y.tolist()  # type: ignore[no-any-return]

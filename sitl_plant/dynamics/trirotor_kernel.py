@@ -1,130 +1,170 @@
-"""The tri-rotor's physics compiled with numba: right-hand side, RK4 step, multi-step advance.
+"""The tri-rotor's equations, written once: what the plant flies and what a reader reads.
 
-The same model as :mod:`sitl_plant.dynamics.trirotor` (the readable, composed
-reference) and :mod:`sitl_plant.dynamics.trirotor_fused` (its flat Python
-form), written as ``@numba.njit`` kernels on float64 numpy arrays, so that one
-call advances every physics step of a control period without the interpreter.
-Covered: the nominal model, the paper's second-order ``Delta^2`` on the thrust
-vector ``rho`` and the relative disturbance gain on ``rho``, in any
-combination; other filter orders use the Python form.
+Plain Python functions on float64 arrays that numba compiles (``@numba.njit``):
+the plant advances every physics step of a control period in one compiled call
+(:func:`advance`), and the very same functions run interpreted through
+:func:`sitl_plant.dynamics.compiled.interpreted` (``Plant(config, compiled=False)``,
+:func:`sitl_plant.dynamics.trirotor.rhs`) or with ``NUMBA_DISABLE_JIT=1``. There is
+no second copy: the tests check the model against independent references (closed
+forms, the paper's linearisation, an integration of docs/method.md's equations).
 
-Bit-identical to the Python forms: the same expressions in the same order,
-compiled without ``fastmath`` (no reassociation, no fused multiply-add), with
-``sin`` and ``cos`` from the same C library, so every state equals the Python
-plant's to the last bit (checked by tests/unit/test_trirotor_kernel.py on
-random states, inputs, filters and gains).
+Frames: earth NWU (x north, y west, z up), body FLU; Euler angles ZYX,
+``R_b^e = Rz(psi) Ry(theta) Rx(phi)``. State (SI units)::
 
-Frames, units and state order: :mod:`sitl_plant.dynamics.trirotor` (18 states
-``v, w, eta, lambda, motor speeds, servo tilts``, then with ``Delta^2`` two
-filter states per component of ``rho``, units (rad/s)^2 s and (rad/s)^2 s^2).
+    x = (v (3, body, m/s), w (3, body rates, rad/s), eta = (phi, theta, psi) (rad),
+         lambda = (x, y, z) (earth NWU, m),
+         x_a = (w_m1, w_m2, w_m3 (motor speeds, rad/s), a_1, a_2, a_3 (servo tilts, rad)),
+         [z: Delta^2's n states per component of rho, in the order of rho])
+
+Input ``u`` = the six actuator setpoints applied (after saturation):
+``(w_sp1..3 rad/s, a_sp1..3 rad)``. Equations (docs/method.md section 5,
+docs/CONTRACTS.md: the paper's model with an explicit arm length)::
+
+    v'      = g_b(eta) - w x v + (kf / M) H_f rho_a
+    w'      = I^-1 (tau - w x I w),   tau = (l kf H_t - kt H_f) rho_a
+    eta'    = Psi(eta) w
+    lambda' = R_b^e(eta) v
+    w_mi'   = c_m w_mi + k_m w_spi,   a_i' = c_s a_i + k_s a_spi
+    rho     = (w_m1^2 sin a1, w_m2^2 sin a2, w_m3^2 sin a3,
+               w_m1^2 cos a1, w_m2^2 cos a2, w_m3^2 cos a3)
+
+with ``g_b = R^T (0, 0, -g) = g (sin th, -sin ph cos th, -cos ph cos th)`` (the paper
+prints ``-sin th cos th`` in the middle entry, taken as a typo: docs/method.md), and
+the model error on the thrust vector (docs/CONTRACTS.md): the paper's
+multiplicative uncertainty ``rho_u = rho_trim + Delta^2(s) (rho - rho_trim)``, each
+component filtered separately in the companion form of
+:class:`sitl_plant.uncertainty.CompanionForm`, and the relative disturbance
+``rho_a = rho_trim + (1 + d) (rho_u - rho_trim)``. The actuator states stay the
+true ones.
 
 Parameters travel as one float64 array ``par`` (:func:`pack_params`)::
 
-    par = (g, kf / M, l kf, kt, ix, iy, iz, c_m, k_m, c_s, k_s,   # SI units
-           rho_trim (6, (rad/s)^2), a_1, a_2, c_1, c_2, d)        # Delta^2 (zeros if nominal)
+    par = (g, kf / M, l kf, kt, ix, iy, iz, c_m, k_m, c_s, k_s,     # SI units
+           rho_trim (6, (rad/s)^2),
+           gain (6, the disturbance's 1 + d), disturbed (1 or 0),
+           n (the order of Delta^2, -1 without), d, a_1 .. a_n, c_1 .. c_n)
 
-Whether ``Delta^2`` is present follows from the state's length (18 or 30).
-The kernels compile on their first call and are cached on disk (``cache=True``);
-importing this module compiles nothing (:func:`warm_up` compiles or loads them).
+Compiled without ``fastmath`` (no reassociation, no fused multiply-add): the compiled
+and the interpreted form compute the same bits. The kernels are cached on disk
+(``cache=True``); numba's cache sees a change of this file only, so everything a
+kernel calls is in it.
 """
 
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Sequence
 
 import numba
 import numpy as np
+from numpy.typing import ArrayLike
 
-#: sqrt(3)/2, the rotor arms' lateral direction cosine (as in the Python forms).
+#: sqrt(3)/2, the rotor arms' lateral direction cosine.
 _S32 = math.sqrt(3.0) / 2.0
-#: |cos(theta)| below this counts as the Euler singularity (as in :mod:`sitl_plant.plant`).
+#: |cos(theta)| below this counts as the Euler singularity.
 COS_THETA_MIN = 1e-6
 #: Outcomes (the values of :mod:`sitl_plant.dynamics.compiled`, written out: numba's cache
 #: of this module would not see a change there).
 OK, DIVERGED, GROUND = 0, 1, 2
-#: Length of ``par``.
-N_PAR = 22
-#: Rigid-body and actuator states; each component of rho adds two with ``Delta^2``.
+#: Rigid-body and actuator states (with ``Delta^2`` of order n: 6 n more).
 N_BODY = 18
-N_FILTERED = 30
+#: Indices into ``par``.
+TRIM, GAIN, DISTURBED, ORDER, D, A = 11, 17, 23, 24, 25, 26
 
 
 def pack_params(
     constants: Sequence[float],
     rho_trim: Sequence[float],
-    filter2: Sequence[float] | None,
+    delta2: tuple[Sequence[float], Sequence[float], float] | None,
+    disturbed: bool,
 ) -> np.ndarray:
-    """``par`` of the kernels.
+    """``par`` of the kernels (no disturbance drawn yet: gain 1).
 
     Args:
         constants: ``(g, kf / M, l kf, kt, ix, iy, iz, c_m, k_m, c_s, k_s)`` (SI units).
         rho_trim: ``rho`` at hover trim, (rad/s)^2 (six entries).
-        filter2: ``(a_1, a_2, c_1, c_2, d)`` of the second-order ``Delta^2``
-            (:class:`sitl_plant.uncertainty.CompanionForm`), or None (nominal).
+        delta2: ``(a, c, d)`` of ``Delta^2``'s companion form (any order), or None (nominal).
+        disturbed: whether the relative disturbance gain acts on rho.
     """
     if len(constants) != 11 or len(rho_trim) != 6:
         raise ValueError(
             f"pack_params needs 11 constants and 6 trim thrusts, got {len(constants)}, {len(rho_trim)}"
         )
-    f = (0.0,) * 5 if filter2 is None else tuple(filter2)
-    if len(f) != 5:
-        raise ValueError(f"filter2 needs (a_1, a_2, c_1, c_2, d), got {filter2!r}")
-    return np.array([*constants, *rho_trim, *f], dtype=np.float64)
+    if delta2 is None:
+        filt: list[float] = [-1.0, 0.0]
+    else:
+        a, c, d = delta2
+        if len(a) != len(c):
+            raise ValueError(f"Delta^2 needs as many c as a coefficients, got {len(a)}, {len(c)}")
+        filt = [float(len(a)), d, *a, *c]
+    return np.array(
+        [*constants, *rho_trim, *([1.0] * 6), 1.0 if disturbed else 0.0, *filt], dtype=np.float64
+    )
+
+
+def n_states(par: np.ndarray) -> int:
+    """Length of the state vector of ``par``'s model: 18, plus ``6 n`` with ``Delta^2``."""
+    return N_BODY + 6 * max(0, int(par[ORDER]))
 
 
 @numba.njit(cache=True)
-def rhs_into(
-    x: np.ndarray,
-    u: np.ndarray,
-    par: np.ndarray,
-    gain: np.ndarray,
-    gained: bool,
-    out: np.ndarray,
-) -> None:  # pragma: no cover - compiled
-    """``out = f(x, u)``: ``x`` 18 states (nominal) or 30 (with ``Delta^2``), ``u`` the six
-    applied setpoints (rad/s x3, rad x3), ``gain`` the disturbance's six factors on rho's
-    deviation from trim (read only when ``gained``)."""
+def model_error(r: float, k: int, x: np.ndarray, par: np.ndarray, out: np.ndarray) -> float:
+    """Component ``k`` of rho (``r``, (rad/s)^2) through ``Delta^2`` and the disturbance gain;
+    writes the derivatives of its filter states into ``out``."""
+    r0 = par[TRIM + k]
+    n = int(par[ORDER])
+    if n >= 0:  # rho_trim + Delta^2 (rho - rho_trim): y = c.z + d e, z1' = e - a.z, z_j' = z_(j-1)
+        e = r - r0
+        i0 = N_BODY + n * k
+        y = r0
+        for j in range(n):
+            y = y + par[A + n + j] * x[i0 + j]
+        r = y + par[D] * e
+        if n > 0:
+            dz = e
+            for j in range(n):
+                dz = dz - par[A + j] * x[i0 + j]
+            out[i0] = dz
+            for j in range(1, n):
+                out[i0 + j] = x[i0 + j - 1]
+    if par[DISTURBED] != 0.0:  # the deviation from trim scaled by 1 + d
+        r = r0 + par[GAIN + k] * (r - r0)
+    return r
+
+
+@numba.njit(cache=True)
+def earth_velocity(
+    sph: float, cph: float, sth: float, cth: float, sps: float, cps: float, x: np.ndarray
+) -> tuple[float, float, float]:
+    """``lambda' = R_b^e v`` (earth NWU, m/s) of the body velocity ``x[0:3]``, from the
+    sines and cosines of phi, theta, psi."""
+    vx, vy, vz = x[0], x[1], x[2]
+    return (
+        cps * cth * vx + (cps * sth * sph - sps * cph) * vy + (cps * sth * cph + sps * sph) * vz,
+        sps * cth * vx + (sps * sth * sph + cps * cph) * vy + (sps * sth * cph - cps * sph) * vz,
+        -sth * vx + cth * sph * vy + cth * cph * vz,
+    )
+
+
+@numba.njit(cache=True)
+def rhs_into(x: np.ndarray, u: np.ndarray, par: np.ndarray, out: np.ndarray) -> None:
+    """``out = f(x, u)`` (see the module docstring; ``x`` and ``out`` of :func:`n_states`)."""
     g, kf_m, lkf, kt = par[0], par[1], par[2], par[3]
     ix, iy, iz = par[4], par[5], par[6]
     c_m, k_m, c_s, k_s = par[7], par[8], par[9], par[10]
-    t1, t2, t3, t4, t5, t6 = par[11], par[12], par[13], par[14], par[15], par[16]
-    vx, vy, vz, wx, wy, wz = x[0], x[1], x[2], x[3], x[4], x[5]
+    wx, wy, wz = x[3], x[4], x[5]
+    vx, vy, vz = x[0], x[1], x[2]
     ph, th, ps = x[6], x[7], x[8]
     m1, m2, m3, a1, a2, a3 = x[12], x[13], x[14], x[15], x[16], x[17]
-    # rho: the thrust vector of the actuator states
+    # rho: the thrust vector of the actuator states, then the model error
     q1, q2, q3 = m1 * m1, m2 * m2, m3 * m3
-    h1, h2, h3 = q1 * math.sin(a1), q2 * math.sin(a2), q3 * math.sin(a3)
-    c1, c2, c3 = q1 * math.cos(a1), q2 * math.cos(a2), q3 * math.cos(a3)
-    filtered = x.shape[0] > N_BODY
-    if filtered:  # Delta^2 on each component: rho_trim + Delta^2 (rho - rho_trim)
-        fa1, fa2, f1, f2, fd = par[17], par[18], par[19], par[20], par[21]
-        e1, e2, e3, e4, e5, e6 = h1 - t1, h2 - t2, h3 - t3, c1 - t4, c2 - t5, c3 - t6
-        h1 = t1 + f1 * x[18] + f2 * x[19] + fd * e1
-        h2 = t2 + f1 * x[20] + f2 * x[21] + fd * e2
-        h3 = t3 + f1 * x[22] + f2 * x[23] + fd * e3
-        c1 = t4 + f1 * x[24] + f2 * x[25] + fd * e4
-        c2 = t5 + f1 * x[26] + f2 * x[27] + fd * e5
-        c3 = t6 + f1 * x[28] + f2 * x[29] + fd * e6
-        out[18] = e1 - fa1 * x[18] - fa2 * x[19]
-        out[19] = x[18]
-        out[20] = e2 - fa1 * x[20] - fa2 * x[21]
-        out[21] = x[20]
-        out[22] = e3 - fa1 * x[22] - fa2 * x[23]
-        out[23] = x[22]
-        out[24] = e4 - fa1 * x[24] - fa2 * x[25]
-        out[25] = x[24]
-        out[26] = e5 - fa1 * x[26] - fa2 * x[27]
-        out[27] = x[26]
-        out[28] = e6 - fa1 * x[28] - fa2 * x[29]
-        out[29] = x[28]
-    if gained:  # the disturbance: the deviation from trim scaled
-        h1 = t1 + gain[0] * (h1 - t1)
-        h2 = t2 + gain[1] * (h2 - t2)
-        h3 = t3 + gain[2] * (h3 - t3)
-        c1 = t4 + gain[3] * (c1 - t4)
-        c2 = t5 + gain[4] * (c2 - t5)
-        c3 = t6 + gain[5] * (c3 - t6)
+    h1 = model_error(q1 * math.sin(a1), 0, x, par, out)
+    h2 = model_error(q2 * math.sin(a2), 1, x, par, out)
+    h3 = model_error(q3 * math.sin(a3), 2, x, par, out)
+    c1 = model_error(q1 * math.cos(a1), 3, x, par, out)
+    c2 = model_error(q2 * math.cos(a2), 4, x, par, out)
+    c3 = model_error(q3 * math.cos(a3), 5, x, par, out)
     # H_f rho and H_t rho
     fx = _S32 * (h3 - h2)
     fy = h1 - 0.5 * (h2 + h3)
@@ -149,13 +189,7 @@ def rhs_into(
     out[7] = wy * cph - wz * sph
     out[8] = t / cth
     # lambda' = R_b^e v
-    out[9] = (
-        cps * cth * vx + (cps * sth * sph - sps * cph) * vy + (cps * sth * cph + sps * sph) * vz
-    )
-    out[10] = (
-        sps * cth * vx + (sps * sth * sph + cps * cph) * vy + (sps * sth * cph - cps * sph) * vz
-    )
-    out[11] = -sth * vx + cth * sph * vy + cth * cph * vz
+    out[9], out[10], out[11] = earth_velocity(sph, cph, sth, cth, sps, cps, x)
     # actuators: first order towards the setpoints
     out[12] = c_m * m1 + k_m * u[0]
     out[13] = c_m * m2 + k_m * u[1]
@@ -167,30 +201,23 @@ def rhs_into(
 
 @numba.njit(cache=True)
 def rk4_into(
-    x: np.ndarray,
-    u: np.ndarray,
-    h: float,
-    par: np.ndarray,
-    gain: np.ndarray,
-    gained: bool,
-    work: np.ndarray,
-    out: np.ndarray,
-) -> None:  # pragma: no cover - compiled
-    """``out`` = one RK4 step of ``h`` s from ``x`` holding ``u``, the same arithmetic as
-    :func:`sitl_plant.dynamics.integrate.rk4_step`; ``work`` is scratch of shape (5, len(x))."""
-    n = x.shape[0]
+    x: np.ndarray, u: np.ndarray, h: float, par: np.ndarray, work: np.ndarray, out: np.ndarray
+) -> None:
+    """``out`` = one classical Runge-Kutta step of ``h`` s from ``x`` holding ``u``;
+    ``work`` is scratch of shape (5, len(x))."""
+    n = len(x)
     k1, k2, k3, k4, xt = work[0], work[1], work[2], work[3], work[4]
     h2 = 0.5 * h
-    rhs_into(x, u, par, gain, gained, k1)
+    rhs_into(x, u, par, k1)
     for i in range(n):
         xt[i] = x[i] + h2 * k1[i]
-    rhs_into(xt, u, par, gain, gained, k2)
+    rhs_into(xt, u, par, k2)
     for i in range(n):
         xt[i] = x[i] + h2 * k2[i]
-    rhs_into(xt, u, par, gain, gained, k3)
+    rhs_into(xt, u, par, k3)
     for i in range(n):
         xt[i] = x[i] + h * k3[i]
-    rhs_into(xt, u, par, gain, gained, k4)
+    rhs_into(xt, u, par, k4)
     h6 = h / 6.0
     for i in range(n):
         out[i] = x[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
@@ -203,33 +230,31 @@ def advance(
     n: int,
     h: float,
     par: np.ndarray,
-    gain: np.ndarray,
-    gained: bool,
     u_min: np.ndarray,
     u_max: np.ndarray,
     u_applied: np.ndarray,
     work: np.ndarray,
     x_new: np.ndarray,
-) -> tuple[int, int, bool]:  # pragma: no cover - compiled
+) -> tuple[int, int, bool]:
     """Up to ``n`` RK4 steps of ``h`` s holding command ``u_cmd`` (physical units), in place.
 
-    Per step, as :meth:`sitl_plant.plant.Plant.step`: the command clamped to
-    ``[u_min, u_max]`` (into ``u_applied``; NaN passes through), one RK4 step,
-    then the checks: a non-finite state or ``|cos(theta)| < COS_THETA_MIN`` is
-    ``DIVERGED``, ``z < 0`` (earth NWU) is ``GROUND``. On either the loop stops
-    with ``x`` the state before that step and ``x_new`` the rejected one (the
-    caller freezes the vehicle). Returns ``(steps accepted, outcome, saturated)``.
+    The command clamped to ``[u_min, u_max]`` (into ``u_applied``; NaN passes
+    through), then per step one RK4 step and the checks: a non-finite state or
+    ``|cos(theta)| < COS_THETA_MIN`` is ``DIVERGED``, ``z < 0`` (earth NWU) is
+    ``GROUND``. On either the loop stops with ``x`` the state before that step and
+    ``x_new`` the rejected one (the caller freezes the vehicle or sets it on the
+    ground). Returns ``(steps accepted, outcome, saturated)``.
     """
-    m = x.shape[0]
+    m = len(x)
     saturated = False
-    for i in range(u_cmd.shape[0]):
+    for i in range(len(u_cmd)):
         v, lo, hi = u_cmd[i], u_min[i], u_max[i]
         a = lo if v < lo else hi if v > hi else v
         saturated = saturated or v < lo or v > hi
         u_applied[i] = a
     for k in range(n):
-        rk4_into(x, u_applied, h, par, gain, gained, work, x_new)
-        s = 0.0  # a NaN or an infinity makes the sum non-finite (as vehicles.is_finite)
+        rk4_into(x, u_applied, h, par, work, x_new)
+        s = 0.0  # a NaN or an infinity makes the sum non-finite
         for i in range(N_BODY):
             s += x_new[i]
         finite = math.isfinite(s)
@@ -247,24 +272,38 @@ def advance(
     return n, OK, saturated
 
 
+@numba.njit(cache=True)
+def outputs_into(x: np.ndarray, y: np.ndarray) -> None:
+    """The published 12-vector of state ``x`` (paper frames): attitude (rad), body rates
+    (rad/s), position (earth NWU, m), velocity (earth NWU, m/s)."""
+    ph, th, ps = x[6], x[7], x[8]
+    y[0], y[1], y[2] = ph, th, ps
+    y[3], y[4], y[5] = x[3], x[4], x[5]
+    y[6], y[7], y[8] = x[9], x[10], x[11]
+    y[9], y[10], y[11] = earth_velocity(
+        math.sin(ph), math.cos(ph), math.sin(th), math.cos(th), math.sin(ps), math.cos(ps), x
+    )
+
+
 class TrirotorKernel:
-    """The compiled tri-rotor of one plant (:class:`sitl_plant.dynamics.compiled.PlantKernel`):
-    parameters, the disturbance gain on rho, states and scratch arrays."""
+    """The tri-rotor of one plant (:class:`sitl_plant.dynamics.compiled.PlantKernel`):
+    parameters, states and scratch arrays, run compiled or interpreted.
+
+    Args:
+        par: :func:`pack_params`.
+        u_min, u_max: the setpoint limits (rad/s x3, rad x3).
+        compiled: numba's compiled functions, or the same source interpreted.
+    """
 
     def __init__(
-        self,
-        constants: Sequence[float],
-        rho_trim: Sequence[float],
-        filter2: Sequence[float] | None,
-        disturbed: bool,
-        u_min: Sequence[float],
-        u_max: Sequence[float],
+        self, par: np.ndarray, u_min: Sequence[float], u_max: Sequence[float], compiled: bool
     ) -> None:
-        self.par = pack_params(constants, rho_trim, filter2)
-        self.n_states = N_BODY if filter2 is None else N_FILTERED
-        #: the disturbance's factors on rho's deviation from trim (1 + d), read when disturbed
-        self.gain = np.ones(6)
-        self.disturbed = disturbed
+        from sitl_plant.dynamics.compiled import kernel_functions
+
+        f = kernel_functions(sys.modules[__name__], compiled)
+        self._advance, self._rhs = f["advance"], f["rhs_into"]
+        self.par = par
+        self.n_states = n_states(par)
         self.u_min = np.array(u_min, dtype=np.float64)
         self.u_max = np.array(u_max, dtype=np.float64)
         self.u_cmd = np.zeros(6)
@@ -274,31 +313,29 @@ class TrirotorKernel:
         self._work = np.zeros((5, self.n_states))
 
     def load(self, x: Sequence[float], x_filter: Sequence[float]) -> None:
-        """Take the 18 model states and the ``Delta^2`` states (12, or none)."""
+        """Take the 18 model states and the ``Delta^2`` states (6 n, or none)."""
         self.x[:N_BODY] = x
         self.x[N_BODY:] = x_filter
 
     def set_disturbance(self, offsets: Sequence[float]) -> None:
         """The relative disturbance ``d`` on each component of rho: gain ``1 + d``."""
-        self.gain[:] = [1.0 + d for d in offsets]
+        self.par[GAIN : GAIN + 6] = [1.0 + d for d in offsets]
 
     def advance(self, n: int, h: float, frozen: bool) -> tuple[int, int, bool, bool]:
         """:func:`advance` on the loaded state with the command ``u_cmd``; frozen: clamp only."""
-        accepted, outcome, sat = advance(
+        accepted, outcome, sat = self._advance(
             self.x,
             self.u_cmd,
             0 if frozen else n,
             h,
             self.par,
-            self.gain,
-            self.disturbed,
             self.u_min,
             self.u_max,
             self.u_applied,
             self._work,
             self.x_new,
         )
-        return accepted, outcome, sat, sat
+        return accepted, outcome, bool(sat), bool(sat)  # interpreted: numpy's bools
 
     def store(self) -> tuple[list[float], list[float]]:
         """The 18 model states and the ``Delta^2`` states after the accepted steps."""
@@ -309,6 +346,15 @@ class TrirotorKernel:
         """The 18 model states of the rejected step."""
         return self.x_new[:N_BODY].tolist()  # type: ignore[no-any-return]
 
+    def derivative(self, x: ArrayLike, x_filter: ArrayLike, u: ArrayLike) -> list[float]:
+        """``xdot`` at the 18 model states ``x`` and the filter states ``x_filter`` with
+        input ``u``: the 18 model states' derivatives, then the filter states'."""
+        xa = np.concatenate([np.asarray(x, np.float64), np.asarray(x_filter, np.float64)])
+        out = np.zeros(len(xa))
+        self._rhs(xa, np.array(u, dtype=np.float64), self.par, out)
+        return out.tolist()  # type: ignore[no-any-return]
+
     def warm_up(self) -> None:
-        """Compile :func:`advance` for these argument types (or load it from the disk cache)."""
+        """Compile the kernels for these argument types (or load them from the disk cache)."""
         self.advance(0, 1e-3, True)
+        self.derivative(self.x[:N_BODY], self.x[N_BODY:], self.u_cmd)

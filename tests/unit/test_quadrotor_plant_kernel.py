@@ -1,8 +1,10 @@
-"""The compiled trainer (numba kernels) against the Python model and the Python plant.
+"""The trainer's one model source run two ways, and the plant's bookkeeping around it.
 
-The kernels are claimed bit-identical to sitl_plant.dynamics.quadrotor and to the
-plant's Python input pipeline (same expressions, same order, no fastmath), so the
-comparisons are exact (==).
+sitl_plant.dynamics.quadrotor_kernel (model and input pipeline) is compiled by numba
+for the plant and run interpreted for analysis (Plant(compiled=False)); no
+fastmath, so both give the same bits (==). Plant.advance must equal Plant.step
+repeated. The physics is checked against independent references in
+test_sitl_dynamics.py and test_plant_references.py.
 """
 
 from __future__ import annotations
@@ -13,7 +15,6 @@ import numpy as np
 import pytest
 
 from sitl_plant.dynamics import quadrotor
-from sitl_plant.dynamics.integrate import rk4_step
 from sitl_plant.plant import Plant, PlantConfig
 from sitl_plant.uncertainty import DisturbanceSpec, UncertaintySpec
 
@@ -21,22 +22,23 @@ Q = quadrotor.nominal_params()
 DT = 1e-3
 
 
-def test_kernel_rhs_and_rk4_equal_the_python_model() -> None:
-    from sitl_plant.dynamics.quadrotor_kernel import rhs_into, rk4_into
+def test_compiled_and_interpreted_model_compute_the_same_bits() -> None:
+    from sitl_plant.dynamics import quadrotor_kernel as qk
+    from sitl_plant.dynamics.compiled import kernel_functions
 
-    kernel = quadrotor.make_kernel(Q, (0.0,) * 4, None, None)
-    assert kernel is not None
-    f = quadrotor.make_rhs(Q)
+    par = quadrotor.make_kernel(Q, (0.0,) * 4, compiled=False).par
+    fast, slow = kernel_functions(qk, True), kernel_functions(qk, False)
     rng = np.random.default_rng(21)
-    out, x_next, work = np.zeros(6), np.zeros(6), np.zeros((5, 6))
-    for _ in range(300):
-        x = list(rng.uniform(-1.4, 1.4, 3)) + list(rng.uniform(-5, 5, 3))
-        u = list(rng.uniform(-30, 30, 4))
-        xa, ua = np.array(x), np.array(u)
-        rhs_into(xa, ua, kernel.par, out)
-        assert out.tolist() == f(x, u)
-        rk4_into(xa, ua, DT, kernel.par, work, x_next)
-        assert x_next.tolist() == rk4_step(f, x, u, DT)
+    for _ in range(200):
+        x = np.array(list(rng.uniform(-1.4, 1.4, 3)) + list(rng.uniform(-5, 5, 3)))
+        u = rng.uniform(-30, 30, 4)
+        results = []
+        for f in (fast, slow):
+            xdot, x_next = np.zeros(6), np.zeros(6)
+            f["rhs_into"](x, u, par, xdot)
+            f["rk4_into"](x, u, DT, par, np.zeros((5, 6)), x_next)
+            results.append((xdot.tolist(), x_next.tolist()))
+        assert results[0] == results[1]
 
 
 _DISTURBANCES = {
@@ -49,8 +51,8 @@ _DISTURBANCES = {
 @pytest.mark.parametrize("uncertain", [False, True], ids=["nominal", "delta2"])
 @pytest.mark.parametrize("disturbance", list(_DISTURBANCES))
 def test_plant_advance_equals_repeated_python_steps(uncertain: bool, disturbance: str) -> None:
-    """Plant.advance(u, 4) (compiled: filter, disturbance, clamp, RK4) against 4 Plant.step(u)
-    of the Python plant over 0.6 s of square-wave voltages, saturating ones included."""
+    """Plant.advance(u, 4) (filter, disturbance, clamp, RK4) against 4 Plant.step(u) of the
+    interpreted plant over 0.6 s of square-wave voltages, saturating ones included."""
     cfg = PlantConfig(
         vehicle="quadrotor",
         uncertainty=UncertaintySpec.paper("quadrotor") if uncertain else None,
@@ -80,8 +82,6 @@ def test_plant_advance_equals_repeated_python_steps(uncertain: bool, disturbance
             ref.saturated,
         )
     assert not fast.crashed
-    # the filter's state is shared with the Python pipeline: applied_input continues it
-    assert fast.applied_input(u) == ref.applied_input(u)
 
 
 def test_plant_advance_divergence_keeps_filtering_as_python_steps() -> None:

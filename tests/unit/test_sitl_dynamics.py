@@ -10,11 +10,20 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from sitl_plant.dynamics import quadrotor, trirotor
-from sitl_plant.dynamics.integrate import rk4_step
 from sitl_plant.uncertainty import UncertaintySpec
 
 P = trirotor.nominal_params()
 Q = quadrotor.nominal_params()
+DT = 1e-3
+
+
+def _flow(kernel, x: list[float], u: list[float], steps: int) -> list[float]:  # type: ignore[no-untyped-def]
+    """``steps`` RK4 steps of DT holding ``u`` through the plant's model (no filter states)."""
+    kernel.load(x, [])
+    kernel.u_cmd[:] = u
+    accepted, outcome, _, _ = kernel.advance(steps, DT, False)
+    assert (accepted, outcome) == (steps, 0)
+    return kernel.store()[0]  # type: ignore[no-any-return]
 
 
 def _rot(eta):
@@ -83,7 +92,7 @@ def test_position_rate_is_body_velocity_rotated_to_earth() -> None:
     x = np.zeros(18)
     x[0:3], x[6:9] = v, eta
     np.testing.assert_allclose(trirotor.rhs(x, np.zeros(6), P)[9:12], _rot(eta) @ v, atol=1e-12)
-    np.testing.assert_allclose(trirotor.earth_velocity(x.tolist()), _rot(eta) @ v, atol=1e-12)
+    np.testing.assert_allclose(trirotor.outputs(x.tolist())[9:12], _rot(eta) @ v, atol=1e-12)
 
 
 def test_euler_rates_reproduce_rotation_kinematics() -> None:
@@ -102,19 +111,17 @@ def test_euler_rates_reproduce_rotation_kinematics() -> None:
 def test_gyroscopic_term_conserves_kinetic_energy() -> None:
     x = [0.0] * 18
     x[3:6] = [1.0, -2.0, 0.5]
-    f = trirotor.make_rhs(P)
-    xdot = f(x, [0.0] * 6)
+    xdot = trirotor.rhs(x, [0.0] * 6, P)
     inertia = np.array(P.inertia)
     # d/dt (w' I w / 2) = w . tau = 0 with the motors stopped
     assert float(np.dot(inertia * np.array(x[3:6]), xdot[3:6])) == pytest.approx(0.0, abs=1e-12)
 
 
 def test_actuators_are_first_order_with_unit_dc_gain() -> None:
-    f = trirotor.make_rhs(P)
     x = [0.0] * 18
+    x[11] = 100.0  # high above the ground plane
     u = [600.0, 500.0, 400.0, 0.3, -0.2, 0.1]
-    for _ in range(100):  # 0.1 s at 1 kHz
-        x = rk4_step(f, x, u, 1e-3)
+    x = _flow(trirotor.make_kernel(P, compiled=False), x, u, 100)  # 0.1 s at 1 kHz
     t = 0.1
     np.testing.assert_allclose(x[12:15], np.array(u[:3]) * (1 - math.exp(-20 * t)), rtol=1e-6)
     np.testing.assert_allclose(x[15:18], np.array(u[3:]) * (1 - math.exp(-50 * t)), rtol=1e-6)
@@ -134,19 +141,23 @@ def test_thrust_uncertainty_keeps_hover_trim_and_the_true_actuator_states(
     the actuator rows are the nominal ones, and the rigid body feels the filter's direct
     gain ``Delta^2(inf)`` times the instantaneous rho deviation."""
     order = len(spec.den) - 1
-    f = trirotor.make_rhs(P, rho_filter=spec.companion_form())
+    form = spec.companion_form()
+
+    def f(x: list[float], u: object) -> list[float]:
+        return trirotor.rhs(x, u, P, rho_filter=form if len(x) > 18 else None).tolist()  # type: ignore[no-any-return]
+
     trim = trirotor.hover_trim(P).setpoints
     x0 = trirotor.initial_state(P, (0.3, -0.2, 2.0), (0.0, 0.0, 0.7))
     np.testing.assert_allclose(f(x0 + [0.0] * (6 * order), trim), 0.0, atol=1e-9)
     rng = np.random.default_rng(4)
     x = x0[:12] + list(rng.uniform(400, 700, 3)) + list(rng.uniform(-0.3, 0.3, 3))
     u = list(rng.uniform(400, 700, 3)) + list(rng.uniform(-0.3, 0.3, 3))
-    nominal = trirotor.make_rhs(P)(x, u)
+    nominal = f(x, u)
     uncertain = f(x + [0.0] * (6 * order), u)
     assert len(uncertain) == 18 + 6 * order
     assert uncertain[12:18] == nominal[12:18]
     # filter at rest: body acceleration deviation from hover = Delta^2(inf) (= num[0]/den[0]) times the nominal one
-    hover = trirotor.make_rhs(P)(x0, trim)
+    hover = f(x0, trim)
     gain = spec.num[0] / spec.den[0] if len(spec.num) == len(spec.den) else 0.0
     np.testing.assert_allclose(
         np.array(uncertain[0:6]) - hover[0:6],
@@ -154,32 +165,6 @@ def test_thrust_uncertainty_keeps_hover_trim_and_the_true_actuator_states(
         rtol=1e-9,
         atol=1e-9,
     )
-
-
-@pytest.mark.parametrize("uncertain", [False, True])
-@pytest.mark.parametrize("disturbed", [False, True])
-def test_fused_rhs_is_bit_identical_to_the_composed_model(uncertain: bool, disturbed: bool) -> None:
-    """The plant's flat right-hand side computes exactly (==, not approx) what the
-    composition of thrust map, Delta^2, disturbance gain and rigid body computes."""
-    form = UncertaintySpec.paper("trirotor").companion_form() if uncertain else None
-    rng = np.random.default_rng(7)
-    gain = list(1.0 + rng.uniform(-0.2, 0.2, 6)) if disturbed else None
-    fused = trirotor.make_rhs(P, rho_filter=form, rho_gain=gain)
-    composed = trirotor.make_rhs(P, rho_filter=form, rho_gain=gain, fused=False)
-    assert fused.__code__ is not composed.__code__
-    for _ in range(50):
-        x = (
-            list(rng.uniform(-3, 3, 6))
-            + list(rng.uniform(-1, 1, 3))
-            + list(rng.uniform(-5, 5, 3))
-            + list(rng.uniform(0, 900, 3))
-            + list(rng.uniform(-0.5, 0.5, 3))
-            + (list(rng.uniform(-50, 50, 12)) if uncertain else [])
-        )
-        u = list(rng.uniform(0, 1000, 3)) + list(rng.uniform(-0.5, 0.5, 3))
-        assert fused(x, u) == composed(x, u)
-        if gain is not None:
-            gain[:] = list(1.0 + rng.uniform(-0.2, 0.2, 6))  # updated in place, read every call
 
 
 def test_trirotor_limits_and_bad_inputs() -> None:
@@ -234,7 +219,6 @@ def test_trainer_linearisation_at_origin_is_eq32() -> None:
 
 
 def test_trainer_torque_free_motion_conserves_energy_and_momentum() -> None:
-    f = quadrotor.make_rhs(Q)
     x = [0.1, -0.2, 0.3, 0.8, -0.5, 1.1]
     j = np.array(Q.inertia)
 
@@ -245,19 +229,15 @@ def test_trainer_torque_free_motion_conserves_energy_and_momentum() -> None:
         return _rot(s[0:3]) @ (j * np.array(s[3:6]))
 
     e0, h0 = energy(x), momentum_earth(x)
-    for _ in range(2000):  # 2 s at 1 kHz, no input
-        x = rk4_step(f, x, [0.0] * 4, 1e-3)
+    x = _flow(quadrotor.make_kernel(Q, (0.0,) * 4), x, [0.0] * 4, 2000)  # 2 s at 1 kHz, no input
     assert energy(x) == pytest.approx(e0, rel=1e-9)
     np.testing.assert_allclose(momentum_earth(x), h0, rtol=1e-8, atol=1e-10)
 
 
 def test_trainer_pure_yaw_is_exact_double_integrator() -> None:
-    f = quadrotor.make_rhs(Q)
     v = 3.0
     u = [-v, v, -v, v]  # yaw torque 4 kt v, no roll/pitch torque
-    x = quadrotor.initial_state()
-    for _ in range(500):
-        x = rk4_step(f, x, u, 1e-3)
+    x = _flow(quadrotor.make_kernel(Q, (0.0,) * 4), quadrotor.initial_state(), u, 500)
     assert x[2] == pytest.approx(0.5 * 4 * 0.0036 * v / 0.110 * 0.5**2, rel=1e-9)
     assert x[0] == 0.0 and x[1] == 0.0
 

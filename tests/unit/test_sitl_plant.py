@@ -8,12 +8,11 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from sitl_plant.dynamics.trirotor import hover_trim, initial_state, make_rhs, nominal_params
+from sitl_plant.dynamics.trirotor import hover_trim, initial_state, nominal_params, rhs
 from sitl_plant.plant import Plant, PlantConfig
 from sitl_plant.uncertainty import (
     NOISE_BLOCK,
     DisturbanceSpec,
-    InputFilter,
     SensorNoise,
     SensorNoiseSpec,
     UncertaintySpec,
@@ -49,20 +48,29 @@ def test_bad_uncertainty_is_a_clear_value_error(text: str) -> None:
         parse_uncertainty(text, "trirotor")
 
 
-def test_discrete_filter_matches_continuous_step_response() -> None:
-    spec = UncertaintySpec.paper("trirotor")
+@pytest.mark.parametrize(
+    "spec", [UncertaintySpec.paper("trirotor"), UncertaintySpec.from_ab(0.5, 2.0)]
+)
+def test_discrete_filter_matches_continuous_step_response(spec: UncertaintySpec) -> None:
+    """The trainer's Delta^2 on a voltage step (a pure yaw torque: no singularity) against
+    scipy's continuous step response: the zero-order hold is exact at the steps."""
     dt = 1e-3
-    filt = InputFilter(spec, channels=2, dt=dt)
-    out = np.array([filt.step([1.0, -2.0]) for _ in range(3000)])
+    plant = Plant(PlantConfig(vehicle="quadrotor", uncertainty=spec))
+    u = [1.0, -2.0, 1.0, -2.0]
+    out = []
+    for _ in range(3000):
+        plant.step(u)
+        out.append(plant.u_applied)
     t = np.arange(3000) * dt
     _, y_ref = signal.step((list(spec.num), list(spec.den)), T=t)
-    np.testing.assert_allclose(out[:, 0], y_ref, atol=1e-6)  # ZOH is exact for a step
-    np.testing.assert_allclose(out[:, 1], -2 * y_ref, atol=2e-6)
-    assert out[0, 0] == pytest.approx(1.0)  # biproper: instantaneous gain 1
-    for _ in range(20000):  # 20 more seconds: settled at Delta^2(0)
-        last = filt.step([1.0, -2.0])
-    assert last[0] == pytest.approx(spec.dc_gain, rel=1e-4)
-    assert last[1] == pytest.approx(-2 * spec.dc_gain, rel=1e-4)
+    out_a = np.array(out)
+    np.testing.assert_allclose(out_a[:, 0], y_ref, atol=1e-6)  # ZOH is exact for a step
+    np.testing.assert_allclose(out_a[:, 1], -2 * y_ref, atol=2e-6)
+    np.testing.assert_array_equal(out_a[:, 2:], out_a[:, :2])  # channels filtered alike
+    assert out_a[0, 0] == pytest.approx(1.0)  # biproper: instantaneous gain 1
+    plant.advance(u, 20000)  # 20 more seconds: settled at Delta^2(0)
+    assert plant.u_applied[0] == pytest.approx(spec.dc_gain, rel=1e-4)
+    assert plant.u_applied[1] == pytest.approx(-2 * spec.dc_gain, rel=1e-4)
 
 
 @pytest.mark.parametrize(
@@ -89,10 +97,11 @@ def test_companion_form_realises_the_transfer_function(spec: UncertaintySpec) ->
 def test_trainer_uncertainty_acts_on_the_trim_relative_voltages() -> None:
     plant = Plant(PlantConfig(vehicle="quadrotor", uncertainty=UncertaintySpec.paper("quadrotor")))
     for _ in range(50):
-        assert plant.applied_input([0.0] * 4) == [0.0] * 4
+        plant.step([0.0] * 4)
+        assert plant.u_applied == [0.0] * 4
     dv = 0.5
-    for _ in range(20000):  # 20 s: settled
-        u = plant.applied_input([dv, 0.0, -dv, 0.0])
+    plant.advance([dv, 0.0, -dv, 0.0], 20000)  # 20 s: settled
+    u = plant.u_applied
     assert u[0] == pytest.approx(dv * (1.721 / 0.9058) ** 2, rel=1e-3)
     assert u[2] == pytest.approx(-dv * (1.721 / 0.9058) ** 2, rel=1e-3)
 
@@ -105,7 +114,8 @@ def test_trirotor_uncertainty_keeps_setpoints_and_hover() -> None:
     )
     plant = Plant(cfg)
     u = [s + 10.0 for s in plant.spec.u_trim[:3]] + [s + 0.1 for s in plant.spec.u_trim[3:]]
-    assert plant.applied_input(u) == u  # the setpoints pass unfiltered: Delta^2 acts on rho
+    plant.step(u)
+    assert plant.u_applied == u  # the setpoints pass unfiltered: Delta^2 acts on rho
     plant = Plant(cfg)
     for _ in range(2000):
         plant.step(plant.spec.u_trim)
@@ -201,12 +211,12 @@ def test_disturbance_bounded_piecewise_constant_and_seeded() -> None:
     assert np.all(np.abs(seq) <= 1.0) and np.max(np.abs(seq)) > 0.3
     assert np.all(seq[0:500] == seq[0]) and np.any(seq[500] != seq[499])  # redrawn every 0.5 s
     assert len(np.unique(seq[:, 0])) == 6
-    again = np.array([Plant(cfg).applied_input([0.0] * 4) for _ in range(1)])
-    np.testing.assert_array_equal(again[0], seq[0])
-    other = Plant(
-        PlantConfig(vehicle="quadrotor", disturbance=cfg.disturbance, seed=8)
-    ).applied_input([0.0] * 4)
-    assert other != list(seq[0])
+    again = Plant(cfg)
+    again.step([0.0] * 4)
+    np.testing.assert_array_equal(again.u_applied, seq[0])
+    other = Plant(PlantConfig(vehicle="quadrotor", disturbance=cfg.disturbance, seed=8))
+    other.step([0.0] * 4)
+    assert other.u_applied != list(seq[0])
 
 
 def test_trirotor_paper_disturbance_scales_rho_about_trim_by_ten_percent() -> None:
@@ -219,9 +229,9 @@ def test_trirotor_paper_disturbance_scales_rho_about_trim_by_ten_percent() -> No
     u_cmd = list(spec.u_trim)
     gains = []
     for _ in range(3000):  # 3 s at 1 kHz: six 0.5 s segments
-        assert plant.applied_input(u_cmd) == u_cmd
+        plant.step(u_cmd)
+        assert plant.u_applied == u_cmd
         gains.append(list(plant.rho_gain))
-        plant.steps += 1
     gains = np.array(gains)
     assert np.all(np.abs(gains - 1.0) <= 0.1 + 1e-12)
     assert np.max(np.abs(gains - 1.0)) > 0.05  # not trivially zero
@@ -235,10 +245,9 @@ def test_trirotor_disturbance_reaches_the_rigid_body_as_in_method_eq_15() -> Non
     p = nominal_params()
     trim = hover_trim(p)
     g = [1.1, 0.95, 1.0, 0.9, 1.05, 1.08]
-    rhs = make_rhs(p, rho_gain=g)
     x = initial_state(p, (0.0, 0.0, 1.0), (0.0, 0.0, 0.0))
     x[12:15] = [1.1 * trim.omega] * 3
-    dx = rhs(x, list(trim.setpoints))
+    dx = rhs(x, list(trim.setpoints), p, rho_offsets=[gi - 1.0 for gi in g])
     q0, q = trim.omega**2, (1.1 * trim.omega) ** 2
     h0, c0 = q0 * math.sin(trim.alpha), q0 * math.cos(trim.alpha)
     h = [h0 + gi * (q * math.sin(trim.alpha) - h0) for gi in g[:3]]
@@ -246,8 +255,8 @@ def test_trirotor_disturbance_reaches_the_rigid_body_as_in_method_eq_15() -> Non
     assert dx[2] == pytest.approx(-p.g + p.kf / p.mass * sum(c), rel=1e-12)
     tz = p.arm * p.kf * sum(h) - p.kt * sum(c)
     assert dx[5] == pytest.approx(tz / p.inertia[2], rel=1e-12)
-    with pytest.raises(ValueError, match="rho_gain needs 6"):
-        make_rhs(p, rho_gain=[1.0] * 5)
+    with pytest.raises(ValueError, match="rho_offsets needs 6"):
+        rhs(x, list(trim.setpoints), p, rho_offsets=[0.0] * 5)
 
 
 def test_sensor_noise_only_on_published_state() -> None:

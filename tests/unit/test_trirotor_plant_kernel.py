@@ -1,8 +1,11 @@
-"""The compiled tri-rotor (numba kernels) against the composed Python reference model.
+"""The tri-rotor's one model source run two ways, and the plant's bookkeeping around it.
 
-The kernels are claimed bit-identical to the composed model of
-sitl_plant.dynamics.trirotor (same expressions, same order, no fastmath), so the
-comparisons are exact (==). The first test in a process with an empty numba cache
+sitl_plant.dynamics.trirotor_kernel is compiled by numba for the plant and run
+interpreted for analysis (Plant(compiled=False)); no fastmath, so both give the
+same bits (==). Plant.advance (several steps per call, disturbance segments,
+crashes inside a call) must equal Plant.step repeated. The physics itself is
+checked against independent references in test_sitl_dynamics.py and
+test_plant_references.py. The first test in a process with an empty numba cache
 compiles the kernels (several seconds); later ones load them from the disk cache.
 """
 
@@ -16,7 +19,6 @@ import numpy as np
 import pytest
 
 from sitl_plant.dynamics import trirotor
-from sitl_plant.dynamics.integrate import rk4_step
 from sitl_plant.plant import Plant, PlantConfig
 from sitl_plant.uncertainty import DisturbanceSpec, UncertaintySpec
 
@@ -41,35 +43,30 @@ def _random_input(rng: np.random.Generator) -> list[float]:
     return list(rng.uniform(0, 1000, 3)) + list(rng.uniform(-1.5, 1.5, 3))
 
 
-def _kernel(uncertain: bool, disturbed: bool):  # type: ignore[no-untyped-def]
-    form = UncertaintySpec.paper("trirotor").companion_form() if uncertain else None
-    kernel = trirotor.make_kernel(P, form, disturbed)
-    assert kernel is not None
-    return form, kernel
-
-
 @pytest.mark.parametrize(("uncertain", "disturbed"), COMBINATIONS)
-def test_kernel_rhs_and_rk4_equal_the_composed_model(uncertain: bool, disturbed: bool) -> None:
+def test_compiled_and_interpreted_model_compute_the_same_bits(
+    uncertain: bool, disturbed: bool
+) -> None:
     """Right-hand side and one RK4 step, on random states, inputs, gains and filter states."""
-    from sitl_plant.dynamics.trirotor_kernel import rhs_into, rk4_into
+    from sitl_plant.dynamics import trirotor_kernel as tk
+    from sitl_plant.dynamics.compiled import kernel_functions
 
-    form, kernel = _kernel(uncertain, disturbed)
+    form = UncertaintySpec.paper("trirotor").companion_form() if uncertain else None
+    par = trirotor.make_kernel(P, form, disturbed, compiled=False).par
+    fast, slow = kernel_functions(tk, True), kernel_functions(tk, False)
+    assert fast["rk4_into"] is not slow["rk4_into"]
     rng = np.random.default_rng(11 + 2 * uncertain + disturbed)
-    gain = [1.0] * 6
-    composed = trirotor.make_rhs(
-        P, rho_filter=form, rho_gain=gain if disturbed else None, fused=False
-    )
     n = 30 if uncertain else 18
-    out, x_next, work = np.zeros(n), np.zeros(n), np.zeros((5, n))
-    for _ in range(200):
-        x, u = _random_state(rng, uncertain), _random_input(rng)
-        gain[:] = list(1.0 + rng.uniform(-0.2, 0.2, 6))
-        kernel.gain[:] = gain
-        xa, ua = np.array(x), np.array(u)
-        rhs_into(xa, ua, kernel.par, kernel.gain, disturbed, out)
-        assert out.tolist() == composed(x, u)
-        rk4_into(xa, ua, DT, kernel.par, kernel.gain, disturbed, work, x_next)
-        assert x_next.tolist() == rk4_step(composed, x, u, DT)
+    for _ in range(100):
+        x, u = np.array(_random_state(rng, uncertain)), np.array(_random_input(rng))
+        par[tk.GAIN : tk.GAIN + 6] = 1.0 + rng.uniform(-0.2, 0.2, 6)
+        results = []
+        for f in (fast, slow):
+            xdot, x_next = np.zeros(n), np.zeros(n)
+            f["rhs_into"](x, u, par, xdot)
+            f["rk4_into"](x, u, DT, par, np.zeros((5, n)), x_next)
+            results.append((xdot.tolist(), x_next.tolist()))
+        assert results[0] == results[1]
 
 
 def _configs() -> list[PlantConfig]:
@@ -102,10 +99,11 @@ def _assert_same(a: Plant, b: Plant) -> None:
 
 @pytest.mark.parametrize("cfg", _configs(), ids=["nominal", "delta2", "dist", "delta2+dist"])
 def test_plant_advance_equals_repeated_python_steps(cfg: PlantConfig) -> None:
-    """Plant.advance(u, 4) (compiled) against 4 Plant.step(u) of the Python model, over a
-    flight with varying and saturating commands (0.4 s), segment boundaries included."""
-    fast, ref = Plant(cfg), Plant(cfg, compiled=False)
-    assert fast.compiled and not ref.compiled
+    """Plant.advance(u, 4) against 4 Plant.step(u), over a flight with varying and
+    saturating commands (0.4 s), segment boundaries included; the interpreted plant
+    (advance, for 0.1 s) gives the same bits."""
+    fast, ref, slow = Plant(cfg), Plant(cfg), Plant(cfg, compiled=False)
+    assert fast.compiled and not slow.compiled
     rng = np.random.default_rng(3)
     trim = np.array(fast.spec.u_trim)
     for period in range(100):
@@ -119,6 +117,9 @@ def test_plant_advance_equals_repeated_python_steps(cfg: PlantConfig) -> None:
             ref_sat = ref_sat or ref.saturated
         assert sat == ref_sat
         _assert_same(fast, ref)
+        if period < 25:
+            assert slow.advance(u, 4) == sat
+            _assert_same(fast, slow)
     assert not fast.crashed and fast.time_s == pytest.approx(0.4)
     # Plant.step uses the kernel too
     fast.step(list(trim))
@@ -129,14 +130,14 @@ def test_plant_advance_equals_repeated_python_steps(cfg: PlantConfig) -> None:
 @pytest.mark.parametrize("cfg", _configs()[1:2] + _configs()[3:], ids=["delta2", "delta2+dist"])
 def test_plant_advance_crash_on_the_ground_equals_python_steps(cfg: PlantConfig) -> None:
     """Motor cut at 0.3 m: the ground is hit inside a 7-step advance; the crash message,
-    the frozen state and the steps after it are those of the Python model."""
+    the frozen state and the steps after it are those of single steps."""
     cfg = PlantConfig(
         uncertainty=cfg.uncertainty,
         disturbance=cfg.disturbance,
         seed=cfg.seed,
         initial_position=(0.0, 0.0, 0.3),
     )
-    fast, ref = Plant(cfg), Plant(cfg, compiled=False)
+    fast, ref = Plant(cfg), Plant(cfg)
     cut = [0.0] * 6
     for _ in range(80):
         fast.advance(cut, 7)
@@ -150,7 +151,7 @@ def test_plant_advance_crash_on_the_ground_equals_python_steps(cfg: PlantConfig)
 def test_plant_advance_divergence_equals_python_steps() -> None:
     """A NaN command: the first step diverges, the state stays finite and frozen."""
     cfg = PlantConfig(uncertainty=UncertaintySpec.paper("trirotor"))
-    fast, ref = Plant(cfg), Plant(cfg, compiled=False)
+    fast, ref = Plant(cfg), Plant(cfg, compiled=False)  # one call, one step at a time
     fast.advance([math.nan] * 6, 4)
     for _ in range(4):
         ref.step([math.nan] * 6)
@@ -160,16 +161,15 @@ def test_plant_advance_divergence_equals_python_steps() -> None:
     assert fast.crash_reason == ref.crash_reason and fast.saturated is ref.saturated is False
 
 
-def test_filters_of_other_orders_run_in_python() -> None:
-    """A third-order Delta^2 has no kernel (either vehicle): the plant uses the Python model."""
+def test_filters_of_other_orders_run_compiled() -> None:
+    """A third-order Delta^2 runs in the same compiled model (either vehicle), saturating."""
     for vehicle in ("trirotor", "quadrotor"):
         paper = UncertaintySpec.paper(vehicle)
         third = UncertaintySpec(
             tuple(np.polymul(paper.num, [1.0, 1.0])), tuple(np.polymul(paper.den, [1.0, 1.0]))
         )
         plant = Plant(PlantConfig(vehicle=vehicle, uncertainty=third))
-        assert not plant.compiled
-        assert Plant(PlantConfig(vehicle=vehicle)).compiled
+        assert plant.compiled
         u = [1e9] * plant.spec.n_inputs
         assert (
             plant.advance(u, 3) and plant.steps == 3 and plant.u_applied == list(plant.spec.u_max)
@@ -177,12 +177,13 @@ def test_filters_of_other_orders_run_in_python() -> None:
 
 
 def test_importing_the_plant_does_not_import_numba() -> None:
-    """numba is imported (and the kernels compiled or loaded) only when a compiled Plant is built."""
+    """numba (seconds to import) is imported only when a model is used, not by the plant's
+    modules, its configuration or a vehicle's description."""
     code = (
         "import sys, sitl_plant.plant, sitl_plant.server, sitl_plant.vehicles;"
-        "assert 'numba' not in sys.modules, 'numba imported';"
-        "sitl_plant.plant.Plant(sitl_plant.plant.PlantConfig(), compiled=False);"
-        "assert 'numba' not in sys.modules, 'numba imported by a Python plant'"
+        "sitl_plant.plant.PlantConfig(vehicle='quadrotor');"
+        "sitl_plant.vehicles.vehicle_spec('trirotor');"
+        "assert 'numba' not in sys.modules, 'numba imported'"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
 

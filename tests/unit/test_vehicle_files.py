@@ -98,7 +98,7 @@ def test_a_changed_file_reaches_both_sides(tmp_path):
     np.testing.assert_allclose(spec.u_trim[:3], hover, rtol=1e-12)
     # the nominal model's hover is an equilibrium of the plant's equations too
     x = pt.initial_state(spec.params)
-    np.testing.assert_allclose(pt.make_rhs(spec.params)(x, spec.u_trim)[:12], 0.0, atol=1e-12)
+    np.testing.assert_allclose(pt.rhs(x, spec.u_trim, spec.params)[:12], 0.0, atol=1e-12)
 
 
 def test_trainer_file_reaches_both_sides(tmp_path):
