@@ -170,6 +170,8 @@ class Plant:
             form, input_filter, config.disturbance, compiled
         )
         self._kernel_offsets: list[float] | None = None  # the disturbance the kernel holds
+        #: the published outputs the model computed in the last advance, and of which state
+        self._published: tuple[list[float], list[float] | None] = ([], None)
         if compiled:
             self._kernel.warm_up()
 
@@ -233,6 +235,7 @@ class Plant:
                     self.steps += rest
         self.u_applied = kernel.u_applied.tolist()
         self.saturated = sat
+        self._published = (x[:], kernel.published())
         return any_sat
 
     def step(self, u_cmd: Sequence[float]) -> None:
@@ -294,7 +297,11 @@ class Plant:
     def observe(self) -> list[float]:
         """Published state (paper frames): attitude (rad), body rates (rad/s),
         position and velocity (earth NWU, m, m/s); with sensor noise if configured."""
-        y = self.spec.outputs(self.x)
+        of, y = self._published
+        if y is None or of != self.x:  # not computed by the model for the current state
+            y = self.spec.outputs(self.x)
+        else:
+            y = y[:]  # the caller's own list, as from outputs()
         return self._noise.apply(y) if self._noise is not None else y
 
     def actuator_values(self) -> list[float]:

@@ -104,6 +104,10 @@ class PlantKernel(Protocol):
         ``n``). Returns (steps accepted, outcome, any step saturated, last step saturated).
         """
 
+    def published(self) -> list[float] | None:
+        """The published 12-vector (paper frames) of the loaded state after the last
+        :meth:`advance`, if the model computes it there, else None."""
+
     def store(self) -> tuple[list[float], list[float]]:
         """The state after the accepted steps: (model states, in-model filter states)."""
 

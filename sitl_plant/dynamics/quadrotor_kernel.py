@@ -269,6 +269,10 @@ class QuadrotorKernel:
         )
         return accepted, outcome, bool(any_sat), bool(sat)  # interpreted: numpy's bools
 
+    def published(self) -> list[float] | None:
+        """None: the trainer's published vector is its state (:meth:`VehicleSpec.outputs`)."""
+        return None
+
     def store(self) -> tuple[list[float], list[float]]:
         """The six states after the accepted steps."""
         return self.x.tolist(), []

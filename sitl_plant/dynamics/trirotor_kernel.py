@@ -109,11 +109,13 @@ def n_states(par: np.ndarray) -> int:
 
 
 @numba.njit(cache=True)
-def model_error(r: float, k: int, x: np.ndarray, par: np.ndarray, out: np.ndarray) -> float:
-    """Component ``k`` of rho (``r``, (rad/s)^2) through ``Delta^2`` and the disturbance gain;
-    writes the derivatives of its filter states into ``out``."""
+def model_error(
+    r: float, k: int, n: int, disturbed: bool, x: np.ndarray, par: np.ndarray, out: np.ndarray
+) -> float:
+    """Component ``k`` of rho (``r``, (rad/s)^2) through ``Delta^2`` of order ``n`` (none if
+    negative) and, when ``disturbed``, the disturbance gain; writes the derivatives of its
+    filter states into ``out``."""
     r0 = par[TRIM + k]
-    n = int(par[ORDER])
     if n >= 0:  # rho_trim + Delta^2 (rho - rho_trim): y = c.z + d e, z1' = e - a.z, z_j' = z_(j-1)
         e = r - r0
         i0 = N_BODY + n * k
@@ -128,7 +130,7 @@ def model_error(r: float, k: int, x: np.ndarray, par: np.ndarray, out: np.ndarra
             out[i0] = dz
             for j in range(1, n):
                 out[i0 + j] = x[i0 + j - 1]
-    if par[DISTURBED] != 0.0:  # the deviation from trim scaled by 1 + d
+    if disturbed:  # the deviation from trim scaled by 1 + d
         r = r0 + par[GAIN + k] * (r - r0)
     return r
 
@@ -159,12 +161,13 @@ def rhs_into(x: np.ndarray, u: np.ndarray, par: np.ndarray, out: np.ndarray) -> 
     m1, m2, m3, a1, a2, a3 = x[12], x[13], x[14], x[15], x[16], x[17]
     # rho: the thrust vector of the actuator states, then the model error
     q1, q2, q3 = m1 * m1, m2 * m2, m3 * m3
-    h1 = model_error(q1 * math.sin(a1), 0, x, par, out)
-    h2 = model_error(q2 * math.sin(a2), 1, x, par, out)
-    h3 = model_error(q3 * math.sin(a3), 2, x, par, out)
-    c1 = model_error(q1 * math.cos(a1), 3, x, par, out)
-    c2 = model_error(q2 * math.cos(a2), 4, x, par, out)
-    c3 = model_error(q3 * math.cos(a3), 5, x, par, out)
+    n, dist = int(par[ORDER]), par[DISTURBED] != 0.0
+    h1 = model_error(q1 * math.sin(a1), 0, n, dist, x, par, out)
+    h2 = model_error(q2 * math.sin(a2), 1, n, dist, x, par, out)
+    h3 = model_error(q3 * math.sin(a3), 2, n, dist, x, par, out)
+    c1 = model_error(q1 * math.cos(a1), 3, n, dist, x, par, out)
+    c2 = model_error(q2 * math.cos(a2), 4, n, dist, x, par, out)
+    c3 = model_error(q3 * math.cos(a3), 5, n, dist, x, par, out)
     # H_f rho and H_t rho
     fx = _S32 * (h3 - h2)
     fy = h1 - 0.5 * (h2 + h3)
@@ -235,6 +238,7 @@ def advance(
     u_applied: np.ndarray,
     work: np.ndarray,
     x_new: np.ndarray,
+    y: np.ndarray,
 ) -> tuple[int, int, bool]:
     """Up to ``n`` RK4 steps of ``h`` s holding command ``u_cmd`` (physical units), in place.
 
@@ -243,7 +247,8 @@ def advance(
     ``|cos(theta)| < COS_THETA_MIN`` is ``DIVERGED``, ``z < 0`` (earth NWU) is
     ``GROUND``. On either the loop stops with ``x`` the state before that step and
     ``x_new`` the rejected one (the caller freezes the vehicle or sets it on the
-    ground). Returns ``(steps accepted, outcome, saturated)``.
+    ground). ``y`` gets the published outputs of the final ``x`` (:func:`outputs_into`).
+    Returns ``(steps accepted, outcome, saturated)``.
     """
     m = len(x)
     saturated = False
@@ -252,6 +257,7 @@ def advance(
         a = lo if v < lo else hi if v > hi else v
         saturated = saturated or v < lo or v > hi
         u_applied[i] = a
+    accepted, outcome = n, OK
     for k in range(n):
         rk4_into(x, u_applied, h, par, work, x_new)
         s = 0.0  # a NaN or an infinity makes the sum non-finite
@@ -264,12 +270,15 @@ def advance(
                 s += x_new[i]
             finite = finite and math.isfinite(s)
         if not finite or abs(math.cos(x_new[7])) < COS_THETA_MIN:
-            return k, DIVERGED, saturated
+            accepted, outcome = k, DIVERGED
+            break
         if x_new[11] < 0.0:
-            return k, GROUND, saturated
+            accepted, outcome = k, GROUND
+            break
         for i in range(m):  # a loop, not x[:] = x_new (whose shape check costs seconds to compile)
             x[i] = x_new[i]
-    return n, OK, saturated
+    outputs_into(x, y)
+    return accepted, outcome, saturated
 
 
 @numba.njit(cache=True)
@@ -311,6 +320,7 @@ class TrirotorKernel:
         self.x = np.zeros(self.n_states)
         self.x_new = np.zeros(self.n_states)
         self._work = np.zeros((5, self.n_states))
+        self._y = np.zeros(12)
 
     def load(self, x: Sequence[float], x_filter: Sequence[float]) -> None:
         """Take the 18 model states and the ``Delta^2`` states (6 n, or none)."""
@@ -334,8 +344,14 @@ class TrirotorKernel:
             self.u_applied,
             self._work,
             self.x_new,
+            self._y,
         )
         return accepted, outcome, bool(sat), bool(sat)  # interpreted: numpy's bools
+
+    def published(self) -> list[float] | None:
+        """The published 12-vector of the loaded state after the last :meth:`advance`
+        (:func:`outputs_into`, computed in the same call)."""
+        return self._y.tolist()  # type: ignore[no-any-return]
 
     def store(self) -> tuple[list[float], list[float]]:
         """The 18 model states and the ``Delta^2`` states after the accepted steps."""

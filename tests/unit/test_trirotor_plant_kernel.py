@@ -199,3 +199,19 @@ def test_kernel_outcome_codes_are_the_protocol_s() -> None:
         compiled.GROUND,
     )
     assert (quadrotor_kernel.OK, quadrotor_kernel.DIVERGED) == (compiled.OK, compiled.DIVERGED)
+
+
+def test_published_outputs_computed_in_the_advance_follow_the_state() -> None:
+    """The model computes the published vector in its advance call; observe() gives exactly
+    the outputs of the current state, also after the state was edited in place or replaced."""
+    plant = Plant(PlantConfig(initial_attitude=(0.2, -0.1, 0.4)))
+    u = [v * 1.03 for v in plant.spec.u_trim]
+    plant.advance(u, 4)
+    y = plant.observe()
+    assert y == plant.spec.outputs(plant.x) and y[9:12] != [0.0, 0.0, 0.0]
+    y[0] = 99.0  # the caller's own list
+    assert plant.observe()[0] == plant.x[6]
+    plant.x[9] += 1.0  # edited in place: north position
+    assert plant.observe()[6] == plant.x[9] and plant.observe() == plant.spec.outputs(plant.x)
+    plant.x = plant.spec.initial_state(None, (0.0, 0.0, 0.0))
+    assert plant.observe() == [0.0] * 6 + [0.0, 0.0, 1.0] + [0.0] * 3
