@@ -184,8 +184,8 @@ def test_trirotor_uncertainty_acts_on_the_thrust_vector() -> None:
 
 
 def test_trirotor_thrust_uncertainty_of_any_order() -> None:
-    """The general-order filter path: the paper's Delta^2 times (s + 1)/(s + 1), a third-order
-    realisation of the same filter, gives the same flight as the unrolled second-order path."""
+    """The paper's Delta^2 times (s + 1)/(s + 1), a third-order realisation of the same
+    filter, gives the same flight as the second-order one."""
     paper = UncertaintySpec.paper("trirotor")
     third = UncertaintySpec(
         tuple(np.polymul(paper.num, [1.0, 1.0])), tuple(np.polymul(paper.den, [1.0, 1.0]))
