@@ -329,7 +329,8 @@ def main(argv: list[str] | None = None) -> int:
         f"faults: {len(faults.restarts)} plant restarts, {len(faults.stalls)} recorder stalls, "
         f"{len(faults.floods)} flood segments; link {res.counters.get('rx_rejected', 0)} "
         f"datagrams rejected (foreign {res.counters.get('rx_foreign', 0)}, bad data "
-        f"{res.counters.get('bad_data', 0)}); plant restarts seen {loop.plant_restarts}"
+        f"{res.counters.get('bad_data', 0)}); plant restarts seen {loop.plant_restarts}, "
+        f"engagements {loop.engagements} (the trajectory from t = 0 on each)"
     )
     warm = 300.0 if duration >= 600.0 else 60.0
     at = next((r for r in rows if r.t_s >= warm - 1.0), None)

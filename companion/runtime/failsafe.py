@@ -91,6 +91,7 @@ class Failsafe:
         self.profile = vehicle if isinstance(vehicle, VehicleProfile) else load_profile(vehicle)
         self.state = NOMINAL
         self.entries = 0
+        self.exits = 0
         self.reason = ""
         self._cause = FailsafeCause.INVALID_STATE  # of the current (or last) episode
         self._entered_at = -math.inf  # the safe output's schedule starts here
@@ -152,6 +153,7 @@ class Failsafe:
         if not self.active:
             return None
         self.state = NOMINAL
+        self.exits += 1
         _log.warning("failsafe left after %.3f s (%s)", now - self._entered_at, self.reason)
         reason, self.reason = self.reason, ""
         return Transition("failsafe_leave", f"fresh valid state (was: {reason})", now, self._cause)

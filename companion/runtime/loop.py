@@ -19,6 +19,14 @@ Timing model:
 The trajectory runs on plant time (``time_usec`` of the frames, relative to the
 first frame), so lockstep and real-time runs follow the same reference.
 Telemetry is published after each step (decimation is the bus's job).
+
+Engagements: a run starts its trajectory at t = 0 once the first state has come
+and the vehicle is ready (:attr:`MavlinkLink.engaged`: always on the sitl
+profile; an autopilot armed and in its mode). A restarted plant or autopilot
+(its time going back, :meth:`Loop._plant_restart`) is a new engagement by the
+same rule: the loop waits for the restarted vehicle's state and readiness, then
+restarts the controller from that state and the trajectory at t = 0. The run's
+own time (summary, duration, telemetry stamps) goes on across engagements.
 """
 
 from __future__ import annotations
@@ -201,6 +209,13 @@ class Loop:
         self._last_frame_wall: float | None = None
         self._last_ctrl_us: int | None = None
         self.plant_restarts = 0
+        #: engagements so far: the first start and one per restarted plant that was re-engaged
+        self.engagements = 0
+        #: run time (s) at which the current engagement's trajectory started (its t = 0)
+        self._trajectory_t0 = 0.0
+        #: a restarted plant was seen and is not engaged yet (no control step until it is)
+        self._awaiting_engagement = False
+        self._waiting_said_at = -np.inf
         #: a step back of plant time beyond this (us) is a restarted plant (:meth:`_plant_restart`)
         self._restart_back_us = 1e6 * max(RESTART_BACKSTEP_S, cfg.dt)
         gc.collect()
@@ -254,11 +269,14 @@ class Loop:
 
         A plant whose ``time_usec`` goes back by more than :data:`RESTART_BACKSTEP_S`
         (and more than one period) has restarted (a new process, a new simulator
-        run). From its first frame on, the plant clock is re-anchored so that
-        the run's time (trajectory, duration, recording) continues where it was
-        plus the wall time of the outage, the law restarts from that state and
-        a ``plant_restart`` event goes to telemetry. Smaller steps back
-        (reordered or delayed datagrams) are old frames and are ignored as before.
+        run, a rebooted autopilot). From its first frame on, the plant clock is
+        re-anchored so that the run's time (duration, summary, telemetry stamps)
+        continues where it was plus the wall time of the outage, and a
+        ``plant_restart`` event goes to telemetry. The restarted vehicle is a new
+        engagement (:meth:`_engage`): nothing of the old one is kept (controller
+        state, last command), and no control step runs until it is engaged; the
+        trajectory then starts again at t = 0. Smaller steps back (reordered or
+        delayed datagrams) are old frames and are ignored as before.
         """
         if self._t0_us is None or self._last_us < 0:
             return frames
@@ -276,11 +294,14 @@ class Loop:
         self._t0_us = frame.time_usec - int(round(t_cont * 1e6))
         self._last_us = frame.time_usec - 1
         self._last_ctrl_us = None  # never resume the old controller state
-        self.law.reset(frame)
+        self._last_cmd_norm = None  # never answer the new plant with the old plant's command
+        self._awaiting_engagement = True
+        self._waiting_said_at = -np.inf
         self.plant_restarts += 1
         detail = (
             f"plant time went back from {old_us / 1e6:.3f} s to {frame.time_usec / 1e6:.3f} s: "
-            f"plant restarted, run time continues at {t_cont:.3f} s"
+            f"plant restarted, a new engagement (the trajectory starts again at 0 once the "
+            f"vehicle is ready); run time continues at {t_cont:.3f} s"
         )
         _log.warning("%s", detail)
         self.tel.publish(
@@ -288,13 +309,57 @@ class Loop:
         )
         return frames[i:]
 
+    def _engage(self, frame: StateFrame) -> None:
+        """Start an engagement on ``frame``: the controller from this state, the trajectory
+        at t = 0 from this frame's run time."""
+        self._awaiting_engagement = False
+        self.engagements += 1
+        self._trajectory_t0 = self._plant_time(frame)  # 0 at the first start
+        self.law.reset(frame)
+        if self.engagements > 1:
+            detail = (
+                f"engagement {self.engagements}: the restarted vehicle's state taken as the "
+                f"start, trajectory at t = 0 from run time {self._trajectory_t0:.3f} s"
+            )
+            _log.warning("%s", detail)
+            self.tel.publish(
+                "events", self._trajectory_t0, kind="engaged", detail=detail, count=self.engagements
+            )
+
+    def _await_engagement(self, frame: StateFrame, now: float) -> None:
+        """A fresh ``frame`` of a restarted vehicle that is not ready yet (autopilot: not armed,
+        or not in its mode): no control step, as before a first start. The frame counts as
+        fresh state for the failsafe (a valid one leaves a failsafe that was in force: the
+        link is back, and the restarted vehicle is waited for as at a first start; an invalid
+        one enters it); the safe output is streamed while the vehicle takes commands (PX4's
+        offboard order), and why the loop waits is said every :data:`WAITING_REPORT_S`."""
+        fs = self.failsafe
+        at = self._failsafe_clock(now, frame.time_usec)
+        t = self._plant_time(frame)
+        reason = fs.validate(frame)
+        if reason is None:
+            fs.mark_fresh(at)
+            self._report_transition(fs.leave(at), t)
+        else:
+            self._event(fs.enter(at, reason, FailsafeCause.INVALID_STATE), t)
+        self._last_us = frame.time_usec
+        if now - self._waiting_said_at >= WAITING_REPORT_S:
+            self._waiting_said_at = now
+            why = self.link.waiting_for() or "waiting for the restarted vehicle"
+            _log.warning("%s", why)
+            self.tel.publish("events", t, kind="waiting", detail=why, count=self.plant_restarts)
+        if self.link.may_send_actuators:
+            self.link.send_actuators(self.law.normalise(fs.safe_output(at)), frame.time_usec)
+        self._forward_vehicle_reports(t)
+
     # -- one frame --------------------------------------------------------------------------
     def _process(self, frame: StateFrame) -> None:
         """One control step on a fresh ``frame``: each concern is one call, in this order."""
         start = self.clock()
         t = self._plant_time(frame)
-        r_fed = self.traj.reference(t)
-        r = self._desired(t) if self._desired is not None else r_fed
+        t_traj = t - self._trajectory_t0
+        r_fed = self.traj.reference(t_traj)
+        r = self._desired(t_traj) if self._desired is not None else r_fed
         res, transition = self._control(frame, r_fed, start)
         out = self._output(res, start, frame)
         computed = self.clock()
@@ -655,7 +720,7 @@ class Loop:
             self.link.request_streams(cfg.rate_hz)
         first = self._wait_first()
         self._t0_us = first.time_usec
-        self.law.reset(first)
+        self._engage(first)
         self._last_frame_wall = self.clock()
         wall_start = self.clock()
         pending = [first]
@@ -697,6 +762,11 @@ class Loop:
                         ):
                             done = True
                             break
+                        if self._awaiting_engagement:
+                            if not self.link.engaged:
+                                self._await_engagement(frame, now)
+                                continue
+                            self._engage(frame)
                         self._process(frame)
                     if done:
                         ended = ("duration", f"{cfg.duration_s:g} s of plant time flown")
@@ -770,6 +840,9 @@ class Loop:
             failsafe_events=self.failsafe.entries,
             link=self.link.counters.rejections(),
         )
+        summary["failsafe_exits"] = self.failsafe.exits
+        summary["plant_restarts"] = self.plant_restarts
+        summary["engagements"] = self.engagements
         summary["ended"] = ended
         summary["reason"] = reason
         return summary

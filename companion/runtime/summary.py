@@ -219,6 +219,11 @@ def format_table(summary: dict[str, Any]) -> str:
     lines.append(
         f"(model match measured after the first {summary.get('model_match_after_s', 0):.0f} s)"
     )
+    if summary.get("plant_restarts"):
+        lines.append(
+            f"plant restarts {summary['plant_restarts']}, engagements {summary.get('engagements')}"
+            f" (each from t = 0 of the trajectory), failsafe exits {summary.get('failsafe_exits')}"
+        )
     if summary.get("ended"):
         lines.append(f"ended: {summary['ended']} ({summary.get('reason', '')})")
     return "\n".join(lines)
