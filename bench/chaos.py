@@ -13,6 +13,11 @@ telemetry) flies the bundled plant (``ffb-sitl`` child, real time) for
 * a foreign sender (``bench/bench_flood.py``) floods the companion's own UDP port
   with ``--flood-multiple`` x 750 datagrams/s of foreign and junk MAVLink.
 
+With ``--realtime-priority N`` the companion's loop thread and the plant's main thread
+run under ``SCHED_FIFO`` at N, the recorder at N - 10 (as a flight computer would run
+them); the hog and the flood keep the normal scheduler, so they still compete for the
+cores, and the companion's telemetry (Zenoh) threads keep it too.
+
 A flight ends as link lost only after 60 s without any state (a restarted plant
 can take long to start on a loaded machine); it still prints its figures.
 It prints every minute of plant time the companion's memory (RSS after
@@ -27,6 +32,7 @@ non-finite value. Every process started here is stopped by its PID at the end
 
     python bench/chaos.py                      # 30 minutes, the default faults
     python bench/chaos.py --minutes 2 --restart-every-s 50 --stall-every-s 40
+    python bench/chaos.py --realtime-priority 20   # loop and plant under SCHED_FIFO
 """
 
 from __future__ import annotations
@@ -55,6 +61,7 @@ from companion.runtime.controller import build_law  # noqa: E402
 from companion.runtime.link import MavlinkLink  # noqa: E402
 from companion.runtime.loop import Loop, result_of  # noqa: E402
 from companion.runtime.plant_process import PlantOptions, PlantProcess, free_udp_port  # noqa: E402
+from companion.runtime.realtime import apply_realtime_priority, current_policy  # noqa: E402
 from companion.telemetry import foxglove_scene, schema  # noqa: E402
 from companion.telemetry.bus import TelemetryBus  # noqa: E402
 from companion.telemetry.config import TelemetryConfig  # noqa: E402
@@ -143,6 +150,7 @@ class Faults(threading.Thread):
                 self.plant.start()  # a new ffb-sitl on the same port
                 if self.plant.proc is not None:
                     self.probe.plant_pid = self.plant.proc.pid
+                    plant_priority(a.realtime_priority, self.plant.proc.pid)
                 next_restart = now + a.restart_every_s
             if now >= next_stall and now + a.stall_s < end:
                 t_stop = time.time()
@@ -152,6 +160,21 @@ class Faults(threading.Thread):
                 self.stalls.append((t_stop, time.time()))
                 next_stall = now + a.stall_every_s
             self.done.wait(0.1)
+
+
+def plant_priority(priority: int | None, pid: int) -> None:
+    """``--realtime-priority``: the plant's main thread (its physics loop) under ``SCHED_FIFO``."""
+    if priority is not None:
+        apply_realtime_priority(priority, pid)
+
+
+def recorder_priority(priority: int | None):
+    """``--realtime-priority N``: the recorder process (every thread, Zenoh's included) under
+    ``SCHED_FIFO`` at ``max(1, N - 10)``, below the loop and the plant (a ``preexec_fn``)."""
+    if priority is None:
+        return None
+    below = max(1, priority - 10)
+    return lambda: os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(below))
 
 
 def recorded_messages(path: Path, vehicle: str) -> dict[str, list[tuple[int, int]]]:
@@ -210,6 +233,15 @@ def main(argv: list[str] | None = None) -> int:
         "--flood-multiple", type=float, default=2.0, help="flood x 750 datagrams/s (2; 0: none)"
     )
     p.add_argument("--no-hog", action="store_true", help="no CPU hog")
+    p.add_argument(
+        "--realtime-priority",
+        type=int,
+        default=None,
+        metavar="N",
+        help="SCHED_FIFO priority N for the companion's loop thread and the plant's main thread, "
+        "N - 10 for the recorder (the hog and the flood keep the normal scheduler); needs root "
+        "or CAP_SYS_NICE",
+    )
     p.add_argument("--keep", metavar="DIR", default=None, help="keep the recording in DIR")
     args = p.parse_args(argv)
     if not 1.0 <= args.minutes <= 24 * 60:
@@ -224,7 +256,9 @@ def main(argv: list[str] | None = None) -> int:
         f"chaos: {args.vehicle}, {args.minutes:g} min real time; loss {args.loss:g}, plant "
         f"restart every {args.restart_every_s:g} s, recorder stalled {args.stall_s:g} s every "
         f"{args.stall_every_s:g} s, flood {args.flood_multiple:g} x 750/s, CPU hog "
-        f"{'off' if args.no_hog else 'on'}; load average {load[0]:.2f} on {os.cpu_count()} cores"
+        f"{'off' if args.no_hog else 'on'}; load average {load[0]:.2f} {load[1]:.2f} "
+        f"{load[2]:.2f} on {os.cpu_count()} cores; scheduling "
+        + (f"SCHED_FIFO {args.realtime_priority}" if args.realtime_priority else "normal")
     )
     tel_port = free_tcp_port()
     bus = TelemetryBus(vid, TelemetryConfig.loopback(tel_port, listen=True))
@@ -252,6 +286,7 @@ def main(argv: list[str] | None = None) -> int:
             stderr=subprocess.DEVNULL,
             text=True,
             start_new_session=True,
+            preexec_fn=recorder_priority(args.realtime_priority),
         )
         first = procs["recorder"].stdout.readline() if procs["recorder"].stdout else ""
         if "recording" not in first:
@@ -285,6 +320,7 @@ def main(argv: list[str] | None = None) -> int:
         link.send_actuators = checked_send  # type: ignore[method-assign]
         plant.start()
         assert plant.proc is not None
+        plant_priority(args.realtime_priority, plant.proc.pid)
         every = [60.0 * k for k in range(1, int(args.minutes) + 1)]
         marks = sorted({*every, 300.0, duration - 300.0} - {duration}) + [duration - 0.5]
         probe = SoakProbe(bus, plant.proc.pid, [m for m in marks if 0 < m <= duration])
@@ -294,7 +330,10 @@ def main(argv: list[str] | None = None) -> int:
         )
         loop = Loop(cfg, link, law, traj, telemetry=probe, stop_event=stop)
         faults = Faults(args, loop, plant, procs["recorder"], probe, flood_port)
-        faults.start()
+        faults.start()  # before the loop thread's priority: the faults' children keep the normal one
+        if args.realtime_priority is not None:
+            apply_realtime_priority(args.realtime_priority)  # this (the loop's) thread only
+            print(f"companion loop thread: {current_policy()}")
         t_start = time.monotonic()
         try:
             res = loop.run()
@@ -321,7 +360,7 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"\nflew {res.summary['loop']['steps']} steps in {wall_s:.0f} s; ended "
         f"{res.summary['ended']} ({res.summary['reason']}); load average now "
-        f"{os.getloadavg()[0]:.2f}"
+        + " ".join(f"{v:.2f}" for v in os.getloadavg())
     )
     if faults.error is not None:
         print(f"the fault thread failed: {faults.error!r}")
