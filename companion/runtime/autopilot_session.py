@@ -267,6 +267,9 @@ class AutopilotSession(EventQueue):
     def _reboot(self, now: float, why: str) -> None:
         self.reboots += 1
         self._last_boot_ms = None
+        # a rebooted vehicle boots disarmed: not engaged until its HEARTBEAT says otherwise
+        # (the loop re-engages a restarted vehicle only once it is armed and in its mode)
+        self.armed = False
         self.say("vehicle_reboot", f"vehicle rebooted ({why})", logging.WARNING)
         self.request_streams(now, "vehicle rebooted")
 
