@@ -30,6 +30,7 @@ from companion.telemetry import config as tel_config
 from companion.telemetry.bus import TelemetryBus
 from companion.trajectories import (
     SquareWaves,
+    TakeOff,
     WaypointFileError,
     default_trajectory_name,
     make_trajectory,
@@ -175,6 +176,15 @@ def add_trajectory_arguments(p: argparse.ArgumentParser) -> None:
         "trajectory (default 2)",
     )
     p.add_argument(
+        "--takeoff",
+        type=positive_float,
+        default=None,
+        metavar="S",
+        help="tri-rotor on the ground (an autopilot's vehicle): a smooth take-off of S seconds "
+        "from z 0 below the trajectory's start onto it, before the trajectory's own clock starts "
+        "(the reference has no step; --duration counts the take-off)",
+    )
+    p.add_argument(
         "--interpolation",
         choices=("linear", "minsnap"),
         default="linear",
@@ -204,6 +214,9 @@ def trajectory_from_args(args: argparse.Namespace, name: str | None = None):
     traj = make_trajectory(
         name, args.vehicle, square=square, interpolation=getattr(args, "interpolation", "linear")
     )
+    takeoff = getattr(args, "takeoff", None)
+    if takeoff is not None:
+        traj = TakeOff(traj, takeoff)
     if getattr(args, "preview", False):
         traj = preview_of(traj, args)
     return traj

@@ -35,7 +35,6 @@ function of ``t``.
 from __future__ import annotations
 
 import logging
-import math
 
 import numpy as np
 
@@ -46,6 +45,7 @@ from companion.design.preview import (
     foh_matrices,
     stable_inverse,
 )
+from companion.trajectories.blend import blend_derivatives
 from companion.trajectories.template import Step, Trajectory
 from companion.vehicles.design_file import SavedDesign
 from companion.vehicles.profile import VehicleProfile, load_profile
@@ -114,16 +114,7 @@ class PreviewReference:
         d = self.trajectory.derivatives(t, self._order)
         if t >= self.startup_s:
             return d
-        r0 = self.trajectory.reference(0.0)
-        sig = smooth_step(max(t, 0.0) / self.startup_s, self._order)
-        dev = d.copy()
-        dev[0] = d[0] - r0
-        out = np.zeros_like(d)
-        for k in range(self._order + 1):
-            for j in range(k + 1):
-                out[k] += math.comb(k, j) * sig[j] / self.startup_s**j * dev[k - j]
-        out[0] += r0
-        return out
+        return blend_derivatives(d, self.trajectory.reference(0.0), t, self.startup_s)
 
     def _step(self, x, w0, w1, mats) -> np.ndarray:
         Phi, G0, G1 = mats
@@ -169,21 +160,6 @@ class PreviewReference:
     def steps(self, duration: float) -> list[Step]:
         """The trajectory's steps (none: a trajectory with steps is refused)."""
         return self.trajectory.steps(duration)
-
-
-def smooth_step(tau: float, order: int) -> np.ndarray:
-    """``sigma(tau) = 35 tau^4 - 84 tau^5 + 70 tau^6 - 20 tau^7`` on [0, 1] and its derivatives to ``order``.
-
-    1 for ``tau >= 1`` (derivatives 0); derivatives 1 to 3 vanish at both ends.
-    """
-    out = np.zeros(order + 1)
-    if tau >= 1.0:
-        out[0] = 1.0
-        return out
-    poly = np.polynomial.Polynomial([0, 0, 0, 0, 35.0, -84.0, 70.0, -20.0])
-    for k in range(order + 1):
-        out[k] = poly.deriv(k)(tau) if k else poly(tau)
-    return out
 
 
 def make_preview(

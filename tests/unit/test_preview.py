@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 
 from companion.design.preview import PreviewError, foh_matrices, stable_inverse
-from companion.runtime.preview import PreviewReference, make_preview, smooth_step
+from companion.runtime.preview import PreviewReference, make_preview
 from companion.trajectories import Helix, Hold, SquareWaves
+from companion.trajectories.blend import smooth_step
 from companion.trajectories.waypoints import Waypoints
 
 
