@@ -35,16 +35,20 @@ from tests.utils.firmware import arducopter_dir  # noqa: E402
 FLIGHTS = {
     "trainer-ffb": ("quadrotor", ["--mode", "ffb"]),
     "trainer-fb": ("quadrotor", ["--mode", "fb"]),
-    "helix": ("trirotor", ["--trajectory", "helix"]),
+    "helix": ("trirotor", ["--trajectory", "helix", "--takeoff", "4"]),
 }
 
 
-def fly(flight: str, seconds: float) -> None:
+def fly(flight: str, seconds: float, params: list[str]) -> None:
     vehicle, options = FLIGHTS[flight]
     tmp = Path(tempfile.mkdtemp(prefix="bench_ardupilot_flight_"))
     physics = JsonPhysics(PlantConfig(vehicle=vehicle), SensorConfig(home=JSON_HOME))
+    extra = tmp / "extra.parm"
+    extra.write_text("".join(f"{p.replace('=', ' ')}\n" for p in params))
     t0 = time.monotonic()
-    with json_physics_rig(tmp, physics, vehicle, need_position=vehicle == "trirotor") as gcs:
+    with json_physics_rig(
+        tmp, physics, vehicle, need_position=vehicle == "trirotor", defaults=[extra]
+    ) as gcs:
         print(f"ArduCopter armed and ready after {time.monotonic() - t0:.1f} s")
         cmd = [
             sys.executable, "-m", "companion.cli", "companion",
@@ -64,11 +68,14 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--flight", choices=tuple(FLIGHTS), default="trainer-ffb")
     p.add_argument("--seconds", type=float, default=8.0, help="flight length, plant s")
+    p.add_argument(
+        "--param", action="append", default=[], help="NAME=VALUE, an ArduPilot parameter more"
+    )
     args = p.parse_args()
     if arducopter_dir() is None:
         print("set FFB_FIRMWARE_DIR to the folder holding arducopter-sitl/")
         return
-    fly(args.flight, args.seconds)
+    fly(args.flight, args.seconds, args.param)
 
 
 if __name__ == "__main__":

@@ -263,17 +263,23 @@ def json_physics_rig(
     gcs_port: int = 14753,
     instance: int = 2,
     need_position: bool = False,
+    defaults: Sequence[Path] = (),
 ) -> Iterator[GroundLink]:
     """ArduCopter (``--model JSON``, ``-I instance``) on ``physics`` (a
     :class:`sitl_plant.backends.ardupilot_json.JsonPhysics`, served in a thread on
     127.0.0.1:9002 + 10 instance) with ``vehicle``'s exported script and ``.parm``; serial0
     to ``companion_port``, serial1 to the yielded ground link, which has armed it (and, with
-    ``need_position``, seen LOCAL_POSITION_NED). ArduCopter is stopped before the physics."""
+    ``need_position``, seen LOCAL_POSITION_NED); ``defaults``: more parameter files after the
+    exported ``.parm``. ArduCopter is stopped before the physics."""
     from companion.cli import main as ffb
     from sitl_plant.backends.ardupilot_json import JsonPhysicsServer, JsonServerConfig, json_port
 
     out = workdir / "export"
-    if ffb(["export", "ardupilot-lua", "--vehicle", vehicle, "--out", f"{out}/"]) != 0:
+    # the companion is on serial0 here: its MAVLink 2 and 921600 baud go there (at serial0's
+    # default 115200 ArduPilot's bandwidth budget held ATTITUDE + LOCAL_POSITION_NED to
+    # about 130 Hz each of the 250 asked and starved the HEARTBEAT for seconds)
+    argv = ["export", "ardupilot-lua", "--vehicle", vehicle, "--serial-port", "0"]
+    if ffb([*argv, "--out", f"{out}/"]) != 0:
         raise RuntimeError("ffb export ardupilot-lua failed")
     server = JsonPhysicsServer(physics, JsonServerConfig(port=json_port(9002, instance)))
     thread = threading.Thread(target=server.run, daemon=True)
@@ -284,7 +290,7 @@ def json_physics_rig(
         companion_port,
         instance=instance,
         model="JSON:127.0.0.1",
-        defaults=[out / "ffb_actuators.parm"],
+        defaults=[out / "ffb_actuators.parm", *defaults],
         scripts=[out / "ffb_actuators.lua"],
         serial1_port=gcs_port,
         home=(*JSON_HOME, 0.0),
