@@ -89,9 +89,11 @@ def raw_message(msg, system: int = 1, component: int = 191, garbage: bytes = b"\
     return crc + header + payload + garbage * (255 - n) + crc
 
 
-def sact(controls, target=1, group=0, component=0):
+def sact(controls, target=1, group=0, component=0, time_usec=123_000):
     values = list(controls) + [0.0] * (8 - len(controls))
-    return D.MAVLink_set_actuator_control_target_message(123_000, group, target, component, values)
+    return D.MAVLink_set_actuator_control_target_message(
+        time_usec, group, target, component, values
+    )
 
 
 class Script:
@@ -342,6 +344,29 @@ def test_counters_are_reported_every_second_as_named_values():
         "ffb_qage": 0,  # the stub's queue stamps each message with the time it is read
     }
     assert "ffb: rejected 1 (last: source 9/191)" in s.texts()  # once, with the report
+
+
+def test_the_age_of_the_written_commands_is_reported_in_the_autopilot_s_clock():
+    """ffb_lagm / ffb_lagx: millis() at the write minus the command's time_usec (the state's
+    time_boot_ms echoed), mean and largest since the last report; stamps of another clock
+    (0, ahead, more than 1 s old) are not counted."""
+    s = Script()
+    s.g.now_ms = 10_000
+    s.step()  # the first update schedules the first report (1000 ms later)
+    start = int(s.g.now_ms)
+    lags = [4, 9, 14]
+    for lag in lags:
+        s.feed(raw_message(sact([0.1] * 4, time_usec=(int(s.g.now_ms) + 2 - lag) * 1000)))
+        s.step()  # the update runs 2 ms later: written at now_ms
+    for bad in (0, (int(s.g.now_ms) + 50) * 1000, (int(s.g.now_ms) - 5000) * 1000):
+        s.feed(raw_message(sact([0.1] * 4, time_usec=bad)))
+        s.step()
+    while int(s.g.now_ms) < start + 1000:
+        s.step()
+    report = {n: v for n, v, _ in s.named()}
+    assert report["ffb_app"] == 6
+    assert report["ffb_lagm"] == pytest.approx(9.0)
+    assert report["ffb_lagx"] == pytest.approx(14.0)
 
 
 def test_the_queue_holds_ten_and_an_update_that_finds_it_full_is_counted():
