@@ -17,6 +17,7 @@ ardupilot_lua``) on serial0 takes its state from ArduCopter's EKF.
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import tempfile
@@ -53,15 +54,46 @@ def fly(flight: str, seconds: float, params: list[str]) -> None:
         cmd = [
             sys.executable, "-m", "companion.cli", "companion",
             "--profile", "autopilot", "--output", "ardupilot_lua", "--vehicle", vehicle,
-            "--mavlink", "udpin:127.0.0.1:14752", "--duration", f"{seconds:g}", *options,
+            "--mavlink", "udpin:127.0.0.1:14752", "--duration", f"{seconds:g}", "--no-telemetry",
+            *options,
         ]  # fmt: skip
-        run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=seconds + 120)
-        print(run.stdout)
-        for line in run.stderr.splitlines():
+        flew_from = time.monotonic()
+        out, err = tmp / "companion.out", tmp / "companion.err"
+        with out.open("w") as fo, err.open("w") as fe:
+            proc = subprocess.Popen(cmd, cwd=ROOT, stdout=fo, stderr=fe, text=True)
+            try:  # the ground link keeps receiving (the script's reports) while it flies
+                gcs.pump(seconds + 120.0, lambda: proc.poll() is not None)
+            finally:
+                if proc.poll() is None:
+                    proc.kill()
+                proc.wait(10)
+        print(out.read_text())
+        for line in err.read_text().splitlines():
             if "WARNING" in line or "ERROR" in line:
                 print(line)
         print("ArduCopter says:", [t for _, t in gcs.texts[-6:]])
+        print_script_reports(gcs, flew_from)
     print(physics.counters)
+    print(f"load average (1, 5, 15 min) at the end: {os.getloadavg()}")
+
+
+def print_script_reports(gcs, since: float) -> None:
+    """The script's per-second reports during the flight: update rate, and the age of the
+    commands it wrote (ffb_lagm mean, ffb_lagx largest; ms of ArduPilot's clock)."""
+    named: dict[str, list[float]] = {}
+    for t, m in gcs.seen.get("NAMED_VALUE_FLOAT", []):
+        if t >= since:
+            named.setdefault(m.name, []).append(float(m.value))
+    upd = named.get("ffb_upd", [])
+    rates = [b - a for a, b in zip(upd, upd[1:])]
+    print(f"script updates per report (1 s of ArduPilot's clock): {rates}")
+    lagm, lagx = named.get("ffb_lagm", []), named.get("ffb_lagx", [])
+    if lagm:
+        print(
+            "age of the written commands (state time_boot_ms to the write), ms of ArduPilot's "
+            f"clock: per-second means {[round(v, 1) for v in lagm]}, largest {max(lagx):.0f} "
+            f"(per second {[round(v) for v in lagx]})"
+        )
 
 
 def main() -> None:

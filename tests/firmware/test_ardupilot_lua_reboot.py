@@ -10,13 +10,10 @@ ground station here that reads the script's counters. After 8 s ArduCopter is ki
 
 from __future__ import annotations
 
-import os
-import signal
-import subprocess
 import time
 
 from companion.cli import main
-from tests.utils.arducopter import ArduCopterSitl, GroundLink, companion_process
+from tests.utils.arducopter import ArduCopterSitl, GroundLink, companion_process, stop_companion
 from tests.utils.firmware import needs_arducopter
 
 pytestmark = needs_arducopter
@@ -83,12 +80,6 @@ def test_a_restarted_arducopter_is_detected_and_the_companion_resumes(tmp_path):
         got = after[after.index("streams at ATTITUDE") :].split()[3]
         assert float(got) >= 200.0, after
     finally:
-        if companion is not None and companion.poll() is None:
-            os.killpg(companion.pid, signal.SIGTERM)
-            try:
-                companion.wait(10)
-            except subprocess.TimeoutExpired:  # pragma: no cover
-                os.killpg(companion.pid, signal.SIGKILL)
-                companion.wait(10)
+        stop_companion(companion)
         sitl.kill()
         gcs.close()

@@ -152,6 +152,18 @@ def companion_process(log: Path, port: int, *options: str) -> subprocess.Popen[b
     )  # fmt: skip
 
 
+def stop_companion(proc: subprocess.Popen[bytes] | None) -> None:
+    """SIGTERM a :func:`companion_process`'s group, SIGKILL after 10 s; nothing if it ended."""
+    if proc is None or proc.poll() is not None:
+        return
+    os.killpg(proc.pid, signal.SIGTERM)
+    try:
+        proc.wait(10)
+    except subprocess.TimeoutExpired:  # pragma: no cover
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+
+
 class GroundLink:
     """A ``udpin`` MAVLink endpoint on 127.0.0.1:``port`` speaking as ``system``/``component``.
 
@@ -171,6 +183,8 @@ class GroundLink:
         self._last_hb = 0.0
         self.target_system = 1
         self.target_component = 1
+        #: the ArduCopter a rig started behind this link (to restart it), or None
+        self.sitl: ArduCopterSitl | None = None
 
     def close(self) -> None:
         self.conn.close()
@@ -231,6 +245,16 @@ class GroundLink:
             M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0, 21196.0 if force else 0.0
         )
 
+    def arm_when_ready(self, seconds: float) -> bool:
+        """Ask to arm every 2 s (ArduCopter refuses until its pre-arm checks pass) until
+        ACCEPTED or ``seconds`` ran out; whether it was armed."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            if self.arm(True) == M.MAV_RESULT_ACCEPTED:
+                return True
+            self.pump(min(2.0, max(end - time.monotonic(), 0.0)))
+        return False
+
     def param(self, name: str, seconds: float = 2.0) -> float | None:
         """PARAM_VALUE of ``name`` (PARAM_REQUEST_READ), or None."""
         self.conn.mav.param_request_read_send(
@@ -249,6 +273,9 @@ class GroundLink:
         now = time.monotonic()
         return sum(1 for t, _ in self.seen.get(mtype, []) if t >= now - window_s) / window_s
 
+
+#: Wall seconds a rig waits from ArduCopter's start for it to arm.
+ARM_WAIT_S = 150.0
 
 #: The home both ArduCopter and the JSON physics' sensor model use (lat deg, lon deg, alt m).
 JSON_HOME = (47.397742, 8.545594, 488.0)
@@ -295,18 +322,16 @@ def json_physics_rig(
         serial1_port=gcs_port,
         home=(*JSON_HOME, 0.0),
     )
+    gcs.sitl = sitl
     sitl.start()
     try:
         t0 = time.monotonic()
         if not gcs.wait_text("ffb: actuator script running", 40.0):
             raise RuntimeError(f"the script did not start: {gcs.texts}")
         gcs.set_interval(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10.0)
-        arm = None
-        while time.monotonic() - t0 < 90.0 and arm != M.MAV_RESULT_ACCEPTED:
-            arm = gcs.arm(True)
-            if arm != M.MAV_RESULT_ACCEPTED:
-                gcs.pump(2.0)
-        if arm != M.MAV_RESULT_ACCEPTED:
+        # ArduCopter passes its pre-arm checks about 20 s of its own time after boot; on a
+        # loaded machine its clock runs at a fraction of real time (0.25x seen at load 24)
+        if not gcs.arm_when_ready(ARM_WAIT_S - (time.monotonic() - t0)):
             raise RuntimeError(f"not armed: {[t for _, t in gcs.texts[-5:]]}")
         if need_position and not gcs.pump(
             90.0, lambda: len(gcs.seen.get("LOCAL_POSITION_NED", [])) >= 5
