@@ -8,7 +8,8 @@ log and telemetry. It
 * requests the state streams (``MAV_CMD_SET_MESSAGE_INTERVAL`` at the loop rate)
   when the vehicle's first HEARTBEAT arrives, and again when they stall (rate
   below half the request for a whole second) or the vehicle reboots (HEARTBEAT
-  back after :data:`REBOOT_SILENCE_S` of silence, or ``time_boot_ms`` going back);
+  back after :data:`REBOOT_SILENCE_S` of silence with no streamed message in the last
+  :data:`STREAMING_S`, or ``time_boot_ms`` going back);
 * reports, once per request, the rates it *got* (:data:`RATE_REPORT_AFTER_S` after the
   request, measured over :data:`RATE_WINDOW_S`), a warning naming each stream below
   :data:`RATE_SHORT_FRACTION` of the request; a required stream that does not come at
@@ -50,6 +51,10 @@ _M = mavutil.mavlink
 
 #: HEARTBEAT silence (s) after which the next HEARTBEAT counts as a rebooted vehicle.
 REBOOT_SILENCE_S = 3.0
+#: A streamed message this recent (s) when a HEARTBEAT ends a silence: the vehicle kept
+#: running (a simulator slower than real time sends its 1 Hz HEARTBEAT seconds of wall
+#: time apart), not a reboot; a rebooted vehicle sends nothing until it is asked again.
+STREAMING_S = 1.0
 #: ``time_boot_ms`` going back by more than this (ms) is a reboot.
 REBOOT_BACKSTEP_MS = 1000
 #: Window (s) over which stream rates are measured.
@@ -136,6 +141,7 @@ class AutopilotSession(EventQueue):
         self.monitors = {name: StreamMonitor() for name in self.streams}
         self._last_hb: float | None = None
         self._last_boot_ms: int | None = None
+        self._last_stream_at: float | None = None  # monotonic s of the newest streamed message
         self._requested_at = -math.inf
         self._stall_wait = STALL_REREQUEST_S
         self._events: list[LinkEvent] = []
@@ -221,6 +227,7 @@ class AutopilotSession(EventQueue):
             self._version(msg)
         elif mtype in self.monitors:
             self.monitors[mtype].arrived(now)
+            self._last_stream_at = now
             boot_ms = int(msg.time_boot_ms)
             last = self._last_boot_ms
             self._last_boot_ms = boot_ms
@@ -247,7 +254,8 @@ class AutopilotSession(EventQueue):
             self.armed = armed
             self.request_streams(now, "first HEARTBEAT")
             return
-        if gap > REBOOT_SILENCE_S:
+        streaming = self._last_stream_at is not None and now - self._last_stream_at <= STREAMING_S
+        if gap > REBOOT_SILENCE_S and not streaming:
             self._reboot(now, f"HEARTBEAT back after {gap:.1f} s of silence")
         if armed != self.armed:
             self.armed = armed

@@ -119,6 +119,22 @@ def test_streams_are_requested_on_the_first_heartbeat_only_then_again_on_reboot(
     assert kinds.count("vehicle_reboot") == 2 and kinds.count("streams_requested") == 3
 
 
+def test_a_heartbeat_seconds_apart_while_the_streams_flow_is_no_reboot():
+    """A simulator slower than real time sends its 1 Hz HEARTBEAT seconds of wall time apart
+    while its streams keep coming (ArduCopter SITL at 0.2x: 5-7 s): not a reboot."""
+    sent = Sent()
+    s = AutopilotSession(sent, 250.0)
+    s.on_message(_hb(), 0.0)
+    for k in range(1, 201):  # 5 s at 40 Hz of wall time, the vehicle's clock moving on
+        s.on_message(_att(1000 + 5 * k), k / 40)
+    s.on_message(_hb(), 5.0)
+    assert s.reboots == 0 and len(sent) == 3
+    for k in range(1, 41):  # the streams stop, then a HEARTBEAT after the silence: rebooted
+        s.on_message(_att(2000 + 5 * k), 5.0 + k / 40)
+    s.on_message(_hb(), 9.5)
+    assert s.reboots == 1 and len(sent) == 6
+
+
 def test_a_stall_below_half_the_rate_for_a_second_re_requests():
     sent = Sent()
     s = AutopilotSession(sent, 100.0, streams=("ATTITUDE",))
