@@ -2,13 +2,15 @@
 ArduCopter's JSON physics; the companion SIGKILLed mid-flight, the release measured at the physics.
 
 The plant (:class:`JsonPhysicsServer` in a thread, instance 2: 127.0.0.1:9022) records the
-PWM of every servo packet with its wall time. ArduCopter (``--model JSON``, ``-I 2``,
+PWM of every servo packet with its wall and physics time. ArduCopter (``--model JSON``, ``-I 2``,
 speedup 1) runs the exported tri-rotor script and ``.parm``; its serial0 goes to the
 companion (``udpin:127.0.0.1:14752``), its serial1 to a ground station here
 (127.0.0.1:14753), which arms it and waits for LOCAL_POSITION_NED (ArduCopter sends it
 once its EKF uses GPS). Then ``ffb companion --profile autopilot --output ardupilot_lua
 --vehicle trirotor --trajectory helix`` runs with ArduCopter's EKF as its state, and is
-SIGKILLed once its commands have reached the physics for 2 s.
+SIGKILLed once its commands have reached the physics for 2 s of ArduPilot's clock; the
+release is measured in that clock too (the physics time: the wall's at real time, slower
+on a loaded machine).
 """
 
 from __future__ import annotations
@@ -35,17 +37,24 @@ CENTRED = (1500, 1500, 1500)  # the servos' release PWM (centre of 1000..2000)
 
 
 class RecordingPhysics(JsonPhysics):
-    """The JSON physics, keeping (wall time, PWM of channels 1..6) of every servo packet."""
+    """The JSON physics, keeping (wall time, PWM of channels 1..6) of every servo packet, and
+    in :attr:`clock` its physics time (s, ArduPilot's clock) at each."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
         self.seen: list[tuple[float, tuple[int, ...]]] = []
+        self.clock: list[float] = []
 
     def handle(self, data: bytes) -> bytes | None:
         reply = super().handle(data)
         if self.last_pwm is not None:
             self.seen.append((time.monotonic(), tuple(self.last_pwm[:6])))
+            self.clock.append(self.time_s)
         return reply
+
+    def at(self, wall: float) -> int:
+        """Index of the first packet at or after wall time ``wall``."""
+        return next(i for i, (t, _) in enumerate(self.seen) if t >= wall)
 
 
 @pytest.fixture(scope="module")
@@ -63,18 +72,19 @@ def flight(tmp_path_factory):
             started = time.monotonic()
 
             def driven_for(seconds: float) -> bool:
-                """The companion's servo commands (not 0, not the release) at the physics that long."""
+                """The companion's servo commands (not 0, not the release) at the physics that
+                long, in ArduPilot's clock (the physics time)."""
                 first = next(
                     (
-                        t
-                        for t, p in physics.seen
+                        c
+                        for (t, p), c in zip(physics.seen, physics.clock)
                         if t > started and p[3:6] not in ((0, 0, 0), CENTRED)
                     ),
                     None,
                 )
-                return first is not None and time.monotonic() - first >= seconds
+                return first is not None and physics.time_s - first >= seconds
 
-            assert gcs.pump(60.0, lambda: driven_for(2.0) or companion.poll() is not None)
+            assert gcs.pump(120.0, lambda: driven_for(2.0) or companion.poll() is not None)
             assert companion.poll() is None, log.read_text()[-3000:]
             killed_at = time.monotonic()
             os.killpg(companion.pid, signal.SIGKILL)
@@ -88,30 +98,39 @@ def flight(tmp_path_factory):
 
 
 def test_the_companion_s_commands_reached_the_physics_through_the_script(flight):
-    seen = flight["physics"].seen
-    killed = flight["killed_at"]
-    driven = [p for t, p in seen if killed - 1.0 <= t < killed]
+    physics = flight["physics"]
+    seen, clock = physics.seen, physics.clock
+    k = physics.at(flight["killed_at"])
+    # the last second of ArduPilot's clock before the kill (on a loaded machine that clock
+    # runs slower than the wall's: counted in it, a second holds its 1200 frames)
+    driven = [p for (_, p), c in zip(seen[:k], clock[:k]) if c >= clock[k] - 1.0]
     assert len(driven) > 500  # about 1200 frames per second
     assert all(p[3:6] != (0, 0, 0) for p in driven)
     assert len({p for p in driven}) > 20  # commands changing with the trajectory
 
 
 def test_sigkill_releases_the_outputs_at_the_physics_within_the_timeout(flight):
-    """Measured from the SIGKILL (the companion's last command left before it): the motors
-    go back to ArduPilot when the timed write runs out, the servos are centred by the
-    script's first update past the timeout."""
-    seen = flight["physics"].seen
+    """Measured from the SIGKILL (the companion's last command left before it) in ArduPilot's
+    clock, the one its timeout counts in (the physics time of the packets; the same as the
+    wall's at real time, slower on a loaded machine): the motors go back to ArduPilot when
+    the timed write runs out, the servos are centred by the script's first update past the
+    timeout."""
+    physics = flight["physics"]
+    seen, clock = physics.seen, physics.clock
     killed = flight["killed_at"]
-    at_kill = next(p for t, p in reversed(seen) if t < killed)
-    servos = next(t for t, p in seen if t >= killed and p[3:6] == CENTRED)
+    k = physics.at(killed)
+    at_kill = seen[k - 1][1]
+    servos = next(i for i in range(k, len(seen)) if seen[i][1][3:6] == CENTRED)
     # after the kill no new command comes (one may still be applied within a script period)
-    steady = next(p for t, p in seen if t >= killed + 0.010)
-    motors = next(t for t, p in seen if t >= killed + 0.010 and p[0:3] != steady[0:3])
-    servos_ms, motors_ms = 1e3 * (servos - killed), 1e3 * (motors - killed)
+    k10 = next(i for i in range(k, len(seen)) if clock[i] >= clock[k] + 0.010)
+    steady = seen[k10][1]
+    motors = next(i for i in range(k10, len(seen)) if seen[i][1][0:3] != steady[0:3])
+    servos_ms, motors_ms = 1e3 * (clock[servos] - clock[k]), 1e3 * (clock[motors] - clock[k])
     print(
         f"after the SIGKILL: motors back with ArduPilot at the physics in {motors_ms:.1f} ms "
-        f"(PWM {at_kill[0:3]} -> {next(p for t, p in seen if t >= motors)[0:3]}), servos "
-        f"centred in {servos_ms:.1f} ms"
+        f"of ArduPilot's clock ({1e3 * (seen[motors][0] - killed):.1f} ms wall; PWM "
+        f"{at_kill[0:3]} -> {seen[motors][1][0:3]}), servos centred in {servos_ms:.1f} ms "
+        f"({1e3 * (seen[servos][0] - killed):.1f} ms wall)"
     )
     script_period_ms, loop_ms, frame_ms = 5.3, 2.5, 1.0  # ~190 updates/s, 400 Hz, 1200 Hz
     slack_ms = 5.0  # a loaded 2-core machine
