@@ -10,12 +10,15 @@ authenticated first (before the sender filter); a signing rejection is a
 ``REJECTED`` event whose reason starts with
 :data:`mavlink_defs.signing.REJECT_PREFIX`.
 
-Who may talk: only the companion's system/component is listened to.
-Actuator commands from anyone else, or SET_ACTUATOR_CONTROL_TARGET aimed at
-another system, are ``REJECTED`` (``FFB_PLANT_STATUS.commands_rejected``); any
-other message from anyone else, or aimed at another system (a ``target_system``
-field that is neither 0 nor the plant's, e.g. COMMAND_LONG), is ``IGNORED``
-(counted locally, it does not tell the plant where the companion is).
+Who may talk: actuator commands only from the companion's system/component;
+from anyone else, or SET_ACTUATOR_CONTROL_TARGET aimed at another system, they
+are ``REJECTED`` (``FFB_PLANT_STATUS.commands_rejected``). Any other message
+aimed at another system (a ``target_system`` field that is neither 0 nor the
+plant's, e.g. COMMAND_LONG) is ``IGNORED``; from anyone but the companion it is
+``IGNORED`` too (counted locally, it does not tell the plant where the companion
+is), unless :attr:`RxPolicy.ground_stations` is set (an emulated autopilot):
+then it is a :class:`PeerMessage` with ``companion`` False, which a ground
+station's HEARTBEAT, stream requests and arming commands are.
 
 Send path: :func:`state_frame` builds the three messages of a state frame
 (ATTITUDE, LOCAL_POSITION_NED, FFB_ACTUATOR_STATE) from the paper-frame state,
@@ -53,6 +56,8 @@ class RxPolicy:
         lockstep: lockstep mode (a command must echo the awaited state's stamp).
         companion_system, companion_component: the only accepted command source.
         plant_system: the plant's system id (SET_ACTUATOR_CONTROL_TARGET.target_system).
+        ground_stations: non-command messages from other systems are
+            :class:`PeerMessage` (``companion`` False) instead of ``IGNORED``.
     """
 
     norm_min: tuple[float, ...]
@@ -61,6 +66,7 @@ class RxPolicy:
     companion_system: int = 1
     companion_component: int = 191
     plant_system: int = 1
+    ground_stations: bool = False
 
     def is_companion(self, system: int, component: int) -> bool:
         """Whether a message from ``system``/``component`` comes from the companion."""
@@ -93,13 +99,15 @@ class Command(NamedTuple):
 
 @dataclass(frozen=True)
 class PeerMessage:
-    """A well-formed non-command message from the companion (e.g. its HEARTBEAT).
+    """A well-formed non-command message from the companion (e.g. its HEARTBEAT), or with
+    :attr:`RxPolicy.ground_stations` from another system (``companion`` False).
 
     ``msg`` is the parsed message itself (an emulated autopilot answers COMMAND_LONG).
     """
 
     name: str
     msg: Any = field(default=None, compare=False, repr=False)
+    companion: bool = True
 
 
 @dataclass(frozen=True)
@@ -199,12 +207,13 @@ def validate_message(msg: Any, policy: RxPolicy, window: StampWindow) -> RxEvent
     from_companion = policy.is_companion(msg.get_srcSystem(), msg.get_srcComponent())
     if name not in COMMAND_MESSAGES:
         target = getattr(msg, "target_system", 0)
-        if from_companion and target not in (0, policy.plant_system):
+        listened = from_companion or policy.ground_stations
+        if listened and target not in (0, policy.plant_system):
             return Rejected(
                 IGNORED, f"ignored {name} aimed at system {target}, not {policy.plant_system}"
             )
-        if from_companion:
-            return PeerMessage(name, msg)
+        if listened:
+            return PeerMessage(name, msg, from_companion)
         return Rejected(
             IGNORED, f"ignored {name} from {msg.get_srcSystem()}/{msg.get_srcComponent()}"
         )

@@ -30,6 +30,15 @@ docs/sitl_plant.md.
   answered with COMMAND_ACK, actuator commands applied only on the route the
   firmware honours. With ``udpout`` (pointed at a listening companion) plant
   time starts at once, as a powered-up autopilot's does.
+* Ground stations (emulated autopilots only): any other system may send
+  HEARTBEAT and COMMAND_LONG (arming, modes, stream rates, message requests);
+  on ``udpin`` each such peer address is remembered
+  (:class:`sitl_plant.autopilots.peers.GroundStations`: at most
+  ``max_ground_stations``, forgotten after ``ground_station_timeout_s`` quiet)
+  and gets HEARTBEAT, STATUSTEXT, its own streams at its own rates, and the
+  answers to its commands. Actuator commands from them are rejected, never
+  applied: only the companion drives the plant. The companion's link, lockstep
+  included, is unchanged.
 """
 
 from __future__ import annotations
@@ -49,6 +58,8 @@ from mavlink_defs import connect, load_dialect
 from mavlink_defs.peers import OnePeerUdp
 from mavlink_defs.signing import REJECT_PREFIX, SigningConfig, SigningPolicy
 from sitl_plant.autopilots import AUTOPILOT_NAMES, make_autopilot
+from sitl_plant.autopilots.base import COMPANION
+from sitl_plant.autopilots.peers import GroundStations
 from sitl_plant.link_impairment import ImpairmentSpec, LinkImpairment
 from sitl_plant.plant import Plant, PlantConfig
 from sitl_plant.protocol import (
@@ -96,6 +107,10 @@ class ServerConfig:
             for OFFBOARD until granted) this many wall seconds after start; ``None``: never.
         impairment: packet loss and added delay of the control traffic, in plant time
             (:mod:`sitl_plant.link_impairment`); ``None`` = a perfect link.
+        max_ground_stations: with ``autopilot`` on ``udpin``: at most this many ground
+            stations served beside the companion.
+        ground_station_timeout_s: a ground station not heard for this many wall seconds
+            is forgotten.
     """
 
     connection: str = "udpin:127.0.0.1:14560"
@@ -115,6 +130,8 @@ class ServerConfig:
     autopilot: str | None = None
     pilot_arm_s: float | None = None
     impairment: ImpairmentSpec | None = None
+    max_ground_stations: int = 8
+    ground_station_timeout_s: float = 5.0
 
     def __post_init__(self) -> None:
         if self.autopilot is not None and self.autopilot not in AUTOPILOT_NAMES:
@@ -133,7 +150,17 @@ class ServerConfig:
             math.isfinite(self.duration_s) and self.duration_s >= 0
         ):
             raise ValueError(f"duration_s must be >= 0 s, got {self.duration_s!r}")
-        for name in ("command_timeout_s", "resend_s", "statustext_per_s", "max_lag_s"):
+        if not (isinstance(self.max_ground_stations, int) and self.max_ground_stations >= 0):
+            raise ValueError(
+                f"max_ground_stations must be an integer >= 0, got {self.max_ground_stations!r}"
+            )
+        for name in (
+            "command_timeout_s",
+            "resend_s",
+            "statustext_per_s",
+            "max_lag_s",
+            "ground_station_timeout_s",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be > 0, got {value!r}")
@@ -234,6 +261,17 @@ class Link:
         self.mav.seq = (self.mav.seq + count) % 256
         self.tx_messages += count
 
+    def send_to(self, msg: Any, addr: Any) -> None:
+        """Pack one message with the plant's ids (signed when the link signs) and send it to
+        ``addr`` only (udpin: a ground station beside the companion)."""
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        self.tx_messages += 1
+        try:
+            self._sock.sendto(buf, addr)
+        except OSError as exc:
+            _log.debug("send to %s failed: %s", addr, exc)
+
     def send_together(self, msgs: Sequence[Any]) -> None:
         """Pack several messages and send them in one write (one datagram on UDP)."""
         mav = self.mav
@@ -298,6 +336,7 @@ class PlantServer:
             companion_system=server_config.companion_system,
             companion_component=server_config.companion_component,
             plant_system=server_config.plant_system,
+            ground_stations=server_config.autopilot is not None,
         )
         self.vehicle_enum = (
             self.dialect.FFB_VEHICLE_TRIROTOR
@@ -322,6 +361,10 @@ class PlantServer:
             make_autopilot(server_config.autopilot, self.dialect, server_config.pilot_arm_s)
             if server_config.autopilot
             else None
+        )
+        #: ground stations served beside the companion (udpin with an emulated autopilot)
+        self.ground_stations = GroundStations(
+            server_config.max_ground_stations, server_config.ground_station_timeout_s
         )
         imp = server_config.impairment
         self.impairment = (
@@ -351,6 +394,7 @@ class PlantServer:
         self._crash_reported = False
         self._last_accepted_us = -1
         self._next_heartbeat = 0.0
+        self._next_gcs_heartbeat = 0.0
         self._next_status = 0.0
         self._sent_counters: tuple[int, ...] = ()
         self._report_tokens = server_config.statustext_per_s
@@ -399,6 +443,11 @@ class PlantServer:
             msgs = state_frame(self.dialect, self.t_us, y, act, self.vehicle_enum, self._flags())
             if self.autopilot is not None:
                 # a firmware's streams: what is due, no FFB_ACTUATOR_STATE
+                for gcs in self.ground_stations:
+                    due = self.autopilot.due_streams(self.t_us, False, gcs)
+                    for m in msgs:
+                        if m.get_type() in due:
+                            self.link.send_to(m, gcs)
                 due = self.autopilot.due_streams(self.t_us, self.sc.lockstep)
                 msgs = [m for m in msgs if m.get_type() in due]
             if self.sc.frame_datagram:
@@ -421,7 +470,10 @@ class PlantServer:
         """STATUSTEXT to the companion (truncated to 50 chars) and a log line (full text)."""
         level = logging.INFO if severity >= self.dialect.MAV_SEVERITY_INFO else logging.WARNING
         _log.log(level, "%s", text)
-        self.link.send(self.dialect.MAVLink_statustext_message(severity, text[:50].encode(), 0, 0))
+        msg = self.dialect.MAVLink_statustext_message(severity, text[:50].encode(), 0, 0)
+        self.link.send(msg)
+        for gcs in self.ground_stations:
+            self.link.send_to(msg, gcs)
 
     def report_bad_input(self, text: str) -> None:
         """Rate-limited STATUSTEXT and log line about rejected or malformed input."""
@@ -450,6 +502,7 @@ class PlantServer:
             if now >= self._next_heartbeat and self.link.ready:
                 self._next_heartbeat = now + 1.0
                 self.link.send(self.autopilot.heartbeat(self.mav_type, self.plant.crashed))
+            self.serve_ground_stations(now)
             return  # a firmware sends no FFB_PLANT_STATUS
         if now >= self._next_heartbeat and self.link.ready:
             self._next_heartbeat = now + 1.0
@@ -486,6 +539,50 @@ class PlantServer:
                     self._flags(),
                 )
             )
+
+    def serve_ground_stations(self, now: float) -> None:
+        """HEARTBEAT to each ground station at 1 Hz wall time; forget the quiet ones."""
+        assert self.autopilot is not None
+        for gone in self.ground_stations.forget_quiet(now):
+            self.autopilot.forget(gone)
+            _log.info(
+                "ground station at %s quiet for %.0f s: forgotten",
+                gone,
+                self.sc.ground_station_timeout_s,
+            )
+        if now >= self._next_gcs_heartbeat and len(self.ground_stations):
+            self._next_gcs_heartbeat = now + 1.0
+            hb = self.autopilot.heartbeat(self.mav_type, self.plant.crashed)
+            for gcs in self.ground_stations:
+                self.link.send_to(hb, gcs)
+
+    def _from_ground_station(self, msg: Any, addr: Any) -> None:
+        """A ground station's message: remember its address, answer it there.
+
+        Without an address (``udpout``: every message comes from the one configured
+        destination) the answers go to that destination, and its stream requests set
+        the destination's streams."""
+        assert self.autopilot is not None
+        now = self.clock()
+        if addr is None or addr == self.link.peer:
+            for reply in self.autopilot.handle(msg, now, COMPANION):
+                self.link.send(reply)
+            return
+        if addr not in self.ground_stations:
+            if not self.ground_stations.heard(addr, now):
+                self.counters.ignored += 1
+                _log.debug(
+                    "ground station at %s not served: %d already", addr, len(self.ground_stations)
+                )
+                return
+            _log.info(
+                "ground station %d/%d at %s", msg.get_srcSystem(), msg.get_srcComponent(), addr
+            )
+            self._next_gcs_heartbeat = 0.0  # a new peer hears a HEARTBEAT at once
+        else:
+            self.ground_stations.heard(addr, now)
+        for reply in self.autopilot.handle(msg, now, addr):
+            self.link.send_to(reply, addr)
 
     def poll(self, timeout: float) -> list[Command]:
         """Wait up to ``timeout`` s for input; return the valid commands among it.
@@ -535,6 +632,9 @@ class PlantServer:
             for event in receive(data, self.policy, window, self.dialect, self.signing):
                 if isinstance(event, Rejected):
                     self._count_rejection(event)
+                    continue
+                if isinstance(event, PeerMessage) and not event.companion:
+                    self._from_ground_station(event.msg, addr)
                     continue
                 if addr is not None and self.link.peer != addr:
                     _log.info("companion at %s", addr)
@@ -596,6 +696,8 @@ class PlantServer:
             if self.link.ready:
                 return True
             self.poll(0.1)
+            if self.autopilot is not None:  # ground stations already hear the autopilot
+                self.serve_ground_stations(self.clock())
         return False
 
     # ---- the two loops ------------------------------------------------------------

@@ -3,8 +3,9 @@
 ``ffb-sitl --autopilot NAME`` keeps the physics and the receive path and
 behaves on the wire as that firmware does for a companion computer: HEARTBEAT
 and AUTOPILOT_VERSION, default stream rates until asked, ``SET_MESSAGE_INTERVAL``
-acknowledged, arming by ``MAV_CMD_COMPONENT_ARM_DISARM``, and only the actuator
-route the firmware honours (docs/autopilot.md).
+acknowledged, arming by ``MAV_CMD_COMPONENT_ARM_DISARM`` from any system (a ground
+station beside the companion), and only the actuator route the firmware honours, from
+the companion only (docs/autopilot.md).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from types import ModuleType
 
 from sitl_plant.autopilots.ardupilot import ArduPilotEmulation
 from sitl_plant.autopilots.base import AutopilotEmulation, Firmware
-from sitl_plant.autopilots.px4 import Px4Emulation, Px4Emulation115
+from sitl_plant.autopilots.px4 import ONBOARD_RATES_HZ, Px4Emulation, Px4Emulation115
 
 #: MAV_AUTOPILOT values (common.xml), kept here so the table needs no dialect.
 _PX4, _ARDUPILOT = 12, 3
@@ -21,11 +22,11 @@ _PX4, _ARDUPILOT = 12, 3
 FIRMWARES: dict[str, tuple[type[AutopilotEmulation], Firmware]] = {
     "px4-1.13": (
         Px4Emulation,
-        Firmware("px4-1.13", _PX4, (1, 13, 3), {"ATTITUDE": 15.0, "LOCAL_POSITION_NED": 1.0}),
+        Firmware("px4-1.13", _PX4, (1, 13, 3), ONBOARD_RATES_HZ),
     ),
     "px4-1.15": (
         Px4Emulation115,
-        Firmware("px4-1.15", _PX4, (1, 15, 4), {"ATTITUDE": 15.0, "LOCAL_POSITION_NED": 1.0}),
+        Firmware("px4-1.15", _PX4, (1, 15, 4), ONBOARD_RATES_HZ),
     ),
     "ardupilot-4.6": (
         ArduPilotEmulation,

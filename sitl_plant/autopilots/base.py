@@ -3,21 +3,27 @@
 An :class:`AutopilotEmulation` decides, for the :class:`sitl_plant.server.PlantServer`,
 
 * what HEARTBEAT says (autopilot, armed flag, custom mode, system status);
-* which state messages are due at plant time ``t_us`` (default stream intervals
-  until ``MAV_CMD_SET_MESSAGE_INTERVAL`` changes them);
-* how each COMMAND_LONG from the companion is answered (COMMAND_ACK, and
-  AUTOPILOT_VERSION for ``MAV_CMD_REQUEST_MESSAGE``), arming included;
+* which state messages are due at plant time ``t_us`` for each peer (default
+  stream intervals until that peer's ``MAV_CMD_SET_MESSAGE_INTERVAL`` changes
+  them: each peer has its own, as each of a real autopilot's MAVLink links has);
+* how each COMMAND_LONG is answered (COMMAND_ACK to its sender, and
+  AUTOPILOT_VERSION for ``MAV_CMD_REQUEST_MESSAGE``), arming included. Any
+  system may send them (the companion, a ground station); only actuator
+  commands are the companion's alone (the server's receive path rejects them
+  from anyone else);
 * whether a validated actuator command is applied (:meth:`applies`): each
   firmware family overrides it with the route it honours.
 
 Wall-clock arguments (``now``) are seconds on the server's monotonic clock;
-plant time is microseconds.
+plant time is microseconds. A peer is named by any hashable key the server
+chooses (its address); :data:`COMPANION` is the companion's link.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Hashable
 from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
@@ -25,6 +31,44 @@ from typing import Any
 _log = logging.getLogger(__name__)
 
 STREAM_NAMES = ("ATTITUDE", "LOCAL_POSITION_NED")
+#: The peer key of the companion's link (the lockstep one).
+COMPANION: Hashable = None
+
+
+class StreamSchedule:
+    """One peer's stream intervals (us, ``inf``: not sent), next due plant times and one-shot
+    requests (``MAV_CMD_REQUEST_MESSAGE`` of a stream message: sent with the next frame)."""
+
+    def __init__(self, default_rates_hz: dict[str, float]) -> None:
+        self.default_rates_hz = default_rates_hz
+        self.intervals_us: dict[str, float] = {
+            n: self.default_interval(n) for n in default_rates_hz
+        }
+        self.next_due_us: dict[str, float] = {n: 0.0 for n in STREAM_NAMES}
+        self.once: set[str] = set()
+
+    def default_interval(self, name: str) -> float:
+        rate = self.default_rates_hz.get(name, 0.0)
+        return 1e6 / rate if rate > 0 else math.inf
+
+    def due(self, t_us: int, lockstep: bool) -> set[str]:
+        """The messages due at plant time ``t_us`` (lockstep: ATTITUDE every frame)."""
+        due = self.once
+        self.once = set()
+        for name in STREAM_NAMES:
+            interval = self.intervals_us.get(name, math.inf)
+            if lockstep and name == "ATTITUDE":
+                due.add(name)
+                continue
+            if math.isinf(interval):
+                continue
+            if t_us >= self.next_due_us[name]:
+                due.add(name)
+                # the next one an interval later (from now after a new interval or peer:
+                # next_due_us 0), never before the next frame
+                start = self.next_due_us[name] or t_us
+                self.next_due_us[name] = max(start + interval, t_us + 1)
+        return due
 
 
 @dataclass(frozen=True)
@@ -66,12 +110,12 @@ class AutopilotEmulation:
         self.pilot_arm_s = pilot_arm_s
         self._pilot_armed = False
         self._start: float | None = None
-        self.intervals_us: dict[str, float] = {
-            n: (1e6 / r if r > 0 else math.inf) for n, r in firmware.default_rates_hz.items()
+        self.streams: dict[Hashable, StreamSchedule] = {
+            COMPANION: StreamSchedule(firmware.default_rates_hz)
         }
-        self._next_due_us: dict[str, float] = {n: 0.0 for n in STREAM_NAMES}
-        self.requests: list[tuple[str, float]] = []  # (stream, interval us) as asked
+        self.requests: list[tuple[str, float]] = []  # (stream, interval us) as asked, any peer
         self.commands_ignored = 0  # actuator commands the firmware did not apply
+        self.texts: list[str] = []  # STATUSTEXT lines waiting for the next tick
 
     # -- HEARTBEAT and AUTOPILOT_VERSION --------------------------------------------------
     def heartbeat(self, mav_type: int, emergency: bool) -> Any:
@@ -101,66 +145,95 @@ class AutopilotEmulation:
         )
 
     # -- streams ---------------------------------------------------------------------------
-    def due_streams(self, t_us: int, lockstep: bool) -> set[str]:
-        """The state messages to publish at plant time ``t_us``.
+    @property
+    def intervals_us(self) -> dict[str, float]:
+        """The companion's stream intervals (us; ``inf``: not sent)."""
+        return self.streams[COMPANION].intervals_us
 
-        Lockstep publishes ATTITUDE every frame (each frame must be answerable);
-        real time follows the intervals.
+    def schedule(self, peer: Hashable = COMPANION) -> StreamSchedule:
+        """``peer``'s streams (a new peer starts at the firmware's default rates)."""
+        sched = self.streams.get(peer)
+        if sched is None:
+            sched = self.streams[peer] = StreamSchedule(self.fw.default_rates_hz)
+        return sched
+
+    def forget(self, peer: Hashable) -> None:
+        """Drop a peer's streams (it went quiet); the companion's are kept."""
+        if peer is not COMPANION:
+            self.streams.pop(peer, None)
+
+    def due_streams(self, t_us: int, lockstep: bool, peer: Hashable = COMPANION) -> set[str]:
+        """The state messages to publish to ``peer`` at plant time ``t_us``.
+
+        Lockstep publishes ATTITUDE to the companion every frame (each frame must be
+        answerable); real time, and every other peer, follow the intervals.
         """
-        due = set()
-        for name in STREAM_NAMES:
-            interval = self.intervals_us.get(name, math.inf)
-            if lockstep and name == "ATTITUDE":
-                due.add(name)
-                continue
-            if math.isinf(interval):
-                continue
-            if t_us >= self._next_due_us[name]:
-                due.add(name)
-                # the next one an interval later, never before the next frame
-                self._next_due_us[name] = max(self._next_due_us[name] + interval, t_us + 1)
-        return due
+        return self.schedule(peer).due(t_us, lockstep and peer is COMPANION)
 
-    def set_interval(self, msg_id: int, interval_us: float) -> int:
-        """``MAV_CMD_SET_MESSAGE_INTERVAL``: returns the MAV_RESULT."""
+    #: MAV_RESULT of SET_MESSAGE_INTERVAL for a message this emulation cannot stream.
+    unknown_stream_result = "MAV_RESULT_UNSUPPORTED"
+    #: Whether a negative interval other than -1 stops the stream (True) or is DENIED.
+    negative_interval_stops = False
+
+    def stream_name(self, msg_id: int) -> str | None:
+        """The stream message of id ``msg_id`` (:data:`STREAM_NAMES`), or None."""
         d = self.d
-        names = {
+        return {
             d.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE",
             d.MAVLINK_MSG_ID_LOCAL_POSITION_NED: "LOCAL_POSITION_NED",
-        }
-        name = names.get(int(msg_id))
+        }.get(int(msg_id))
+
+    def set_interval(self, msg_id: int, interval_us: float, peer: Hashable = COMPANION) -> int:
+        """``MAV_CMD_SET_MESSAGE_INTERVAL`` from ``peer`` (its streams only): the MAV_RESULT."""
+        d = self.d
+        name = self.stream_name(msg_id)
         if name is None:
-            return d.MAV_RESULT_UNSUPPORTED
-        if interval_us == -1:
-            self.intervals_us[name] = math.inf
+            return int(getattr(d, self.unknown_stream_result))
+        sched = self.schedule(peer)
+        if interval_us == -1 or (
+            self.negative_interval_stops and interval_us < 0 and math.isfinite(interval_us)
+        ):
+            sched.intervals_us[name] = math.inf
         elif interval_us == 0:
-            rate = self.fw.default_rates_hz.get(name, 0.0)
-            self.intervals_us[name] = 1e6 / rate if rate > 0 else math.inf
+            sched.intervals_us[name] = sched.default_interval(name)
         elif interval_us > 0 and math.isfinite(interval_us):
-            self.intervals_us[name] = float(interval_us)
+            sched.intervals_us[name] = float(interval_us)
         else:
             return d.MAV_RESULT_DENIED
-        self._next_due_us[name] = 0.0  # the new interval starts with the next frame
+        sched.next_due_us[name] = 0.0  # the new interval starts with the next frame
         self.requests.append((name, float(interval_us)))
-        _log.info("%s: %s every %.0f us", self.fw.name, name, self.intervals_us[name])
+        _log.info(
+            "%s: %s every %.0f us to %s",
+            self.fw.name,
+            name,
+            sched.intervals_us[name],
+            "the companion" if peer is COMPANION else peer,
+        )
         return d.MAV_RESULT_ACCEPTED
 
+    def request_message(self, msg_id: int, peer: Hashable) -> tuple[int, list[Any]]:
+        """``MAV_CMD_REQUEST_MESSAGE``: (MAV_RESULT, messages to send at once)."""
+        if int(msg_id) == self.d.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return self.d.MAV_RESULT_ACCEPTED, [self.autopilot_version()]
+        return self.request_other(int(msg_id), peer), []
+
+    def request_other(self, msg_id: int, peer: Hashable) -> int:
+        """REQUEST_MESSAGE of anything but AUTOPILOT_VERSION; default: unsupported."""
+        return self.d.MAV_RESULT_UNSUPPORTED
+
     # -- commands --------------------------------------------------------------------------
-    def handle(self, msg: Any, now: float) -> list[Any]:
-        """Answer one non-actuator message from the companion; returns the messages to send."""
+    def handle(self, msg: Any, now: float, peer: Hashable = COMPANION) -> list[Any]:
+        """Answer one non-actuator message from ``peer`` (the companion or a ground station);
+        returns the messages to send to it."""
         d = self.d
         if msg.get_type() != "COMMAND_LONG":
             return []
         cmd = int(msg.command)
         out: list[Any] = []
         if cmd == d.MAV_CMD_SET_MESSAGE_INTERVAL:
-            result = self.set_interval(int(msg.param1), float(msg.param2))
+            result = self.set_interval(int(msg.param1), float(msg.param2), peer)
         elif cmd == d.MAV_CMD_REQUEST_MESSAGE:
-            if int(msg.param1) == d.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-                result = d.MAV_RESULT_ACCEPTED
-                out.append(self.autopilot_version())
-            else:
-                result = d.MAV_RESULT_UNSUPPORTED
+            result, out = self.request_message(int(msg.param1), peer)
         elif cmd == d.MAV_CMD_COMPONENT_ARM_DISARM:
             result = self.arm(bool(msg.param1 >= 0.5), now)
         elif cmd == d.MAV_CMD_DO_SET_MODE:
@@ -210,6 +283,11 @@ class AutopilotEmulation:
         self.arm(True, now)
         return ["Armed by the pilot"]
 
+    def take_texts(self) -> list[str]:
+        """The STATUSTEXT lines the commands since the last call left (e.g. a refusal's reason)."""
+        texts, self.texts = self.texts, []
+        return texts
+
     def tick(self, now: float) -> list[str]:
         """Time-driven behaviour (the pilot, timeouts); returns STATUSTEXT lines to send."""
-        return self.pilot(now)
+        return self.take_texts() + self.pilot(now)

@@ -10,16 +10,11 @@ either side shows here (docs/autopilot.md lists them).
 
 from __future__ import annotations
 
-import os
-import signal
-import subprocess
-
 import pytest
 
-from companion.runtime.plant_process import sitl_command
 from tests.utils.arducopter import ArduCopterSitl, GroundLink, M
 from tests.utils.firmware import needs_arducopter
-from tests.utils.mavlink_probe import probe
+from tests.utils.mavlink_probe import emulation, probe
 
 pytestmark = needs_arducopter
 
@@ -39,22 +34,10 @@ def both(tmp_path_factory):
         sitl.stop()
         gcs.close()
     gcs = GroundLink(PORT, system=1, component=191)
-    cmd = sitl_command() + [
-        "--vehicle", "quadrotor", "--autopilot", "ardupilot-4.6",
-        "--mavlink", f"udpout:127.0.0.1:{PORT}",
-    ]  # fmt: skip
-    proc = subprocess.Popen(
-        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
-    )
     try:
-        found["emulated"] = probe(gcs, rate_hz=RATE_HZ)
+        with emulation(PORT, "ardupilot-4.6"):
+            found["emulated"] = probe(gcs, rate_hz=RATE_HZ)
     finally:
-        os.killpg(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:  # pragma: no cover
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
         gcs.close()
     print(found)
     return found["real"], found["emulated"]

@@ -35,8 +35,18 @@ def emulated_autopilot(port: int, autopilot: str, *extra: str, vehicle: str = "q
 
 
 @contextmanager
-def plant_thread(port: int, autopilot: str, pilot_arm_s: float | None, lockstep: bool = False):
+def plant_thread(
+    port: int,
+    autopilot: str,
+    pilot_arm_s: float | None,
+    lockstep: bool = False,
+    connection: str | None = None,
+    **server: object,
+):
     """An in-process emulated autopilot (trainer) in a thread; yields the :class:`PlantServer`.
+
+    ``connection`` (default ``udpout:127.0.0.1:PORT``) and ``server`` (more
+    :class:`ServerConfig` fields) change how it talks.
 
     Every command the server's receive path returns (applied) is recorded in
     ``server.applied`` as ``(monotonic time, controls)``.
@@ -45,10 +55,11 @@ def plant_thread(port: int, autopilot: str, pilot_arm_s: float | None, lockstep:
     server = PlantServer(
         PlantConfig(vehicle="quadrotor"),
         ServerConfig(
-            connection=f"udpout:127.0.0.1:{port}",
+            connection=connection or f"udpout:127.0.0.1:{port}",
             lockstep=lockstep,
             autopilot=autopilot,
             pilot_arm_s=pilot_arm_s,
+            **server,  # type: ignore[arg-type]
         ),
         stop=stop,
     )

@@ -113,6 +113,29 @@ def test_heartbeats() -> None:
     assert isinstance(ev, Rejected) and ev.counter == IGNORED
 
 
+def test_ground_stations_are_heard_but_their_actuator_commands_stay_rejected() -> None:
+    """An emulated autopilot's policy: another system's HEARTBEAT and COMMAND_LONG are peer
+    messages (not the companion's), its actuator commands REJECTED as any stranger's."""
+    gcs = RxPolicy(TRI.norm_min, TRI.norm_max, lockstep=True, ground_stations=True)
+    hb = D.MAVLink_heartbeat_message(D.MAV_TYPE_GCS, 8, 0, 0, 4, 3).pack(_packer(245, 190))
+    assert _one(hb, policy=gcs) == PeerMessage("HEARTBEAT", companion=False)
+    arm = D.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+    ev = _one(arm.pack(_packer(245, 190)), policy=gcs)
+    assert isinstance(ev, PeerMessage) and not ev.companion and ev.msg.command == 400
+    elsewhere = D.MAVLink_command_long_message(7, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+    ev = _one(elsewhere.pack(_packer(245, 190)), policy=gcs)
+    assert isinstance(ev, Rejected) and ev.counter == IGNORED and "system 7" in ev.reason
+    for data in (
+        _hil([0.5] * 6, system=245, component=190),
+        D.MAVLink_set_actuator_control_target_message(4000, 0, 1, 1, [0.2] * 8).pack(
+            _packer(245, 190)
+        ),
+    ):
+        ev = _one(data, policy=gcs)
+        assert isinstance(ev, Rejected) and ev.counter == REJECTED and "245/190" in ev.reason
+    assert _one(hb, policy=TRI).counter == IGNORED  # the plain plant hears only the companion
+
+
 def test_bad_crc_is_malformed() -> None:
     data = bytearray(_hil([0.5] * 6))
     data[-1] ^= 0xFF
