@@ -132,18 +132,17 @@ def _command(gcs: GroundLink, command: int, *params: float, settle_s: float = 0.
 
 def early_arm(gcs: GroundLink) -> dict[str, Any]:
     """Arm as soon as the first HEARTBEAT is heard (then disarm): the ACK, the STATUSTEXTs
-    that followed, and HEARTBEAT.system_status then and 3 s later."""
+    of the next 3 s, and HEARTBEAT.system_status then and 3 s later."""
     if not gcs.pump(30.0, lambda: bool(_vehicle(gcs, "HEARTBEAT"))):
         return {"heard": False}
     status_first = int(_vehicle(gcs, "HEARTBEAT")[-1].system_status)
     t = time.monotonic()
-    result = _command(gcs, M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, settle_s=0.3)
-    texts = [m.text for m in _vehicle(gcs, "STATUSTEXT", t)]
+    result = _command(gcs, M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
     _command(gcs, M.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
     gcs.pump(3.0)
     return {
         "result": result,
-        "texts": texts,
+        "texts": [m.text for m in _vehicle(gcs, "STATUSTEXT", t)],
         "system_status_first": status_first,
         "system_status_3s": int(_vehicle(gcs, "HEARTBEAT")[-1].system_status),
     }
@@ -174,15 +173,17 @@ def px4_exchanges(gcs: GroundLink) -> dict[str, Any]:
     for label, main, sub in (("posctl", 3, 0), ("hold", 4, 3), ("unknown_99", 99, 0)):
         t = time.monotonic()
         result = _command(gcs, M.MAV_CMD_DO_SET_MODE, 1, main, sub)
-        gcs.pump(2.2, lambda: len(_vehicle(gcs, "HEARTBEAT", t)) >= 2)
+        acked = time.monotonic()
+        gcs.pump(1.2, lambda: bool(_vehicle(gcs, "HEARTBEAT", acked)))
+        gcs.pump(0.2)  # a STATUSTEXT the change brings
         out["mode"][label] = {
             "result": result,
             "heartbeat": _last_heartbeat(gcs),
             "texts": [m.text for m in _vehicle(gcs, "STATUSTEXT", t)],
         }
-    t = time.monotonic()
     out["arm"] = _command(gcs, M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
-    gcs.pump(2.2, lambda: len(_vehicle(gcs, "HEARTBEAT", t)) >= 2)
+    acked = time.monotonic()
+    gcs.pump(1.2, lambda: bool(_vehicle(gcs, "HEARTBEAT", acked)))
     out["armed_heartbeat"] = _last_heartbeat(gcs)
     out["arm_again"] = _command(gcs, M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
     out["disarm"] = _command(gcs, M.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
