@@ -30,6 +30,7 @@ from companion.telemetry import config as tel_config
 from companion.telemetry.bus import TelemetryBus
 from companion.trajectories import (
     SquareWaves,
+    TakeOff,
     WaypointFileError,
     default_trajectory_name,
     make_trajectory,
@@ -180,6 +181,15 @@ def add_trajectory_arguments(p: argparse.ArgumentParser) -> None:
         default="linear",
         help="waypoint CSV: straight segments (default) or minimum-snap splines (needed for --preview)",
     )
+    p.add_argument(
+        "--takeoff",
+        type=positive_float,
+        default=None,
+        metavar="S",
+        help="tri-rotor: climb first over S seconds from the ground below the trajectory's start "
+        "(z = 0 m, where an autopilot armed) onto the trajectory, at rest at the ground and "
+        "meeting the trajectory's position, velocity and acceleration (default: no climb)",
+    )
     for field_name in _SQUARE_OPTIONS:
         name = field_name.replace("_", "-")
         unit = "rad" if name.endswith("amplitude") else "s"
@@ -204,6 +214,9 @@ def trajectory_from_args(args: argparse.Namespace, name: str | None = None):
     traj = make_trajectory(
         name, args.vehicle, square=square, interpolation=getattr(args, "interpolation", "linear")
     )
+    takeoff = getattr(args, "takeoff", None)
+    if takeoff is not None:
+        traj = TakeOff(traj, takeoff)
     if getattr(args, "preview", False):
         traj = preview_of(traj, args)
     return traj

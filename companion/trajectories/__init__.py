@@ -12,6 +12,7 @@ from typing import Any, cast
 from companion.trajectories.helix import DEFAULT_START, Helix
 from companion.trajectories.hold import Hold
 from companion.trajectories.square import PAPER_AMPLITUDES, SquareWaves
+from companion.trajectories.takeoff import TakeOff
 from companion.trajectories.template import TRAINER_CHANNELS, TRIROTOR_CHANNELS, Step, Trajectory
 from companion.trajectories.waypoints import WaypointFileError, Waypoints, load_waypoints
 
@@ -22,6 +23,7 @@ __all__ = [
     "Hold",
     "SquareWaves",
     "Step",
+    "TakeOff",
     "Trajectory",
     "Waypoints",
     "WaypointFileError",
