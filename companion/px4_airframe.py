@@ -225,10 +225,15 @@ def check_params(family: str) -> list[Param]:
         ),
         Param("COM_OF_LOSS_T", 1.0, "s without the offboard signal before the failsafe"),
     ]
+    # Direct actuators bypass PX4's controllers, whose thrust setpoint its land detector
+    # reads: it never sees a take-off (measured: the tri-rotor disarmed in the air by the
+    # pre-take-off auto-disarm, 10 s of PX4 time after arming, while flying the helix).
+    params += [
+        Param("COM_DISARM_PRFLT", -1.0, "no auto-disarm before a take-off PX4 cannot see"),
+        Param("COM_DISARM_LAND", -1.0, "no auto-disarm after a landing PX4 cannot see"),
+    ]
     if family == "quadrotor":
         params += [
-            Param("COM_DISARM_PRFLT", -1.0, "hinged: it never takes off"),
-            Param("COM_DISARM_LAND", -1.0, "hinged: it never lands"),
             Param("FD_FAIL_R", 0, "hinged: no attitude failure detection"),
             Param("FD_FAIL_P", 0),
         ]

@@ -110,7 +110,9 @@ def test_trainer_has_reversible_rotors_and_no_flight_phase_checks() -> None:
     assert p["CA_ROTOR0_CT"] == pytest.approx(0.1188 * 24.0)
     assert p["COM_DISARM_PRFLT"] == -1.0 and p["COM_DISARM_LAND"] == -1.0
     assert p["FD_FAIL_R"] == 0 and p["FD_FAIL_P"] == 0
-    assert "COM_DISARM_PRFLT" not in _params(bundled("trirotor"))
+    tri = _params(bundled("trirotor"))  # direct actuators: PX4's land detector is blind
+    assert tri["COM_DISARM_PRFLT"] == -1.0 and tri["COM_DISARM_LAND"] == -1.0
+    assert "FD_FAIL_R" not in tri
     assert _params(bundled("trirotor"))["NAV_RCL_ACT"] == 0  # no RC: no RC-loss Return
 
 
