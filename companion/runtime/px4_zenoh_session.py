@@ -15,7 +15,14 @@ on MAVLink it
   trajectory may run in OFFBOARD, 14);
 * checks every VehicleCommand against its VehicleCommandAck through
   :class:`~companion.runtime.commands_ack.CommandTracker`;
-* notices PX4 leaving (its tokens withdrawn) and coming back (keys resolved again).
+* notices PX4 leaving (its tokens withdrawn) and coming back (keys resolved again);
+* never takes over a vehicle in a failsafe: while PX4 reports one
+  (``VehicleStatus.failsafe``, and the operator did not take over), nothing is streamed
+  (:attr:`~Px4ZenohSession.may_send_actuators` is false). PX4 returns to OFFBOARD by
+  itself as soon as the offboard signal comes back after its offboard-loss failsafe
+  (measured: Return, then OFFBOARD again); a companion restarted beside a vehicle in
+  Return would so grab it. The operator clears the failsafe by choosing a mode (Hold,
+  Position) and then switches to OFFBOARD as usual.
 """
 
 from __future__ import annotations
@@ -104,6 +111,8 @@ class Px4ZenohSession(EventQueue):
         self.first_seen: float | None = None
         self.armed = False
         self.nav_state: int | None = None
+        #: PX4 reports a failsafe the operator has not taken over
+        self.failsafe = False
         self.system_type: int | None = None
         self.status_samples = 0
         self.losses = 0  # times PX4 withdrew its tokens
@@ -131,8 +140,8 @@ class Px4ZenohSession(EventQueue):
 
     @property
     def may_send_actuators(self) -> bool:
-        """Commands may go out at all: keys known and armed (or ``bench``)."""
-        return self.identified and (self.bench or self.armed)
+        """Commands may go out at all: keys known and armed, not in a failsafe (or ``bench``)."""
+        return self.identified and (self.bench or (self.armed and not self.failsafe))
 
     @property
     def actuators_honoured(self) -> bool:
@@ -200,6 +209,9 @@ class Px4ZenohSession(EventQueue):
         armed = int(values["arming_state"]) == ARMING_STATE_ARMED
         nav = int(values["nav_state"])
         self.system_type = int(values["system_type"])
+        failsafe = bool(values.get("failsafe", False)) and not bool(
+            values.get("failsafe_and_user_took_over", False)
+        )
         first = self.nav_state is None
         if first:
             self.armed, self.nav_state = armed, nav
@@ -215,6 +227,18 @@ class Px4ZenohSession(EventQueue):
                 before = self.mode_name
                 self.nav_state = nav
                 self.say("vehicle_mode", f"vehicle mode {before} -> {self.mode_name}")
+        if failsafe != self.failsafe:
+            self.failsafe = failsafe
+            if failsafe:
+                self.say(
+                    "vehicle_mode",
+                    f"PX4 in a failsafe ({self.mode_name}): nothing is streamed, so PX4 cannot "
+                    "go back to OFFBOARD by itself; choose a mode on the ground station to clear "
+                    "it, then OFFBOARD",
+                    logging.WARNING,
+                )
+            else:
+                self.say("vehicle_mode", f"PX4's failsafe cleared ({self.mode_name})")
         if self.engaged and not was_engaged:
             self.say("engaged", f"armed and {self.mode_name}: commands follow the trajectory")
 
@@ -265,6 +289,11 @@ class Px4ZenohSession(EventQueue):
             return (
                 "waiting for VehicleStatus (if it never comes: PX4's reliable publishers lose "
                 "samples, see `ffb companion --check`)"
+            )
+        if self.armed and self.failsafe and not self.bench:
+            return (
+                f"PX4 in a failsafe ({self.mode_name}): nothing is streamed until the operator "
+                "clears it (a mode switch), then OFFBOARD"
             )
         if not self.may_send_actuators:
             return "waiting for the vehicle to be armed (nothing is sent while disarmed)"

@@ -31,8 +31,14 @@ def tokens(skip: str | None = None, bad_hash: str | None = None) -> list[str]:
     return out
 
 
-def status(armed: bool, nav: int) -> dict:
-    return {"arming_state": 2 if armed else 1, "nav_state": nav, "system_type": 2}
+def status(armed: bool, nav: int, failsafe: bool = False, took_over: bool = False) -> dict:
+    return {
+        "arming_state": 2 if armed else 1,
+        "nav_state": nav,
+        "system_type": 2,
+        "failsafe": failsafe,
+        "failsafe_and_user_took_over": took_over,
+    }
 
 
 def make(**kw):
@@ -146,3 +152,29 @@ def test_route_needs_px4_to_subscribe_to_the_command_topics():
     assert {n.px4_kind for k, n in ROUTE_TOPICS.items() if n.topic.startswith("fmu/in")} == {
         SUBSCRIBER
     }
+
+
+def test_nothing_is_streamed_to_a_vehicle_in_a_failsafe_until_the_operator_clears_it():
+    """PX4 would go back to OFFBOARD by itself once the stream resumes after its
+    offboard-loss failsafe (Return, nav_state 5): the companion does not stream then."""
+    s, _ = discovered()
+    s.on_status(status(True, 5, failsafe=True), 1.0)  # a new companion beside PX4 in Return
+    assert not s.may_send_actuators and not s.engaged
+    assert "failsafe" in s.waiting_for() and "AUTO_RTL" in s.waiting_for()
+    events = s.take_events()
+    assert any("failsafe" in e.detail for e in events if e.kind == "vehicle_mode")
+    s.on_status(status(True, 5, failsafe=True, took_over=True), 2.0)  # the operator took over
+    assert s.may_send_actuators
+    s.on_status(status(True, 4), 3.0)  # Hold: failsafe over
+    assert s.may_send_actuators and not s.failsafe
+    assert "cleared" in " ".join(e.detail for e in s.take_events())
+    s.on_status(status(True, NAV_STATE_OFFBOARD), 4.0)
+    assert s.engaged
+    s.on_status(status(True, 5, failsafe=True), 5.0)  # a failsafe in flight: stop streaming
+    assert not s.may_send_actuators
+
+
+def test_bench_streams_in_a_failsafe():
+    s, _ = discovered(bench=True)
+    s.on_status(status(False, 5, failsafe=True), 1.0)
+    assert s.may_send_actuators
