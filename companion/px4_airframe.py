@@ -35,7 +35,10 @@ flight controller, named ``<SYS_AUTOSTART>_<name>``) holding:
   loss: ``COM_RCL_EXCEPT`` offboard bit, and no RC-loss action: ``NAV_RCL_ACT 0``; with
   the default Return, measured on PX4 SITL, PX4 left OFFBOARD for Return 3.5 s after
   entering it although the offboard exception was set), the offboard signal lost after
-  ``COM_OF_LOSS_T``. The hinged trainer cannot translate or take off, so what PX4 would
+  ``COM_OF_LOSS_T``, then Land (``COM_OBL_RC_ACT 4``: with the default, Position mode,
+  which needs RC, PX4 took no action at all; measured in the air on PX4 SITL: still in
+  OFFBOARD 5.2 s after the last offboard signal, Land 1.1 s after it with this setting). The
+  hinged trainer cannot translate or take off, so what PX4 would
   decide from flight phases is switched off: auto-disarm before take-off and after a
   landing (``COM_DISARM_PRFLT``, ``COM_DISARM_LAND`` -1) and the attitude failure
   detector (``FD_FAIL_R``, ``FD_FAIL_P`` 0). Its estimator needs nothing else: the plant
@@ -224,6 +227,12 @@ def check_params(family: str) -> list[Param]:
             "NAV_RCL_ACT", 0, "no RC, so no RC-loss action (PX4 left OFFBOARD for Return without)"
         ),
         Param("COM_OF_LOSS_T", 1.0, "s without the offboard signal before the failsafe"),
+        Param(
+            "COM_OBL_RC_ACT",
+            4,
+            "offboard lost: Land (the default, Position mode, needs RC: PX4 then stayed in "
+            "OFFBOARD in the air without a signal)",
+        ),
     ]
     # Direct actuators bypass PX4's controllers, whose thrust setpoint its land detector
     # reads: it never sees a take-off (measured: the tri-rotor disarmed in the air by the

@@ -113,6 +113,7 @@ def test_trainer_has_reversible_rotors_and_no_flight_phase_checks() -> None:
     tri = _params(bundled("trirotor"))  # direct actuators: PX4's land detector is blind
     assert tri["COM_DISARM_PRFLT"] == -1.0 and tri["COM_DISARM_LAND"] == -1.0
     assert "FD_FAIL_R" not in tri
+    assert tri["COM_OBL_RC_ACT"] == 4  # offboard lost: Land (Position mode needs RC)
     assert _params(bundled("trirotor"))["NAV_RCL_ACT"] == 0  # no RC: no RC-loss Return
 
 
