@@ -8,6 +8,7 @@ with a reader thread recording what arrives and when each kind of message first 
 
 from __future__ import annotations
 
+import collections
 import os
 import queue
 import threading
@@ -19,7 +20,7 @@ from pymavlink import mavutil
 
 from sitl_plant.backends.px4_simulator import Px4SimulatorConfig, Px4SimulatorServer
 from sitl_plant.plant import PlantConfig
-from tests.firmware.px4_process import Px4Process
+from tests.utils.px4_sih import Px4Process
 
 INSTANCE = 1
 
@@ -37,12 +38,17 @@ class Px4Rig:
         autostart: int = 10016,
         airframes: dict[str, str] | None = None,
         instance: int = INSTANCE,
+        zenoh_port: int = 7447,
+        sessions: int | None = 1,
+        speed: float | None = 1.0,
     ) -> None:
         self.instance = instance
         self.px4_system = instance + 1
         self.truth: list[tuple[float, int, tuple[float, ...], tuple[float, ...]]] = []
         self.server = Px4SimulatorServer(
-            plant, Px4SimulatorConfig(port=4560 + instance, sessions=1), on_step=self._on_step
+            plant,
+            Px4SimulatorConfig(port=4560 + instance, sessions=sessions, speed=speed),
+            on_step=self._on_step,
         )
         self.thread = threading.Thread(target=self.server.run, daemon=True)
         self.gcs = mavutil.mavlink_connection(
@@ -52,10 +58,13 @@ class Px4Rig:
             instance,
             env={"PX4_SYS_AUTOSTART": str(autostart), "PX4_SIM_HOST_ADDR": "127.0.0.1"},
             airframes=airframes,
+            zenoh_port=zenoh_port,
         )
         self.connected_at: float | None = None
         self.messages: queue.Queue = queue.Queue()
         self.first_seen: dict[str, float] = {}
+        #: PX4's HEARTBEATs: (monotonic time, base_mode, custom_mode)
+        self.heartbeats: collections.deque[tuple[float, int, int]] = collections.deque(maxlen=5000)
         self._closing = threading.Event()
         self.reader = threading.Thread(target=self._read, daemon=True)
 
@@ -88,6 +97,8 @@ class Px4Rig:
             if kind == "GLOBAL_POSITION_INT" and m.lat == 0:
                 kind = "GLOBAL_POSITION_INT (no position)"
             self.first_seen.setdefault(kind, time.monotonic())
+            if kind == "HEARTBEAT" and m.get_srcSystem() == self.px4_system:
+                self.heartbeats.append((time.monotonic(), int(m.base_mode), int(m.custom_mode)))
             self.messages.put(m)
 
     def recv(self, kinds: list[str], timeout: float):

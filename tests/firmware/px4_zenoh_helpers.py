@@ -3,6 +3,9 @@
 * :class:`GroundStation`: pymavlink on PX4's ground-station link (``udpin:127.0.0.1:14550``,
   system 255), read in a thread: PX4's newest HEARTBEAT (mode), SERVO_OUTPUT_RAW,
   COMMAND_ACKs; arms and switches modes as a ground station would.
+* :func:`gcs`: a module-scoped fixture of a :class:`GroundStation` that has heard PX4 and
+  asked for SERVO_OUTPUT_RAW at 50 Hz (the test module provides the ``px4`` fixture it
+  needs; ``tests/firmware/conftest.py`` makes it available).
 * :class:`Spy`: a Zenoh client of the companion's router that records every sample
   published on ``fmu/in/**`` (what the companion sends PX4), with arrival times.
 """
@@ -19,6 +22,7 @@ import time
 from collections import deque
 from dataclasses import dataclass
 
+import pytest
 import zenoh
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -181,6 +185,18 @@ class GroundStation:
                 return time.monotonic()
             time.sleep(0.01)
         raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+
+
+@pytest.fixture(scope="module")
+def gcs(px4):
+    """A :class:`GroundStation` that heard PX4 (after the module's ``px4`` fixture)."""
+    g = GroundStation()
+    try:
+        g.wait_heard()
+        g.request_servo_outputs(50)
+        yield g
+    finally:
+        g.close()
 
 
 @dataclass

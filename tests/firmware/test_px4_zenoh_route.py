@@ -33,7 +33,6 @@ import zenoh
 from px4_zenoh_helpers import (
     PX4_MAIN_AUTO,
     PX4_SUB_LOITER,
-    GroundStation,
     Spy,
     companion_command,
     wait_router,
@@ -78,17 +77,6 @@ def px4():
             yield p
         finally:
             p.stop()
-
-
-@pytest.fixture(scope="module")
-def gcs(px4):
-    g = GroundStation()
-    try:
-        g.wait_heard()
-        g.request_servo_outputs(50)
-        yield g
-    finally:
-        g.close()
 
 
 def start_companion(px4: Px4Sih, log: Path, *extra: str) -> subprocess.Popen:

@@ -148,17 +148,6 @@ def certs(tmp_path_factory) -> Path:
     return folder
 
 
-@pytest.fixture(scope="module")
-def gcs(px4):
-    g = GroundStation()
-    try:
-        g.wait_heard()
-        g.request_servo_outputs(50)
-        yield g
-    finally:
-        g.close()
-
-
 def fly_with_intruders(px4: Px4Sih, gcs: GroundStation, certs: Path, acl: bool) -> list[list[int]]:
     """Companion at 0.1 on motors 1-3, intruders (TLS and TCP) at 0.9; PX4's PWM of
     motors 1-3 while both publish, in OFFBOARD."""

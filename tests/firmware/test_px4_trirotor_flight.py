@@ -1,0 +1,176 @@
+"""The tri-rotor flown through the real PX4: plant <-> PX4 (simulator_mavlink) <-> companion.
+
+One PX4 start for the module (instance 2, the airframe ``ffb export px4-airframe --vehicle
+trirotor`` writes), the plant as its simulator (lockstep, paced to real time), the
+companion on the Zenoh route with the state from PX4's estimator (VehicleAttitude,
+VehicleLocalPosition). A ground station arms PX4 and switches it to OFFBOARD once the
+companion streams, as an operator would. The Zenoh router is the test's own (the companions
+connect to it, ``--zenoh-router-connect``), as on a vehicle that runs a router beside the
+companion: with the companion as the router, a SIGKILLed companion takes PX4's router with
+it (measured: PX4 then stayed in OFFBOARD for the 4.2 s of its clock the test waited). In
+order:
+
+1. the helix, preceded by a 4 s climb from the ground (``--takeoff 4``): the vehicle starts
+   on the ground at the home point and the helix 1 m up; the model match (the companion's
+   measured state against the model's response to the same joined reference, from 2 s
+   on) within 5 cm on x, y, z, no failsafe, no saturated step, PX4 in OFFBOARD throughout;
+2. PX4 restarted under a running companion (the plant serves the new PX4 from the ground
+   again): the companion sees it go and come back, and waits for arming again;
+3. that companion flies (a 3 s climb, then hold 1 m up) and is SIGKILLed in the air: PX4
+   leaves OFFBOARD within ``COM_OF_LOSS_T`` + 0.5 s of PX4's clock (plus up to one of its
+   1 Hz HEARTBEATs), and what the vehicle then did (modes, altitude) is reported;
+4. a new companion beside PX4 in that failsafe streams nothing, so PX4 does not go back
+   to OFFBOARD by itself.
+
+Figures are printed (``-s``) for the record. PX4's clock is the plant's lockstep clock:
+on a loaded machine it runs slower than the wall clock, so times are given in both.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import time
+
+import pytest
+from px4_flight import QUIET_LOAD, Px4Flight, require_flown
+from px4_zenoh_helpers import PX4_MAIN_OFFBOARD
+
+from tests.utils.firmware import needs_px4
+
+pytestmark = [needs_px4, pytest.mark.timeout(420)]
+
+#: PX4's offboard loss timeout (the airframe's COM_OF_LOSS_T), s of PX4 time.
+COM_OF_LOSS_T = 1.0
+#: Plant seconds the helix flight is asked for: 4 s climb + 6 s of helix.
+HELIX_S = 10.0
+#: The least plant time a flight must have flown to count (2 s start-up + 4 s matched).
+MIN_FLOWN_S = 6.0
+
+
+@pytest.fixture(scope="module")
+def flight():
+    """PX4 + plant, the router served by the test (the companions connect to it: a killed
+    companion does not take PX4's router away; see the SIGKILL test)."""
+    with Px4Flight("trirotor") as f:
+        f.serve_router()
+        yield f
+
+
+def _px4_time_at(flight: Px4Flight, wall: float) -> float:
+    """PX4's clock (s; the plant step's ``time_usec``) at monotonic time ``wall``."""
+    before = [t_us for t, t_us, _pose, _sp in list(flight.rig.truth) if t <= wall]
+    return (before[-1] if before else 0) / 1e6
+
+
+def test_helix_through_px4_matches_the_model(flight: Px4Flight) -> None:
+    t0 = time.monotonic()
+    flight.start_companion("--takeoff", "4", "--duration", str(HELIX_S))
+    flight.wait_position()
+    t_off = flight.arm_and_offboard()
+    rc = flight.wait_companion(3 * HELIX_S + 60)
+    t_end = time.monotonic()
+    s = flight.summary()
+    ch = s["channels"]
+    match = {k: ch[k]["model_match_max"] for k in ("x", "y", "z")}
+    modes = flight.modes_after(t_off)
+    # PX4 in OFFBOARD from the switch until the companion ended (then it hands over to Hold)
+    left = [m for m in modes if m[0] < t_end - 1.0 and (m[2] != PX4_MAIN_OFFBOARD or not m[1])]
+    z_top = max(-pose[2] for _t, _us, pose, _sp in list(flight.rig.truth))
+    print(
+        f"\nhelix through PX4: plant {s['duration_s']:.1f} s in {t_end - t_off:.1f} s wall "
+        f"(test {t_end - t0:.1f} s); model match x {match['x']:.4f} y {match['y']:.4f} "
+        f"z {match['z']:.4f} m; rms error x {ch['x']['rms_error']:.3f} y {ch['y']['rms_error']:.3f}"
+        f" z {ch['z']['rms_error']:.3f} m; failsafe {s['failsafe_events']}; saturated steps "
+        f"{s['actuators']['saturated_steps']}; deadline misses {s['loop']['deadline_misses']} of "
+        f"{s['loop']['steps']}; top {z_top:.2f} m; ended {s['ended']} ({s.get('reason')}); "
+        f"load {os.getloadavg()[0]:.1f}"
+    )
+    assert rc == 0, flight.log()[-3000:]
+    require_flown(s, t_end - t_off, MIN_FLOWN_S)
+    assert all(v is not None and v <= 0.05 for v in match.values()), match
+    assert s["actuators"]["saturated_steps"] == 0
+    if (
+        os.getloadavg()[0] <= QUIET_LOAD
+    ):  # a state gap > 100 ms is then the route's, not the machine's
+        assert s["failsafe_events"] == 0
+    assert left == [], f"PX4 left OFFBOARD during the flight: {left[:3]}"
+    assert z_top > 0.9, f"the vehicle climbed only to {z_top:.2f} m"
+
+
+def test_px4_restart_the_companion_sees_it_go_and_come_back(flight: Px4Flight) -> None:
+    """PX4 stopped and started again under a running companion (the plant serves the new
+    PX4 from the ground again): the companion says PX4 left, finds it again and waits."""
+    flight.start_companion("--takeoff", "3", "--trajectory", "hold", "--duration", "120")
+    mark = flight.mark
+    flight.stop_px4()
+    flight.wait_log("PX4 left", 30, after=mark)
+    t_left = time.monotonic()
+    flight.start_px4_again()
+    back = flight.log().rindex("PX4 left")
+    flight.wait_log("PX4 heard on Zenoh", 60, after=back)
+    flight.wait_log("PX4 route keys", 30, after=back)
+    flight.wait_position()
+    text = flight.log()[back:]
+    assert flight.companion is not None and flight.companion.poll() is None, text[-2000:]
+    assert "commands follow the trajectory" not in text  # waits: not armed
+    lines = [ln for ln in text.splitlines() if "px4_zenoh" in ln and "route keys" not in ln]
+    print(f"\ncompanion across a PX4 restart ({time.monotonic() - t_left:.1f} s):")
+    print("\n".join(ln.split(": ", 1)[-1] for ln in lines[:6]))
+
+
+def test_companion_sigkill_mid_flight_px4_leaves_offboard(flight: Px4Flight) -> None:
+    """The companion of the restart test flies (a 3 s climb to 1 m, then hold) and is
+    SIGKILLed in the air: no hand-over, PX4 must notice the lost offboard signal itself."""
+    assert flight.companion is not None and flight.companion.poll() is None
+    t_off = flight.arm_and_offboard()
+    time.sleep(4.0)
+    assert flight.companion.poll() is None, flight.log()[-2000:]
+    t_kill = flight.kill_companion(signal.SIGKILL)
+    end = t_kill + 20.0
+    t_left = None
+    while time.monotonic() < end and t_left is None:
+        for ht, _armed, main, _sub in flight.modes_after(t_kill):
+            if main != PX4_MAIN_OFFBOARD:
+                t_left = ht
+                break
+        time.sleep(0.05)
+    time.sleep(4.0)  # what the vehicle does next
+    seen: list[tuple[bool, int, int]] = []
+    for _ht, armed, main, sub in flight.modes_after(t_kill):
+        if not seen or seen[-1] != (armed, main, sub):
+            seen.append((armed, main, sub))
+    truth = list(flight.rig.truth)
+    alt_kill = next((-p[2] for t, _us, p, _sp in truth if t >= t_kill), math.nan)
+    alt_now = -truth[-1][2][2]
+    hbs = len(flight.modes_after(t_kill))
+    px4_after = _px4_time_at(flight, time.monotonic()) - _px4_time_at(flight, t_kill)
+    assert t_left is not None, (
+        f"PX4 still in OFFBOARD 24 s after the SIGKILL: {seen}; {hbs} HEARTBEATs, PX4's clock "
+        f"advanced {px4_after:.3f} s; plant answers missed {flight.rig.server.counters.answers_missed}"
+    )
+    px4_dt = _px4_time_at(flight, t_left) - _px4_time_at(flight, t_kill)
+    print(
+        f"\nSIGKILL {t_kill - t_off:.1f} s after OFFBOARD: PX4 left OFFBOARD {px4_dt:.3f} s of "
+        f"PX4 time ({t_left - t_kill:.3f} s wall) later (seen in its 1 Hz HEARTBEAT); then "
+        f"(armed, main mode, sub mode) {seen}; altitude {alt_kill:.2f} m at the kill, "
+        f"{alt_now:.2f} m 4 s after; plant: {flight.rig.server.plant.crash_reason or 'no crash'}"
+    )
+    # HEARTBEATs come at 1 Hz: the change is seen up to one HEARTBEAT after it happened
+    assert px4_dt <= COM_OF_LOSS_T + 0.5 + 1.0, px4_dt
+
+
+def test_a_new_companion_does_not_pull_px4_out_of_its_failsafe(flight: Px4Flight) -> None:
+    """After the SIGKILL PX4 is in its offboard-loss failsafe; a new companion must stream
+    nothing, so PX4 does not go back to OFFBOARD by itself."""
+    modes = flight.modes_after(time.monotonic() - 2.0)
+    if not modes or not modes[-1][1]:
+        pytest.skip(f"PX4 is not armed after its failsafe (last HEARTBEAT {modes[-1:]})")
+    flight.start_companion("--trajectory", "hold", "--duration", "60")
+    t0 = time.monotonic()
+    flight.wait_log("PX4 in a failsafe", 15, after=flight.mark)
+    time.sleep(3.0)
+    later = flight.modes_after(t0)
+    assert later and all(m[2] != PX4_MAIN_OFFBOARD for m in later), later
+    print(f"\nnew companion beside PX4 in its failsafe: {len(later)} HEARTBEATs, none OFFBOARD")
