@@ -45,6 +45,8 @@ QUIET_LOAD = 3.0 * (os.cpu_count() or 2)
 
 #: MAV_CMD ids the ground station uses.
 CMD_ARM, CMD_DO_SET_MODE = 400, 176
+#: DO_SET_MODE params of PX4's Hold: custom mode, AUTO, LOITER.
+HOLD = (1.0, 4.0, 3.0)
 
 
 class Px4Flight:
@@ -174,8 +176,12 @@ class Px4Flight:
         ]
 
     def arm_and_offboard(self, timeout: float = 20.0) -> float:
-        """Arm, wait for the companion to stream (it logs PX4 armed), switch to OFFBOARD and
-        wait until PX4 says OFFBOARD in its HEARTBEAT; the time it did (monotonic)."""
+        """Hold, arm, wait for the companion to stream (it logs PX4 armed), switch to OFFBOARD
+        and wait until PX4 says OFFBOARD in its HEARTBEAT; the time it did (monotonic)."""
+        # the operator first selects Hold: that also clears a failsafe PX4 may still be in
+        # (a companion streams nothing then), e.g. the offboard-loss Land after a stop whose
+        # hand-over command was lost
+        self.rig.command(CMD_DO_SET_MODE, *HOLD)
         ack = self.rig.arm()
         assert ack is not None and ack.result == 0, f"PX4 refused to arm: {ack}"
         self.wait_log(("PX4 armed", "vehicle armed"), 10, after=self.mark)
