@@ -45,6 +45,8 @@ pytestmark = [needs_px4, pytest.mark.timeout(420)]
 COM_OF_LOSS_T = 1.0
 #: Plant seconds the helix flight is asked for: 4 s climb + 6 s of helix.
 HELIX_S = 10.0
+#: Height (m) above which the SIGKILL counts as mid-flight.
+AIRBORNE_M = 0.3
 #: The least plant time a flight must have flown to count (2 s start-up + 4 s matched).
 MIN_FLOWN_S = 6.0
 
@@ -125,7 +127,10 @@ def test_companion_sigkill_mid_flight_px4_leaves_offboard(flight: Px4Flight) -> 
     SIGKILLed in the air: no hand-over, PX4 must notice the lost offboard signal itself."""
     assert flight.companion is not None and flight.companion.poll() is None
     t_off = flight.arm_and_offboard()
-    time.sleep(4.0)
+    end = time.monotonic() + 30.0  # mid-flight: in the air, climbing
+    while time.monotonic() < end and -flight.rig.latest_truth()[2] < AIRBORNE_M:
+        time.sleep(0.05)
+    assert -flight.rig.latest_truth()[2] >= AIRBORNE_M, "the vehicle did not take off"
     assert flight.companion.poll() is None, flight.log()[-2000:]
     t_kill = flight.kill_companion(signal.SIGKILL)
     end = t_kill + 20.0
