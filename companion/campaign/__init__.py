@@ -7,7 +7,6 @@
 * :mod:`companion.campaign.stats` and :mod:`companion.campaign.report`: intervals, tables, figures.
 """
 
-#: How a run hosts its plant: ``memory`` (in the worker, behind an in-memory MAVLink pipe;
-#: the default) or ``process`` (a child process forked from the thread's warm launcher, over
-#: UDP). Here, with no imports, so that the ``ffb campaign`` parser can offer the choices.
-PLANT_HOSTS = ("memory", "process")
+from companion.runtime.plant_host import PLANT_HOSTS
+
+__all__ = ["PLANT_HOSTS"]  # how a run hosts its plant (memory, the default, or process)

@@ -1,8 +1,11 @@
-"""``ffb demo``: the bundled plant as a child process, the companion against it, a summary.
+"""``ffb demo``: the bundled plant (a child process, or in process in lockstep), the companion against it, a summary.
 
 Defaults: tri-rotor, Ff/Fb, 25 s of the helix in **real time** (the companion on
 its own clock, as on a vehicle; the summary shows its deadline misses). Use
-``--lockstep`` for a deterministic, faster-than-real-time run. ``--plots DIR``
+``--lockstep`` for a deterministic, faster-than-real-time run: its plant is hosted
+in this process behind an in-memory MAVLink pipe (the same frames, commands and
+figures as the ``ffb-sitl`` child over UDP, which ``--plant-host process`` starts
+and a real-time run always uses). ``--plots DIR``
 also runs the paper's uncertainty and disturbance scenarios (in lockstep, so
 they add seconds, not minutes) and writes every figure.
 """
@@ -36,6 +39,7 @@ from companion.runtime.comparison import (
 from companion.runtime.config import LinkConfig, LoopConfig
 from companion.runtime.link import LinkError
 from companion.runtime.loop import result_of
+from companion.runtime.plant_host import PLANT_HOSTS
 from companion.runtime.plant_process import PlantOptions, PlantProcess
 from companion.runtime.realtime import RealtimeError
 from companion.runtime.run import CompanionRun
@@ -179,6 +183,21 @@ def link_options(args: argparse.Namespace) -> list[str]:
     return out
 
 
+def plant_host_of(args: argparse.Namespace) -> str:
+    """Where ``ffb demo``'s plant runs: ``--plant-host``, else ``memory`` in lockstep and
+    ``process`` in real time (:data:`~companion.runtime.plant_host.PLANT_HOSTS`).
+
+    Raises:
+        ValueError: ``memory`` without ``--lockstep`` (an in-process plant only answers).
+    """
+    host: str = args.plant_host or ("memory" if args.lockstep else "process")
+    if host == "memory" and not args.lockstep:
+        raise ValueError(
+            "--plant-host memory (--in-process) needs --lockstep (an in-process plant only answers)"
+        )
+    return host
+
+
 def _demo(args: argparse.Namespace) -> int:
     try:
         cfg = loop_config(args, record=bool(args.plots))
@@ -186,8 +205,7 @@ def _demo(args: argparse.Namespace) -> int:
         plant_vehicle = resolve(cfg.vehicle, args.plant_vehicle_file or cfg.vehicle_file)
         scaled(plant_vehicle, parse_scales(args.plant_scale))  # a bad plant file/scale stops here
         signing = signing_config(args)  # a bad key file stops here, before the plant starts
-        if args.in_process and not args.lockstep:
-            raise ValueError("--in-process needs --lockstep (an in-process plant only answers)")
+        args.in_process = plant_host_of(args) == "memory"
         if args.compare and args.preview:
             raise ValueError("--compare already runs Ff/Fb with preview: drop --preview")
         if args.compare and args.mode != "ffb":
@@ -274,7 +292,7 @@ def _single(args, cfg: LoopConfig, traj, tel: Telemetry, signing, model) -> int:
                             signing=signing,
                             trajectory=traj,
                             plant_vehicle_file=args.plant_vehicle_file,
-                            in_process=args.in_process,
+                            in_process=args.plant_host != "process",  # these fly in lockstep
                         )
                     )
     except (LinkError, RuntimeError) as exc:  # link lost, the plant did not start
@@ -397,15 +415,25 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "demo",
         help="run the companion against the bundled plant and print a summary",
-        description="Start ffb-sitl on loopback, fly the default trajectory (tri-rotor helix or trainer square "
+        description="Start the bundled plant (in lockstep in this process, else ffb-sitl on "
+        "loopback), fly the default trajectory (tri-rotor helix or trainer square "
         "waves) with the Ff/Fb controller, stop both, print the summary.",
     )
     add_loop_arguments(p, duration_default=DEFAULT_DURATION_S)
     p.add_argument(
+        "--plant-host",
+        choices=PLANT_HOSTS,
+        default=None,
+        help="where the plant runs: memory (in this process behind an in-memory MAVLink pipe; "
+        "the default with --lockstep) or process (an ffb-sitl child over UDP on 127.0.0.1; the "
+        "default in real time, which needs it); the same frames, commands and figures",
+    )
+    p.add_argument(
         "--in-process",
-        action="store_true",
-        help="with --lockstep: host the plant in this process behind an in-memory MAVLink pipe "
-        "instead of an ffb-sitl child over UDP (the same frames and commands, about twice as fast)",
+        dest="plant_host",
+        action="store_const",
+        const="memory",
+        help="the same as --plant-host memory",
     )
     add_plant_options(p)
     p.add_argument(

@@ -37,6 +37,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from companion.design._blas import one_blas_thread
+from companion.design._matrices import Matrices, append, series
 
 if TYPE_CHECKING:
     import control
@@ -114,14 +115,15 @@ class DiscreteStateSpace:
 
 @one_blas_thread
 def discretise(
-    sys: control.StateSpace, dt: float, prewarp_rad_s: float | None = None
+    sys: control.StateSpace | Matrices, dt: float, prewarp_rad_s: float | None = None
 ) -> DiscreteStateSpace:
     """Tustin discretisation of continuous ``sys`` at sample time ``dt`` s.
 
     Parameters
     ----------
-    sys : StateSpace
-        Continuous python-control ``StateSpace`` (proper).
+    sys : StateSpace or Matrices
+        Continuous python-control ``StateSpace`` (proper), or its plain matrices
+        (continuous by definition: no python-control import).
     dt : float
         Sample time, s (> 0).
     prewarp_rad_s : float, optional
@@ -155,7 +157,7 @@ def discretise(
     """
     if not (dt > 0 and math.isfinite(dt)):
         raise ValueError(f"sample time must be positive and finite, got {dt}")
-    if sys.dt not in (0, None):
+    if getattr(sys, "dt", None) not in (0, None):
         raise ValueError("discretise needs a continuous-time system")
     A, B, C, D = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
     for name, m in zip("ABCD", (A, B, C, D)):
@@ -179,17 +181,28 @@ def discretise(
     return DiscreteStateSpace(Q @ (a * np.eye(n) + A), k * Q @ B, k * C @ Q, D + C @ Q @ B, dt)
 
 
-def hold_compensation(sys: control.StateSpace, dt: float) -> control.StateSpace:
-    """``sys`` followed, on every output, by the lead ``(1 + s dt/2) / (1 + s dt/10)`` (continuous)."""
-    import control
+def hold_compensation(
+    sys: control.StateSpace | Matrices, dt: float
+) -> control.StateSpace | Matrices:
+    """``sys`` followed, on every output, by the lead ``(1 + s dt/2) / (1 + s dt/10)`` (continuous).
 
-    lead = control.ss(control.tf([dt / 2.0, 1.0], [dt / HOLD_LEAD_POLE_RATIO, 1.0]))
-    return control.append(*([lead] * sys.noutputs)) * sys
+    Computed on plain matrices as python-control's ``append(*[ss(lead)] * p) * sys``
+    computes it (the same realisation of the lead, the same series form: bit for bit);
+    a ``StateSpace`` in gives a ``StateSpace`` out, :class:`Matrices` in gives
+    :class:`Matrices` out without importing python-control.
+    """
+    from companion.design.realisation import siso
+
+    lead = siso([dt / 2.0, 1.0], [dt / HOLD_LEAD_POLE_RATIO, 1.0])
+    if isinstance(sys, Matrices):
+        return series(append(*([lead] * sys.noutputs)), sys)
+    A, B, C, D = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
+    return series(append(*([lead] * C.shape[0])), Matrices(A, B, C, D)).to_statespace()
 
 
 @one_blas_thread
 def discretise_controller(
-    sys: control.StateSpace, dt: float, prewarp_rad_s: float | None = None
+    sys: control.StateSpace | Matrices, dt: float, prewarp_rad_s: float | None = None
 ) -> DiscreteStateSpace:
     """The runtime's discretisation of a controller driving a zero-order hold: lead, then Tustin."""
     return discretise(hold_compensation(sys, dt), dt, prewarp_rad_s)

@@ -36,6 +36,7 @@ from typing import TYPE_CHECKING, TypeVar
 
 import numpy as np
 
+from companion.design._matrices import Matrices
 from companion.design.discretise import DiscreteStateSpace
 from companion.vehicles.design_file import SavedDesign
 from companion.vehicles.law_template import ControlLaw, StepResult
@@ -203,31 +204,30 @@ class FfFbCore:
 
 #: Designs synthesised in this process, by (vehicle file hash, mode): the same vehicle file
 #: gives the same design, and a campaign worker flies it for hundreds of runs.
-_SYNTHESISED: dict[tuple[str, str], tuple[ct.StateSpace, ct.StateSpace, dict[str, float]]] = {}
+_SYNTHESISED: dict[tuple[str, str], tuple[Matrices, Matrices, dict[str, float]]] = {}
 
 
-def _synthesise(
-    profile: VehicleProfile, mode: str
-) -> tuple[ct.StateSpace, ct.StateSpace, dict[str, float]]:
+def _synthesise(profile: VehicleProfile, mode: str) -> tuple[Matrices, Matrices, dict[str, float]]:
     """Loop-shaping synthesis with the paper's weights: (controller, nominal response, figures)."""
     from companion.design import ffb_controller, loopshape
 
-    W1, W2 = profile.paper_weights()
-    ls = loopshape(profile.design_plant(), W1, W2)
+    W1, W2 = profile.paper_weights_matrices()  # plain matrices: no python-control import
+    ls = loopshape(profile.design_plant_matrices(), W1, W2)
     ctrl = ffb_controller(ls, mode="ffb" if mode == "ffb" else "fb")
     figures = {k: float(getattr(ls, k)) for k in ("gamma", "gamma_min", "b_max")}
-    return ctrl.controller_physical(), ctrl.nominal_response(), figures
+    return ctrl.controller_physical_matrices(), ctrl.nominal_response_matrices(), figures
 
 
 def continuous_design(
     profile: VehicleProfile, mode: str, design: SavedDesign | None = None
-) -> tuple[ct.StateSpace, ct.StateSpace, dict[str, float], str]:
+) -> tuple[ct.StateSpace | Matrices, ct.StateSpace | Matrices, dict[str, float], str]:
     """The continuous-time controller and nominal response the companion flies for ``profile``.
 
     Without ``design`` the controller is synthesised with the paper's weights of the
     vehicle's family; with a saved design its controller is used as saved, after
     checking it was made for this vehicle file. A synthesised design is kept for the
-    process's later calls with the same vehicle file and mode. Returns ``(controller [r; y] -> u,
+    process's later calls with the same vehicle file and mode (as plain matrices: the
+    synthesis imports no python-control; a saved design gives ``StateSpace``). Returns ``(controller [r; y] -> u,
     nominal response r -> y, figures (gamma, gamma_min, b_max), where it came from)``.
 
     Raises:

@@ -18,6 +18,9 @@ from typing import Any
 
 #: The entry-point group of in-process plant hosts.
 ENTRY_POINT_GROUP = "ffb.plant_hosts"
+#: Where a lockstep run's plant runs: ``memory`` (in this process, behind an in-memory MAVLink
+#: pipe) or ``process`` (an ``ffb-sitl`` child over UDP on 127.0.0.1); the same frames and commands.
+PLANT_HOSTS = ("memory", "process")
 
 
 @functools.cache

@@ -137,3 +137,23 @@ def test_discrete_input_refused():
 def test_inconsistent_matrices_refused():
     with pytest.raises(ValueError, match="D has shape"):
         DiscreteStateSpace(np.eye(2), np.ones((2, 1)), np.ones((1, 2)), np.zeros((2, 2)), DT)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_hold_compensation_is_python_controls_series_bit_for_bit(seed):
+    """The lead on plain matrices is python-control's ``append(*[ss(lead)] * p) * sys``, to the bit,
+    for a ``StateSpace`` and for its :class:`Matrices` (the runtime's path, no python-control)."""
+    from companion.design._matrices import from_statespace
+    from companion.design.discretise import HOLD_LEAD_POLE_RATIO, hold_compensation
+
+    np.random.seed(seed)
+    sys = control.rss(4, 3, 2, strictly_proper=False)
+    lead = control.ss(control.tf([DT / 2.0, 1.0], [DT / HOLD_LEAD_POLE_RATIO, 1.0]))
+    ref = control.append(*([lead] * 3)) * sys
+    for got in (hold_compensation(sys, DT), hold_compensation(from_statespace(sys), DT)):
+        for name in "ABCD":
+            np.testing.assert_array_equal(getattr(got, name), getattr(ref, name), err_msg=name)
+    from_ss = discretise_controller(sys, DT)
+    from_matrices = discretise_controller(from_statespace(sys), DT)
+    for name in "ABCD":
+        np.testing.assert_array_equal(getattr(from_matrices, name), getattr(from_ss, name))
