@@ -46,8 +46,6 @@ import argparse
 import json
 import os
 import statistics
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -55,6 +53,7 @@ from pathlib import Path
 import control as ct
 import numpy as np
 from machine_speed import machine_reference_ms
+from revisions import export_revision, run_worker
 
 from companion.design import ffb_controller, gap, hinf_norm, loopshape, nugap
 from companion.design._matrices import series
@@ -292,36 +291,12 @@ def worker(repeat: int) -> dict:
     }
 
 
-def _export(ref: str, into: Path) -> Path:
-    """The tree of git revision ``ref`` of this repository, exported into ``into``."""
-    archive = subprocess.run(
-        ["git", "-C", str(REPO), "archive", "--format=tar", ref],
-        check=True,
-        capture_output=True,
-        timeout=120,
-    ).stdout
-    subprocess.run(["tar", "-x", "-C", str(into)], input=archive, check=True, timeout=120)
-    return into
-
-
 def _run_worker(tree: Path, pinned: bool, repeat: int) -> dict:
     env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
     env["PYTHONPATH"] = str(tree)
     if pinned:
         env["OPENBLAS_NUM_THREADS"] = "1"
-    out = subprocess.run(
-        [sys.executable, str(Path(__file__).resolve()), "--worker", "--repeat", str(repeat)],
-        env=env,
-        cwd=str(tree),
-        check=True,
-        capture_output=True,
-        text=True,
-        timeout=900,
-    ).stdout
-    result = json.loads(out.strip().splitlines()[-1])
-    if Path(result["code"]) != tree.resolve():
-        raise SystemExit(f"the worker measured {result['code']}, not {tree}")
-    return result
+    return run_worker(__file__, tree, ["--repeat", str(repeat)], env, timeout=900)
 
 
 def _median(results: list[dict], *keys: str) -> float:
@@ -368,7 +343,7 @@ def compare(args: argparse.Namespace) -> None:
     )
     modes = {"default": (False,), "pinned": (True,), "both": (False, True)}[args.threads]
     with tempfile.TemporaryDirectory(prefix="bench_design_before_") as tmp:
-        before_tree = _export(args.before, Path(tmp))
+        before_tree = export_revision(args.before, Path(tmp))
         for pinned in modes:
             sides: dict[str, list[dict]] = {"before": [], "after": []}
             for k in range(args.rounds):
