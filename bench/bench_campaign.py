@@ -34,7 +34,11 @@ import time
 import tomllib
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+_ROOT = str(Path(__file__).resolve().parents[1])
+if "--worker" in sys.argv:  # a side's worker: the product from its PYTHONPATH, bench/ from here
+    sys.path.append(_ROOT)
+else:
+    sys.path.insert(0, _ROOT)
 
 from bench.machine_speed import machine_reference_ms  # noqa: E402
 from bench.revisions import REPO, export_revision, run_worker  # noqa: E402
