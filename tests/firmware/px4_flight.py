@@ -17,6 +17,7 @@ import shutil
 import signal
 import subprocess
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -32,6 +33,7 @@ from px4_zenoh_helpers import (
 )
 
 from companion.px4_airframe import AUTOSTART, airframe_name, render_airframe
+from px4_msgs import codec
 from sitl_plant.plant import PlantConfig
 from tests.firmware.px4_rig import Px4Rig
 from tests.utils.px4_sih import Px4Process, stop_group
@@ -47,6 +49,50 @@ QUIET_LOAD = 3.0 * (os.cpu_count() or 2)
 CMD_ARM, CMD_DO_SET_MODE = 400, 176
 #: DO_SET_MODE params of PX4's Hold: custom mode, AUTO, LOITER.
 HOLD = (1.0, 4.0, 3.0)
+
+
+class OffboardWatch:
+    """PX4's VehicleStatus samples and the OffboardControlMode samples that reach the
+    router, as subscribers on the test's own router session record them.
+
+    ``status``: (monotonic arrival time, decoded VehicleStatus: ``timestamp`` and
+    ``nav_state_timestamp`` are PX4's clock, us); ``ocm``: the monotonic arrival time of
+    every OffboardControlMode (the companion's, into PX4). Undeclared by :meth:`close`.
+    """
+
+    def __init__(self, session: Any) -> None:
+        self._codec = codec("VehicleStatus")
+        self._lock = threading.Lock()
+        self._raw: list[tuple[float, bytes]] = []
+        self.ocm: list[float] = []
+        self._subs = [
+            session.declare_subscriber("*/fmu/out/vehicle_status/**", self._on_status),
+            session.declare_subscriber("*/fmu/in/offboard_control_mode/**", self._on_ocm),
+        ]
+
+    def _on_status(self, sample: Any) -> None:
+        with self._lock:
+            self._raw.append((time.monotonic(), sample.payload.to_bytes()))
+
+    def _on_ocm(self, _sample: Any) -> None:
+        with self._lock:
+            self.ocm.append(time.monotonic())
+
+    def status(self, after: float = 0.0) -> list[tuple[float, dict[str, Any]]]:
+        """The VehicleStatus samples that arrived after ``after`` (monotonic), decoded."""
+        with self._lock:
+            raw = [r for r in self._raw if r[0] >= after]
+        return [(t, self._codec.decode(data)) for t, data in raw]
+
+    def last_ocm_before(self, t: float) -> float | None:
+        """The arrival time of the last OffboardControlMode before ``t`` (None: none)."""
+        with self._lock:
+            before = [x for x in self.ocm if x < t]
+        return before[-1] if before else None
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()
 
 
 class Px4Flight:
@@ -219,6 +265,17 @@ class Px4Flight:
             raise AssertionError(
                 f"the companion did not end within {timeout:g} s\n{self.log()[-3000:]}"
             ) from None
+
+    def px4_time_at(self, wall: float) -> float:
+        """PX4's clock (s) at monotonic time ``wall``: the ``time_usec`` of the last plant
+        step sent by then (lockstep: PX4 sets its clock to it; exact to one 4 ms step)."""
+        before = [t_us for t, t_us, _pose, _sp in list(self.rig.truth) if t <= wall]
+        return (before[-1] if before else 0) / 1e6
+
+    def watch_offboard(self) -> OffboardWatch:
+        """An :class:`OffboardWatch` on the test's own router (:meth:`serve_router` first)."""
+        assert self.router is not None, "serve_router() first"
+        return OffboardWatch(self.router)
 
     def summary(self) -> dict[str, Any]:
         return json.loads(self.summary_path.read_text())

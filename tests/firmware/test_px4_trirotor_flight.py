@@ -17,8 +17,9 @@ order:
 2. PX4 restarted under a running companion (the plant serves the new PX4 from the ground
    again): the companion sees it go and come back, and waits for arming again;
 3. that companion flies (a 3 s climb, then hold 1 m up) and is SIGKILLed in the air: PX4
-   leaves OFFBOARD within ``COM_OF_LOSS_T`` + 0.5 s of PX4's clock (plus up to one of its
-   1 Hz HEARTBEATs), and what the vehicle then did (modes, altitude) is reported;
+   leaves OFFBOARD (its VehicleStatus ``nav_state``) within ``COM_OF_LOSS_T`` + 0.5 s of
+   PX4's clock after the last OffboardControlMode, and not before ``COM_OF_LOSS_T``; what
+   the vehicle then did (modes, altitude) is reported;
 4. a new companion beside PX4 in that failsafe streams nothing, so PX4 does not go back
    to OFFBOARD by itself.
 
@@ -37,6 +38,7 @@ import pytest
 from px4_flight import QUIET_LOAD, Px4Flight, require_flown
 from px4_zenoh_helpers import PX4_MAIN_OFFBOARD
 
+from companion.runtime.px4_zenoh_session import NAV_STATE_OFFBOARD, nav_state_name
 from tests.utils.firmware import needs_px4
 
 pytestmark = [needs_px4, pytest.mark.timeout(420)]
@@ -58,12 +60,6 @@ def flight():
     with Px4Flight("trirotor") as f:
         f.serve_router()
         yield f
-
-
-def _px4_time_at(flight: Px4Flight, wall: float) -> float:
-    """PX4's clock (s; the plant step's ``time_usec``) at monotonic time ``wall``."""
-    before = [t_us for t, t_us, _pose, _sp in list(flight.rig.truth) if t <= wall]
-    return (before[-1] if before else 0) / 1e6
 
 
 def test_helix_through_px4_matches_the_model(flight: Px4Flight) -> None:
@@ -124,24 +120,35 @@ def test_px4_restart_the_companion_sees_it_go_and_come_back(flight: Px4Flight) -
 
 def test_companion_sigkill_mid_flight_px4_leaves_offboard(flight: Px4Flight) -> None:
     """The companion of the restart test flies (a 3 s climb to 1 m, then hold) and is
-    SIGKILLed in the air: no hand-over, PX4 must notice the lost offboard signal itself."""
+    SIGKILLed in the air: no hand-over, PX4 must notice the lost offboard signal itself.
+
+    Measured on PX4's clock: from the last OffboardControlMode that reached the router
+    (its arrival mapped to PX4's clock through the plant's lockstep steps, exact to one
+    4 ms step) to the ``nav_state_timestamp`` of PX4's first VehicleStatus whose
+    ``nav_state`` is no longer OFFBOARD (PX4's own stamp of the switch)."""
     assert flight.companion is not None and flight.companion.poll() is None
-    t_off = flight.arm_and_offboard()
-    end = time.monotonic() + 30.0  # mid-flight: in the air, climbing
-    while time.monotonic() < end and -flight.rig.latest_truth()[2] < AIRBORNE_M:
-        time.sleep(0.05)
-    assert -flight.rig.latest_truth()[2] >= AIRBORNE_M, "the vehicle did not take off"
-    assert flight.companion.poll() is None, flight.log()[-2000:]
-    t_kill = flight.kill_companion(signal.SIGKILL)
-    end = t_kill + 20.0
-    t_left = None
-    while time.monotonic() < end and t_left is None:
-        for ht, _armed, main, _sub in flight.modes_after(t_kill):
-            if main != PX4_MAIN_OFFBOARD:
-                t_left = ht
-                break
-        time.sleep(0.05)
-    time.sleep(4.0)  # what the vehicle does next
+    watch = flight.watch_offboard()
+    try:
+        t_off = flight.arm_and_offboard()
+        end = time.monotonic() + 30.0  # mid-flight: in the air, climbing
+        while time.monotonic() < end and -flight.rig.latest_truth()[2] < AIRBORNE_M:
+            time.sleep(0.05)
+        assert -flight.rig.latest_truth()[2] >= AIRBORNE_M, "the vehicle did not take off"
+        assert flight.companion.poll() is None, flight.log()[-2000:]
+        t_kill = flight.kill_companion(signal.SIGKILL)
+        end = t_kill + 20.0
+        left = None  # (arrival, VehicleStatus) of the first one not in OFFBOARD
+        while time.monotonic() < end and left is None:
+            left = next(
+                (st for st in watch.status(t_kill) if st[1]["nav_state"] != NAV_STATE_OFFBOARD),
+                None,
+            )
+            time.sleep(0.05)
+        time.sleep(4.0)  # what the vehicle does next
+        statuses = watch.status(t_off)
+        t_ocm = watch.last_ocm_before(time.monotonic())
+    finally:
+        watch.close()
     seen: list[tuple[bool, int, int]] = []
     for _ht, armed, main, sub in flight.modes_after(t_kill):
         if not seen or seen[-1] != (armed, main, sub):
@@ -149,21 +156,36 @@ def test_companion_sigkill_mid_flight_px4_leaves_offboard(flight: Px4Flight) -> 
     truth = list(flight.rig.truth)
     alt_kill = next((-p[2] for t, _us, p, _sp in truth if t >= t_kill), math.nan)
     alt_now = -truth[-1][2][2]
-    hbs = len(flight.modes_after(t_kill))
-    px4_after = _px4_time_at(flight, time.monotonic()) - _px4_time_at(flight, t_kill)
-    assert t_left is not None, (
-        f"PX4 still in OFFBOARD 24 s after the SIGKILL: {seen}; {hbs} HEARTBEATs, PX4's clock "
-        f"advanced {px4_after:.3f} s; plant answers missed {flight.rig.server.counters.answers_missed}"
+    px4_after = flight.px4_time_at(time.monotonic()) - flight.px4_time_at(t_kill)
+    assert left is not None, (
+        f"PX4 still in OFFBOARD 24 s after the SIGKILL (VehicleStatus): {seen}; "
+        f"{len(statuses)} VehicleStatus since OFFBOARD; PX4's clock advanced {px4_after:.3f} s; "
+        f"plant answers missed {flight.rig.server.counters.answers_missed}"
     )
-    px4_dt = _px4_time_at(flight, t_left) - _px4_time_at(flight, t_kill)
+    assert t_ocm is not None and t_ocm <= t_kill, (t_ocm, t_kill)
+    t_left_status, status = left
+    px4_ocm = flight.px4_time_at(t_ocm)
+    px4_left = status["nav_state_timestamp"] / 1e6
+    px4_dt = px4_left - px4_ocm
+    # the VehicleStatus before it (still OFFBOARD): how finely PX4's samples bound the switch
+    offboard_before = [
+        st["timestamp"] / 1e6
+        for ta, st in statuses
+        if ta < t_left_status and st["nav_state"] == NAV_STATE_OFFBOARD
+    ]
+    gap = status["timestamp"] / 1e6 - offboard_before[-1] if offboard_before else math.nan
     print(
-        f"\nSIGKILL {t_kill - t_off:.1f} s after OFFBOARD: PX4 left OFFBOARD {px4_dt:.3f} s of "
-        f"PX4 time ({t_left - t_kill:.3f} s wall) later (seen in its 1 Hz HEARTBEAT); then "
-        f"(armed, main mode, sub mode) {seen}; altitude {alt_kill:.2f} m at the kill, "
-        f"{alt_now:.2f} m 4 s after; plant: {flight.rig.server.plant.crash_reason or 'no crash'}"
+        f"\nSIGKILL {t_kill - t_off:.1f} s after OFFBOARD, {t_kill - t_ocm:.3f} s wall after the "
+        f"last OffboardControlMode: PX4 left OFFBOARD for {nav_state_name(status['nav_state'])} "
+        f"{px4_dt:.3f} s of PX4 time after that OffboardControlMode (its nav_state_timestamp "
+        f"{px4_left:.3f} s; the sample {status['timestamp'] / 1e6 - px4_left:.3f} s later, "
+        f"{gap:.3f} s after the last OFFBOARD one; {t_left_status - t_kill:.3f} s wall after the "
+        f"kill); then (armed, main mode, sub mode) {seen}; altitude {alt_kill:.2f} m at the kill, "
+        f"{alt_now:.2f} m 4 s after; plant: {flight.rig.server.plant.crash_reason or 'no crash'}; "
+        f"load {os.getloadavg()[0]:.1f}"
     )
-    # HEARTBEATs come at 1 Hz: the change is seen up to one HEARTBEAT after it happened
-    assert px4_dt <= COM_OF_LOSS_T + 0.5 + 1.0, px4_dt
+    # PX4 waits COM_OF_LOSS_T from the last OffboardControlMode (its clock) before it acts
+    assert COM_OF_LOSS_T - 0.01 <= px4_dt <= COM_OF_LOSS_T + 0.5, px4_dt
 
 
 def test_a_new_companion_does_not_pull_px4_out_of_its_failsafe(flight: Px4Flight) -> None:
