@@ -20,8 +20,11 @@ among the last 10, 40 ms). Printed per ``--speed`` (the plant's pace, plant s pe
   in wall ms, and in PX4's clock (plant steps of 4 ms between publish and arrival).
 
 ``--flights``: the trainer's Ff/Fb square waves (8 s, ``ffb companion --output px4_zenoh``)
-at each pace, with the overshoot and the deadline misses, to see the fastest pace at
-which a flight gives the same figures.
+at each pace asked, with the pace reached (PX4's clock per wall s in OFFBOARD: PX4
+answers a step only when the companion's ActuatorMotors arrive, on wall time), the
+overshoot, the failsafe count and the deadline misses; then a table and the fastest
+pace whose figures are those of the slowest within :data:`SAME_PCT`. Usage for the
+paces 1, 2, 4 alone: ``--speed --flights 1 2 4``.
 """
 
 from __future__ import annotations
@@ -135,26 +138,90 @@ def measure(speed: float, seconds: float) -> None:
         flight.stop()
 
 
-def fly(speed: float) -> None:
+#: A pace's flight gives "the same figures" as pace 1's when each overshoot (roll, pitch)
+#: is within this many percentage points of pace 1's, it has no more companion failsafe
+#: entries and it flew the whole run.
+SAME_PCT = 0.5
+FLIGHT_S = 8.0
+
+
+def fly(speed: float) -> dict[str, float]:
+    """The trainer's Ff/Fb square waves (``FLIGHT_S``) at the plant pace ``speed`` asked;
+    the figures and the pace reached (PX4's clock, i.e. the plant's steps, per wall s
+    from the switch to OFFBOARD until PX4's clock passed the run's plant time)."""
     from px4_flight import Px4Flight
 
     flight = Px4Flight("quadrotor", instance=INSTANCE, zenoh_port=PORT, speed=speed)
     try:
         flight.start()
-        flight.start_companion("--duration", "8")
+        flight.serve_router()
+        flight.start_companion("--duration", str(FLIGHT_S))
         flight.wait_position()
-        flight.arm_and_offboard()
+        t_off = flight.arm_and_offboard()
         flight.wait_companion(120)
+        t_end = time.monotonic()
         s = flight.summary()
+        steps = [(t, t_us) for t, t_us, _pose, _sp in list(flight.rig.truth) if t_off <= t <= t_end]
+        w0, us0 = steps[0]
+        # the flight itself: until PX4's clock passed the run's plant time (or the end)
+        w1, us1 = next(((t, us) for t, us in steps if us >= us0 + s["duration_s"] * 1e6), steps[-1])
         ch = s["channels"]
+        fig = {
+            "asked": speed,
+            "reached": (us1 - us0) / 1e6 / (w1 - w0),
+            "roll": ch["roll"]["overshoot_pct"],
+            "pitch": ch["pitch"]["overshoot_pct"],
+            "failsafe": s["failsafe_events"],
+            "plant_s": s["duration_s"],
+            "misses": s["loop"]["deadline_misses"],
+            "steps": s["loop"]["steps"],
+            "load": os.getloadavg()[0],
+        }
         print(
-            f"flight at speed {speed:g}: Ff/Fb overshoot roll {ch['roll']['overshoot_pct']:.2f} % "
-            f"pitch {ch['pitch']['overshoot_pct']:.2f} %, plant {s['duration_s']:.1f} s, failsafe "
-            f"{s['failsafe_events']}, deadline misses {s['loop']['deadline_misses']} of "
-            f"{s['loop']['steps']}; load {os.getloadavg()[0]:.1f}"
+            f"flight at pace {speed:g}: reached {fig['reached']:.2f} (plant s per wall s), Ff/Fb "
+            f"overshoot roll {fig['roll']:.2f} % pitch {fig['pitch']:.2f} %, failsafe "
+            f"{fig['failsafe']}, plant {fig['plant_s']:.1f} s, deadline misses {fig['misses']} "
+            f"of {fig['steps']}; load {fig['load']:.1f}",
+            flush=True,
         )
+        return fig
     finally:
         flight.stop()
+
+
+def same_figures(fig: dict[str, float], ref: dict[str, float]) -> bool:
+    """Whether ``fig`` gives the same figures as ``ref`` (see :data:`SAME_PCT`)."""
+    return (
+        abs(fig["roll"] - ref["roll"]) <= SAME_PCT
+        and abs(fig["pitch"] - ref["pitch"]) <= SAME_PCT
+        and fig["failsafe"] <= ref["failsafe"]
+        and fig["plant_s"] >= FLIGHT_S - 0.1
+    )
+
+
+def report(figs: list[dict[str, float]]) -> None:
+    """The table of the flights and the verdict against the first (the slowest pace)."""
+    ref = figs[0]
+    print(
+        f"\n| pace asked | pace reached | roll / pitch overshoot | failsafe | plant s | "
+        f"same as pace {ref['asked']:g} (+-{SAME_PCT} pt, no more failsafe) | load |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    fastest = None
+    for fig in figs:
+        same = same_figures(fig, ref)
+        if same and (fastest is None or fig["reached"] > fastest["reached"]):
+            fastest = fig
+        print(
+            f"| {fig['asked']:g} | {fig['reached']:.2f} | {fig['roll']:.2f} / {fig['pitch']:.2f} % "
+            f"| {fig['failsafe']} | {fig['plant_s']:.1f} | {'yes' if same else 'no'} "
+            f"| {fig['load']:.1f} |"
+        )
+    assert fastest is not None
+    print(
+        f"\nfastest pace with the same figures: asked {fastest['asked']:g}, reached "
+        f"{fastest['reached']:.2f} plant s per wall s"
+    )
 
 
 def main() -> None:
@@ -168,8 +235,9 @@ def main() -> None:
         return
     for speed in args.speed:
         measure(speed, args.seconds)
-    for speed in args.flights:
-        fly(speed)
+    figs = [fly(speed) for speed in sorted(args.flights)]
+    if figs:
+        report(figs)
 
 
 if __name__ == "__main__":
