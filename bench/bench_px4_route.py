@@ -23,7 +23,7 @@ among the last 10, 40 ms). Printed per ``--speed`` (the plant's pace, plant s pe
 at each pace asked, with the pace reached (PX4's clock per wall s in OFFBOARD: PX4
 answers a step only when the companion's ActuatorMotors arrive, on wall time), the
 overshoot, the failsafe count and the deadline misses; then a table and the fastest
-pace whose figures are those of the slowest within :data:`SAME_PCT`. Usage for the
+pace up to which every flight's figures are those of the slowest within :data:`SAME_PCT`. Usage for the
 paces 1, 2, 4 alone: ``--speed --flights 1 2 4``.
 """
 
@@ -200,17 +200,20 @@ def same_figures(fig: dict[str, float], ref: dict[str, float]) -> bool:
 
 
 def report(figs: list[dict[str, float]]) -> None:
-    """The table of the flights and the verdict against the first (the slowest pace)."""
+    """The table of the flights (slowest pace first) and the verdict against the first:
+    the fastest pace asked up to which no flight's figures differed from it."""
     ref = figs[0]
     print(
         f"\n| pace asked | pace reached | roll / pitch overshoot | failsafe | plant s | "
         f"same as pace {ref['asked']:g} (+-{SAME_PCT} pt, no more failsafe) | load |"
     )
     print("|---|---|---|---|---|---|---|")
-    fastest = None
+    fastest = None  # the fastest pace up to which every flight gave the same figures
+    differs = False
     for fig in figs:
         same = same_figures(fig, ref)
-        if same and (fastest is None or fig["reached"] > fastest["reached"]):
+        differs = differs or not same
+        if not differs:
             fastest = fig
         print(
             f"| {fig['asked']:g} | {fig['reached']:.2f} | {fig['roll']:.2f} / {fig['pitch']:.2f} % "
@@ -219,8 +222,8 @@ def report(figs: list[dict[str, float]]) -> None:
         )
     assert fastest is not None
     print(
-        f"\nfastest pace with the same figures: asked {fastest['asked']:g}, reached "
-        f"{fastest['reached']:.2f} plant s per wall s"
+        f"\nfastest pace with the same figures (it and every slower one): asked "
+        f"{fastest['asked']:g}, reached {fastest['reached']:.2f} plant s per wall s"
     )
 
 
