@@ -1,7 +1,8 @@
 """Flights through the real ArduCopter SITL and the Lua route, the plant as its JSON physics.
 
 Prints the companion's summary (overshoot, rms and max error, model match, failsafe
-events, deadline misses); asserts nothing. Needs ``FFB_FIRMWARE_DIR``. Usage::
+events, deadline misses), ArduCopter's pace over the flight (physics s per wall s) and,
+for the trainer, each step's overshoot of the plant's true attitude; asserts nothing. Needs ``FFB_FIRMWARE_DIR``. Usage::
 
     FFB_FIRMWARE_DIR=... python bench/bench_ardupilot_flight.py [--flight trainer-ffb] [--seconds 8]
 
@@ -21,17 +22,23 @@ import os
 import subprocess
 import sys
 import tempfile
+import threading
 import time
+from datetime import datetime
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from companion.trajectories.square import SquareWaves  # noqa: E402
 from sitl_plant.backends.ardupilot_json import JsonPhysics  # noqa: E402
 from sitl_plant.plant import PlantConfig  # noqa: E402
 from sitl_plant.sensors import SensorConfig  # noqa: E402
 from tests.utils.arducopter import JSON_HOME, json_physics_rig  # noqa: E402
 from tests.utils.firmware import arducopter_dir  # noqa: E402
+
+#: Plant seconds before the run's end where the last step's window ends.
+END_MARGIN_S = 0.1
 
 FLIGHTS = {
     "trainer-ffb": ("quadrotor", ["--mode", "ffb"]),
@@ -44,6 +51,7 @@ def fly(flight: str, seconds: float, params: list[str]) -> None:
     vehicle, options = FLIGHTS[flight]
     tmp = Path(tempfile.mkdtemp(prefix="bench_ardupilot_flight_"))
     physics = JsonPhysics(PlantConfig(vehicle=vehicle), SensorConfig(home=JSON_HOME))
+    probe = TruthProbe(physics)
     extra = tmp / "extra.parm"
     extra.write_text("".join(f"{p.replace('=', ' ')}\n" for p in params))
     t0 = time.monotonic()
@@ -67,14 +75,96 @@ def fly(flight: str, seconds: float, params: list[str]) -> None:
                 if proc.poll() is None:
                     proc.kill()
                 proc.wait(10)
+        flew_to = time.monotonic()
         print(out.read_text())
+        ended_wall = None
         for line in err.read_text().splitlines():
             if "WARNING" in line or "ERROR" in line:
                 print(line)
+            if "run ended (duration)" in line:
+                ended_wall = _log_wall_time(line)
+        print_pace(probe, flew_from, flew_to)
+        if ended_wall is not None and vehicle == "quadrotor":
+            print_step_overshoots(probe, ended_wall, seconds)
         print("ArduCopter says:", [t for _, t in gcs.texts[-6:]])
         print_script_reports(gcs, flew_from)
     print(physics.counters)
     print(f"load average (1, 5, 15 min) at the end: {os.getloadavg()}")
+
+
+class TruthProbe:
+    """Wraps ``physics.handle`` to keep (wall time s, monotonic s, physics time s, plant
+    roll, pitch rad) every ``every`` steps: the plant's truth, not ArduCopter's estimate."""
+
+    def __init__(self, physics: JsonPhysics, every: int = 4) -> None:
+        self.samples: list[tuple[float, float, float, float, float]] = []
+        self._lock = threading.Lock()
+        handle, n = physics.handle, [0]
+
+        def probed(data: bytes) -> bytes | None:
+            reply = handle(data)
+            n[0] += 1
+            if n[0] % every == 0 and physics.plant is not None:
+                y = physics.plant.observe()
+                with self._lock:
+                    self.samples.append((time.time(), time.monotonic(), physics.time_s, y[0], y[1]))
+            return reply
+
+        physics.handle = probed  # type: ignore[method-assign]
+
+    def between(self, t0: float, t1: float) -> list[tuple[float, float, float, float, float]]:
+        """Samples with monotonic time in ``[t0, t1]``."""
+        with self._lock:
+            return [s for s in self.samples if t0 <= s[1] <= t1]
+
+
+def _log_wall_time(line: str) -> float:
+    """Epoch seconds of a log line's ``%(asctime)s`` (local time, ms)."""
+    stamp = " ".join(line.split(" ", 2)[:2])
+    return datetime.strptime(stamp, "%Y-%m-%d %H:%M:%S,%f").timestamp()
+
+
+def print_pace(probe: TruthProbe, t0: float, t1: float) -> None:
+    """ArduCopter's clock over real time while the companion ran (lockstep: physics s per wall s)."""
+    s = probe.between(t0, t1)
+    if len(s) >= 2 and s[-1][1] > s[0][1]:
+        pace = (s[-1][2] - s[0][2]) / (s[-1][1] - s[0][1])
+        print(
+            f"ArduCopter's pace while the companion ran: {pace:.2f}x of real time "
+            f"({s[-1][2] - s[0][2]:.1f} physics s in {s[-1][1] - s[0][1]:.1f} wall s)"
+        )
+
+
+def print_step_overshoots(probe: TruthProbe, ended_wall: float, seconds: float) -> None:
+    """Each square-wave step's overshoot of the plant's true roll / pitch, % (and when its peak
+    came, s after the step): the step's window runs to the next step on the channel, the last
+    to :data:`END_MARGIN_S` before the run's end (the clock below is late by the log line's
+    latency, and the companion's safe output at the end is no step's response). The
+    trajectory's clock started ``seconds`` of physics time before the companion's
+    "run ended (duration)" log line."""
+    with probe._lock:
+        samples = list(probe.samples)
+    at = [s for s in samples if s[0] >= ended_wall]
+    if not at:
+        return
+    t_start = at[0][2] - seconds
+    steps = [s for s in SquareWaves().steps(seconds) if s.after != s.before]
+    for ch, name in enumerate(("roll", "pitch")):
+        mine = sorted((s for s in steps if s.channel == ch), key=lambda s: s.t)
+        figures = []
+        for k, st in enumerate(mine):
+            end = mine[k + 1].t if k + 1 < len(mine) else seconds - END_MARGIN_S
+            sign = 1.0 if st.after > st.before else -1.0
+            past = [
+                ((y[3 + ch] - st.after) * sign, y[2] - t_start - st.t)
+                for y in samples
+                if st.t <= y[2] - t_start < end
+            ]
+            if past:
+                worst, when = max(past)
+                pct = max(0.0, worst / abs(st.after - st.before) * 100.0)
+                figures.append(f"step at {st.t:g} s: {pct:.2f} % (peak +{when:.2f} s)")
+        print(f"per-step overshoot of the true {name}: {figures}")
 
 
 def print_script_reports(gcs, since: float) -> None:

@@ -1,0 +1,124 @@
+"""Flights through the real ArduCopter 4.6.3 and the Lua route held to their targets, the
+plant as ArduCopter's JSON physics (the flights of ``bench/bench_ardupilot_flight.py``).
+
+Each flight has an ArduCopter start of its own (``--model JSON``, ``-I 2``, speedup 1, the
+exported script and ``.parm`` of its vehicle; :func:`tests.utils.arducopter.json_physics_rig`
+arms it from a ground station on serial1). The companion (``--profile autopilot --output
+ardupilot_lua``, state from ArduCopter's EKF) runs on serial0 and writes its summary
+(``--json``). ArduCopter and the physics run in lockstep: on an overloaded machine
+ArduCopter's clock falls behind the wall clock and the companion's wall-time loop then sees
+a slowed vehicle; below :data:`MIN_PACE` of real time over the flight the test is skipped
+with the measured figures, never passed.
+
+* the trainer's square waves, feedback only: overshoot at least 5 % on roll and pitch
+  (the feedforward is what removes it), no failsafe.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from sitl_plant.backends.ardupilot_json import JsonPhysics
+from sitl_plant.plant import PlantConfig
+from sitl_plant.sensors import SensorConfig
+from tests.utils.arducopter import (
+    JSON_HOME,
+    companion_process,
+    json_physics_rig,
+    stop_companion,
+)
+from tests.utils.firmware import needs_arducopter
+
+pytestmark = [needs_arducopter, pytest.mark.timeout(300)]
+
+#: ArduCopter's ``-I`` (physics on 127.0.0.1:9072) and its serial0 / serial1 ports: apart
+#: from the other ArduCopter tests' instance 2 (14752 / 14753), so that a second ArduCopter
+#: on the machine cannot talk to this test's companion.
+INSTANCE, COMPANION_PORT, GCS_PORT = 7, 14772, 14773
+#: ArduCopter's clock over real time (physics s per wall s while the companion ran) below
+#: which the machine is taken as overloaded and the flight's figures as not a real-time flight's.
+MIN_PACE = 0.5
+#: Feedback-only overshoot, at least, % (roll and pitch).
+FB_MIN_PCT = 5.0
+#: Plant seconds of the trainer flight (roll steps at 1 and 7 s, pitch at 1 and 5 s).
+TRAINER_S = 8.0
+
+
+class PacedPhysics(JsonPhysics):
+    """The JSON physics, keeping (monotonic wall time s, physics time s) every 12th step."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.clock: list[tuple[float, float]] = []
+
+    def handle(self, data: bytes) -> bytes | None:
+        reply = super().handle(data)
+        if self.counters.steps % 12 == 0:
+            self.clock.append((time.monotonic(), self.time_s))
+        return reply
+
+    def pace(self, t0: float, t1: float) -> float:
+        """Physics s per wall s between monotonic times ``t0`` and ``t1`` (nan without samples)."""
+        s = [c for c in self.clock if t0 <= c[0] <= t1]
+        if len(s) < 2 or s[-1][0] <= s[0][0]:
+            return float("nan")
+        return (s[-1][1] - s[0][1]) / (s[-1][0] - s[0][0])
+
+
+def fly(tmp: Path, vehicle: str, seconds: float, *options: str) -> tuple[dict[str, Any], str]:
+    """One flight: ArduCopter started and armed, the companion flown for ``seconds`` of plant
+    time with ``options``; its summary and the figures line. Skips when the pace was below
+    :data:`MIN_PACE`."""
+    physics = PacedPhysics(PlantConfig(vehicle=vehicle), SensorConfig(home=JSON_HOME))
+    summary = tmp / "summary.json"
+    log = tmp / "companion.out"
+    with json_physics_rig(
+        tmp,
+        physics,
+        vehicle,
+        COMPANION_PORT,
+        GCS_PORT,
+        INSTANCE,
+        need_position=vehicle == "trirotor",
+    ) as gcs:
+        proc = companion_process(
+            log, COMPANION_PORT, "--vehicle", vehicle, "--duration", f"{seconds:g}",
+            "--no-telemetry", "--json", str(summary), *options,
+        )  # fmt: skip
+        try:
+            t0 = time.monotonic()
+            gcs.pump(seconds * 4 + 60.0, lambda: proc.poll() is not None)
+            t1 = time.monotonic()
+            rc = proc.poll()
+        finally:
+            stop_companion(proc)
+    text = log.read_text()
+    assert rc == 0, f"companion ended with {rc}: {text[-3000:]}"
+    s = json.loads(summary.read_text())
+    pace = physics.pace(t0, t1)
+    load = os.getloadavg()[0]
+    figures = (
+        f"plant {s['duration_s']:.1f} s in {t1 - t0:.1f} s wall, ArduCopter's pace {pace:.2f}x, "
+        f"load {load:.1f}; failsafe {s['failsafe_events']}; saturated steps "
+        f"{s['actuators']['saturated_steps']}; deadline misses {s['loop']['deadline_misses']} of "
+        f"{s['loop']['steps']}; plant restarts {s['plant_restarts']}; ended {s['ended']}"
+    )
+    if not pace >= MIN_PACE:
+        pytest.skip(f"machine overloaded, ArduCopter below {MIN_PACE}x of real time: {figures}")
+    return s, figures
+
+
+def test_trainer_feedback_only_through_arducopter_overshoots(tmp_path: Path) -> None:
+    s, figures = fly(tmp_path, "quadrotor", TRAINER_S, "--mode", "fb")
+    over = {k: s["channels"][k]["overshoot_pct"] for k in ("roll", "pitch")}
+    print(f"\ntrainer fb through ArduCopter: overshoot roll {over['roll']:.2f} % pitch "
+          f"{over['pitch']:.2f} %; {figures}")  # fmt: skip
+    assert s["duration_s"] >= TRAINER_S - 0.1, figures
+    assert all(v is not None and v >= FB_MIN_PCT for v in over.values()), (over, figures)
+    assert s["failsafe_events"] == 0, figures
