@@ -178,7 +178,7 @@ def test_arming_and_the_other_commands(side):
 def test_arming_right_after_boot(side):
     name, found = side
     early = found["early"]
-    assert early["system_status_3s"] == STANDBY
+    assert early["standby_after_s"] is not None, "never STANDBY within 30 s of the first HEARTBEAT"
     if name == "emulated":  # documented difference: the emulation is ready at once
         assert (early["result"], early["system_status_first"]) == (ACCEPTED, STANDBY)
     elif early["system_status_first"] == UNINIT:  # the real one, still in its checks

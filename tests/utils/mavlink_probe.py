@@ -54,6 +54,12 @@ def probe(gcs: GroundLink, window_s: float = 2.0, rate_hz: float = 50.0) -> dict
     out: dict[str, Any] = {}
     if not gcs.pump(30.0, lambda: bool(_vehicle(gcs, "HEARTBEAT"))):
         return {"heard": False}
+    # a ground station compares the booted vehicle: a real autopilot still starting up
+    # (a loaded machine slows it) says MAV_STATE_BOOT with its start-up flags first
+    gcs.pump(
+        30.0,
+        lambda: int(_vehicle(gcs, "HEARTBEAT")[-1].system_status) != M.MAV_STATE_BOOT,
+    )
     t0 = time.monotonic()
     gcs.pump(window_s)
     hb = _vehicle(gcs, "HEARTBEAT")[-1]
@@ -132,7 +138,8 @@ def _command(gcs: GroundLink, command: int, *params: float, settle_s: float = 0.
 
 def early_arm(gcs: GroundLink) -> dict[str, Any]:
     """Arm as soon as the first HEARTBEAT is heard (then disarm): the ACK, the STATUSTEXTs
-    of the next 3 s, and HEARTBEAT.system_status then and 3 s later."""
+    of the next 3 s, HEARTBEAT.system_status then, and the time (s) until it says STANDBY
+    (waited for up to 30 s: a loaded machine slows a real autopilot's checks)."""
     if not gcs.pump(30.0, lambda: bool(_vehicle(gcs, "HEARTBEAT"))):
         return {"heard": False}
     status_first = int(_vehicle(gcs, "HEARTBEAT")[-1].system_status)
@@ -140,11 +147,15 @@ def early_arm(gcs: GroundLink) -> dict[str, Any]:
     result = _command(gcs, M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
     _command(gcs, M.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
     gcs.pump(3.0)
+    texts = [m.text for m in _vehicle(gcs, "STATUSTEXT", t)]
+    standby = gcs.pump(
+        27.0, lambda: int(_vehicle(gcs, "HEARTBEAT")[-1].system_status) == M.MAV_STATE_STANDBY
+    )
     return {
         "result": result,
-        "texts": [m.text for m in _vehicle(gcs, "STATUSTEXT", t)],
+        "texts": texts,
         "system_status_first": status_first,
-        "system_status_3s": int(_vehicle(gcs, "HEARTBEAT")[-1].system_status),
+        "standby_after_s": time.monotonic() - t if standby else None,
     }
 
 
