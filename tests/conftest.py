@@ -47,7 +47,8 @@ _WALL_CLOCK_FILES = frozenset(
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Everything under tests/integration (processes, sockets, real time) is ``slow``,
     in one of two pytest-xdist groups (see ``_WALL_CLOCK_FILES``); everything under
-    tests/firmware (real autopilot SITL) is ``slow`` and in the wall-clock group.
+    tests/firmware (real autopilot SITL) is ``slow`` and in a third group of its own,
+    one firmware test after another (fixed ports, real time), beside the other groups.
 
     Elsewhere a test longer than about 2 s carries ``@pytest.mark.slow`` itself, so
     ``pytest -m "not slow"`` is the quick run.
@@ -56,7 +57,7 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         if _FIRMWARE in item.path.parents:
             # Real autopilot SITL processes: real time, fixed ports, one after another.
             item.add_marker(pytest.mark.slow)
-            item.add_marker(pytest.mark.xdist_group("wall-clock"))
+            item.add_marker(pytest.mark.xdist_group("firmware"))
         elif _INTEGRATION in item.path.parents:
             item.add_marker(pytest.mark.slow)
             group = "wall-clock" if item.path.name in _WALL_CLOCK_FILES else "lockstep"
