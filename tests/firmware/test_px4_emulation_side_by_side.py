@@ -141,11 +141,12 @@ def test_autopilot_version_is_each_side_s_own(side):
 def test_mode_changes_and_their_heartbeats(side):
     name, found = side
     mode = found["mode"]
-    assert {k: v["result"] for k, v in mode.items()} == {
-        "posctl": ACCEPTED,
-        "hold": ACCEPTED,
-        "unknown_99": ACCEPTED,
-    }
+    results = {k: v["result"] for k, v in mode.items()}
+    assert (results["posctl"], results["hold"]) == (ACCEPTED, ACCEPTED)
+    # an unknown main mode: the emulation accepts it (mode unchanged, a STATUSTEXT); the
+    # real PX4 answers ACCEPTED or, in some runs, TEMPORARILY_REJECTED (seen in CI)
+    unknown_ok = {ACCEPTED, M.MAV_RESULT_TEMPORARILY_REJECTED} if name == "real" else {ACCEPTED}
+    assert results["unknown_99"] in unknown_ok
     posctl = mode["posctl"]["heartbeat"]
     assert (posctl["base_mode"], posctl["custom_mode"]) == (81, POSCTL)  # manual | stabilize
     # documented difference: the real one is not armable in POSCTL without a pilot's input
@@ -153,7 +154,8 @@ def test_mode_changes_and_their_heartbeats(side):
     hold = {"base_mode": 29, "custom_mode": HOLD, "system_status": STANDBY}
     assert mode["hold"]["heartbeat"] == hold
     assert mode["unknown_99"]["heartbeat"] == hold  # the mode unchanged
-    assert any(t.startswith("Unsupported main mode") for t in mode["unknown_99"]["texts"])
+    if results["unknown_99"] == ACCEPTED:
+        assert any(t.startswith("Unsupported main mode") for t in mode["unknown_99"]["texts"])
 
 
 def test_arming_and_the_other_commands(side):

@@ -23,7 +23,9 @@ from px4_msgs import definition, type_hash
 from tests.utils.px4_rosbags import px4_typestore
 from vehicle_defs import default_outputs
 
-pytestmark = pytest.mark.slow
+# One fixed router port for the module: its tests run one after another on one xdist
+# worker (two at once on two workers would both listen on it).
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("px4_zenoh_link")]
 
 PORT = 17470
 ENDPOINT = f"tcp/127.0.0.1:{PORT}"
