@@ -25,6 +25,7 @@ from companion.runtime.link import MavlinkLink
 from companion.runtime.loop import Loop, RunResult
 from companion.runtime.plant_process import PlantOptions, PlantProcess
 from companion.trajectories import SquareWaves
+from tests.utils.event_recorder import EventRecorder
 from tests.utils.fault_proxy import FaultConfig, FaultProxy
 
 pytestmark = pytest.mark.timeout(60)
@@ -38,27 +39,7 @@ TRAJ = SquareWaves(
 )
 
 
-class _Telemetry:
-    """Records every ``events`` publication (kind, detail, count)."""
-
-    def __init__(self) -> None:
-        self.events: list[dict] = []
-
-    def publish(self, topic: str, plant_time_s: float, **fields) -> None:
-        if topic == "events":
-            self.events.append(dict(fields, t=plant_time_s))
-
-    def serve_design(self, summary: dict) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
-
-    def kinds(self) -> list[str]:
-        return [e["kind"] for e in self.events]
-
-
-def _make_loop(connection: str, duration_s: float, tel: _Telemetry | None = None):
+def _make_loop(connection: str, duration_s: float, tel: EventRecorder | None = None):
     """A real-time trainer loop on a fresh link; returns (loop, link, sends).
 
     ``sends`` collects ``(monotonic s, normalised command)`` for every command
@@ -259,7 +240,7 @@ def test_plant_restarted_mid_run_companion_recovers_by_itself(tmp_path: Path):
     tracks its nominal model within 0.05 rad.
     """
     opts = PlantOptions(vehicle="quadrotor", lockstep=False)
-    tel = _Telemetry()
+    tel = EventRecorder()
     first = PlantProcess(opts, log_path=str(tmp_path / "plant1.log")).start()
     second = PlantProcess(opts, port=first.port, log_path=str(tmp_path / "plant2.log"))
     times: dict[str, float] = {}

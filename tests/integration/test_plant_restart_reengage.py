@@ -26,6 +26,7 @@ from companion.runtime.link import MavlinkLink
 from companion.runtime.loop import Loop
 from companion.runtime.plant_process import PlantOptions, PlantProcess
 from companion.trajectories import DEFAULT_START, Helix
+from tests.utils.event_recorder import EventRecorder
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -39,23 +40,6 @@ AFTER_S = 6.0
 MAX_TILT_RAD = 0.05
 #: Largest |y - y_nominal| over x, y, z after the restart, m (the first start: 10.8 mm).
 MAX_MODEL_MATCH_M = 0.02
-
-
-class _Events:
-    """Telemetry stand-in: keeps every ``events`` publication (kind, detail, count, t)."""
-
-    def __init__(self) -> None:
-        self.events: list[dict] = []
-
-    def publish(self, topic: str, plant_time_s: float, **fields) -> None:
-        if topic == "events":
-            self.events.append(dict(fields, t=plant_time_s))
-
-    def serve_design(self, summary: dict) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
 
 
 def _fly_with_restart(tmp_path: Path):
@@ -78,7 +62,7 @@ def _fly_with_restart(tmp_path: Path):
     law, _ = build_law("trirotor", "ffb", cfg.dt)
     link = MavlinkLink(LinkConfig(connection=first.connection))
     stop = threading.Event()
-    tel = _Events()
+    tel = EventRecorder()
     loop = Loop(cfg, link, law, traj, telemetry=tel, stop_event=stop)
 
     def faults() -> None:
