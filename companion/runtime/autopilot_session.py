@@ -39,9 +39,9 @@ from pymavlink import mavutil
 from companion.runtime.commands_ack import CommandTracker, EventQueue, LinkEvent, enum_name
 from companion.runtime.identity import (
     PX4_MAIN_MODE_OFFBOARD,
-    PX4_MAIN_MODES,
     AutopilotIdentity,
     decode_sw_version,
+    mode_label,
     px4_main_mode,
     route_verdict,
 )
@@ -155,11 +155,8 @@ class AutopilotSession(EventQueue):
 
     @property
     def mode_name(self) -> str:
-        """The vehicle's mode as far as it is known (PX4 main mode name, else the number)."""
-        if self.identity.family == "px4":
-            main = px4_main_mode(self.custom_mode)
-            return PX4_MAIN_MODES.get(main, f"main mode {main}")
-        return f"custom mode {self.custom_mode}"
+        """The vehicle's mode as its ground station names it (:func:`mode_label`)."""
+        return mode_label(self.identity.family, self.identity.mav_type, self.custom_mode)
 
     @property
     def mode_active(self) -> bool:

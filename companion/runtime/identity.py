@@ -33,11 +33,94 @@ PX4_MAIN_MODES = {
     8: "RATTITUDE",
 }
 PX4_MAIN_MODE_OFFBOARD = 6
+PX4_MAIN_MODE_AUTO = 4
+
+#: PX4 AUTO sub modes (``px4_custom_mode.h``): bits 24-31 of HEARTBEAT.custom_mode, named as
+#: QGroundControl shows them (sub mode 3, LOITER, is PX4's Hold).
+PX4_AUTO_SUB_MODES = {
+    1: "READY",
+    2: "TAKEOFF",
+    3: "HOLD",
+    4: "MISSION",
+    5: "RTL",
+    6: "LAND",
+    8: "FOLLOW_TARGET",
+    9: "PRECLAND",
+    10: "VTOL_TAKEOFF",
+}
+
+#: ArduCopter's flight modes (``ArduCopter/mode.h``): HEARTBEAT.custom_mode of a multirotor.
+ARDUCOPTER_MODES = {
+    0: "STABILIZE",
+    1: "ACRO",
+    2: "ALT_HOLD",
+    3: "AUTO",
+    4: "GUIDED",
+    5: "LOITER",
+    6: "RTL",
+    7: "CIRCLE",
+    9: "LAND",
+    11: "DRIFT",
+    13: "SPORT",
+    14: "FLIP",
+    15: "AUTOTUNE",
+    16: "POSHOLD",
+    17: "BRAKE",
+    18: "THROW",
+    19: "AVOID_ADSB",
+    20: "GUIDED_NOGPS",
+    21: "SMART_RTL",
+    22: "FLOWHOLD",
+    23: "FOLLOW",
+    24: "ZIGZAG",
+    25: "SYSTEMID",
+    26: "AUTOROTATE",
+    27: "AUTO_RTL",
+    28: "TURTLE",
+}
+
+#: MAV_TYPE values ArduCopter reports (its frame classes).
+_ARDUCOPTER_TYPES = frozenset(
+    (
+        _M.MAV_TYPE_QUADROTOR,
+        _M.MAV_TYPE_HEXAROTOR,
+        _M.MAV_TYPE_OCTOROTOR,
+        _M.MAV_TYPE_TRICOPTER,
+        _M.MAV_TYPE_COAXIAL,
+        _M.MAV_TYPE_HELICOPTER,
+        _M.MAV_TYPE_DODECAROTOR,
+        _M.MAV_TYPE_DECAROTOR,
+    )
+)
 
 
 def px4_main_mode(custom_mode: int) -> int:
     """PX4's main mode number from HEARTBEAT.custom_mode."""
     return (int(custom_mode) >> 16) & 0xFF
+
+
+def px4_sub_mode(custom_mode: int) -> int:
+    """PX4's sub mode number (of AUTO) from HEARTBEAT.custom_mode."""
+    return (int(custom_mode) >> 24) & 0xFF
+
+
+def mode_label(family: str, mav_type: int | None, custom_mode: int) -> str:
+    """The vehicle's flight mode as its ground station names it, from HEARTBEAT.custom_mode.
+
+    PX4: the main mode, and for AUTO its sub mode (``AUTO.HOLD``, ``AUTO.LAND``);
+    ArduCopter (an ArduPilot multirotor): its mode name. Anything not in the tables is
+    given by number (``main mode 9``, ``custom mode 42``).
+    """
+    if family == "px4":
+        main = px4_main_mode(custom_mode)
+        name = PX4_MAIN_MODES.get(main, f"main mode {main}")
+        if main == PX4_MAIN_MODE_AUTO:
+            sub = px4_sub_mode(custom_mode)
+            return f"AUTO.{PX4_AUTO_SUB_MODES.get(sub, f'sub mode {sub}')}"
+        return name
+    if family == "ardupilot" and mav_type in _ARDUCOPTER_TYPES:
+        return ARDUCOPTER_MODES.get(int(custom_mode), f"custom mode {custom_mode}")
+    return f"custom mode {custom_mode}"
 
 
 def decode_sw_version(flight_sw_version: int) -> tuple[int, int, int, int]:

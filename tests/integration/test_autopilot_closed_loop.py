@@ -174,7 +174,7 @@ def test_check_reports_the_autopilot_version_rates_and_arming_and_exits_0():
     out = proc.stdout
     assert proc.returncode == 0, out + proc.stderr
     assert "autopilot: PX4 1.15.4 (MAV_TYPE_QUADROTOR)" in out and "version: 1.15.4" in out
-    assert "armed: no" in out and "mode: AUTO" in out  # Hold (AUTO LOITER), as PX4 >= 1.14
+    assert "armed: no" in out and "mode: AUTO.HOLD" in out  # Hold (AUTO LOITER), as PX4 >= 1.14
     rate = float(out.split("stream ATTITUDE: ")[1].split(" Hz")[0])
     assert 200 <= rate <= 260  # asked for 250 Hz (default 100 Hz)
     assert "IGNORED by this firmware" in out and "20837" in out
