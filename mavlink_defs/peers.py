@@ -10,6 +10,8 @@ bound. :class:`OnePeerUdp` replaces the connection's ``recv`` and ``write``:
   whether that sender is the peer (:meth:`OnePeerUdp.pin`);
 * once pinned, writes go to that address only, and a peer that moves to a new
   port is followed by pinning again;
+* while the pinned peer is heard, a second sender with the same ids (a second
+  vehicle on the port) can be told apart (:meth:`OnePeerUdp.from_other_peer`);
 * before that, writes go to at most ``candidates`` of the newest senders
   (0: nothing is sent until a peer is pinned).
 
@@ -21,6 +23,7 @@ from __future__ import annotations
 
 import errno
 import logging
+import time
 from collections import OrderedDict
 from typing import Any
 
@@ -50,6 +53,7 @@ class OnePeerUdp:
         self.candidates: OrderedDict[tuple, None] = OrderedDict()
         self.peer: tuple | None = None
         self.sender: tuple | None = None
+        self.peer_heard_at = -float("inf")  # monotonic s of the pinned peer's newest datagram
         self.tx_errors = 0
         conn.recv = self.recv  # pymavlink's recv_msg reads through this
         conn.write = self.write  # and mav.send writes through this
@@ -65,7 +69,9 @@ class OnePeerUdp:
                 return None
             raise
         self.sender = addr
-        if self.peer is None and self.max_candidates:
+        if addr == self.peer:
+            self.peer_heard_at = time.monotonic()
+        elif self.peer is None and self.max_candidates:
             self.candidates.pop(addr, None)
             self.candidates[addr] = None
             while len(self.candidates) > self.max_candidates:
@@ -77,6 +83,19 @@ class OnePeerUdp:
         got = self.recv_from()
         return got[0] if got is not None else b""
 
+    def from_other_peer(self, silence_s: float) -> bool:
+        """The datagram being parsed comes from another address than the pinned peer, and
+        the peer sent something in the last ``silence_s`` seconds (monotonic).
+
+        False before a peer is pinned, and once the peer has been silent that long: a peer
+        that moved to a new port (a restarted process) is then followed by :meth:`pin`.
+        """
+        return (
+            self.peer is not None
+            and self.sender != self.peer
+            and time.monotonic() - self.peer_heard_at < silence_s
+        )
+
     def pin(self, addr: tuple | None = None) -> bool:
         """From now on write only to ``addr`` (default: the sender of the datagram being parsed).
 
@@ -86,6 +105,7 @@ class OnePeerUdp:
         if addr is None or addr == self.peer:
             return False
         self.peer = addr
+        self.peer_heard_at = time.monotonic()
         self.candidates.clear()
         _log.info("udpin: writing to %s:%d only", *addr[:2])
         return True

@@ -58,6 +58,10 @@ _log = logging.getLogger(__name__)
 _M = mavutil.mavlink
 #: ``udpin``: peers pymavlink may write to before the vehicle is heard (newest kept).
 UDPIN_MAX_PEERS = 8
+#: ``udpin``: while the vehicle's address was heard within this many seconds, messages with
+#: the vehicle's ids from any other address are a second vehicle's (counted as foreign);
+#: after that silence the new address is followed (a restarted autopilot's new port).
+VEHICLE_HANDOVER_S = 1.0
 #: The messages of a state frame, decoded by :class:`FastDecoder` on an unsigned UDP link.
 STATE_MESSAGES = ("ATTITUDE", "LOCAL_POSITION_NED", "FFB_ACTUATOR_STATE")
 #: STATUSTEXT messages kept between two control steps (more are counted as dropped).
@@ -174,7 +178,9 @@ class LinkCounters:
 
     Attributes:
         rx_messages: well-formed, authenticated messages parsed (from anyone).
-        rx_foreign: of those, from a system/component other than the vehicle's.
+        rx_foreign: of those, from a system/component other than the vehicle's, or (on
+            ``udpin``) with the vehicle's ids from a second address while the vehicle's own
+            address is heard (:data:`VEHICLE_HANDOVER_S`): a second vehicle on the port.
         rx_other_target: of those, from the vehicle but addressed to another system or
             component (a ``target_system``/``target_component`` field neither 0 nor ours).
         rx_echo: of those, our own messages echoed back (e.g. by a router); not a rejection.
@@ -238,6 +244,7 @@ class MavlinkLink:
         self._mav: Any = None  # its MAVLink encoder
         self._vehicle_heard = False
         self.udp_peers: OnePeerUdp | None = None  # udpin: who we write to (set by open)
+        self._second_vehicles: set[tuple] = set()  # udpin: addresses already reported
         self._datagram_link = False  # a UDP connection (set by open)
         self.session: AutopilotSession | None = None
         if self.cfg.profile == "autopilot":
@@ -675,7 +682,34 @@ class MavlinkLink:
             src_sys == cfg.target_system
             and src_comp != cfg.source_component
             and (not cfg.target_component or src_comp == cfg.target_component)
+            and not self._from_second_vehicle()
         )
+
+    def _from_second_vehicle(self) -> bool:
+        """``udpin``: the datagram being parsed has the vehicle's ids but another address
+        than the vehicle's, which was heard within :data:`VEHICLE_HANDOVER_S`."""
+        peers = self.udp_peers
+        return peers is not None and peers.from_other_peer(VEHICLE_HANDOVER_S)
+
+    def _second_vehicle_seen(self) -> None:
+        """Say once per address that a second vehicle with the vehicle's ids is ignored."""
+        peers = self.udp_peers
+        assert peers is not None and peers.sender is not None
+        if peers.sender in self._second_vehicles:
+            return
+        if len(self._second_vehicles) < UDPIN_MAX_PEERS:
+            self._second_vehicles.add(peers.sender)
+        detail = (
+            f"a second vehicle with system id {self.cfg.target_system} at "
+            f"{peers.sender[0]}:{peers.sender[1]} is ignored: the companion follows the one at "
+            f"{peers.peer[0]}:{peers.peer[1]}"
+            if peers.peer
+            else ""
+        )
+        if self.session is not None:
+            self.session.say("second_vehicle", detail, logging.WARNING)
+        else:
+            _log.warning(detail)
 
     def _handle(self, msg, clock) -> StateFrame | None:
         mtype = msg.get_type()
@@ -696,6 +730,10 @@ class MavlinkLink:
             cfg.target_component and src_comp != cfg.target_component
         ):
             c.rx_foreign += 1
+            return None
+        if self._from_second_vehicle():
+            c.rx_foreign += 1
+            self._second_vehicle_seen()
             return None
         if getattr(msg, "target_system", 0) not in (0, cfg.target_system) or getattr(
             msg, "target_component", 0

@@ -145,6 +145,7 @@ EVENT_KINDS = (
     "streams_requested",
     "vehicle_disarmed",
     "vehicle_heard",
+    "second_vehicle",
     "vehicle_armed",
     "vehicle_mode",
     "vehicle_reboot",

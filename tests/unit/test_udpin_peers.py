@@ -83,3 +83,62 @@ def test_commands_go_only_to_the_vehicle_and_strangers_are_capped():
         for s in [*strangers, vehicle]:
             s.close()
         link.close()
+
+
+def _state_datagram(mav, t_ms: int, z: float) -> bytes:
+    """LOCAL_POSITION_NED then ATTITUDE (which completes a frame) at ``t_ms``, NED ``z`` m."""
+    return D.MAVLink_local_position_ned_message(t_ms, 0, 0, z, 0, 0, 0).pack(mav) + (
+        D.MAVLink_attitude_message(t_ms, 0, 0, 0, 0, 0, 0).pack(mav)
+    )
+
+
+@pytest.mark.slow
+def test_a_second_vehicle_with_the_same_ids_is_ignored_until_the_first_falls_silent():
+    port = free_udp_port()
+    link = MavlinkLink(
+        LinkConfig(
+            connection=f"udpin:127.0.0.1:{port}", profile="autopilot", output="ardupilot_lua"
+        )
+    )
+    link.open()
+    first, second = _socket(), _socket()
+    mav_first, mav_second = D.MAVLink(None, 1, 1), D.MAVLink(None, 1, 1)  # both system 1
+    frames: list = []
+
+    def poll_for(seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            frames.extend(link.poll(0.01))
+
+    try:
+        hb = D.MAVLink_heartbeat_message(2, 3, 129, 0, 4, 3)  # armed, so commands go out
+        first.sendto(hb.pack(mav_first), ("127.0.0.1", port))
+        poll_for(0.2)
+        assert link.vehicle_heard
+        foreign_before = link.counters.rx_foreign
+        for k in range(10):  # both send states, interleaved: only the first's are used
+            first.sendto(_state_datagram(mav_first, 100 + k, -1.0), ("127.0.0.1", port))
+            second.sendto(_state_datagram(mav_second, 100 + k, -5.0), ("127.0.0.1", port))
+            poll_for(0.02)
+        poll_for(0.1)
+        assert len(frames) == 10
+        assert all(abs(f.position[2] - 1.0) < 1e-9 for f in frames)  # NED z -1 m is 1 m up
+        assert link.counters.rx_foreign - foreign_before == 20  # the second's 2 x 10 messages
+        link.send_actuators(np.zeros(6), 1_000)
+        assert link.counters.tx_gated == 0
+        to_first, to_second = _received(first, second)  # the command, and the session's requests
+        assert to_first >= 1 and to_second == 0
+        # the first falls silent (a restarted autopilot comes back from a new port)
+        time.sleep(1.2)
+        frames.clear()
+        second.sendto(hb.pack(mav_second), ("127.0.0.1", port))
+        second.sendto(_state_datagram(mav_second, 500, -5.0), ("127.0.0.1", port))
+        poll_for(0.2)
+        assert len(frames) == 1 and abs(frames[0].position[2] - 5.0) < 1e-9
+        link.send_actuators(np.zeros(6), 2_000)
+        to_first, to_second = _received(first, second)
+        assert to_first == 0 and to_second >= 1
+    finally:
+        first.close()
+        second.close()
+        link.close()
