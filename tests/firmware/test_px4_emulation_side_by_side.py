@@ -120,7 +120,10 @@ def test_request_message_answers(side):
     req = found["request"]
     streams = (req["ATTITUDE"], req["LOCAL_POSITION_NED"])
     if name == "real":  # ACCEPTED when it had a new sample to send, DENIED when not (both seen)
-        assert set(streams) <= {ACCEPTED, M.MAV_RESULT_DENIED} and ACCEPTED in streams
+        for stream in ("ATTITUDE", "LOCAL_POSITION_NED"):
+            answers = req[f"{stream}_answers"]
+            assert set(answers) <= {ACCEPTED, M.MAV_RESULT_DENIED}, (stream, answers)
+            assert answers[-1] == ACCEPTED, (stream, answers)  # once it had a new sample
     else:
         assert streams == (ACCEPTED, ACCEPTED)
     assert req["WIND_COV"] == req["FFB_47000"] == M.MAV_RESULT_DENIED  # messages it has not

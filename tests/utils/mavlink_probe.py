@@ -173,6 +173,14 @@ def px4_exchanges(gcs: GroundLink) -> dict[str, Any]:
         ("FFB_47000", 47000),
     ):
         out["request"][name] = _command(gcs, M.MAV_CMD_REQUEST_MESSAGE, msg_id)
+        if name in ("ATTITUDE", "LOCAL_POSITION_NED"):
+            # PX4 answers DENIED while it has no new sample of the message: ask again, up to
+            # 5 more times 50 ms apart, until an answer is not DENIED
+            answers = [out["request"][name]]
+            while answers[-1] == M.MAV_RESULT_DENIED and len(answers) < 6:
+                gcs.pump(0.05)
+                answers.append(_command(gcs, M.MAV_CMD_REQUEST_MESSAGE, msg_id))
+            out["request"][f"{name}_answers"] = answers
     out["interval"]["unknown_message"] = _command(gcs, M.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 2e4)
     for label, interval in (("-5", -5.0), ("-1", -1.0), ("0", 0.0)):
         out["interval"][label] = _command(
