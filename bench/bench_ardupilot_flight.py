@@ -1,10 +1,15 @@
 """Flights through the real ArduCopter SITL and the Lua route, the plant as its JSON physics.
 
 Prints the companion's summary (overshoot, rms and max error, model match, failsafe
-events, deadline misses), ArduCopter's pace over the flight (physics s per wall s) and,
-for the trainer, each step's overshoot of the plant's true attitude; asserts nothing. Needs ``FFB_FIRMWARE_DIR``. Usage::
+events, deadline misses), ArduCopter's pace over the flight (physics s per wall s),
+ArduCopter's estimate against the plant's truth (the best-fit lag of its ATTITUDE's
+attitude and body rates, and of LOCAL_POSITION_NED for the helix, with the error left at
+that lag; both asked at 50 Hz on the ground link), the script's command age and, for the
+trainer, each step's overshoot of the plant's true attitude and which output sat at an end
+of its PWM range when; asserts nothing. Needs ``FFB_FIRMWARE_DIR``. Usage::
 
     FFB_FIRMWARE_DIR=... python bench/bench_ardupilot_flight.py [--flight trainer-ffb] [--seconds 8]
+        [--param NAME=VALUE ...]
 
 * ``trainer-ffb`` / ``trainer-fb``: the trainer's square waves, combined or feedback only;
 * ``helix``: the tri-rotor's helix from the ground, once ArduCopter sends LOCAL_POSITION_NED.
@@ -12,7 +17,10 @@ for the trainer, each step's overshoot of the plant's true attitude; asserts not
 ArduCopter 4.6.3 ``--model JSON -I 2`` (speedup 1) on ``ffb-sitl``'s JSON physics in
 this process, with ``ffb export ardupilot-lua``'s script and ``.parm``, armed by a
 ground station on serial1; the companion (``--profile autopilot --output
-ardupilot_lua``) on serial0 takes its state from ArduCopter's EKF.
+ardupilot_lua``) on serial0 takes its state from ArduCopter's EKF. The ground station
+speaks MAVLink 2, as the suite's does (``MAVLINK20=1`` set here before pymavlink is
+imported; without it pymavlink's ground station spoke MAVLink 1, and ArduCopter answered
+it so on serial1).
 """
 
 from __future__ import annotations
@@ -29,6 +37,10 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported: as in the suite
+
+import numpy as np  # noqa: E402
+from pymavlink import mavutil  # noqa: E402
 
 from companion.trajectories.square import SquareWaves  # noqa: E402
 from sitl_plant.backends.ardupilot_json import JsonPhysics  # noqa: E402
@@ -39,6 +51,11 @@ from tests.utils.firmware import arducopter_dir  # noqa: E402
 
 #: Plant seconds before the run's end where the last step's window ends.
 END_MARGIN_S = 0.1
+#: ATTITUDE asked on the ground link (serial1) to compare ArduCopter's estimate with the truth, Hz.
+GCS_ATTITUDE_HZ = 50.0
+#: Shifts tried for the estimate's lag behind the truth, ms (-40 to 40 in 0.25 ms; negative:
+#: the estimate ahead of the truth by ``time_boot_ms``, or ArduPilot's clock behind the physics').
+LAGS_MS = np.arange(-40.0, 40.01, 0.25)
 
 FLIGHTS = {
     "trainer-ffb": ("quadrotor", ["--mode", "ffb"]),
@@ -59,6 +76,10 @@ def fly(flight: str, seconds: float, params: list[str]) -> None:
         tmp, physics, vehicle, need_position=vehicle == "trirotor", defaults=[extra]
     ) as gcs:
         print(f"ArduCopter armed and ready after {time.monotonic() - t0:.1f} s")
+        # ArduCopter's estimate on the ground link too (serial1), against the truth below
+        gcs.set_interval(mavutil.mavlink.MAVLINK_MSG_ID_ATTITUDE, GCS_ATTITUDE_HZ)
+        if vehicle == "trirotor":
+            gcs.set_interval(mavutil.mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, GCS_ATTITUDE_HZ)
         cmd = [
             sys.executable, "-m", "companion.cli", "companion",
             "--profile", "autopilot", "--output", "ardupilot_lua", "--vehicle", vehicle,
@@ -84,8 +105,10 @@ def fly(flight: str, seconds: float, params: list[str]) -> None:
             if "run ended (duration)" in line:
                 ended_wall = _log_wall_time(line)
         print_pace(probe, flew_from, flew_to)
+        print_state_lag(probe, gcs, flew_from, flew_to)
         if ended_wall is not None and vehicle == "quadrotor":
             print_step_overshoots(probe, ended_wall, seconds)
+            print_saturation(probe, ended_wall, seconds)
         print("ArduCopter says:", [t for _, t in gcs.texts[-6:]])
         print_script_reports(gcs, flew_from)
     print(physics.counters)
@@ -94,25 +117,37 @@ def fly(flight: str, seconds: float, params: list[str]) -> None:
 
 class TruthProbe:
     """Wraps ``physics.handle`` to keep (wall time s, monotonic s, physics time s, plant
-    roll, pitch rad) every ``every`` steps: the plant's truth, not ArduCopter's estimate."""
+    roll, pitch rad, roll rate, pitch rate rad/s, position x, y, z m; paper frames: body
+    FLU, earth NWU from the start) every ``every``
+    steps: the plant's truth, not ArduCopter's estimate; and (physics time s, channel) of
+    every step whose PWM sat at an end of the output's range (a saturated output)."""
 
     def __init__(self, physics: JsonPhysics, every: int = 4) -> None:
-        self.samples: list[tuple[float, float, float, float, float]] = []
+        self.samples: list[tuple[float, ...]] = []
+        self.at_limit: list[tuple[float, int]] = []
         self._lock = threading.Lock()
         handle, n = physics.handle, [0]
+        ends = [(o.channel, o.pwm_min_us, o.pwm_max_us) for o in physics.outputs]
 
         def probed(data: bytes) -> bytes | None:
             reply = handle(data)
             n[0] += 1
+            pwm = physics.last_pwm
+            for ch, lo, hi in ends:
+                if ch <= len(pwm) and pwm[ch - 1] in (lo, hi):
+                    self.at_limit.append((physics.time_s, ch))
             if n[0] % every == 0 and physics.plant is not None:
                 y = physics.plant.observe()
                 with self._lock:
-                    self.samples.append((time.time(), time.monotonic(), physics.time_s, y[0], y[1]))
+                    self.samples.append(
+                        (time.time(), time.monotonic(), physics.time_s, y[0], y[1], y[3], y[4],
+                         y[6], y[7], y[8])
+                    )  # fmt: skip
             return reply
 
         physics.handle = probed  # type: ignore[method-assign]
 
-    def between(self, t0: float, t1: float) -> list[tuple[float, float, float, float, float]]:
+    def between(self, t0: float, t1: float) -> list[tuple[float, ...]]:
         """Samples with monotonic time in ``[t0, t1]``."""
         with self._lock:
             return [s for s in self.samples if t0 <= s[1] <= t1]
@@ -135,19 +170,24 @@ def print_pace(probe: TruthProbe, t0: float, t1: float) -> None:
         )
 
 
+def trajectory_start(probe: TruthProbe, ended_wall: float, seconds: float) -> float | None:
+    """Physics time (s) at which the trajectory's clock started: ``seconds`` of physics
+    time before the companion's "run ended (duration)" log line (late by the line's latency)."""
+    with probe._lock:
+        at = next((s for s in probe.samples if s[0] >= ended_wall), None)
+    return None if at is None else at[2] - seconds
+
+
 def print_step_overshoots(probe: TruthProbe, ended_wall: float, seconds: float) -> None:
     """Each square-wave step's overshoot of the plant's true roll / pitch, % (and when its peak
     came, s after the step): the step's window runs to the next step on the channel, the last
-    to :data:`END_MARGIN_S` before the run's end (the clock below is late by the log line's
-    latency, and the companion's safe output at the end is no step's response). The
-    trajectory's clock started ``seconds`` of physics time before the companion's
-    "run ended (duration)" log line."""
+    to :data:`END_MARGIN_S` before the run's end (the clock is late by the log line's
+    latency, and the companion's safe output at the end is no step's response)."""
+    t_start = trajectory_start(probe, ended_wall, seconds)
+    if t_start is None:
+        return
     with probe._lock:
         samples = list(probe.samples)
-    at = [s for s in samples if s[0] >= ended_wall]
-    if not at:
-        return
-    t_start = at[0][2] - seconds
     steps = [s for s in SquareWaves().steps(seconds) if s.after != s.before]
     for ch, name in enumerate(("roll", "pitch")):
         mine = sorted((s for s in steps if s.channel == ch), key=lambda s: s.t)
@@ -165,6 +205,94 @@ def print_step_overshoots(probe: TruthProbe, ended_wall: float, seconds: float) 
                 pct = max(0.0, worst / abs(st.after - st.before) * 100.0)
                 figures.append(f"step at {st.t:g} s: {pct:.2f} % (peak +{when:.2f} s)")
         print(f"per-step overshoot of the true {name}: {figures}")
+
+
+def print_saturation(probe: TruthProbe, ended_wall: float, seconds: float) -> None:
+    """Which output sat at an end of its PWM range, when (trajectory s) and for how many
+    physics steps, during the flight."""
+    t_start = trajectory_start(probe, ended_wall, seconds)
+    if t_start is None:
+        return
+    runs: dict[int, list[list[float]]] = {}
+    for t, ch in probe.at_limit:
+        rel = t - t_start
+        if not 0.0 <= rel <= seconds - END_MARGIN_S:
+            continue
+        mine = runs.setdefault(ch, [])
+        if mine and rel - mine[-1][1] < 0.01:
+            mine[-1][1], mine[-1][2] = rel, mine[-1][2] + 1
+        else:
+            mine.append([rel, rel, 1])
+    print(
+        "outputs at an end of their PWM range (channel: trajectory s, physics steps): "
+        + str({ch: [f"{a:.3f}-{b:.3f} s ({int(n)})" for a, b, n in r] for ch, r in runs.items()})
+    )
+
+
+def print_state_lag(probe: TruthProbe, gcs, t0: float, t1: float) -> None:
+    """How far ArduCopter's ATTITUDE (on the ground link) trails the plant's truth while the
+    companion flew: the shift of the truth that fits the estimate best (least squares over
+    :data:`LAGS_MS`), for the attitude and for the body rates, ms of ArduPilot's clock, and
+    the physics clock at each ATTITUDE's arrival minus its ``time_boot_ms`` (p50 / p99)."""
+    truth = np.array(probe.between(t0, t1))
+    att = [(t, m) for t, m in gcs.seen.get("ATTITUDE", []) if t0 <= t <= t1]
+    if len(truth) < 10 or len(att) < 10:
+        return
+    tb = np.array([m.time_boot_ms * 1e-3 for _, m in att])
+    # FRD to the paper's FLU: roll and roll rate as they are, pitch and pitch rate negated
+    est = {
+        "attitude": np.array([[m.roll, -m.pitch] for _, m in att]),
+        "rates": np.array([[m.rollspeed, -m.pitchspeed] for _, m in att]),
+    }
+    cols = {"attitude": (3, 4), "rates": (5, 6)}
+    figures = []
+    for kind, e in est.items():
+        rms = []
+        for lag in LAGS_MS:
+            t = tb - lag * 1e-3
+            ok = (t >= truth[0, 2]) & (t <= truth[-1, 2])
+            ref = np.column_stack([np.interp(t[ok], truth[:, 2], truth[:, c]) for c in cols[kind]])
+            rms.append(float(np.sqrt(np.mean((e[ok] - ref) ** 2))))
+        k, k0 = int(np.argmin(rms)), int(np.argmin(np.abs(LAGS_MS)))
+        figures.append(f"{kind} {LAGS_MS[k]:.2f} ms (rms {rms[k]:.2e} rad, at 0 ms {rms[k0]:.2e})")
+        if kind == "attitude":
+            t = tb - LAGS_MS[k] * 1e-3
+            ok = (t >= truth[0, 2]) & (t <= truth[-1, 2])
+            err = e[ok] - np.column_stack(
+                [np.interp(t[ok], truth[:, 2], truth[:, c]) for c in (3, 4)]
+            )
+            figures.append(
+                f"estimate minus truth at that lag: roll max {np.abs(err[:, 0]).max():.4f} rad, "
+                f"pitch max {np.abs(err[:, 1]).max():.4f} rad"
+            )
+    pos = [(t, m) for t, m in gcs.seen.get("LOCAL_POSITION_NED", []) if t0 <= t <= t1]
+    if len(pos) >= 10:
+        tp = np.array([m.time_boot_ms * 1e-3 for _, m in pos])
+        # NED from home to NWU from the start: x as it is, y and z negated, less the start
+        e = np.array([[m.x, -m.y, -m.z] for _, m in pos])
+        rms = []
+        for lag in LAGS_MS:
+            t = tp - lag * 1e-3
+            ok = (t >= truth[0, 2]) & (t <= truth[-1, 2])
+            ref = np.column_stack([np.interp(t[ok], truth[:, 2], truth[:, c]) for c in (7, 8, 9)])
+            d = e[ok] - ref
+            d -= d.mean(axis=0)  # the estimate's origin is not the plant's start
+            rms.append((float(np.sqrt(np.mean(d**2))), np.abs(d).max(0)))
+        k = int(np.argmin([r for r, _ in rms]))
+        figures.append(
+            f"position {LAGS_MS[k]:.2f} ms (rms {rms[k][0]:.4f} m, largest x / y / z "
+            + " / ".join(f"{v:.4f}" for v in rms[k][1])
+            + " m, less the mean offset)"
+        )
+    arrival = np.array([t for t, _ in att])
+    phys_at_arrival = np.interp(arrival, truth[:, 1], truth[:, 2])
+    age = (phys_at_arrival - tb) * 1e3
+    print(
+        "ArduCopter's ATTITUDE against the true state, best-fit lag: "
+        + ", ".join(figures)
+        + f"; physics clock at arrival minus time_boot_ms p50 / p99 {np.percentile(age, 50):.1f}"
+        f" / {np.percentile(age, 99):.1f} ms ({len(att)} ATTITUDE)"
+    )
 
 
 def print_script_reports(gcs, since: float) -> None:
