@@ -182,6 +182,11 @@ class Loop:
         self.tel = telemetry if telemetry is not None else NullTelemetry()
         # telemetry off (``--no-telemetry``, campaigns): the per-step topics are not even built
         self._telemetry_on = getattr(self.tel, "enabled", True)
+        # per run, not per step: the lists every step's messages carry, and whether the bus
+        # says which messages it would decimate (the ``loop`` topic's fields are built only then)
+        self._tel_channels = list(law.channels)
+        self._tel_names = list(law.actuator_names)
+        self._tel_wants = getattr(self.tel, "wants", None)
         self.stop_event = stop_event or threading.Event()
         self.clock = clock
         self.label = label
@@ -508,7 +513,7 @@ class Loop:
             self._forward_vehicle_reports(t)
             return
         tel = self.tel
-        ch = list(self.law.channels)
+        ch = self._tel_channels
         tel.publish(
             "state",
             t,
@@ -532,27 +537,28 @@ class Loop:
         tel.publish(
             "actuators",
             t,
-            names=list(self.law.actuator_names),
+            names=self._tel_names,
             command=np.asarray(out.command).tolist(),
             normalised=np.asarray(out.normalised).tolist(),
-            saturated=[bool(s) for s in sat],
+            saturated=np.asarray(sat, dtype=bool).tolist(),
             saturated_steps=self.saturated_steps,
         )
-        c = self.link.counters
-        period_us = timing.period_us
-        tel.publish(
-            "loop",
-            t,
-            steps=self.steps,
-            step_us=timing.step_us,
-            period_us=period_us,
-            jitter_us=abs(period_us - 1e6 * self.cfg.dt) if period_us else 0.0,
-            deadline_misses=self.deadline_misses,
-            rx_messages=c.rx_messages,
-            tx_messages=c.tx_messages,
-            failsafe=self.failsafe.active,
-            **c.rejections(),
-        )
+        if self._tel_wants is None or self._tel_wants("loop", t):
+            c = self.link.counters
+            period_us = timing.period_us
+            tel.publish(
+                "loop",
+                t,
+                steps=self.steps,
+                step_us=timing.step_us,
+                period_us=period_us,
+                jitter_us=abs(period_us - 1e6 * self.cfg.dt) if period_us else 0.0,
+                deadline_misses=self.deadline_misses,
+                rx_messages=c.rx_messages,
+                tx_messages=c.tx_messages,
+                failsafe=self.failsafe.active,
+                **c.rejections(),
+            )
         for reason, count in self.link.rejection_events(self.clock()):  # at most 1/s per reason
             tel.publish("events", t, kind="packet_rejected", detail=reason, count=count)
         if (

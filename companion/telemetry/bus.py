@@ -87,6 +87,10 @@ class NullTelemetry:
     def publish(self, topic: str, plant_time_s: float, /, **fields: Any) -> None:
         """Do nothing."""
 
+    def wants(self, topic: str, plant_time_s: float) -> bool:
+        """False: nothing is published."""
+        return False
+
     def flush(self) -> None:
         """Do nothing."""
 
@@ -230,6 +234,26 @@ class TelemetryBus:
         except Exception as exc:  # never raise into the control loop
             self._fail(topic, f"publish({topic!r}) failed: {exc!r}")
 
+    def wants(self, topic: str, plant_time_s: float) -> bool:
+        """Whether :meth:`publish` would queue ``topic`` at plant time ``plant_time_s`` (s) now.
+
+        False when the topic's rate decimates that time or the bus is closing; True
+        for an unknown topic (publish() counts it as an error). For a caller whose
+        fields cost something to build: it builds them only for a message that is
+        sent (the loop's 10 Hz ``loop`` topic). Never raises; it changes nothing.
+        """
+        try:
+            if self._closing:
+                return False
+            period = self._period.get(topic)
+            if period is None:
+                return True
+            last = self._last_t[topic]
+            t = float(plant_time_s)
+            return not (last <= t < last + period - 1e-9)
+        except Exception:  # a bad time: let publish() count it
+            return True
+
     def flush(self) -> None:
         """Hand what publish() queued to the publisher thread now; never blocks, never raises.
 
@@ -278,6 +302,7 @@ class TelemetryBus:
             _batch_policy()
         q = self._queue
         signal = self._signal
+        encode = schema.payload_encoder()  # this thread's own encoder, its buffer reused
         woken = self.config.wake_on_publish
         patience = WAKE_PATIENCE_S if woken else self.config.flush_interval_s
         while True:
@@ -287,7 +312,7 @@ class TelemetryBus:
                 except IndexError:
                     break
                 try:
-                    data = schema.encode(schema.make_payload(seq, t, wall, fields))
+                    data = encode(seq, t, wall, fields)
                     self._publishers[topic].put(data)
                     self._sent += 1
                     self._last_sent[topic] = seq

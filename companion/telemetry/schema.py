@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -438,6 +439,23 @@ def make_payload(
 def encode(payload: dict[str, Any]) -> bytes:
     """Encode a payload map to MessagePack bytes (numpy arrays must be lists already)."""
     return msgpack.packb(payload, use_bin_type=True)
+
+
+def payload_encoder() -> Callable[[int, float, float, dict[str, Any]], bytes]:
+    """A function ``(seq, plant_time_s, wall_time_s, fields) -> bytes``: the same bytes as
+    ``encode(make_payload(...))``, with one MessagePack packer kept across calls (for
+    one thread: the packer is not thread-safe)."""
+    pack = msgpack.Packer(use_bin_type=True).pack
+    version = SCHEMA_VERSION
+
+    def encode_payload(
+        seq: int, plant_time_s: float, wall_time_s: float, fields: dict[str, Any]
+    ) -> bytes:
+        return pack(
+            {"schema": version, "seq": seq, "t": plant_time_s, "wall": wall_time_s, **fields}
+        )
+
+    return encode_payload
 
 
 def decode(data: bytes | bytearray | memoryview) -> dict[str, Any]:

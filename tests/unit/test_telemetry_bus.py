@@ -115,6 +115,31 @@ def test_decimation_in_plant_time() -> None:
     assert st.decimated == 490 and st.enqueued == 510 and st.sent == 510 and st.dropped == 0
 
 
+def test_wants_says_exactly_what_publish_would_queue() -> None:
+    """wants(topic, t) is True exactly for the calls publish() queues (not decimates)."""
+    s = FakeSession()
+    bus = make_bus(s, rates_hz={"state": 2.0})
+    times = [k * 0.004 for k in range(300)] + [0.0, 0.3, 0.5, 0.504]  # a restart at 0.0
+    said: dict[str, list[bool]] = {"loop": [], "state": [], "events": []}
+    queued: dict[str, list[bool]] = {"loop": [], "state": [], "events": []}
+    for t in times:
+        for topic, fields in (
+            ("loop", loop_fields(0)),
+            ("state", dict(attitude=[], rates=[], position=[], velocity=[], actuator_state=[])),
+            ("events", dict(kind="waiting", detail="-", count=1)),
+        ):
+            said[topic].append(bus.wants(topic, t))
+            before = bus.stats().enqueued
+            bus.publish(topic, t, **fields)
+            queued[topic].append(bus.stats().enqueued > before)
+    assert said == queued
+    assert sum(queued["loop"]) == 12 + 3 and sum(queued["state"]) == 3 + 2  # 10 Hz, 2 Hz
+    assert all(said["events"])  # never decimated
+    assert bus.wants("no_such_topic", 0.0)  # publish() counts it as an error
+    bus.close()
+    assert not bus.wants("events", 9.0)  # closed: nothing more is queued
+
+
 def test_rate_override_and_plant_time_restart() -> None:
     s = FakeSession()
     bus = make_bus(s, rates_hz={"state": 2.0, "loop": None})
@@ -205,7 +230,8 @@ def test_null_telemetry_has_the_same_api() -> None:
     n.serve_design({"mode": "ffb"})
     assert n.stats().sent == 0
     n.close()
-    for name in ("publish", "flush", "serve_design", "close", "stats"):
+    assert n.wants("state", 0.0) is False
+    for name in ("publish", "wants", "flush", "serve_design", "close", "stats"):
         assert callable(getattr(TelemetryBus, name)) and callable(getattr(NullTelemetry, name))
 
 

@@ -84,6 +84,25 @@ def test_payload_round_trip_and_validation(topic: str) -> None:
     assert schema.validate(topic, back) == []
 
 
+def test_the_publisher_thread_s_encoder_gives_encode_s_bytes() -> None:
+    """payload_encoder() (one packer kept across calls) makes exactly encode(make_payload()),
+    call after call, each result its own bytes."""
+    encode = schema.payload_encoder()
+    made = []
+    for k, topic in enumerate(sorted(EXAMPLES) * 3):
+        data = encode(k, 0.004 * k, 1.7e9 + k, EXAMPLES[topic])
+        assert data == schema.encode(schema.make_payload(k, 0.004 * k, 1.7e9 + k, EXAMPLES[topic]))
+        made.append((data, topic, k))
+    for data, topic, k in made:  # none was overwritten by a later call
+        assert schema.decode(data) == {
+            "schema": 2,
+            "seq": k,
+            "t": 0.004 * k,
+            "wall": 1.7e9 + k,
+            **EXAMPLES[topic],
+        }
+
+
 def test_validate_names_missing_and_mistyped_fields() -> None:
     payload = schema.make_payload(0, 0.0, 0.0, dict(EXAMPLES["loop"]))
     del payload["jitter_us"]

@@ -1,0 +1,122 @@
+"""A lockstep flight's telemetry: every message the contract promises, the same with the
+bus's ``wants()`` shortcut as without it.
+
+The loop builds the 10 Hz ``loop`` topic's fields only when the bus says it would send
+that message (:meth:`TelemetryBus.wants`); a telemetry object without ``wants`` gets
+every step's fields and decimates them itself. Both flights here go through a real
+:class:`TelemetryBus` (on a stand-in Zenoh session that decodes every put), with the
+plant in process: the decoded messages must be the same, but for the wall-time stamp
+and the timing fields of ``loop``.
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+import pytest
+
+from companion.commands import demo
+from companion.telemetry import schema
+from companion.telemetry.bus import TelemetryBus
+from companion.telemetry.config import TelemetryConfig
+
+pytestmark = pytest.mark.timeout(120)
+
+DURATION_S = 1.0
+STEPS = 251  # t = 0 .. 1 s at 250 Hz
+#: fields that measure the machine (wall clock), not the flight
+TIMING = {"wall", "step_us", "period_us", "jitter_us"}
+
+
+class _Publisher:
+    def __init__(self, session: _Session, key: str) -> None:
+        self.session, self.key = session, key
+
+    def put(self, data: bytes) -> None:
+        with self.session.lock:
+            self.session.puts.append((schema.parse_key(self.key)[1], schema.decode(data)))
+
+    def undeclare(self) -> None:
+        pass
+
+
+class _Session:
+    """A Zenoh session stand-in: keeps every put, decoded, in order."""
+
+    def __init__(self) -> None:
+        self.puts: list[tuple[str, dict[str, Any]]] = []
+        self.lock = threading.Lock()
+
+    def declare_publisher(self, key: str, **_: Any) -> _Publisher:
+        return _Publisher(self, key)
+
+    def declare_queryable(self, key: str, handler: Any) -> _Publisher:
+        return _Publisher(self, key)
+
+
+class _WithoutWants:
+    """The bus without its ``wants()``: the loop builds every message's fields."""
+
+    enabled = True
+
+    def __init__(self, bus: TelemetryBus) -> None:
+        self._bus = bus
+
+    def publish(self, topic: str, plant_time_s: float, /, **fields: Any) -> None:
+        self._bus.publish(topic, plant_time_s, **fields)
+
+    def flush(self) -> None:
+        self._bus.flush()
+
+    def serve_design(self, summary: dict[str, Any]) -> None:
+        self._bus.serve_design(summary)
+
+
+def _fly(wrap: bool) -> tuple[list[tuple[str, dict[str, Any]]], Any]:
+    args = demo.parse_demo_arguments(["demo", "--lockstep", "--duration", str(DURATION_S)])
+    cfg = demo.loop_config(args)
+    extra, start = demo.plant_model_options(args)
+    session = _Session()
+    # reliable=False: no delivery barrier to ask recorders about (there are none)
+    bus = TelemetryBus("trirotor-1", TelemetryConfig(reliable=False), session=session)  # type: ignore[arg-type]
+    try:
+        demo.run_scenario(
+            cfg,
+            uncertainty="none",
+            disturbance="none",
+            seed=args.seed,
+            label="nominal",
+            telemetry=_WithoutWants(bus) if wrap else bus,
+            trajectory=demo.trajectory_from_args(args),
+            plant_extra=tuple(extra),
+            initial_position=start,
+            in_process=True,
+        )
+    finally:
+        bus.close()
+    return session.puts, bus.stats()
+
+
+def _untimed(puts: list[tuple[str, dict[str, Any]]]) -> list[tuple[str, dict[str, Any]]]:
+    return [(topic, {k: v for k, v in p.items() if k not in TIMING}) for topic, p in puts]
+
+
+def test_the_loop_topic_is_built_only_when_sent_and_nothing_else_changes():
+    direct, stats = _fly(wrap=False)
+    wrapped, wrapped_stats = _fly(wrap=True)
+    assert stats.dropped == stats.errors == 0 and stats.sent == len(direct)
+    by_topic = {t: [p for topic, p in direct if topic == t] for t in schema.TOPICS}
+    for topic in ("state", "reference", "error", "actuators"):  # every step, seq 0, 1, 2 ...
+        assert [p["seq"] for p in by_topic[topic]] == list(range(STEPS)), topic
+        assert [round(p["t"] * 250) for p in by_topic[topic]] == list(range(STEPS)), topic
+    loop = by_topic["loop"]
+    assert [round(p["t"] * 10, 6) for p in loop] == list(range(11))  # 10 Hz of plant time
+    assert [p["steps"] for p in loop] == [1 + 25 * k for k in range(11)]
+    assert set(loop[0]) == {"schema", "seq", "t", "wall", *schema.TOPICS["loop"].field_names}
+    assert all(type(s) is bool for p in by_topic["actuators"] for s in p["saturated"])
+    # the shortcut only skips work: the same messages, in the same order
+    assert _untimed(wrapped) == _untimed(direct)
+    # with wants() no message is built to be dropped; without it the loop topic's other
+    # 240 steps reach the bus and are decimated there
+    assert stats.decimated == 0 and wrapped_stats.decimated == STEPS - 11
