@@ -88,8 +88,8 @@ class NullTelemetry:
         """Do nothing."""
 
     def wants(self, topic: str, plant_time_s: float) -> bool:
-        """False: nothing is published."""
-        return False
+        """:attr:`enabled`: a stand-in that overrides :meth:`publish` gets every message."""
+        return self.enabled
 
     def flush(self) -> None:
         """Do nothing."""

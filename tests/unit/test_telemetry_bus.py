@@ -231,6 +231,11 @@ def test_null_telemetry_has_the_same_api() -> None:
     assert n.stats().sent == 0
     n.close()
     assert n.wants("state", 0.0) is False
+
+    class Probe(NullTelemetry):  # a stand-in that overrides publish() gets every message
+        enabled = True
+
+    assert Probe().wants("loop", 0.0) is True
     for name in ("publish", "wants", "flush", "serve_design", "close", "stats"):
         assert callable(getattr(TelemetryBus, name)) and callable(getattr(NullTelemetry, name))
 
