@@ -733,12 +733,21 @@ class Loop:
         aborted: str | None = None
         ended = ("signal", "")
         flush_telemetry = getattr(self.tel, "flush", lambda: None)
+        # lockstep: the loop may wait for the telemetry's publisher thread (the plant waits for
+        # the loop) rather than let the bus's queue overflow and drop messages
+        make_room = getattr(self.tel, "make_room", None) if cfg.lockstep else None
         try:
             while not self.stop_event.is_set():
                 if pending:
                     frames, pending = pending, []
                 else:
                     flush_telemetry()  # the step's telemetry to its thread, as the loop waits
+                    if make_room is not None and not make_room():
+                        make_room = None  # the publisher thread is stuck: drop, as in real time
+                        _log.warning(
+                            "telemetry: the publisher thread does not keep up; its queue drops "
+                            "messages from now on (counted)"
+                        )
                     frames = self.link.poll(cfg.dt, self.clock)
                 now = self.clock()
                 self.link.heartbeat_if_due(now)

@@ -41,6 +41,8 @@ STALL_S = 5.0
 #: the longest a woken publisher thread sleeps between looks at its queue (a lost
 #: wake-up costs no more), s
 WAKE_PATIENCE_S = 0.05
+#: :meth:`TelemetryBus.make_room` waits at most this long for the publisher thread, s
+MAKE_ROOM_WAIT_S = 1.0
 
 
 @dataclass
@@ -93,6 +95,10 @@ class NullTelemetry:
 
     def flush(self) -> None:
         """Do nothing."""
+
+    def make_room(self) -> bool:
+        """Do nothing (True: there is room)."""
+        return True
 
     def serve_design(self, summary: dict[str, Any]) -> None:
         """Do nothing."""
@@ -270,6 +276,33 @@ class TelemetryBus:
                 self._wake()
         except Exception as exc:  # never raise into the control loop
             self._fail("flush", f"flush() failed: {exc!r}")
+
+    def make_room(self, timeout_s: float = MAKE_ROOM_WAIT_S) -> bool:
+        """For a caller that may wait (a lockstep loop, whose plant waits for it): when the
+        queue is more than half full, wait until the publisher thread has brought it down to a
+        quarter, at most ``timeout_s`` (s). Returns whether there is room; never raises.
+
+        A lockstep flight publishes as fast as the loop runs (about 25,000 messages a
+        second of wall time at 30x real time); a publisher thread that gets too little of
+        the machine (the loop holds the GIL, the machine is loaded) would otherwise let the
+        queue fill and drop messages. Waiting here slows the flight, never its figures. A
+        real-time loop must not call this (publish() never blocks).
+        """
+        try:
+            q, half = self._queue, self._maxlen // 2
+            if len(q) <= half:
+                return True
+            quarter = self._maxlen // 4
+            deadline = time.monotonic() + timeout_s
+            self._wake()
+            while len(q) > quarter:
+                if self._closing or not self._thread.is_alive() or time.monotonic() > deadline:
+                    return False
+                time.sleep(0.0002)  # gives the publisher thread the GIL
+            return True
+        except Exception as exc:  # never raise into the control loop
+            self._fail("make_room", f"make_room() failed: {exc!r}")
+            return True
 
     def _wake(self) -> None:
         """Wake the sleeping publisher thread (it has drained the queue)."""

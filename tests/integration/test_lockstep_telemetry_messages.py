@@ -12,6 +12,7 @@ and the timing fields of ``loop``.
 from __future__ import annotations
 
 import threading
+import time
 from typing import Any
 
 import pytest
@@ -34,6 +35,8 @@ class _Publisher:
         self.session, self.key = session, key
 
     def put(self, data: bytes) -> None:
+        if self.session.put_s:
+            time.sleep(self.session.put_s)
         with self.session.lock:
             self.session.puts.append((schema.parse_key(self.key)[1], schema.decode(data)))
 
@@ -44,9 +47,10 @@ class _Publisher:
 class _Session:
     """A Zenoh session stand-in: keeps every put, decoded, in order."""
 
-    def __init__(self) -> None:
+    def __init__(self, put_s: float = 0.0) -> None:
         self.puts: list[tuple[str, dict[str, Any]]] = []
         self.lock = threading.Lock()
+        self.put_s = put_s  # each put takes this long (s): a slow network
 
     def declare_publisher(self, key: str, **_: Any) -> _Publisher:
         return _Publisher(self, key)
@@ -73,13 +77,16 @@ class _WithoutWants:
         self._bus.serve_design(summary)
 
 
-def _fly(wrap: bool) -> tuple[list[tuple[str, dict[str, Any]]], Any]:
+def _fly(
+    wrap: bool, put_s: float = 0.0, queue_size: int = 8192
+) -> tuple[list[tuple[str, dict[str, Any]]], Any]:
     args = demo.parse_demo_arguments(["demo", "--lockstep", "--duration", str(DURATION_S)])
     cfg = demo.loop_config(args)
     extra, start = demo.plant_model_options(args)
-    session = _Session()
+    session = _Session(put_s)
     # reliable=False: no delivery barrier to ask recorders about (there are none)
-    bus = TelemetryBus("trirotor-1", TelemetryConfig(reliable=False), session=session)  # type: ignore[arg-type]
+    config = TelemetryConfig(reliable=False, queue_size=queue_size)
+    bus = TelemetryBus("trirotor-1", config, session=session)  # type: ignore[arg-type]
     try:
         demo.run_scenario(
             cfg,
@@ -120,3 +127,15 @@ def test_the_loop_topic_is_built_only_when_sent_and_nothing_else_changes():
     # with wants() no message is built to be dropped; without it the loop topic's other
     # 240 steps reach the bus and are decimated there
     assert stats.decimated == 0 and wrapped_stats.decimated == STEPS - 11
+
+
+def test_a_lockstep_loop_waits_for_a_slow_publisher_instead_of_dropping():
+    """A queue of 64 messages and puts of 0.2 ms: the loop (about 4 messages per step,
+    far faster) would overflow it; in lockstep it waits for the publisher thread."""
+    direct, _ = _fly(wrap=False)
+    slow, stats = _fly(wrap=False, put_s=0.0002, queue_size=64)
+    assert stats.dropped == 0 and stats.sent == len(slow) == len(direct)
+    assert _untimed(slow) == _untimed(direct)
+    # the same loop without make_room() (a telemetry object that lacks it) drops
+    _, dropping = _fly(wrap=True, put_s=0.0002, queue_size=64)
+    assert dropping.dropped > 0

@@ -194,6 +194,58 @@ def test_never_raises_and_counts_errors() -> None:
     bus.publish("events", 0.2, kind="link_lost", detail="after close", count=2)  # ignored, no raise
 
 
+class SlowSession(FakeSession):
+    """Puts that take ``put_s`` each (the publisher thread sleeps: a slow network)."""
+
+    def __init__(self, put_s: float) -> None:
+        super().__init__()
+        self.put_s = put_s
+
+    def declare_publisher(self, key: str, **kwargs: Any) -> FakePublisher:
+        p = super().declare_publisher(key, **kwargs)
+        put = p.put
+
+        def slow_put(data: bytes) -> None:
+            time.sleep(self.put_s)
+            put(data)
+
+        p.put = slow_put  # type: ignore[method-assign]
+        return p
+
+
+@pytest.mark.parametrize("wait", [False, True])
+def test_make_room_lets_a_producer_that_may_wait_lose_nothing(wait: bool) -> None:
+    """A producer far faster than the publisher thread (a lockstep loop) overflows a small
+    queue; with make_room() after each burst it waits instead and nothing is dropped."""
+    s = SlowSession(put_s=0.001)
+    bus = make_bus(s, queue_size=64)
+    for k in range(400):
+        bus.publish("events", k * 0.004, kind="waiting", detail="-", count=k)
+        if wait and k % 4 == 3:  # a step's burst
+            assert bus.make_room()
+            assert len(bus._queue) <= 32  # never more than half full after it
+    bus.close()
+    st = bus.stats()
+    if wait:
+        assert st.dropped == 0 and [p["count"] for p in s.of("events")] == list(range(400))
+    else:
+        assert st.dropped > 0 and len(s.of("events")) == 400 - st.dropped
+
+
+def test_make_room_gives_up_on_a_stuck_publisher_thread() -> None:
+    s = FakeSession()
+    s.gate.clear()  # every put blocks: a stalled subscriber under congestion control BLOCK
+    bus = make_bus(s, queue_size=16)
+    for k in range(16):
+        bus.publish("events", 0.0, kind="waiting", detail="-", count=k)
+    t0 = time.monotonic()
+    assert bus.make_room(timeout_s=0.2) is False
+    assert 0.2 <= time.monotonic() - t0 < 2.0
+    assert NullTelemetry().make_room() is True
+    s.gate.set()
+    bus.close()
+
+
 @pytest.mark.parametrize("policy", ["drop_oldest", "drop_newest"])
 def test_full_queue_drops_are_counted_and_chosen_by_policy(policy: str) -> None:
     s = FakeSession()
