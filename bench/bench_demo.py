@@ -21,6 +21,7 @@ Printed per run and as the median of the warm rounds, per side:
 * the whole command's wall time (process start to exit: the imports, the
   telemetry session, the run, the summary, the exit) and its CPU (user + system,
   all its threads and children);
+* the telemetry messages the demo's bus sent and dropped (its closing log line);
 * the machine's speed beside it: the reference workload of
   ``bench/machine_speed.py`` (ms, the slower of its times before and after the
   run) and the load average.
@@ -51,6 +52,7 @@ from bench.revisions import REPO, export_revision  # noqa: E402
 FFB = Path(sys.executable).with_name("ffb")
 _WALL = re.compile(r"^\(wall time ([0-9.]+) s\)$", re.M)
 _STEP = re.compile(r"step p99 \d+ us")
+_TELEMETRY = re.compile(r"telemetry \S+ closed: (\d+) sent, (\d+) dropped")
 
 
 def _children_cpu() -> float:
@@ -75,6 +77,7 @@ def one_run(tree: Path, cache: Path, argv: list[str]) -> dict:
             f"ffb {' '.join(argv)} exited {done.returncode}:\n{done.stdout}{done.stderr}"
         )
     m = _WALL.search(done.stdout)
+    tel = _TELEMETRY.search(done.stderr)
     summary = [
         _STEP.sub("step p99 - us", line)
         for line in done.stdout.splitlines()
@@ -87,6 +90,7 @@ def one_run(tree: Path, cache: Path, argv: list[str]) -> dict:
         "reference_ms": reference,
         "load": os.getloadavg()[0],
         "summary": summary,
+        "telemetry": f"{tel.group(1)} sent, {tel.group(2)} dropped" if tel else "no telemetry log",
     }
 
 
@@ -133,7 +137,9 @@ def main(argv: list[str] | None = None) -> int:
             for side in order if k % 2 == 0 else order[::-1]:
                 r = one_run(trees[side], caches[side], demo)
                 results[side].append(r)
-                print(_line(side, f"warm {k + 1}", r, args.duration))
+                print(
+                    _line(side, f"warm {k + 1}", r, args.duration) + f"; telemetry {r['telemetry']}"
+                )
     for side, runs in results.items():
         med = {
             key: statistics.median(r[key] for r in runs)
