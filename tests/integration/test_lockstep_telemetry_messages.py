@@ -26,8 +26,9 @@ pytestmark = pytest.mark.timeout(120)
 
 DURATION_S = 1.0
 STEPS = 251  # t = 0 .. 1 s at 250 Hz
-#: fields that measure the machine (wall clock), not the flight
-TIMING = {"wall", "step_us", "period_us", "jitter_us"}
+#: fields that measure the machine (wall clock), not the flight; the link's message counts
+#: too, since the HEARTBEATs and the plant's status reports go once a second of wall time
+TIMING = {"wall", "step_us", "period_us", "jitter_us", "rx_messages", "tx_messages"}
 
 
 class _Publisher:
@@ -106,7 +107,13 @@ def _fly(
 
 
 def _untimed(puts: list[tuple[str, dict[str, Any]]]) -> list[tuple[str, dict[str, Any]]]:
-    return [(topic, {k: v for k, v in p.items() if k not in TIMING}) for topic, p in puts]
+    """The messages but for their timing fields and the ``vehicle`` topic (the plant's
+    status report, once a second of wall time: a slower flight has more)."""
+    return [
+        (topic, {k: v for k, v in p.items() if k not in TIMING})
+        for topic, p in puts
+        if topic != "vehicle"
+    ]
 
 
 def test_the_loop_topic_is_built_only_when_sent_and_nothing_else_changes():
@@ -130,12 +137,12 @@ def test_the_loop_topic_is_built_only_when_sent_and_nothing_else_changes():
 
 
 def test_a_lockstep_loop_waits_for_a_slow_publisher_instead_of_dropping():
-    """A queue of 64 messages and puts of 0.2 ms: the loop (about 4 messages per step,
+    """A queue of 64 messages and puts of 1 ms: the loop (about 4 messages per step,
     far faster) would overflow it; in lockstep it waits for the publisher thread."""
     direct, _ = _fly(wrap=False)
-    slow, stats = _fly(wrap=False, put_s=0.0002, queue_size=64)
-    assert stats.dropped == 0 and stats.sent == len(slow) == len(direct)
-    assert _untimed(slow) == _untimed(direct)
+    slow, stats = _fly(wrap=False, put_s=0.001, queue_size=64)
+    assert stats.dropped == 0 and stats.sent == len(slow)
+    assert _untimed(slow) == _untimed(direct)  # every message, in order
     # the same loop without make_room() (a telemetry object that lacks it) drops
-    _, dropping = _fly(wrap=True, put_s=0.0002, queue_size=64)
+    _, dropping = _fly(wrap=True, put_s=0.001, queue_size=64)
     assert dropping.dropped > 0
