@@ -735,7 +735,9 @@ class Loop:
         flush_telemetry = getattr(self.tel, "flush", lambda: None)
         # lockstep: the loop may wait for the telemetry's publisher thread (the plant waits for
         # the loop) rather than let the bus's queue overflow and drop messages
-        make_room = getattr(self.tel, "make_room", None) if cfg.lockstep else None
+        make_room = (
+            getattr(self.tel, "make_room", None) if cfg.lockstep and self._telemetry_on else None
+        )
         try:
             while not self.stop_event.is_set():
                 if pending:
