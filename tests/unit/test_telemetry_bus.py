@@ -115,6 +115,31 @@ def test_decimation_in_plant_time() -> None:
     assert st.decimated == 490 and st.enqueued == 510 and st.sent == 510 and st.dropped == 0
 
 
+def test_wants_says_exactly_what_publish_would_queue() -> None:
+    """wants(topic, t) is True exactly for the calls publish() queues (not decimates)."""
+    s = FakeSession()
+    bus = make_bus(s, rates_hz={"state": 2.0})
+    times = [k * 0.004 for k in range(300)] + [0.0, 0.3, 0.5, 0.504]  # a restart at 0.0
+    said: dict[str, list[bool]] = {"loop": [], "state": [], "events": []}
+    queued: dict[str, list[bool]] = {"loop": [], "state": [], "events": []}
+    for t in times:
+        for topic, fields in (
+            ("loop", loop_fields(0)),
+            ("state", dict(attitude=[], rates=[], position=[], velocity=[], actuator_state=[])),
+            ("events", dict(kind="waiting", detail="-", count=1)),
+        ):
+            said[topic].append(bus.wants(topic, t))
+            before = bus.stats().enqueued
+            bus.publish(topic, t, **fields)
+            queued[topic].append(bus.stats().enqueued > before)
+    assert said == queued
+    assert sum(queued["loop"]) == 12 + 3 and sum(queued["state"]) == 3 + 2  # 10 Hz, 2 Hz
+    assert all(said["events"])  # never decimated
+    assert bus.wants("no_such_topic", 0.0)  # publish() counts it as an error
+    bus.close()
+    assert not bus.wants("events", 9.0)  # closed: nothing more is queued
+
+
 def test_rate_override_and_plant_time_restart() -> None:
     s = FakeSession()
     bus = make_bus(s, rates_hz={"state": 2.0, "loop": None})
@@ -169,6 +194,58 @@ def test_never_raises_and_counts_errors() -> None:
     bus.publish("events", 0.2, kind="link_lost", detail="after close", count=2)  # ignored, no raise
 
 
+class SlowSession(FakeSession):
+    """Puts that take ``put_s`` each (the publisher thread sleeps: a slow network)."""
+
+    def __init__(self, put_s: float) -> None:
+        super().__init__()
+        self.put_s = put_s
+
+    def declare_publisher(self, key: str, **kwargs: Any) -> FakePublisher:
+        p = super().declare_publisher(key, **kwargs)
+        put = p.put
+
+        def slow_put(data: bytes) -> None:
+            time.sleep(self.put_s)
+            put(data)
+
+        p.put = slow_put  # type: ignore[method-assign]
+        return p
+
+
+@pytest.mark.parametrize("wait", [False, True])
+def test_make_room_lets_a_producer_that_may_wait_lose_nothing(wait: bool) -> None:
+    """A producer far faster than the publisher thread (a lockstep loop) overflows a small
+    queue; with make_room() after each burst it waits instead and nothing is dropped."""
+    s = SlowSession(put_s=0.001)
+    bus = make_bus(s, queue_size=64)
+    for k in range(400):
+        bus.publish("events", k * 0.004, kind="waiting", detail="-", count=k)
+        if wait and k % 4 == 3:  # a step's burst
+            assert bus.make_room()
+            assert len(bus._queue) <= 32  # never more than half full after it
+    bus.close()
+    st = bus.stats()
+    if wait:
+        assert st.dropped == 0 and [p["count"] for p in s.of("events")] == list(range(400))
+    else:
+        assert st.dropped > 0 and len(s.of("events")) == 400 - st.dropped
+
+
+def test_make_room_gives_up_on_a_stuck_publisher_thread() -> None:
+    s = FakeSession()
+    s.gate.clear()  # every put blocks: a stalled subscriber under congestion control BLOCK
+    bus = make_bus(s, queue_size=16)
+    for k in range(16):
+        bus.publish("events", 0.0, kind="waiting", detail="-", count=k)
+    t0 = time.monotonic()
+    assert bus.make_room(timeout_s=0.2) is False
+    assert 0.2 <= time.monotonic() - t0 < 2.0
+    assert NullTelemetry().make_room() is True
+    s.gate.set()
+    bus.close()
+
+
 @pytest.mark.parametrize("policy", ["drop_oldest", "drop_newest"])
 def test_full_queue_drops_are_counted_and_chosen_by_policy(policy: str) -> None:
     s = FakeSession()
@@ -205,7 +282,13 @@ def test_null_telemetry_has_the_same_api() -> None:
     n.serve_design({"mode": "ffb"})
     assert n.stats().sent == 0
     n.close()
-    for name in ("publish", "flush", "serve_design", "close", "stats"):
+    assert n.wants("state", 0.0) is False
+
+    class Probe(NullTelemetry):  # a stand-in that overrides publish() gets every message
+        enabled = True
+
+    assert Probe().wants("loop", 0.0) is True
+    for name in ("publish", "wants", "flush", "serve_design", "close", "stats"):
         assert callable(getattr(TelemetryBus, name)) and callable(getattr(NullTelemetry, name))
 
 
