@@ -1,16 +1,16 @@
 """Side-by-side summaries of ``ffb demo --compare``: Ff/Fb, feedback only, Ff/Fb with preview.
 
-Pure formatting of run summaries (:func:`companion.runtime.summary.summarize`);
-nothing is measured here.
+Formatting of run summaries (:func:`companion.runtime.summary.summarize`); the
+figures after the start-up are the summary's own (:class:`RunStatistics`) over
+that window of the run's log.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-
 from companion.runlog import RunLog
+from companion.runtime.summary import RunStatistics
 
 #: Run keys in table order, with their column titles.
 MODES = {"ffb": "Ff/Fb", "fb": "feedback only", "ffb_preview": "Ff/Fb + preview"}
@@ -30,18 +30,11 @@ AFTER_S = 2.0
 def tracking_after(log: RunLog, after_s: float = AFTER_S) -> dict[str, dict[str, float | None]]:
     """Per channel: rms and max of ``|r_d - y|`` over the samples at ``t >= after_s`` (m, rad).
 
-    Samples in failsafe are excluded, as in the run summary.
+    The run summary's figures (:meth:`RunStatistics.tracking`) of that window of the
+    log: samples in failsafe are excluded, as in the run summary.
     """
-    ok = ~log.extra.get("failsafe", np.zeros(len(log.t), dtype=bool)).astype(bool)
-    sel = ok & (log.t >= after_s)
-    out: dict[str, dict[str, float | None]] = {}
-    for j, name in enumerate(log.channels):
-        e = (log.reference[:, j] - log.output[:, j])[sel]
-        out[name] = {
-            "rms_error": float(np.sqrt(np.mean(e**2))) if e.size else None,
-            "max_error": float(np.max(np.abs(e))) if e.size else None,
-        }
-    return out
+    stats = RunStatistics.of_log(log, after_s)
+    return {name: stats.tracking(name) for name in log.channels}
 
 
 def _fmt(v: Any, spec: str = ".4f") -> str:

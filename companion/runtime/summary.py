@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.runlog import Sample
+from companion.runlog import RunLog, Sample
 from companion.runtime.stats import LogHistogram, StepLike, StepOvershoot
 from companion.runtime.summary_counts import OK_SAMPLES, SETTLED_SAMPLES, STEPS
 
@@ -120,16 +120,61 @@ class RunStatistics:
         """Largest ``|command|`` of each actuator so far (physical units)."""
         return self._peak.copy()
 
+    def tracking(self, name: str) -> dict[str, float | None]:
+        """Channel ``name``'s rms and max of ``|r - y|`` over the samples outside failsafe
+        (m or rad; ``None`` before the first such sample)."""
+        j = self.channels.index(name)
+        ok = int(self._counts[OK_SAMPLES])
+        return {
+            "rms_error": float(np.sqrt(self._sq_total[j] / ok)) if ok else None,
+            "max_error": float(self._max_error[j]) if ok else None,
+        }
+
     def channel(self, name: str, duration_s: float) -> dict[str, float | None]:
         """The figures of channel ``name``: overshoot %, rms and max error, model match."""
         j = self.channels.index(name)
-        ok, settled = int(self._counts[OK_SAMPLES]), int(self._counts[SETTLED_SAMPLES])
+        settled = int(self._counts[SETTLED_SAMPLES])
         return {
             "overshoot_pct": self._overshoot[j].result(duration_s),
-            "rms_error": float(np.sqrt(self._sq_total[j] / ok)) if ok else None,
-            "max_error": float(self._max_error[j]) if ok else None,
+            **self.tracking(name),
             "model_match_max": float(self._model_match[j]) if settled else None,
         }
+
+    @classmethod
+    def of_log(
+        cls,
+        log: RunLog,
+        after_s: float = -math.inf,
+        steps: Callable[[float], Sequence[StepLike]] | None = None,
+        settle_s: float = 2.0,
+    ) -> RunStatistics:
+        """The statistics of a recorded run's samples at plant time ``t >= after_s`` (s).
+
+        The same accumulation as in flight (:meth:`add`, sample by sample): over the
+        whole log they are the run summary's figures. ``steps`` as in the constructor
+        (default: no steps, so no overshoot figures). The log's timing columns
+        (``extra["step_us"]``, ``extra["latency_us"]``) are counted where it has them.
+        """
+        stats = cls(log.channels, log.actuator_limits, steps or _no_steps, settle_s=settle_s)
+        n, m = len(log.t), len(log.actuator_names)
+        failsafe = log.extra.get("failsafe", np.zeros(n, dtype=bool)).astype(bool)
+        step_us = log.extra.get("step_us", np.zeros(n))
+        latency_us = log.extra.get("latency_us", np.zeros(n))
+        unused = np.zeros(m)  # saturated, actuator_state: not used by the figures
+        for k in np.flatnonzero(log.t >= after_s):
+            stats.add(
+                Sample(
+                    float(log.t[k]), log.reference[k], log.output[k], log.nominal[k],
+                    log.actuators[k], unused, unused, bool(failsafe[k]),
+                    float(step_us[k]), float(latency_us[k]),
+                )
+            )  # fmt: skip
+        return stats
+
+
+def _no_steps(horizon: float) -> Sequence[StepLike]:
+    """A trajectory without discontinuities."""
+    return ()
 
 
 def summarize(

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
-from companion.runlog import RunLog
+from companion.runlog import RunLog, Sample
 from companion.runtime.comparison import comparison_document, format_comparison, tracking_after
+from companion.runtime.summary import RunStatistics
 
 
 def _summary(mode: str, rms: float) -> dict:
@@ -66,3 +68,60 @@ def test_tracking_after_uses_only_the_late_samples_outside_failsafe():
     a = tracking_after(log, 2.0)["x"]
     assert abs(a["rms_error"] - 0.1) < 1e-12
     assert abs(a["max_error"] - 0.1) < 1e-12
+
+
+def _random_log(rng, n: int = 3000, p: int = 3, m: int = 4) -> RunLog:
+    t = np.arange(n) * 0.004
+    out = rng.normal(0, 1, (n, p))
+    return RunLog(
+        vehicle="quadrotor",
+        mode="ffb",
+        channels=["roll", "pitch", "yaw"][:p],
+        t=t,
+        reference=rng.normal(0, 1, (n, p)),
+        output=out,
+        nominal=out + rng.normal(0, 0.1, (n, p)),
+        actuator_names=[f"V{k + 1}" for k in range(m)],
+        actuators=rng.normal(0, 5, (n, m)),
+        actuator_limits=np.tile([-10.0, 10.0], (m, 1)),
+        extra={
+            "failsafe": rng.random(n) < 0.05,
+            "step_us": rng.lognormal(4.0, 0.5, n),
+            "latency_us": rng.lognormal(5.0, 0.5, n),
+        },
+    )
+
+
+def test_tracking_after_is_numpy_over_the_window_outside_failsafe():
+    """Reference: ``sqrt(mean(e^2))`` and ``max|e|`` of numpy over the selected samples."""
+    log = _random_log(np.random.default_rng(5))
+    sel = (log.t >= 2.0) & ~log.extra["failsafe"]
+    e = (log.reference - log.output)[sel]
+    after = tracking_after(log, 2.0)
+    assert list(after) == log.channels
+    for j, name in enumerate(log.channels):
+        assert after[name]["rms_error"] == pytest.approx(np.sqrt(np.mean(e[:, j] ** 2)), rel=1e-13)
+        assert after[name]["max_error"] == np.max(np.abs(e[:, j]))
+    assert tracking_after(log, 1e9)["roll"] == {"rms_error": None, "max_error": None}
+
+
+def test_a_whole_log_replayed_gives_the_streamed_summary_figures_bit_for_bit():
+    """The window's figures are the run summary's: replaying every sample of a log gives
+    what :class:`RunStatistics` streamed in flight."""
+    log = _random_log(np.random.default_rng(6))
+    fs, m = log.extra["failsafe"], len(log.actuator_names)
+    live = RunStatistics(log.channels, log.actuator_limits, lambda h: [])
+    for k in range(len(log.t)):
+        live.add(
+            Sample(
+                log.t[k], log.reference[k], log.output[k], log.nominal[k], log.actuators[k],
+                np.zeros(m, bool), np.zeros(m), bool(fs[k]),
+                log.extra["step_us"][k], log.extra["latency_us"][k],
+            )
+        )  # fmt: skip
+    replayed = RunStatistics.of_log(log)
+    assert replayed.steps == live.steps == len(log.t)
+    for name in log.channels:
+        assert replayed.channel(name, log.t[-1]) == live.channel(name, log.t[-1])
+    assert replayed.actuator_peak.tobytes() == live.actuator_peak.tobytes()
+    assert replayed.step_us.quantile(0.99) == live.step_us.quantile(0.99)
