@@ -25,7 +25,8 @@ loops of the paper's tri-rotor and trainer designs at 250 Hz agree with the
 continuous ones within 0.07 dB up to a tenth of Nyquist (0.27 dB without it,
 for the trainer; see tests/unit/test_discretise.py).
 
-:class:`DiscreteStateSpace` runs the result as one state-space update per step.
+:class:`DiscreteStateSpace` holds the result's matrices and the state the runtime
+updates (:mod:`companion.runtime.controller_kernel` is the update that flies).
 """
 
 from __future__ import annotations
@@ -47,7 +48,9 @@ HOLD_LEAD_POLE_RATIO = 10.0
 
 @dataclass
 class DiscreteStateSpace:
-    """``x[k+1] = A x[k] + B u[k]``, ``y[k] = C x[k] + D u[k]``, sample time ``dt`` s.
+    """The matrices of ``x[k+1] = A x[k] + B u[k]``, ``y[k] = C x[k] + D u[k]``, sample
+    time ``dt`` s, and the state ``x`` (the runtime's compiled update,
+    :mod:`companion.runtime.controller_kernel`, advances it in place).
 
     Attributes:
         A, B, C, D: discrete matrices.
@@ -89,23 +92,6 @@ class DiscreteStateSpace:
         """Zero the state."""
         self.x[:] = 0.0
 
-    def output(self, u: np.ndarray) -> np.ndarray:
-        """``y[k] = C x[k] + D u[k]`` without advancing the state."""
-        return self.C @ self.x + self.D @ u
-
-    def advance(self, u: np.ndarray, correction: np.ndarray | None = None) -> None:
-        """``x[k+1] = A x[k] + B u[k] (+ correction)``."""
-        x = self.A @ self.x + self.B @ u
-        if correction is not None:
-            x += correction
-        self.x = x
-
-    def step(self, u: np.ndarray) -> np.ndarray:
-        """One update: returns ``y[k]`` and advances the state."""
-        y = self.output(u)
-        self.advance(u)
-        return y
-
     def to_statespace(self) -> control.StateSpace:
         """The same system as a python-control discrete ``StateSpace``."""
         import control
@@ -133,7 +119,7 @@ def discretise(
     Returns
     -------
     DiscreteStateSpace
-        One state-space update per :meth:`DiscreteStateSpace.step`.
+        The discrete matrices, with a zero state.
 
     Raises
     ------

@@ -1,10 +1,12 @@
 """Compiled (numba) state-space updates of the discrete Ff/Fb controller, one call each.
 
-The same arithmetic as :class:`companion.design.discretise.DiscreteStateSpace`
-(``y = C x + D u``, ``x <- A x + B u``) with the deviation coordinates and the
-anti-windup correction of :class:`companion.runtime.controller.FfFbCore`
-folded in, on float64 numpy arrays: at the loop rate the generic numpy calls on
-these small matrices cost more than their arithmetic.
+The one implementation of the discrete state-space update (``y = C x + D u``,
+``x <- A x + B u``) on the matrices and state of
+:class:`companion.design.discretise.DiscreteStateSpace`, with the deviation
+coordinates and the anti-windup correction of
+:class:`companion.runtime.controller.FfFbCore` folded in, on float64 numpy
+arrays: at the loop rate the generic numpy calls on these small matrices cost
+more than their arithmetic.
 
 This module imports numba; :class:`~companion.runtime.controller.FfFbCore`
 imports it when built (``cache=True``: compiled once per install, in

@@ -2,8 +2,8 @@
 
 References: ``scipy.signal.dlsim`` of the controller's and the nominal model's
 discrete matrices (the anti-windup correction as a second input), and a numpy
-form of the whole step written here with :class:`DiscreteStateSpace`'s
-``output``/``advance``: deviation coordinates, back-calculation anti-windup
+form of the whole step written here on :class:`DiscreteStateSpace`'s matrices
+(``C x + D e``, ``A x + B e``): deviation coordinates, back-calculation anti-windup
 ``x <- A x + B e + L (u_sat - u)``, clamping, the actuator estimate. In the
 tri-rotor step's reference ``beta`` and ``drift`` come from the law
 (:func:`companion.vehicles.trirotor.output_derivative_terms`, checked against
@@ -42,28 +42,33 @@ def _random_stable(rng, n: int, m: int, q: int, radius: float = 0.98) -> Discret
 
 
 class _ReferenceCore:
-    """The Ff/Fb core on numpy (what :class:`FfFbCore` computes)."""
+    """The Ff/Fb core on numpy (what :class:`FfFbCore` computes), written here: the
+    controller's ``u = C x + D e``, ``x <- A x + B e + L (u_sat - u)`` and the nominal
+    model's ``y = C x + D r_d``, ``x <- A x + B r_d`` on the given matrices."""
 
     def __init__(self, controller: DiscreteStateSpace, nominal: DiscreteStateSpace, L):
         self.c, self.n, self.L = copy.deepcopy(controller), copy.deepcopy(nominal), L
         self.offset = np.zeros(nominal.noutputs)
 
     def reset(self, y0):
-        self.c.reset()
-        self.n.reset()
+        self.c.x = np.zeros_like(self.c.x)
+        self.n.x = np.zeros_like(self.n.x)
         self.offset = np.array(y0, dtype=float)
 
     def compute(self, r, y):
         self.rd = r - self.offset
         self.e = np.concatenate([self.rd, y - self.offset])
-        return self.c.output(self.e)
+        return self.c.C @ self.c.x + self.c.D @ self.e
 
     def commit(self, u, u_achieved):
-        d = u_achieved - u
-        self.c.advance(self.e, self.L @ d if d.any() else None)
+        c, d = self.c, u_achieved - u
+        c.x = c.A @ c.x + c.B @ self.e + (self.L @ d if d.any() else 0.0)
 
     def nominal(self):
-        return self.n.step(self.rd) + self.offset
+        n = self.n
+        y = n.C @ n.x + n.D @ self.rd
+        n.x = n.A @ n.x + n.B @ self.rd
+        return y + self.offset
 
 
 def _core_pair(rng, p: int, m: int, n: int = 24, n_nominal: int = 9, gain: float = 1.0):

@@ -46,14 +46,24 @@ def test_exact_at_the_prewarp_frequency_and_at_dc():
         )
 
 
-def test_one_update_per_step_reproduces_the_discrete_simulation():
+def test_the_runtime_update_of_the_matrices_is_the_discrete_simulation():
+    """The compiled update that flies (one call per step, on the state the class holds)
+    against ``scipy.signal.dlsim`` of the same matrices."""
+    from scipy.signal import dlsim
+
+    from companion.runtime.controller_kernel import state_space_step
+
     np.random.seed(3)
-    sys = control.rss(3, 2, 2)
-    d = discretise(sys, DT)
+    d = discretise(control.rss(3, 2, 2), DT)
     u = np.random.default_rng(0).normal(size=(50, 2))
-    ys = np.array([d.step(uk) for uk in u])
-    _, y_ref = control.forced_response(d.to_statespace(), T=np.arange(50) * DT, U=u.T)
-    np.testing.assert_allclose(ys, y_ref.T, atol=1e-10)
+    ys = np.empty((50, 2))
+    for k in range(50):
+        state_space_step(d.A, d.B, d.C, d.D, d.x, u[k], ys[k])
+    _, y_ref, x_ref = dlsim((d.A, d.B, d.C, d.D, DT), u)
+    np.testing.assert_allclose(ys, y_ref, atol=1e-10)
+    np.testing.assert_allclose(d.x, d.A @ x_ref[-1] + d.B @ u[-1], atol=1e-10)
+    d.reset()
+    assert not d.x.any()
 
 
 def test_closed_loop_discrete_agrees_with_continuous_within_0p1_db_to_a_tenth_of_nyquist():
