@@ -35,14 +35,26 @@ physical core); a slow reference marks a run made in such a period, and the
 summary gives the runs near the fastest reference of the process and the
 others apart.
 
+With ``--before REF`` the runs are made side by side: git revision ``REF`` of
+this repository (exported with ``git archive``) and this tree, each in worker
+processes of its own (the product from its tree, this file's benchmark code
+and machine reference on both), each side with its own numba cache warmed
+first. In every round each vehicle is flown by both sides in turn (the order
+alternating from round to round), ``--repeat`` runs per worker after an
+uncounted first run, each run between two machine references. The summary per
+vehicle and side compares the runs of the same reference class only: those near
+the fastest reference of the whole benchmark (either side), and apart the others.
+
     python bench/bench_lockstep.py [--seconds 25] [--vehicle trirotor|quadrotor|both]
                                    [--plant-host memory|process|both]
                                    [--uncertainty paper] [--repeat 3]
+                                   [--before REF [--rounds 6]]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import os
 import re
@@ -52,10 +64,15 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+_ROOT = str(Path(__file__).resolve().parents[1])
+if "--worker" in sys.argv:  # a side's worker: the product from its PYTHONPATH, bench/ from here
+    sys.path.append(_ROOT)
+else:
+    sys.path.insert(0, _ROOT)
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the ffb CLI: before numpy loads BLAS
 
 from bench.machine_speed import REFERENCES, machine_reference_ms  # noqa: E402
+from bench.revisions import REPO, export_revision, run_worker  # noqa: E402
 from companion.runtime.config import FailsafeConfig, LinkConfig, LoopConfig  # noqa: E402
 from companion.runtime.loop import Loop  # noqa: E402
 from companion.runtime.plant_process import PlantOptions, PlantProcess  # noqa: E402
@@ -175,6 +192,36 @@ def _speed_summary(results: list[dict[str, float]]) -> str:
     return "; ".join(parts)
 
 
+def measured_runs(args: argparse.Namespace, vehicle: str, in_process: bool) -> list[dict]:
+    """``--repeat`` runs, each between two machine references (the slower one is its
+    ``reference_ms``), with the per-frame and per-core figures and the load average."""
+    results = []
+    before = machine_reference_ms()
+    for _ in range(args.repeat):
+        r = timed_run(args, vehicle, in_process)
+        after = machine_reference_ms()  # also the next run's "before"
+        r["reference_ms"] = max(before, after)
+        before = after
+        r["load"] = os.getloadavg()[0]
+        r["frame_cpu_us"] = r["plant_cpu_us"] + r["companion_loop_us"]
+        r["per_core"] = 1e6 / (250.0 * r["frame_cpu_us"])
+        r["per_core_session"] = 1e6 / (250.0 * (r["plant_cpu_us"] + r["companion_cpu_us"]))
+        r["wall_x"] = r["sim_s"] / r["wall_s"]
+        results.append(r)
+    return results
+
+
+def _run_line(r: dict, prefix: str = "  run") -> str:
+    return (
+        f"{prefix}: {r['sim_s']:.1f} s simulated in {r['wall_s']:.2f} s wall "
+        f"({r['wall_x']:.1f}x, start-up and design included); plant {r['plant_cpu_us']:.0f} us "
+        f"+ companion loop {r['companion_loop_us']:.0f} us CPU per frame "
+        f"= {r['per_core']:.1f}x real time per core (companion session "
+        f"{r['companion_cpu_us']:.0f} us: {r['per_core_session']:.1f}x); machine "
+        f"reference {r['reference_ms']:.1f} ms, load {r['load']:.2f}"
+    )
+
+
 def bench_vehicle(args: argparse.Namespace, vehicle: str, host: str) -> None:
     """``--repeat`` runs of one vehicle: each run's figures, then the medians."""
     in_process = host == "memory"
@@ -189,26 +236,9 @@ def bench_vehicle(args: argparse.Namespace, vehicle: str, host: str) -> None:
             f"  first run in this process: {r['wall_s']:.2f} s wall (loading the compiled "
             "kernels included; not counted)"
         )
-    results = []
-    before = machine_reference_ms()
-    for _ in range(args.repeat):
-        r = timed_run(args, vehicle, in_process)
-        after = machine_reference_ms()  # also the next run's "before"
-        r["reference_ms"] = max(before, after)
-        before = after
-        r["frame_cpu_us"] = r["plant_cpu_us"] + r["companion_loop_us"]
-        r["per_core"] = 1e6 / (250.0 * r["frame_cpu_us"])
-        r["per_core_session"] = 1e6 / (250.0 * (r["plant_cpu_us"] + r["companion_cpu_us"]))
-        r["wall_x"] = r["sim_s"] / r["wall_s"]
-        results.append(r)
-        print(
-            f"  run: {r['sim_s']:.1f} s simulated in {r['wall_s']:.2f} s wall "
-            f"({r['wall_x']:.1f}x, start-up and design included); plant {r['plant_cpu_us']:.0f} us "
-            f"+ companion loop {r['companion_loop_us']:.0f} us CPU per frame "
-            f"= {r['per_core']:.1f}x real time per core (companion session "
-            f"{r['companion_cpu_us']:.0f} us: {r['per_core_session']:.1f}x); machine "
-            f"reference {r['reference_ms']:.1f} ms"
-        )
+    results = measured_runs(args, vehicle, in_process)
+    for r in results:
+        print(_run_line(r))
 
     def med(key: str) -> float:
         return statistics.median(r[key] for r in results)
@@ -224,6 +254,102 @@ def bench_vehicle(args: argparse.Namespace, vehicle: str, host: str) -> None:
 
 
 _WARMED: dict[str, bool] = {}
+
+
+def worker(args: argparse.Namespace) -> dict:
+    """A side's worker: an uncounted first run, then the measured runs of one vehicle."""
+    in_process = args.plant_host == "memory"
+    first = timed_run(args, args.vehicle, in_process)
+    return {
+        "code": str(Path(sys.modules["companion"].__file__).resolve().parents[1]),
+        "first_wall_s": first["wall_s"],
+        "runs": measured_runs(args, args.vehicle, in_process),
+    }
+
+
+def _side_summary(runs: list[dict], fastest: float) -> dict[str, dict[str, float]]:
+    """Per reference class (``near``: within :data:`BEST_SPEED_FACTOR` of ``fastest``,
+    ``slower``): the count and the medians of the runs' figures."""
+    out = {}
+    limit = BEST_SPEED_FACTOR * fastest
+    for cls, sel in (
+        ("near", [r for r in runs if r["reference_ms"] <= limit]),
+        ("slower", [r for r in runs if r["reference_ms"] > limit]),
+    ):
+        if sel:
+            out[cls] = {
+                "n": len(sel),
+                **{
+                    k: statistics.median(r[k] for r in sel)
+                    for k in (
+                        "reference_ms", "load", "plant_cpu_us", "companion_loop_us",
+                        "frame_cpu_us", "per_core",
+                    )
+                },
+            }  # fmt: skip
+    return out
+
+
+def side_by_side(args: argparse.Namespace, vehicles: tuple[str, ...]) -> None:
+    """``--before``: both sides' workers in turn, then the summary by reference class."""
+    host = "memory" if args.plant_host == "both" else args.plant_host
+    common = ["--seconds", repr(args.seconds), "--uncertainty", args.uncertainty]
+    common += ["--disturbance", args.disturbance, "--plant-host", host]
+    common += ["--repeat", str(args.repeat)]
+    if args.one_datagram_per_message:
+        common.append("--one-datagram-per-message")
+    print(
+        f"lockstep side by side: before {args.before}, after {REPO}; plant host {host}, "
+        f"{args.seconds:g} s, uncertainty {args.uncertainty}, disturbance {args.disturbance}, "
+        f"{args.rounds} rounds x {args.repeat} runs per side and vehicle",
+        flush=True,
+    )
+    runs: dict[tuple[str, str], list[dict]] = {}
+    with tempfile.TemporaryDirectory(prefix="ffb-bench-lockstep-trees-") as tmp:
+        (Path(tmp) / "before").mkdir()
+        trees = {"before": export_revision(args.before, Path(tmp) / "before"), "after": REPO}
+        envs = {}
+        for side, tree in trees.items():
+            cache = Path(tmp) / f"numba-{side}"
+            cache.mkdir()
+            envs[side] = dict(os.environ, PYTHONPATH=str(tree), NUMBA_CACHE_DIR=str(cache))
+            for vehicle in vehicles:  # numba compiles here, once per side, untimed
+                warm = ["--vehicle", vehicle, *common[:-2], "--repeat", "1", "--seconds", "2"]
+                run_worker(__file__, tree, warm, envs[side], timeout=1800)
+        order = ["before", "after"]
+        for k in range(args.rounds):
+            for vehicle in vehicles:
+                for side in order if k % 2 == 0 else order[::-1]:
+                    argv = ["--vehicle", vehicle, *common]
+                    res = run_worker(__file__, trees[side], argv, envs[side], timeout=1800)
+                    runs.setdefault((vehicle, side), []).extend(res["runs"])
+                    for r in res["runs"]:
+                        print(_run_line(r, f"  round {k + 1} {vehicle} {side:6s}"), flush=True)
+    fastest = min(r["reference_ms"] for rs in runs.values() for r in rs)
+    print(
+        f"\nby reference class (near: reference <= {BEST_SPEED_FACTOR:g} x the fastest, "
+        f"{fastest:.2f} ms, of all runs); medians; CPU per frame = plant + companion loop"
+    )
+    print(
+        f"  {'vehicle':<10}{'class':<8}{'side':<8}{'runs':>5}{'ref ms':>8}{'load':>6}"
+        f"{'plant us':>10}{'loop us':>9}{'frame us':>10}{'x/core':>8}{'after/before':>14}"
+    )
+    for vehicle in vehicles:
+        sums = {side: _side_summary(runs[(vehicle, side)], fastest) for side in order}
+        for cls in ("near", "slower"):
+            for side in order:
+                f = sums[side].get(cls)
+                if f is None:
+                    continue
+                b = sums["before"].get(cls)
+                ratio = (
+                    f"{f['frame_cpu_us'] / b['frame_cpu_us']:.3f}" if side == "after" and b else ""
+                )
+                print(
+                    f"  {vehicle:<10}{cls:<8}{side:<8}{f['n']:>5d}{f['reference_ms']:>8.2f}"
+                    f"{f['load']:>6.2f}{f['plant_cpu_us']:>10.1f}{f['companion_loop_us']:>9.1f}"
+                    f"{f['frame_cpu_us']:>10.1f}{f['per_core']:>8.1f}{ratio:>14}"
+                )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -248,9 +374,18 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="plant sends one UDP datagram per message (default: one per frame, as ffb demo)",
     )
+    ap.add_argument("--before", default=None, help="git revision of a 'before' side")
+    ap.add_argument("--rounds", type=int, default=6, help="with --before: rounds of both sides")
+    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
+    if args.worker:
+        print(json.dumps(worker(args)))
+        return 0
     vehicles = ("trirotor", "quadrotor") if args.vehicle == "both" else (args.vehicle,)
+    if args.before is not None:
+        side_by_side(args, vehicles)
+        return 0
     hosts = ("memory", "process") if args.plant_host == "both" else (args.plant_host,)
     for vehicle in vehicles:
         for host in hosts:
