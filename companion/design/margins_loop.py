@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.design._matrices import Matrices
+from companion.design._search import golden_section_max
 
 #: Largest condition number of the eigenvector matrix for the modal evaluation.
 MODAL_COND_MAX = 1e8
@@ -84,19 +85,7 @@ class FrequencyResponse:
         def f(x: float) -> float:
             return float(np.linalg.norm(self(np.array([math.exp(x)]))[0][rows], 2))
 
-        g = (math.sqrt(5.0) - 1.0) / 2.0
-        a, b = hi - g * (hi - lo), lo + g * (hi - lo)
-        fa, fb = f(a), f(b)
-        for _ in range(iters):
-            if fa > fb:
-                hi, b, fb = b, a, fa
-                a = hi - g * (hi - lo)
-                fa = f(a)
-            else:
-                lo, a, fa = a, b, fb
-                b = lo + g * (hi - lo)
-                fb = f(b)
-        best = max((fa, a), (fb, b), (float(sig[k]), math.log(w[k])))
+        best = max(*golden_section_max(f, lo, hi, iters), (float(sig[k]), math.log(w[k])))
         return best[0], math.exp(best[1])
 
 

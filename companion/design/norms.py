@@ -36,6 +36,7 @@ from slycot import ab13dd as _ab13dd
 
 from companion.design._blas import one_blas_thread
 from companion.design._matrices import Matrices, components, freqresp, solve_parts
+from companion.design._search import golden_section_max
 from companion.design.validate import as_matrices
 
 if TYPE_CHECKING:
@@ -300,20 +301,7 @@ def _polish(sys: Matrices, gamma: float, w_peak: float) -> tuple[float, float]:
     if not math.isfinite(w_peak) or w_peak <= 0.0:
         return gamma, w_peak
     lo, hi = math.log(w_peak) - 0.05, math.log(w_peak) + 0.05
-    f = lambda x: _sigma_max(sys, math.exp(x))  # noqa: E731
-    g = (math.sqrt(5.0) - 1.0) / 2.0
-    a, b = hi - g * (hi - lo), lo + g * (hi - lo)
-    fa, fb = f(a), f(b)
-    for _ in range(60):
-        if fa > fb:
-            hi, b, fb = b, a, fa
-            a = hi - g * (hi - lo)
-            fa = f(a)
-        else:
-            lo, a, fa = a, b, fb
-            b = lo + g * (hi - lo)
-            fb = f(b)
-    best = max((fa, a), (fb, b))
+    best = max(golden_section_max(lambda x: _sigma_max(sys, math.exp(x)), lo, hi, 60))
     if best[0] > gamma:
         return best[0], math.exp(best[1])
     return gamma, w_peak
