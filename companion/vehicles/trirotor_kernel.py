@@ -89,6 +89,17 @@ def model_constants(p: ModelParams) -> np.ndarray:
 
 
 @kernel
+def _rotation(sf, cf, st, ct, sp, cp):
+    """The rows of ``R = Rz(psi) Ry(theta) Rx(phi)`` (body FLU -> earth NWU) from the sines
+    and cosines of phi, theta, psi: three 3-tuples."""
+    return (
+        (cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf),
+        (sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf),
+        (-st, ct * sf, ct * cf),
+    )
+
+
+@kernel
 def _g_times(k, off, v):
     """``G @ v`` (a 3-tuple) for the 3x6 ``G`` stored row-major at ``k[off:off + 18]``."""
     s0 = 0.0
@@ -234,13 +245,9 @@ def derivative_terms(x, k, motor_floor, beta, drift):
     b0 = wwvx + wvdx + hgx + e[0]
     b1 = wwvy + wvdy + hgy + e[1]
     b2 = wwvz + wvdz + hgz + e[2]
-    sp, cp = math.sin(psi), math.cos(psi)
-    R = np.empty((3, 3))
-    R[0, 0], R[0, 1], R[0, 2] = cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf
-    R[1, 0], R[1, 1], R[1, 2] = sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf
-    R[2, 0], R[2, 1], R[2, 2] = -st, ct * sf, ct * cf
+    rows = _rotation(sf, cf, st, ct, math.sin(psi), math.cos(psi))
     for i in range(3):
-        ra, rb, rc = R[i, 0], R[i, 1], R[i, 2]
+        ra, rb, rc = rows[i]
         drift[3 + i] = ra * b0 + rb * b1 + rc * b2
         for j in range(6):
             beta[3 + i, j] = ra * gf_jb[0, j] + rb * gf_jb[1, j] + rc * gf_jb[2, j]
@@ -444,12 +451,14 @@ def state_vector(attitude, rates, position, velocity_earth, xa, yaw, x):
     phi, theta = attitude[0], attitude[1]
     sf, cf = math.sin(phi), math.cos(phi)
     st, ct = math.sin(theta), math.cos(theta)
-    sp, cp = math.sin(yaw), math.cos(yaw)
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = _rotation(
+        sf, cf, st, ct, math.sin(yaw), math.cos(yaw)
+    )
     vx, vy, vz = velocity_earth[0], velocity_earth[1], velocity_earth[2]
-    # columns of R = Rz(psi) Ry(theta) Rx(phi) (body FLU -> earth NWU) = rows of R^T
-    x[0] = cp * ct * vx + sp * ct * vy + -st * vz
-    x[1] = (cp * st * sf - sp * cf) * vx + (sp * st * sf + cp * cf) * vy + ct * sf * vz
-    x[2] = (cp * st * cf + sp * sf) * vx + (sp * st * cf - cp * sf) * vy + ct * cf * vz
+    # the columns of R = the rows of R^T
+    x[0] = r00 * vx + r10 * vy + r20 * vz
+    x[1] = r01 * vx + r11 * vy + r21 * vz
+    x[2] = r02 * vx + r12 * vy + r22 * vz
     for i in range(3):
         x[3 + i] = rates[i]
         x[9 + i] = position[i]
