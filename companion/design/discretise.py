@@ -99,6 +99,17 @@ class DiscreteStateSpace:
         return control.ss(self.A, self.B, self.C, self.D, self.dt)
 
 
+def zero_order_hold(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact discretisation of ``x' = A x + B u`` with ``u`` held over ``dt`` s:
+    ``(Ad, Bd)`` with ``x[k+1] = Ad x[k] + Bd u[k]``, from the exponential of
+    ``[[A, B], [0, 0]] dt`` (for step and other piecewise-constant responses)."""
+    from scipy.linalg import expm
+
+    n, m = B.shape
+    Md = expm(np.block([[A, B], [np.zeros((m, n + m))]]) * dt)
+    return Md[:n, :n], Md[:n, n:]
+
+
 @one_blas_thread
 def discretise(
     sys: control.StateSpace | Matrices, dt: float, prewarp_rad_s: float | None = None

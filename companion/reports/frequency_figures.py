@@ -12,10 +12,10 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-import scipy.linalg as sla  # noqa: E402
 
 from companion.design._matrices import Matrices, freqresp  # noqa: E402
 from companion.design.analysis import bandwidth, split_closed_loop  # noqa: E402
+from companion.design.discretise import zero_order_hold  # noqa: E402
 from companion.design.ffb import FfFbController  # noqa: E402
 from companion.design.loopshaping import LoopShapingDesign  # noqa: E402
 
@@ -40,8 +40,7 @@ def step_response(
     """Response of all outputs to a unit step on input ``channel`` (exact ZOH discretisation)."""
     dt = t_end / n
     nx = sys.nstates
-    Md = sla.expm(np.block([[sys.A, sys.B], [np.zeros((sys.ninputs, nx + sys.ninputs))]]) * dt)
-    Ad, Bd = Md[:nx, :nx], Md[:nx, nx:]
+    Ad, Bd = zero_order_hold(sys.A, sys.B, dt)
     u = np.zeros(sys.ninputs)
     u[channel] = 1.0
     x = np.zeros(nx)

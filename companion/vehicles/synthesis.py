@@ -34,11 +34,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.linalg import expm
 
 from companion.design import loopshape
 from companion.design._matrices import Matrices, series
 from companion.design.analysis import split_closed_loop
+from companion.design.discretise import zero_order_hold
 from companion.design.ffb import FfFbController, ffb_controller
 from companion.design.loopshaping import LoopShapingDesign
 from companion.design.margins_loop import (
@@ -212,8 +212,7 @@ def step_peaks(ctrl: FfFbController, profile: VehicleProfile) -> tuple[np.ndarra
     steps = int(min(2000, max(400, horizon * w_hi / 2.0)))
     dt = horizon / steps
     n = A.shape[0]
-    Md = expm(np.block([[A, B], [np.zeros((p, n + p))]]) * dt)
-    Ad, Bd = Md[:n, :n], Md[:n, n:]
+    Ad, Bd = zero_order_hold(A, B, dt)
     # states after each sample, X[k] (n x p, one column per stepped channel)
     X = np.empty((steps, n, p))
     x = np.zeros((n, p))

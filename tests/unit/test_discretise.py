@@ -167,3 +167,16 @@ def test_hold_compensation_is_python_controls_series_bit_for_bit(seed):
     from_matrices = discretise_controller(from_statespace(sys), DT)
     for name in "ABCD":
         np.testing.assert_array_equal(getattr(from_matrices, name), getattr(from_ss, name))
+
+
+def test_zero_order_hold_is_scipy_cont2discrete_zoh():
+    from scipy.signal import cont2discrete
+
+    from companion.design.discretise import zero_order_hold
+
+    np.random.seed(5)
+    sys = control.rss(5, 2, 3)
+    Ad, Bd = zero_order_hold(sys.A, sys.B, 0.01)
+    ref = cont2discrete((sys.A, sys.B, sys.C, sys.D), 0.01, method="zoh")
+    np.testing.assert_allclose(Ad, ref[0], rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(Bd, ref[1], rtol=1e-12, atol=1e-14)
