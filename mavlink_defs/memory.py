@@ -107,6 +107,7 @@ class MemoryConnection(mavutil.mavudp):
         self.on_receive: Callable[[], None] | None = None
         self.on_idle: Callable[[float], None] | None = None
         self._side = side
+        self._peer_side = "out" if side == "in" else "in"
         self._closed = False
         with _LOCK:
             pipe = _PIPES.setdefault(name, _Pipe(name))
@@ -127,7 +128,7 @@ class MemoryConnection(mavutil.mavudp):
     @property
     def peer(self) -> MemoryConnection | None:
         """The other end, once it is attached (and until it closes)."""
-        return self._pipe.ends.get("out" if self._side == "in" else "in")
+        return self._pipe.ends.get(self._peer_side)
 
     def recv(self, n: int | None = None) -> bytes:  # noqa: ARG002 - pymavlink's signature
         """The oldest datagram in the inbox, or ``b""`` when it is empty."""
@@ -141,7 +142,7 @@ class MemoryConnection(mavutil.mavudp):
         when it is larger than :data:`MAX_DATAGRAM` or when the inbox is full)."""
         if self._closed:
             return
-        peer = self.peer
+        peer = self._pipe.ends.get(self._peer_side)
         if peer is None or len(buf) > MAX_DATAGRAM or len(peer.inbox) >= MAX_QUEUED:
             return
         peer.inbox.append(bytes(buf))

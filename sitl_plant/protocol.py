@@ -290,8 +290,23 @@ def awaited_command(
     finite and the used ones within the limits (nothing to clamp); ``None`` for anything
     else, which :func:`receive` classifies (and the plant counts and reports).
     """
-    event = _fixed_layout_command(data, dialect, policy, StampWindow(awaited_us, awaited_us))
-    return event if type(event) is Command and not event.clamped else None
+    layout = _hil_layout(dialect)
+    v = layout.unpack(data)
+    if v is None:
+        return None
+    src, at = layout.sender_at[0], layout.payload_at[0]
+    if v[at] != awaited_us or not policy.is_companion(v[src], v[src + 1]):
+        return None
+    # wire order: time_usec, flags, controls[16], mode; every control finite, the used ones
+    # within the limits (what _checked_command accepts unclamped: its clamp gives them back)
+    controls = v[at + 2 : at + 18]
+    if not all(map(math.isfinite, controls)):
+        return None
+    used = controls[: len(policy.norm_min)]
+    for x, lo, hi in zip(used, policy.norm_min, policy.norm_max):
+        if lo > x or hi < x:
+            return None
+    return Command(awaited_us, used, False, "HIL_ACTUATOR_CONTROLS")
 
 
 def receive(

@@ -825,7 +825,11 @@ class MavlinkLink:
         if out == "hil":
             padded = controls + [0.0] * (16 - len(controls))
             if self._hil_codec is not None:
-                self._send(self._send_hil_packed, self._hil_codec, int(time_usec), padded)
+                try:  # as _send, without its indirection: every frame's answer
+                    self._send_hil_packed(self._hil_codec, int(time_usec), padded)
+                    self.counters.tx_messages += 1
+                except OSError as exc:
+                    _log.debug("send failed: %s", exc)
                 return
             self._send(
                 self._mav.hil_actuator_controls_send,

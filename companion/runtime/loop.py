@@ -360,19 +360,25 @@ class Loop:
     # -- one frame --------------------------------------------------------------------------
     def _process(self, frame: StateFrame) -> None:
         """One control step on a fresh ``frame``: each concern is one call, in this order."""
-        start = self.clock()
+        clock = self.clock
+        start = clock()
         t = self._plant_time(frame)
         t_traj = t - self._trajectory_t0
         r_fed = self.traj.reference(t_traj)
         r = self._desired(t_traj) if self._desired is not None else r_fed
         res, transition = self._control(frame, r_fed, start)
-        out = self._output(res, start, frame)
-        computed = self.clock()
+        out = (
+            _Output(res.command, res.normalised, res.saturated)
+            if res is not None
+            else self._output(res, start, frame)
+        )
+        computed = clock()
         self._send(out, frame)
-        sent = self.clock()
+        sent = clock()
         timing = self._timing(frame, start, computed, sent)
         self._count_saturation(out.saturated)
-        self._report_transition(transition, t)
+        if transition is not None:
+            self._report_transition(transition, t)
         self._accumulate(t, r, frame, res, out, timing)
         self._publish(t, frame, r, res, out, timing, r_fed)
 
