@@ -257,7 +257,10 @@ class Link:
 
     def send_packed(self, buf: bytes, count: int) -> None:
         """Send ``count`` messages already packed with this link's ids and sequence numbers."""
-        self.write(buf)
+        try:  # as write(), inline: every state frame goes this way
+            self.conn.write(buf)
+        except OSError as exc:
+            _log.debug("send error ignored: %s", exc)
         self.mav.seq = (self.mav.seq + count) % 256
         self.tx_messages += count
 
@@ -436,7 +439,13 @@ class PlantServer:
             pass  # lost on the link: never sent
         elif self._pack_directly:  # the same bytes as below, without pymavlink's message objects
             frame = state_frame_bytes(
-                self.dialect, self.link.mav, self.t_us, y, act, self.vehicle_enum, self._flags()
+                self.dialect,
+                self.link.mav,
+                self.k * self.period_us,  # t_us
+                y,
+                act,
+                self.vehicle_enum,
+                self._flags(),
             )
             self.link.send_packed(frame, 3)
         else:
@@ -458,7 +467,7 @@ class PlantServer:
         self.counters.frames += 1
         self._last_published = self.clock()
         self.saturated = False  # the flag covers one control period
-        if self.plant.crashed and not self._crash_reported:
+        if self.plant.crash_reason is not None and not self._crash_reported:  # crashed
             self._crash_reported = True
             self.statustext(
                 self.dialect.MAV_SEVERITY_CRITICAL, f"plant crashed: {self.plant.crash_reason}"
@@ -793,7 +802,8 @@ class PlantServer:
         self.k += 1
         self.publish_frame()
         self.housekeeping(force_status=True)
-        self._hold_lost_frames()
+        if self._frame_lost:
+            self._hold_lost_frames()
 
     def _hold_lost_frames(self) -> None:
         """While the published frame was lost (link_impairment) no answer can come: hold the
