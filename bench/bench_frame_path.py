@@ -17,19 +17,46 @@ sockets on 127.0.0.1 (the other side is a bare socket), CPU time per frame
 
 The bare sockets' own sends and receives are outside the timed sections.
 
+With ``--lockstep`` it measures whole lockstep flights instead, the plant in this
+process behind the in-memory MAVLink pipe (a campaign run's frame, paper
+uncertainty, 250 Hz control, 1 kHz physics, telemetry off): the CPU of
+``Loop.run`` per frame (both sides: one thread runs them) beside the machine's
+reference workload (``bench/machine_speed.py``, ms) of each run, then one more
+flight with each item of the frame path timed (``time.thread_time`` around the
+calls; the timers add their own cost, which the flight's total shows) to say where
+the frame's time goes. Each
+flight also digests what each side sends per frame: the state frames' and the
+commands' message ids, sender ids and payloads (the sequence numbers and CRCs
+count the wall-clock HEARTBEATs in between, so they are left out), and the
+summary's figures. ``--before REF`` runs the same in new processes on git revision
+``REF`` (exported with ``git archive``, its own numba cache) and on this tree in
+turn, and says whether the digests agree.
+
     python bench/bench_frame_path.py [--frames 5000] [--repeat 3]
+    python bench/bench_frame_path.py --lockstep [--seconds 10] [--repeat 5]
+                                     [--vehicle trirotor|quadrotor] [--before REF] [--rounds 2]
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import importlib
+import json
+import os
 import socket
 import statistics
 import sys
+import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+_ROOT = str(Path(__file__).resolve().parents[1])
+if "--worker" in sys.argv:  # a side's worker: the product from its PYTHONPATH, bench/ from here
+    sys.path.append(_ROOT)
+else:
+    sys.path.insert(0, _ROOT)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the ffb CLI: before numpy loads BLAS
 
 from companion.runtime.config import FailsafeConfig, LinkConfig, LoopConfig  # noqa: E402
 from companion.runtime.controller import build_law  # noqa: E402
@@ -164,13 +191,253 @@ def bench_plant(frames: int) -> tuple[float, float]:
     return _median_us(poll_cpu), _median_us(publish_cpu)
 
 
+#: The timed items of a lockstep frame: (label, module, attribute path). The plant's answer
+#: runs inside the companion's send (the memory pipe calls it), physics, packing and the
+#: command's check inside the plant's answer; the nominal response is read in the statistics.
+ITEMS = (
+    ("plant answer (all of it)", "sitl_plant.inprocess", "InProcessPlant._on_receive"),
+    ("  physics (4 RK4 steps)", "sitl_plant.plant", "Plant.advance"),
+    ("  state frame packing", "sitl_plant.server", "state_frame_bytes"),
+    ("  command check", "sitl_plant.server", "awaited_command"),
+    ("companion receive (poll)", "companion.runtime.link", "MavlinkLink.poll"),
+    ("  state frame parse", "companion.runtime.link", "MavlinkLink._whole_frame"),
+    ("law step", "companion.vehicles.laws", "{law}.step"),
+    ("nominal response", "companion.runtime.controller", "FfFbCore.nominal"),
+    ("failsafe validate", "companion.runtime.failsafe", "Failsafe.validate"),
+    ("reference", "companion.trajectories.{traj_module}", "{traj}.reference"),
+    ("statistics", "companion.runtime.summary", "RunStatistics.add"),
+    ("recording", "companion.runlog", "RunLogBuilder.add"),
+    ("command send (plant answer inside)", "companion.runtime.link", "MavlinkLink.send_actuators"),
+)
+#: Message ids digested per frame: ATTITUDE, LOCAL_POSITION_NED, FFB_ACTUATOR_STATE, HIL_ACTUATOR_CONTROLS.
+FRAME_IDS = (30, 32, 47000, 93)
+
+
+class _WireDigest:
+    """What each side of a memory pipe sends per frame: a digest of every state frame's and
+    command's (message id, sender, payload), without sequence numbers and CRCs."""
+
+    def __init__(self) -> None:
+        from mavlink_defs import memory
+
+        self.hashes = {"in": hashlib.sha256(), "out": hashlib.sha256()}
+        self.counts = {"in": 0, "out": 0}
+        self._write = write = memory.MemoryConnection.write
+        digest = self
+
+        def recording_write(conn, buf):
+            digest.add(conn._side, bytes(buf))
+            return write(conn, buf)
+
+        memory.MemoryConnection.write = recording_write  # type: ignore[method-assign]
+        self._memory = memory
+
+    def add(self, side: str, data: bytes) -> None:
+        i = 0
+        while i + 12 <= len(data) and data[i] == 0xFD:  # MAVLink 2 frames, unsigned
+            n = data[i + 1]
+            msg_id = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+            if msg_id in FRAME_IDS:
+                self.hashes[side].update(data[i + 5 : i + 10] + data[i + 10 : i + 10 + n])
+                self.counts[side] += 1
+            i += 12 + n
+
+    def close(self) -> dict[str, str]:
+        self._memory.MemoryConnection.write = self._write  # type: ignore[method-assign]
+        return {
+            f"{side} ({self.counts[side]} messages)": h.hexdigest()[:16]
+            for side, h in self.hashes.items()
+        }
+
+
+def _timed_items(vehicle: str, traj) -> tuple[dict[str, list[float]], list]:
+    """Wrap each of :data:`ITEMS` with a timer (the thread's CPU time: on a loaded machine
+    wall time would count the other processes' turns; the summed seconds per item)."""
+    law = "TriRotorLaw" if vehicle == "trirotor" else "QuadrotorLaw"
+    cls = type(traj)
+    spent: dict[str, list[float]] = {}
+    undo = []
+    for label, module, path in ITEMS:
+        module = module.format(traj_module=cls.__module__.rsplit(".", 1)[-1])
+        path = path.format(law=law, traj=cls.__name__)
+        owner = importlib.import_module(module)
+        *outer, name = path.split(".")
+        for part in outer:
+            owner = getattr(owner, part)
+        original = getattr(owner, name)
+        cell = spent.setdefault(label, [0.0])
+
+        def timed(*a, _f=original, _cell=cell, **k):
+            t0 = time.thread_time()
+            try:
+                return _f(*a, **k)
+            finally:
+                _cell[0] += time.thread_time() - t0
+
+        setattr(owner, name, timed)
+        undo.append((owner, name, original))
+    return spent, undo
+
+
+def _lockstep_flight(vehicle: str, seconds: float, traj, split: bool) -> dict:
+    """One lockstep flight with the plant in process: CPU per frame, digests, item times."""
+    from companion.runtime.config import LinkConfig
+    from companion.runtime.loop import Loop
+    from companion.runtime.plant_process import PlantOptions, PlantProcess
+    from companion.runtime.run import CompanionRun
+    from companion.trajectories import DEFAULT_START
+
+    cfg = LoopConfig(
+        vehicle=vehicle,
+        duration_s=seconds,
+        lockstep=True,
+        failsafe=FailsafeConfig(state_timeout_s=5.0),
+    )
+    opts = PlantOptions(
+        vehicle=vehicle,
+        lockstep=True,
+        uncertainty="paper",
+        disturbance="none",
+        initial_position=DEFAULT_START,
+        extra=["--frame-datagram"],
+    )
+    loop_cpu: list[float] = []
+    run = Loop.run
+
+    def timed_run(self):
+        c0 = time.process_time()
+        try:
+            return run(self)
+        finally:
+            loop_cpu.append(time.process_time() - c0)
+
+    Loop.run = timed_run  # type: ignore[method-assign]
+    spent, undo = _timed_items(vehicle, traj) if split else ({}, [])
+    wire = _WireDigest()
+    try:
+        with PlantProcess(opts, in_process=True) as plant:
+            res = CompanionRun(cfg, LinkConfig(connection=plant.connection), traj).run()
+    finally:
+        digests = wire.close()
+        Loop.run = run  # type: ignore[method-assign]
+        for owner, name, original in undo:
+            setattr(owner, name, original)
+    steps = res.summary["loop"]["steps"]
+    figures = {k: res.summary[k] for k in ("channels", "actuators", "failsafe_events")}
+    figures["actuators"] = {k: v for k, v in figures["actuators"].items() if "us" not in k}
+    text = json.dumps(figures, sort_keys=True, default=repr)
+    digests["summary"] = hashlib.sha256(text.encode()).hexdigest()[:16]
+    return {
+        "steps": steps,
+        "frame_us": loop_cpu[-1] / max(steps, 1) * 1e6,
+        "items_us": {k: v[0] / max(steps, 1) * 1e6 for k, v in spent.items()},
+        "digests": digests,
+    }
+
+
+def lockstep(args: argparse.Namespace) -> dict:
+    """``--repeat`` timed flights and one split flight in this process (the code on sys.path)."""
+    from bench.machine_speed import machine_reference_ms
+    from companion.trajectories import default_trajectory_name
+
+    traj = make_trajectory(default_trajectory_name(args.vehicle), args.vehicle)
+    _lockstep_flight(args.vehicle, 1.0, traj, False)  # loads the compiled kernels: not counted
+    runs = []
+    before = machine_reference_ms()
+    for _ in range(args.repeat):
+        r = _lockstep_flight(args.vehicle, args.seconds, traj, False)
+        after = machine_reference_ms()
+        r["reference_ms"] = max(before, after)
+        before = after
+        runs.append(r)
+    split = _lockstep_flight(args.vehicle, args.seconds, traj, True)
+    split["reference_ms"] = max(before, machine_reference_ms())
+    digests = {json.dumps(r["digests"], sort_keys=True) for r in [*runs, split]}
+    return {
+        "code": str(Path(sys.modules["companion"].__file__).resolve().parents[1]),
+        "runs": runs,
+        "split": split,
+        "digests": sorted(digests),
+        "load": os.getloadavg()[0],
+    }
+
+
+def _print_lockstep(side: str, r: dict) -> None:
+    runs = r["runs"]
+    fastest = min(x["reference_ms"] for x in runs)
+    near = [x for x in runs if x["reference_ms"] <= 1.25 * fastest]
+    frame = statistics.median(x["frame_us"] for x in near)
+    ref = statistics.median(x["reference_ms"] for x in near)
+    print(
+        f"  {side}: {frame:.0f} us CPU per frame = {1e6 / (250.0 * frame):.1f}x real time per "
+        f"core (median of the {len(near)} of {len(runs)} runs near the fastest reference, "
+        f"reference median {ref:.1f} ms; every run: "
+        + ", ".join(f"{x['frame_us']:.0f} us ({x['reference_ms']:.1f} ms)" for x in runs)
+        + f"); load {r['load']:.2f}"
+    )
+    sp = r["split"]
+    print(
+        f"    by item (one flight with timers, {sp['frame_us']:.0f} us per frame with them, "
+        f"reference {sp['reference_ms']:.1f} ms):"
+    )
+    for label, us in sp["items_us"].items():
+        print(f"      {label:40s} {us:6.1f} us")
+    for d in r["digests"]:
+        print(f"    digests: {d}")
+
+
+def _lockstep_main(args: argparse.Namespace) -> int:
+    from bench.revisions import REPO, export_revision, run_worker
+
+    argv = ["--lockstep", "--vehicle", args.vehicle, "--seconds", repr(args.seconds)]
+    argv += ["--repeat", str(args.repeat)]
+    if args.before is None:
+        _print_lockstep("this tree", lockstep(args))
+        return 0
+    with tempfile.TemporaryDirectory(prefix="ffb-bench-frame-trees-") as tmp:
+        (Path(tmp) / "before").mkdir()
+        trees = {"before": export_revision(args.before, Path(tmp) / "before"), "after": REPO}
+        envs = {}
+        for side, tree in trees.items():
+            cache = Path(tmp) / f"numba-{side}"
+            cache.mkdir()
+            envs[side] = dict(os.environ, PYTHONPATH=str(tree), NUMBA_CACHE_DIR=str(cache))
+            warm = ["--lockstep", "--vehicle", args.vehicle, "--seconds", "0.5", "--repeat", "1"]
+            run_worker(__file__, tree, warm, envs[side], timeout=1800)  # numba compiles: untimed
+        print(f"lockstep frame bench ({args.vehicle}): before {args.before}, after {REPO}")
+        digests: dict[str, set[str]] = {side: set() for side in trees}
+        order = ["before", "after"]
+        for k in range(args.rounds):
+            for side in order if k % 2 == 0 else order[::-1]:
+                r = run_worker(__file__, trees[side], argv, envs[side], timeout=1800)
+                _print_lockstep(side, r)
+                digests[side].update(r["digests"])
+    same = digests["before"] == digests["after"] and len(digests["after"]) == 1
+    print(
+        "wire digests (state frames and commands without sequence numbers and CRCs) and "
+        "summary figures: " + ("the same on both sides" if same else "DIFFER")
+    )
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("--frames", type=int, default=5000, help="frames per run")
     ap.add_argument("--repeat", type=int, default=3, help="runs; the median is reported")
+    ap.add_argument("--lockstep", action="store_true", help="whole in-memory lockstep flights")
+    ap.add_argument("--vehicle", choices=("trirotor", "quadrotor"), default="trirotor")
+    ap.add_argument("--seconds", type=float, default=10.0, help="--lockstep: s per flight")
+    ap.add_argument("--before", default=None, help="--lockstep: git revision of a 'before' side")
+    ap.add_argument("--rounds", type=int, default=2, help="--lockstep --before: turns per side")
+    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.worker:
+        print(json.dumps(lockstep(args)))
+        return 0
+    if args.lockstep:
+        return _lockstep_main(args)
     comp = [bench_companion(args.frames) for _ in range(args.repeat)]
     plant = [bench_plant(args.frames) for _ in range(args.repeat)]
 
