@@ -621,7 +621,7 @@ class PlantServer:
         if got is None:
             return []
         if self._awaited_short and (got[1] is None or got[1] == self.link.peer):
-            command = awaited_command(got[0], self.dialect, self.policy, self.t_us)
+            command = awaited_command(got[0], self.dialect, self.policy, self.k * self.period_us)
             if command is not None:
                 self._last_accepted_us = command.time_usec
                 self.counters.accepted += 1

@@ -642,8 +642,12 @@ class MavlinkLink:
         assert layout is not None
         a, p, s = layout.payload_at
         a_src, p_src, s_src = layout.sender_at
-        if not (
-            self._is_vehicle(v[a_src], v[a_src + 1])
+        sender = v[a_src], v[a_src + 1]
+        if sender == (v[p_src], v[p_src + 1]) == (v[s_src], v[s_src + 1]):  # one sender
+            if not self._is_vehicle(*sender):
+                return None
+        elif not (
+            self._is_vehicle(*sender)
             and self._is_vehicle(v[p_src], v[p_src + 1])
             and self._is_vehicle(v[s_src], v[s_src + 1])
         ):

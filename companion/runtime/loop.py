@@ -394,7 +394,9 @@ class Loop:
         at = self._failsafe_clock(now, frame.time_usec)
         if self.cfg.lockstep:
             # plant time only moves with the frames: a gap is seen on the frame after it
-            self._report_timeout(fs.tick(at), at)
+            timeout = fs.tick(at)
+            if timeout is not None:
+                self._report_timeout(timeout, at)
         reason = fs.validate(frame)
         if reason is not None:
             return None, fs.enter(at, reason, FailsafeCause.INVALID_STATE)

@@ -49,6 +49,11 @@ def _datagram(msgs: list, sysid: int = 1, compid: int = 1) -> bytes:
     return b"".join(m.pack(mav) for m in msgs)
 
 
+def _mixed(msgs: list, senders: list[tuple[int, int]]) -> bytes:
+    """The messages packed by one sender each (system, component), in one datagram."""
+    return b"".join(m.pack(D.MAVLink(None, *ids)) for m, ids in zip(msgs, senders))
+
+
 def _cases() -> list[bytes]:
     frame = _messages(8000)
     bad_crc = bytearray(_datagram(_messages(28000)))
@@ -69,6 +74,9 @@ def _cases() -> list[bytes]:
         _datagram(_messages(44000, flags=0)),  # truncated FFB_ACTUATOR_STATE: the same
         _datagram(_messages(48000, yawspeed=0.0), compid=191),  # truncated, our own echo
         _datagram(_messages(52000, att_ms=51, flags=0)),  # truncated, inconsistent stamps
+        _mixed(_messages(56000), [(1, 1), (1, 2), (1, 1)]),  # one from another component
+        _mixed(_messages(60000), [(1, 1), (1, 1), (2, 1)]),  # the last one foreign
+        _mixed(_messages(64000), [(1, 191), (1, 1), (1, 1)]),  # the first one our own echo
     ]
 
 
@@ -115,7 +123,9 @@ def test_whole_frame_path_equals_the_message_path() -> None:
     np.testing.assert_array_equal(f.position, [1.5, 2.5, 1.0])
     assert f.actuators is not None and len(f.actuators) == 6
     assert math.isclose(f.actuators[0], 400.5)
-    assert fast_link.counters.frames == 10 and fast_link.counters.frames_inconsistent == 2
+    # the echoed ATTITUDE of the last case is dropped: its other two messages close a frame
+    # on the ATTITUDE before (its stamp another: inconsistent), on both paths
+    assert fast_link.counters.frames == 12 and fast_link.counters.frames_inconsistent == 4
 
 
 def test_whole_frame_path_is_taken_for_plain_frames(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -142,7 +152,10 @@ def test_whole_frame_path_is_taken_for_plain_frames(monkeypatch: pytest.MonkeyPa
         True,
         False,
         False,
+        False,  # the three messages' senders: one each from another component,
+        False,  # another system
+        False,  # and our own echo
     ]
     # the fixed layout reads every whole frame without a truncated payload (foreign, echo and
     # inconsistent ones too, then refuses them); truncated ones go through FastDecoder
-    assert fixed == [0, 1, 2, 3, 4, 5, 10]
+    assert fixed == [0, 1, 2, 3, 4, 5, 10, 15, 16, 17]
