@@ -532,10 +532,11 @@ class PlantServer:
                     3,
                 )
             )
-        snap = self.counters.problems()
-        if now >= self._next_status or (force_status and snap != self._sent_counters):
+        if now >= self._next_status or (
+            force_status and self.counters.problems() != self._sent_counters
+        ):
             self._next_status = now + 1.0
-            self._sent_counters = snap
+            self._sent_counters = self.counters.problems()
             c = self.counters
             self.link.send(
                 d.MAVLink_ffb_plant_status_message(
