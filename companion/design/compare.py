@@ -29,6 +29,7 @@ from companion.design.loopshaping import loopshape, shape_plant
 from companion.design.margins import stability_margin
 from companion.design.norms import hinf_norm_matrices
 from companion.design.nugap import nugap
+from companion.design.overshoot import step_overshoot_pct
 from companion.design.twodof import loopshape_2dof
 from companion.design.validate import as_matrices
 
@@ -55,7 +56,7 @@ def step_figures(cl: Matrices, p: int, t_end: float, n: int = 2000) -> tuple[flo
     """``(worst overshoot %, worst actuator peak)`` per unit step on each reference channel.
 
     ``cl`` maps ``r (p) -> [y (p); u]``; overshoot of ``y_j`` over its final value for a step on
-    ``r_j``; actuator peak ``max_i,t |u_i|``.
+    ``r_j`` (:func:`~companion.design.overshoot.step_overshoot_pct`); actuator peak ``max_i,t |u_i|``.
     """
     t = np.linspace(0.0, t_end, n)
     resp = ct.step_response(cl.to_statespace(), t)
@@ -64,9 +65,7 @@ def step_figures(cl: Matrices, p: int, t_end: float, n: int = 2000) -> tuple[flo
     for j in range(p):
         final = float(y[j, j, -1])
         if abs(final) > 1e-9:
-            overshoot = max(
-                overshoot, 100.0 * (float(np.max(y[j, j] * np.sign(final))) / abs(final) - 1.0)
-            )
+            overshoot = max(overshoot, step_overshoot_pct(y[j, j], final))
         peak = max(peak, float(np.max(np.abs(y[p:, j]))))
     return overshoot, peak
 

@@ -22,6 +22,8 @@ from typing import Protocol
 
 import numpy as np
 
+from companion.design.overshoot import overshoot_pct_of_reach
+
 
 class StepLike(Protocol):
     """A reference discontinuity (see :class:`companion.trajectories.template.Step`)."""
@@ -142,10 +144,12 @@ class StepOvershoot:
 
     Each step's window runs from its time to the next step on the same channel
     (or the end of the run). Overshoot is how far the output goes past the new
-    level, in the direction of the step, as ``100 max(past) / |size|``, floored
-    at 0. Steps are fetched from ``steps(horizon)`` (the trajectory's
-    discontinuities in ``[0, horizon]``) a block ahead of the samples, so only
-    the steps not yet passed are held.
+    level, in the direction of the step, in percent of the step size, floored at
+    0: :func:`companion.design.overshoot.overshoot_pct_of_reach` (the definition
+    of the design figures) of the streamed maximum reach from the step's start.
+    Steps are fetched from ``steps(horizon)`` (the trajectory's discontinuities
+    in ``[0, horizon]``) a block ahead of the samples, so only the steps not yet
+    passed are held.
     """
 
     def __init__(self, steps: Callable[[float], Sequence[StepLike]], channel: int) -> None:
@@ -154,7 +158,7 @@ class StepOvershoot:
         self._horizon = -math.inf
         self._pending: list[StepLike] = []  # steps after the current one, by time
         self._current: StepLike | None = None
-        self._max_past = -math.inf  # in the current step's window
+        self._max_reach = -math.inf  # largest reach from the step's start, in its window
         self._worst = 0.0
         self.quiet_until = -math.inf
         """A sample at ``t <= quiet_until`` changes nothing (no step in force, none due by then):
@@ -173,9 +177,11 @@ class StepOvershoot:
 
     def _close(self) -> None:
         s = self._current
-        if s is not None and self._max_past > -math.inf:
-            self._worst = max(self._worst, self._max_past / abs(s.after - s.before) * 100.0)
-        self._max_past = -math.inf
+        if s is not None and self._max_reach > -math.inf:
+            self._worst = max(
+                self._worst, overshoot_pct_of_reach(self._max_reach, s.after - s.before)
+            )
+        self._max_reach = -math.inf
 
     def add(self, t: float, y: float) -> None:
         """One sample: output ``y`` at time ``t`` (s, non-decreasing)."""
@@ -189,9 +195,9 @@ class StepOvershoot:
         if s is None:
             self._note_quiet()
             return
-        past = (y - s.after) * math.copysign(1.0, s.after - s.before)
-        if past > self._max_past:
-            self._max_past = past
+        reach = (y - s.before) * math.copysign(1.0, s.after - s.before)
+        if reach > self._max_reach:
+            self._max_reach = reach
 
     def _note_quiet(self) -> None:
         """No step in force: samples change nothing up to the horizon or just before the next step."""
@@ -220,6 +226,6 @@ class StepOvershoot:
             return None
         worst = self._worst
         s = self._current
-        if s is not None and self._max_past > -math.inf:
-            worst = max(worst, self._max_past / abs(s.after - s.before) * 100.0)
-        return max(worst, 0.0)
+        if s is not None and self._max_reach > -math.inf:
+            worst = max(worst, overshoot_pct_of_reach(self._max_reach, s.after - s.before))
+        return worst

@@ -47,6 +47,7 @@ from companion.design.margins_loop import (
     channel_margins,
     loop_at_a_time,
 )
+from companion.design.overshoot import step_overshoot_pct
 from companion.design.realisation import diagonal
 from companion.vehicles.profile import VehicleProfile
 
@@ -197,7 +198,8 @@ def step_peaks(ctrl: FfFbController, profile: VehicleProfile) -> tuple[np.ndarra
     """Unit reference steps on each channel of the nominal linear loop.
 
     Returns ``(overshoot_pct[p], actuator_peak[m, p])``: the overshoot of each
-    channel's own output, and the largest actuator setpoint deviation from trim
+    channel's own output over the unit reference
+    (:func:`~companion.design.overshoot.step_overshoot_pct`), and the largest actuator setpoint deviation from trim
     (physical units per unit step) per actuator and stepped channel.
     """
     cl = ctrl.closed_loop_matrices("physical")
@@ -223,9 +225,9 @@ def step_peaks(ctrl: FfFbController, profile: VehicleProfile) -> tuple[np.ndarra
     Cu, Du = to_act @ T_ru.C, to_act @ T_ru.D
     Cy, dy = T_ry.C, np.diag(T_ry.D)
     # channel j's own output after a unit step on channel j: row j of C times column j of X
-    y_peak = np.max(np.einsum("jn,knj->kj", Cy, X), axis=0) + dy
+    y = np.einsum("jn,knj->kj", Cy, X) + dy
     u_peak = np.max(np.abs(Cu @ X + Du), axis=0)
-    return 100.0 * np.maximum(y_peak - 1.0, 0.0), u_peak
+    return np.array([step_overshoot_pct(y[:, j], 1.0) for j in range(p)]), u_peak
 
 
 def headroom(profile: VehicleProfile) -> np.ndarray:
