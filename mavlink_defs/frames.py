@@ -11,10 +11,15 @@ both ways:
   (phi, -theta, -psi)``
 * body rates: ``(p, q, r) -> (p, -q, -r)``
 
-Units pass through unchanged (m, m/s, rad, rad/s).
+Units pass through unchanged (m, m/s, rad, rad/s). :func:`quaternion_from_euler`
+is the one map from ZYX Euler angles to an attitude quaternion (MAVLink's
+HIL_STATE_QUATERNION, Foxglove's transforms).
 """
 
 from __future__ import annotations
+
+import math
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -45,3 +50,29 @@ def flip_xyz(x: float, y: float, z: float) -> np.ndarray:
 
 ned_to_paper = flip_axes
 paper_to_ned = flip_axes
+
+
+def quaternion_from_euler(euler: Sequence[float]) -> tuple[float, float, float, float]:
+    """Unit quaternion ``(w, x, y, z)`` of ZYX Euler angles ``(roll, pitch, yaw)`` (rad).
+
+    The rotation ``R = Rz(yaw) Ry(pitch) Rx(roll)``, body to earth, in whichever frame pair
+    the angles are given (NED/FRD angles: FRD to NED; the paper's angles: FLU to NWU). Of
+    ``q`` and ``-q`` (the same rotation) the one with ``w >= 0``. Plain floats, no arrays:
+    the plant converts one attitude per physics step.
+    """
+    hr, hp, hy = 0.5 * euler[0], 0.5 * euler[1], 0.5 * euler[2]
+    sr, cr, sp, cp, sy, cy = (
+        math.sin(hr),
+        math.cos(hr),
+        math.sin(hp),
+        math.cos(hp),
+        math.sin(hy),
+        math.cos(hy),
+    )
+    q = (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+    return q if q[0] >= 0.0 else (-q[0], -q[1], -q[2], -q[3])

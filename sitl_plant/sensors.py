@@ -44,6 +44,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+from mavlink_defs.frames import quaternion_from_euler
 from sitl_plant.uncertainty import INSTRUMENT_STREAM, InstrumentNoise, rng_streams
 
 if TYPE_CHECKING:
@@ -161,26 +162,6 @@ def earth_to_body(rot: tuple[Vec3, Vec3, Vec3], v: Sequence[float]) -> Vec3:
         rot[0][1] * v[0] + rot[1][1] * v[1] + rot[2][1] * v[2],
         rot[0][2] * v[0] + rot[1][2] * v[1] + rot[2][2] * v[2],
     )
-
-
-def quaternion_from_euler(euler: Sequence[float]) -> tuple[float, float, float, float]:
-    """Unit quaternion (w, x, y, z) of ZYX Euler angles (rad), body to earth, ``w >= 0``."""
-    hr, hp, hy = 0.5 * euler[0], 0.5 * euler[1], 0.5 * euler[2]
-    sr, cr, sp, cp, sy, cy = (
-        math.sin(hr),
-        math.cos(hr),
-        math.sin(hp),
-        math.cos(hp),
-        math.sin(hy),
-        math.cos(hy),
-    )
-    q = (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    )
-    return q if q[0] >= 0.0 else (-q[0], -q[1], -q[2], -q[3])
 
 
 def specific_force_flu(

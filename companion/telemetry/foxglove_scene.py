@@ -30,6 +30,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from mavlink_defs.frames import quaternion_from_euler
+
 #: First segment of every Foxglove channel topic (never a telemetry key: ``ffb/...``).
 TOPIC_PREFIX = "foxglove/"
 
@@ -50,16 +52,10 @@ def topic_of(vehicle_id: str, channel: str) -> str:
 
 
 def quaternion_zyx(roll: float, pitch: float, yaw: float) -> dict[str, float]:
-    """Unit quaternion (x, y, z, w) of ``R = Rz(yaw) Ry(pitch) Rx(roll)`` (body to world)."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return {
-        "x": sr * cp * cy - cr * sp * sy,
-        "y": cr * sp * cy + sr * cp * sy,
-        "z": cr * cp * sy - sr * sp * cy,
-        "w": cr * cp * cy + sr * sp * sy,
-    }
+    """Unit quaternion (x, y, z, w) of ``R = Rz(yaw) Ry(pitch) Rx(roll)`` (body to world), as
+    Foxglove's ``Quaternion`` fields: :func:`mavlink_defs.frames.quaternion_from_euler`."""
+    w, x, y, z = quaternion_from_euler((roll, pitch, yaw))
+    return {"x": x, "y": y, "z": z, "w": w}
 
 
 def _stamp(wall: float) -> dict[str, int]:

@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from mavlink_defs.frames import flip_axes, flip_xyz, ned_to_paper, paper_to_ned
+from mavlink_defs.frames import (
+    flip_axes,
+    flip_xyz,
+    ned_to_paper,
+    paper_to_ned,
+    quaternion_from_euler,
+)
 
 
 def test_involution_and_values() -> None:
@@ -40,3 +46,26 @@ def test_flip_xyz_is_flip_axes_on_three_floats(vec) -> None:
     assert got.dtype == expected.dtype == np.float64
     assert [math.copysign(1.0, v) for v in got] == [math.copysign(1.0, v) for v in expected]
     np.testing.assert_array_equal(got, expected)
+
+
+def test_quaternion_from_euler_is_scipys_zyx_rotation_with_w_nonnegative() -> None:
+    rng = np.random.default_rng(3)
+    angles = rng.uniform(
+        [-math.pi, -math.pi / 2, -math.pi], [math.pi, math.pi / 2, math.pi], (200, 3)
+    )
+    angles[:3] = [(0.0, 0.0, 0.0), (1.2, 0.4, -2.9), (-1.5, 1.5, 3.1)]
+    flipped = 0
+    for roll, pitch, yaw in angles:
+        w, x, y, z = quaternion_from_euler((roll, pitch, yaw))
+        ref = Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_quat()  # (x, y, z, w)
+        ref = ref if ref[3] >= 0.0 else -ref
+        flipped += int(
+            np.sign(
+                np.cos(roll / 2) * np.cos(pitch / 2) * np.cos(yaw / 2)
+                + np.sin(roll / 2) * np.sin(pitch / 2) * np.sin(yaw / 2)
+            )
+            < 0
+        )
+        np.testing.assert_allclose((x, y, z, w), ref, atol=1e-12)
+        assert w >= 0.0
+    assert flipped > 0  # the sign choice was exercised
