@@ -45,10 +45,17 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 from mavlink_defs.frames import quaternion_from_euler
+from sitl_plant.dynamics import trirotor_kernel
+from sitl_plant.dynamics.compiled import interpreted
 from sitl_plant.uncertainty import INSTRUMENT_STREAM, InstrumentNoise, rng_streams
 
 if TYPE_CHECKING:
     from sitl_plant.plant import Plant
+
+#: The rotation and gravity of the models' equations, as plain Python (one source with the
+#: compiled kernels; a reading per physics step needs no numba dispatch).
+_rotation_body_to_earth = interpreted(trirotor_kernel)["rotation_body_to_earth"]
+_gravity_body = interpreted(trirotor_kernel)["gravity_body"]
 
 Vec3 = tuple[float, float, float]
 
@@ -138,20 +145,12 @@ def euler_ned(attitude_paper: Sequence[float]) -> Vec3:
 
 
 def rotation_ned_frd(euler: Sequence[float]) -> tuple[Vec3, Vec3, Vec3]:
-    """``R = Rz(yaw) Ry(pitch) Rx(roll)``, body FRD to earth NED, rows of the matrix."""
+    """``R = Rz(yaw) Ry(pitch) Rx(roll)``, body FRD to earth NED, rows of the matrix, of NED
+    Euler angles (rad): the model's own matrix
+    (:func:`sitl_plant.dynamics.trirotor_kernel.rotation_body_to_earth`), run interpreted."""
     r, p, y = euler
-    sr, cr, sp, cp, sy, cy = (
-        math.sin(r),
-        math.cos(r),
-        math.sin(p),
-        math.cos(p),
-        math.sin(y),
-        math.cos(y),
-    )
-    return (
-        (cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr),
-        (sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr),
-        (-sp, cp * sr, cp * cr),
+    return _rotation_body_to_earth(
+        math.sin(r), math.cos(r), math.sin(p), math.cos(p), math.sin(y), math.cos(y)
     )
 
 
@@ -178,9 +177,10 @@ def specific_force_flu(
 
 
 def gravity_flu(attitude_paper: Sequence[float], g: float) -> Vec3:
-    """Gravity in body FLU, ``R^T (0, 0, -g)`` = ``g (sin th, -sin ph cos th, -cos ph cos th)``."""
+    """Gravity in body FLU, ``R^T (0, 0, -g)`` (m/s^2), of the paper's attitude (rad): the
+    model's own :func:`sitl_plant.dynamics.trirotor_kernel.gravity_body`, run interpreted."""
     ph, th = attitude_paper[0], attitude_paper[1]
-    return (g * math.sin(th), -g * math.sin(ph) * math.cos(th), -g * math.cos(ph) * math.cos(th))
+    return _gravity_body(g, math.sin(ph), math.cos(ph), math.sin(th), math.cos(th))
 
 
 def geodetic(home: Sequence[float], position_ned: Sequence[float]) -> Vec3:

@@ -136,16 +136,39 @@ def model_error(
 
 
 @numba.njit(cache=True)
+def rotation_body_to_earth(
+    sph: float, cph: float, sth: float, cth: float, sps: float, cps: float
+) -> tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]:
+    """``R_b^e = Rz(psi) Ry(theta) Rx(phi)`` (rows), body FLU to earth NWU, from the sines and
+    cosines of phi, theta, psi (the same matrix maps body FRD to earth NED for NED angles)."""
+    return (
+        (cps * cth, cps * sth * sph - sps * cph, cps * sth * cph + sps * sph),
+        (sps * cth, sps * sth * sph + cps * cph, sps * sth * cph - cps * sph),
+        (-sth, cth * sph, cth * cph),
+    )
+
+
+@numba.njit(cache=True)
+def gravity_body(
+    g: float, sph: float, cph: float, sth: float, cth: float
+) -> tuple[float, float, float]:
+    """``g_b = R^T (0, 0, -g) = g (sin th, -sin ph cos th, -cos ph cos th)``: gravity (m/s^2)
+    in body FLU, from the sines and cosines of phi and theta."""
+    return (g * sth, -g * sph * cth, -g * cph * cth)
+
+
+@numba.njit(cache=True)
 def earth_velocity(
     sph: float, cph: float, sth: float, cth: float, sps: float, cps: float, x: np.ndarray
 ) -> tuple[float, float, float]:
     """``lambda' = R_b^e v`` (earth NWU, m/s) of the body velocity ``x[0:3]``, from the
     sines and cosines of phi, theta, psi."""
     vx, vy, vz = x[0], x[1], x[2]
+    r0, r1, r2 = rotation_body_to_earth(sph, cph, sth, cth, sps, cps)
     return (
-        cps * cth * vx + (cps * sth * sph - sps * cph) * vy + (cps * sth * cph + sps * sph) * vz,
-        sps * cth * vx + (sps * sth * sph + cps * cph) * vy + (sps * sth * cph - cps * sph) * vz,
-        -sth * vx + cth * sph * vy + cth * cph * vz,
+        r0[0] * vx + r0[1] * vy + r0[2] * vz,
+        r1[0] * vx + r1[1] * vy + r1[2] * vz,
+        r2[0] * vx + r2[1] * vy + r2[2] * vz,
     )
 
 
@@ -179,9 +202,10 @@ def rhs_into(x: np.ndarray, u: np.ndarray, par: np.ndarray, out: np.ndarray) -> 
     sth, cth = math.sin(th), math.cos(th)
     sps, cps = math.sin(ps), math.cos(ps)
     # v' = g_b - w x v + (kf/M) F
-    out[0] = g * sth - (wy * vz - wz * vy) + kf_m * fx
-    out[1] = -g * sph * cth - (wz * vx - wx * vz) + kf_m * fy
-    out[2] = -g * cph * cth - (wx * vy - wy * vx) + kf_m * fz
+    gx, gy, gz = gravity_body(g, sph, cph, sth, cth)
+    out[0] = gx - (wy * vz - wz * vy) + kf_m * fx
+    out[1] = gy - (wz * vx - wx * vz) + kf_m * fy
+    out[2] = gz - (wx * vy - wy * vx) + kf_m * fz
     # w' = I^-1 (tau - w x I w)
     out[3] = (tx - (iz - iy) * wy * wz) / ix
     out[4] = (ty - (ix - iz) * wz * wx) / iy
