@@ -146,12 +146,24 @@ def parse(text: str, source: str, default_name: str = "vehicle") -> VehicleFile:
     )
 
 
-def hover_speed(params: dict[str, Any]) -> tuple[float, float]:
-    """Tri-rotor hover trim ``(omega rad/s, alpha rad)``: ``tan alpha = kt / (l kf)``,
-    ``3 kf omega^2 cos alpha = M g``."""
-    alpha = math.atan2(params["kt"], params["arm"] * params["kf"])
-    omega = math.sqrt(params["mass"] * params["g"] / (3.0 * params["kf"] * math.cos(alpha)))
+def trirotor_hover_trim(
+    mass: float, g: float, arm: float, kf: float, kt: float
+) -> tuple[float, float]:
+    """Tri-rotor hover trim at zero attitude ``(omega rad/s, alpha rad)``, all motors at
+    ``omega`` and all servos at ``alpha``: ``tan alpha = kt / (l kf)`` cancels the drag yaw
+    torque, ``3 kf omega^2 cos alpha = M g`` carries the weight (mass kg, g m/s^2, arm m,
+    kf N/(rad/s)^2, kt N m/(rad/s)^2; ``l kf > 0``). The one trim of the companion's model and
+    the plant's."""
+    alpha = math.atan(kt / (arm * kf))
+    omega = math.sqrt(mass * g / (3.0 * kf * math.cos(alpha)))
     return omega, alpha
+
+
+def hover_speed(params: dict[str, Any]) -> tuple[float, float]:
+    """:func:`trirotor_hover_trim` of a tri-rotor file's parameters ``(omega, alpha)``."""
+    return trirotor_hover_trim(
+        params["mass"], params["g"], params["arm"], params["kf"], params["kt"]
+    )
 
 
 #: Largest hover motor speed accepted, as a fraction of the motor limit (control headroom).

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
-from vehicle_defs.loader import VehicleFile
+from vehicle_defs.loader import VehicleFile, trirotor_hover_trim
 
 _T = TypeVar("_T", bound="_FromVehicle")
 
@@ -57,6 +57,10 @@ class TrirotorFields(_FromVehicle):
     k_s: float
     motor_speed_max: float
     servo_angle_max: float
+
+    def hover_trim(self) -> tuple[float, float]:
+        """Hover trim ``(omega rad/s, alpha rad)``: :func:`vehicle_defs.loader.trirotor_hover_trim`."""
+        return trirotor_hover_trim(self.mass, self.g, self.arm, self.kf, self.kt)
 
 
 @dataclass(frozen=True)

@@ -87,9 +87,9 @@ class TriRotorParams(TrirotorFields):
         return np.array([self.motor_speed_max] * 3 + [self.servo_angle_max] * 3)
 
     def hover_actuators(self) -> np.ndarray:
-        """Hover trim ``(w1..3 rad/s, a1..3 rad)``: drag yaw torque cancelled, thrust = M g."""
-        a = math.atan(self.kt / (self.arm * self.kf))
-        w = math.sqrt(self.mass * self.g / (3.0 * self.kf * math.cos(a)))
+        """Hover trim ``(w1..3 rad/s, a1..3 rad)``: drag yaw torque cancelled, thrust = M g
+        (:meth:`vehicle_defs.params.TrirotorFields.hover_trim`)."""
+        w, a = self.hover_trim()
         return np.array([w, w, w, a, a, a])
 
 

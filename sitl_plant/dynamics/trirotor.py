@@ -108,9 +108,9 @@ class HoverTrim:
 
 def hover_trim(p: TrirotorParams) -> HoverTrim:
     """Hover trim: ``tan(alpha) = kt / (l kf)`` cancels the drag yaw torque and
-    ``3 kf omega^2 cos(alpha) = M g`` carries the weight (docs/CONTRACTS.md)."""
-    alpha = math.atan2(p.kt, p.arm * p.kf)
-    omega = math.sqrt(p.mass * p.g / (3.0 * p.kf * math.cos(alpha)))
+    ``3 kf omega^2 cos(alpha) = M g`` carries the weight (docs/CONTRACTS.md;
+    :meth:`vehicle_defs.params.TrirotorFields.hover_trim`)."""
+    omega, alpha = p.hover_trim()
     return HoverTrim(alpha=alpha, omega=omega)
 
 

@@ -199,3 +199,20 @@ def test_sitl_cli_refuses_a_bad_vehicle_file(tmp_path):
         timeout=60,
     )
     assert out.returncode == 2 and "body.mass_kg" in out.stderr and "in kg" in out.stderr
+
+
+def test_one_hover_trim_balances_weight_and_drag_torque_for_companion_and_plant() -> None:
+    """The trim of the shared fields: the rotor thrust vector's vertical sum carries ``M g`` and
+    the tilted thrust's yaw torque ``l kf w^2 sin a`` cancels the drag torque ``kt w^2 cos a``
+    (independent check by the force and torque balance); both sides use it bit for bit."""
+    p = pt.nominal_params()
+    omega, alpha = p.hover_trim()
+    q = omega * omega
+    assert 3.0 * p.kf * q * math.cos(alpha) == pytest.approx(p.mass * p.g, rel=1e-14)
+    assert p.arm * p.kf * q * math.sin(alpha) == pytest.approx(
+        p.kt * q * math.cos(alpha), rel=1e-14
+    )
+    trim = pt.hover_trim(p)
+    assert (trim.omega, trim.alpha) == (omega, alpha)
+    companion = ct_.TriRotorParams.from_vehicle(bundled("trirotor")).hover_actuators()
+    assert companion.tolist() == [omega] * 3 + [alpha] * 3
