@@ -59,7 +59,8 @@ class TrirotorFields(_FromVehicle):
     servo_angle_max: float
 
     def hover_trim(self) -> tuple[float, float]:
-        """Hover trim ``(omega rad/s, alpha rad)``: :func:`vehicle_defs.loader.trirotor_hover_trim`."""
+        """Hover trim ``(omega rad/s, alpha rad)`` of these fields
+        (:func:`vehicle_defs.loader.trirotor_hover_trim`)."""
         return trirotor_hover_trim(self.mass, self.g, self.arm, self.kf, self.kt)
 
 

@@ -55,8 +55,9 @@ def difference(a: Matrices, b: Matrices) -> Matrices:
 def step_figures(cl: Matrices, p: int, t_end: float, n: int = 2000) -> tuple[float, float]:
     """``(worst overshoot %, worst actuator peak)`` per unit step on each reference channel.
 
-    ``cl`` maps ``r (p) -> [y (p); u]``; overshoot of ``y_j`` over its final value for a step on
-    ``r_j`` (:func:`~companion.design.overshoot.step_overshoot_pct`); actuator peak ``max_i,t |u_i|``.
+    ``cl`` maps ``r (p) -> [y (p); u]``; overshoot of ``y_j`` over its final value for a step
+    on ``r_j`` (:func:`~companion.design.overshoot.step_overshoot_pct`); actuator peak
+    ``max_i,t |u_i|``.
     """
     t = np.linspace(0.0, t_end, n)
     resp = ct.step_response(cl.to_statespace(), t)

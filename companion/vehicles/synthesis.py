@@ -199,8 +199,9 @@ def step_peaks(ctrl: FfFbController, profile: VehicleProfile) -> tuple[np.ndarra
 
     Returns ``(overshoot_pct[p], actuator_peak[m, p])``: the overshoot of each
     channel's own output over the unit reference
-    (:func:`~companion.design.overshoot.step_overshoot_pct`), and the largest actuator setpoint deviation from trim
-    (physical units per unit step) per actuator and stepped channel.
+    (:func:`~companion.design.overshoot.step_overshoot_pct`), and the largest
+    actuator setpoint deviation from trim (physical units per unit step) per
+    actuator and stepped channel.
     """
     cl = ctrl.closed_loop_matrices("physical")
     T_ry, T_ru = split_closed_loop(cl, ctrl.noutputs)
