@@ -44,10 +44,18 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+from mavlink_defs.frames import quaternion_from_euler
+from sitl_plant.dynamics import trirotor_kernel
+from sitl_plant.dynamics.compiled import interpreted
 from sitl_plant.uncertainty import INSTRUMENT_STREAM, InstrumentNoise, rng_streams
 
 if TYPE_CHECKING:
     from sitl_plant.plant import Plant
+
+#: The rotation and gravity of the models' equations, as plain Python (one source with the
+#: compiled kernels; a reading per physics step needs no numba dispatch).
+_rotation_body_to_earth = interpreted(trirotor_kernel)["rotation_body_to_earth"]
+_gravity_body = interpreted(trirotor_kernel)["gravity_body"]
 
 Vec3 = tuple[float, float, float]
 
@@ -137,20 +145,12 @@ def euler_ned(attitude_paper: Sequence[float]) -> Vec3:
 
 
 def rotation_ned_frd(euler: Sequence[float]) -> tuple[Vec3, Vec3, Vec3]:
-    """``R = Rz(yaw) Ry(pitch) Rx(roll)``, body FRD to earth NED, rows of the matrix."""
+    """``R = Rz(yaw) Ry(pitch) Rx(roll)``, body FRD to earth NED, rows of the matrix, of NED
+    Euler angles (rad): the model's own matrix
+    (:func:`sitl_plant.dynamics.trirotor_kernel.rotation_body_to_earth`), run interpreted."""
     r, p, y = euler
-    sr, cr, sp, cp, sy, cy = (
-        math.sin(r),
-        math.cos(r),
-        math.sin(p),
-        math.cos(p),
-        math.sin(y),
-        math.cos(y),
-    )
-    return (
-        (cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr),
-        (sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr),
-        (-sp, cp * sr, cp * cr),
+    return _rotation_body_to_earth(
+        math.sin(r), math.cos(r), math.sin(p), math.cos(p), math.sin(y), math.cos(y)
     )
 
 
@@ -161,26 +161,6 @@ def earth_to_body(rot: tuple[Vec3, Vec3, Vec3], v: Sequence[float]) -> Vec3:
         rot[0][1] * v[0] + rot[1][1] * v[1] + rot[2][1] * v[2],
         rot[0][2] * v[0] + rot[1][2] * v[1] + rot[2][2] * v[2],
     )
-
-
-def quaternion_from_euler(euler: Sequence[float]) -> tuple[float, float, float, float]:
-    """Unit quaternion (w, x, y, z) of ZYX Euler angles (rad), body to earth, ``w >= 0``."""
-    hr, hp, hy = 0.5 * euler[0], 0.5 * euler[1], 0.5 * euler[2]
-    sr, cr, sp, cp, sy, cy = (
-        math.sin(hr),
-        math.cos(hr),
-        math.sin(hp),
-        math.cos(hp),
-        math.sin(hy),
-        math.cos(hy),
-    )
-    q = (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    )
-    return q if q[0] >= 0.0 else (-q[0], -q[1], -q[2], -q[3])
 
 
 def specific_force_flu(
@@ -197,9 +177,10 @@ def specific_force_flu(
 
 
 def gravity_flu(attitude_paper: Sequence[float], g: float) -> Vec3:
-    """Gravity in body FLU, ``R^T (0, 0, -g)`` = ``g (sin th, -sin ph cos th, -cos ph cos th)``."""
+    """Gravity in body FLU, ``R^T (0, 0, -g)`` (m/s^2), of the paper's attitude (rad): the
+    model's own :func:`sitl_plant.dynamics.trirotor_kernel.gravity_body`, run interpreted."""
     ph, th = attitude_paper[0], attitude_paper[1]
-    return (g * math.sin(th), -g * math.sin(ph) * math.cos(th), -g * math.cos(ph) * math.cos(th))
+    return _gravity_body(g, math.sin(ph), math.cos(ph), math.sin(th), math.cos(th))
 
 
 def geodetic(home: Sequence[float], position_ned: Sequence[float]) -> Vec3:
