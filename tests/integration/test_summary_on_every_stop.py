@@ -203,6 +203,8 @@ def test_sigkill_leaves_a_complete_summary_or_none(tmp_path):
     seen = []
     with PlantProcess(PlantOptions(vehicle="quadrotor", lockstep=True)) as plant:
         for delay in (0.0, 0.37, 1.21):
+            # the previous run's summary would satisfy the wait before this run writes its own
+            out.unlink(missing_ok=True)
             proc = _companion_process(plant, out, "--lockstep")
             try:
                 _wait_for(out, proc)
