@@ -308,6 +308,19 @@ class Px4Flight:
         self.stop()
 
 
+#: A wall-time gap between two consecutive plant steps at least this long (s) is the
+#: simulation standing still (the machine stalled the rig, so PX4, in lockstep, stopped
+#: too): most of the companion's 0.1 s state timeout, which it can then cross.
+SIM_STALL_S = 0.08
+
+
+def longest_sim_stall(truth: list[tuple[float, int, Any, Any]], t0: float, t1: float) -> float:
+    """The longest wall-time gap (s) between consecutive plant steps of ``truth`` (the rig's
+    per-step ``(wall time, PX4 clock, pose, setpoints)``) with both steps in ``[t0, t1]``."""
+    walls = [w for w, _us, _pose, _sp in truth if t0 <= w <= t1]
+    return max((b - a for a, b in zip(walls, walls[1:], strict=False)), default=0.0)
+
+
 def require_flown(s: dict[str, Any], wall_s: float, min_s: float) -> None:
     """The run's summary ``s`` flew at least ``min_s`` of plant time in ``wall_s``; on a
     machine too loaded to run PX4's lockstep near real time (above :data:`QUIET_LOAD`: the

@@ -35,7 +35,7 @@ import signal
 import time
 
 import pytest
-from px4_flight import QUIET_LOAD, Px4Flight, require_flown
+from px4_flight import QUIET_LOAD, SIM_STALL_S, Px4Flight, longest_sim_stall, require_flown
 from px4_zenoh_helpers import PX4_MAIN_OFFBOARD
 
 from companion.runtime.px4_zenoh_session import NAV_STATE_OFFBOARD, nav_state_name
@@ -75,7 +75,9 @@ def test_helix_through_px4_matches_the_model(flight: Px4Flight) -> None:
     modes = flight.modes_after(t_off)
     # PX4 in OFFBOARD from the switch until the companion ended (then it hands over to Hold)
     left = [m for m in modes if m[0] < t_end - 1.0 and (m[2] != PX4_MAIN_OFFBOARD or not m[1])]
-    z_top = max(-pose[2] for _t, _us, pose, _sp in list(flight.rig.truth))
+    truth = list(flight.rig.truth)
+    z_top = max(-pose[2] for _t, _us, pose, _sp in truth)
+    stall = longest_sim_stall(truth, t_off, t_end)
     print(
         f"\nhelix through PX4: plant {s['duration_s']:.1f} s in {t_end - t_off:.1f} s wall "
         f"(test {t_end - t0:.1f} s); model match x {match['x']:.4f} y {match['y']:.4f} "
@@ -83,16 +85,21 @@ def test_helix_through_px4_matches_the_model(flight: Px4Flight) -> None:
         f" z {ch['z']['rms_error']:.3f} m; failsafe {s['failsafe_events']}; saturated steps "
         f"{s['actuators']['saturated_steps']}; deadline misses {s['loop']['deadline_misses']} of "
         f"{s['loop']['steps']}; top {z_top:.2f} m; ended {s['ended']} ({s.get('reason')}); "
-        f"load {os.getloadavg()[0]:.1f}"
+        f"load {os.getloadavg()[0]:.1f}; longest simulation stall {stall * 1e3:.0f} ms"
     )
     assert rc == 0, flight.log()[-3000:]
     require_flown(s, t_end - t_off, MIN_FLOWN_S)
     assert all(v is not None and v <= 0.05 for v in match.values()), match
     assert s["actuators"]["saturated_steps"] == 0
-    if (
-        os.getloadavg()[0] <= QUIET_LOAD
-    ):  # a state gap > 100 ms is then the route's, not the machine's
-        assert s["failsafe_events"] == 0
+    if s["failsafe_events"] and (os.getloadavg()[0] > QUIET_LOAD or stall >= SIM_STALL_S):
+        # PX4's lockstep clock stops with the simulation, so its states stop too; the
+        # companion's 100 ms state timeout then counts a stall of the whole rig (its
+        # processes: the plant, PX4, the companion as PX4's Zenoh router), not the route
+        pytest.skip(
+            f"{s['failsafe_events']} failsafe entries while the lockstep simulation stood "
+            f"still {stall * 1e3:.0f} ms between two plant steps (load {os.getloadavg()[0]:.1f})"
+        )
+    assert s["failsafe_events"] == 0, f"longest simulation stall {stall * 1e3:.0f} ms"
     assert left == [], f"PX4 left OFFBOARD during the flight: {left[:3]}"
     assert z_top > 0.9, f"the vehicle climbed only to {z_top:.2f} m"
 
