@@ -125,16 +125,27 @@ def test_sigkill_releases_the_outputs_at_the_physics_within_the_timeout(flight):
     k10 = next(i for i in range(k, len(seen)) if clock[i] >= clock[k] + 0.010)
     steady = seen[k10][1]
     motors = next(i for i in range(k10, len(seen)) if seen[i][1][0:3] != steady[0:3])
+    # the last command the script applied: the physics' last change of all six outputs
+    # before the release (a command still queued in the script at the kill is applied after
+    # it, and the timeout counts from that write)
+    last = next(i for i in range(motors - 1, 0, -1) if seen[i - 1][1] != seen[i][1])
     servos_ms, motors_ms = 1e3 * (clock[servos] - clock[k]), 1e3 * (clock[motors] - clock[k])
+    last_ms = 1e3 * (clock[last] - clock[k])
     print(
         f"after the SIGKILL: motors back with ArduPilot at the physics in {motors_ms:.1f} ms "
         f"of ArduPilot's clock ({1e3 * (seen[motors][0] - killed):.1f} ms wall; PWM "
         f"{at_kill[0:3]} -> {seen[motors][1][0:3]}), servos centred in {servos_ms:.1f} ms "
-        f"({1e3 * (seen[servos][0] - killed):.1f} ms wall)"
+        f"({1e3 * (seen[servos][0] - killed):.1f} ms wall); the last command applied "
+        f"{last_ms:.1f} ms after the kill"
     )
     script_period_ms, loop_ms, frame_ms = 5.3, 2.5, 1.0  # ~190 updates/s, 400 Hz, 1200 Hz
     slack_ms = 5.0  # a loaded 2-core machine
-    assert 0.0 < motors_ms <= TIMEOUT_MS + script_period_ms + loop_ms + frame_ms + slack_ms
-    assert 0.0 < servos_ms <= TIMEOUT_MS + 2 * script_period_ms + loop_ms + frame_ms + slack_ms
+    assert -10.0 < last_ms <= 30.0  # nothing stale applied long after the companion died
+    motors_after_last = motors_ms - last_ms
+    servos_after_last = servos_ms - last_ms
+    assert 0.0 < motors_after_last <= TIMEOUT_MS + script_period_ms + loop_ms + frame_ms + slack_ms
+    assert (
+        0.0 < servos_after_last <= TIMEOUT_MS + 2 * script_period_ms + loop_ms + frame_ms + slack_ms
+    )
     texts = [t for at, t in flight["gcs"].texts if at >= killed]
     assert "ffb: companion silent, outputs released" in texts, texts
