@@ -35,7 +35,7 @@ else:
     sys.path.insert(0, _ROOT)
 
 from bench.machine_speed import machine_reference_ms  # noqa: E402
-from bench.revisions import REPO, export_revision, run_worker  # noqa: E402
+from bench.revisions import REPO, run_worker  # noqa: E402
 
 
 def _free_port() -> int:
@@ -125,15 +125,16 @@ def main(argv: list[str] | None = None) -> int:
         f"before {args.before}, after {REPO}"
     )
     with tempfile.TemporaryDirectory(prefix="ffb-bench-demo-telemetry-") as tmp:
-        (Path(tmp) / "before").mkdir()
-        trees = {"before": export_revision(args.before, Path(tmp) / "before"), "after": REPO}
+        # here, not at the top: a worker imports bench/ of its own side's tree, which may
+        # predate side_trees
+        from bench.revisions import side_trees
+
+        trees, envs = side_trees(args.before, Path(tmp))
         results: dict[str, list[dict]] = {side: [] for side in trees}
         order = ["before", "after"]
         for k in range(args.rounds):
             for side in order if k % 2 == 0 else order[::-1]:
-                cache = Path(tmp) / f"numba-{side}"
-                cache.mkdir(exist_ok=True)
-                env = dict(os.environ, PYTHONPATH=str(trees[side]), NUMBA_CACHE_DIR=str(cache))
+                env = dict(envs[side])
                 env.setdefault("OPENBLAS_NUM_THREADS", "1")
                 before_ms = machine_reference_ms()
                 argv_w = ["--flights", str(args.flights), "--seconds", f"{args.seconds:g}"]

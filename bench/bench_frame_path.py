@@ -387,7 +387,7 @@ def _print_lockstep(side: str, r: dict) -> None:
 
 
 def _lockstep_main(args: argparse.Namespace) -> int:
-    from bench.revisions import REPO, export_revision, run_worker
+    from bench.revisions import REPO, run_worker, side_trees
 
     argv = ["--lockstep", "--vehicle", args.vehicle, "--seconds", repr(args.seconds)]
     argv += ["--repeat", str(args.repeat)]
@@ -395,13 +395,8 @@ def _lockstep_main(args: argparse.Namespace) -> int:
         _print_lockstep("this tree", lockstep(args))
         return 0
     with tempfile.TemporaryDirectory(prefix="ffb-bench-frame-trees-") as tmp:
-        (Path(tmp) / "before").mkdir()
-        trees = {"before": export_revision(args.before, Path(tmp) / "before"), "after": REPO}
-        envs = {}
+        trees, envs = side_trees(args.before, Path(tmp))
         for side, tree in trees.items():
-            cache = Path(tmp) / f"numba-{side}"
-            cache.mkdir()
-            envs[side] = dict(os.environ, PYTHONPATH=str(tree), NUMBA_CACHE_DIR=str(cache))
             warm = ["--lockstep", "--vehicle", args.vehicle, "--seconds", "0.5", "--repeat", "1"]
             run_worker(__file__, tree, warm, envs[side], timeout=1800)  # numba compiles: untimed
         print(f"lockstep frame bench ({args.vehicle}): before {args.before}, after {REPO}")

@@ -72,7 +72,7 @@ else:
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the ffb CLI: before numpy loads BLAS
 
 from bench.machine_speed import REFERENCES, machine_reference_ms  # noqa: E402
-from bench.revisions import REPO, export_revision, run_worker  # noqa: E402
+from bench.revisions import REPO, run_worker  # noqa: E402
 from companion.runtime.config import FailsafeConfig, LinkConfig, LoopConfig  # noqa: E402
 from companion.runtime.loop import Loop  # noqa: E402
 from companion.runtime.plant_process import PlantOptions, PlantProcess  # noqa: E402
@@ -306,13 +306,12 @@ def side_by_side(args: argparse.Namespace, vehicles: tuple[str, ...]) -> None:
     )
     runs: dict[tuple[str, str], list[dict]] = {}
     with tempfile.TemporaryDirectory(prefix="ffb-bench-lockstep-trees-") as tmp:
-        (Path(tmp) / "before").mkdir()
-        trees = {"before": export_revision(args.before, Path(tmp) / "before"), "after": REPO}
-        envs = {}
+        # here, not at the top: a worker imports bench/ of its own side's tree, which may
+        # predate side_trees
+        from bench.revisions import side_trees
+
+        trees, envs = side_trees(args.before, Path(tmp))
         for side, tree in trees.items():
-            cache = Path(tmp) / f"numba-{side}"
-            cache.mkdir()
-            envs[side] = dict(os.environ, PYTHONPATH=str(tree), NUMBA_CACHE_DIR=str(cache))
             for vehicle in vehicles:  # numba compiles here, once per side, untimed
                 warm = ["--vehicle", vehicle, *common[:-2], "--repeat", "1", "--seconds", "2"]
                 run_worker(__file__, tree, warm, envs[side], timeout=1800)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -42,3 +43,21 @@ def run_worker(
     if Path(result["code"]) != tree.resolve():
         raise SystemExit(f"the worker measured {result['code']}, not {tree}")
     return result
+
+
+def side_trees(before: str, tmp: Path) -> tuple[dict[str, Path], dict[str, dict[str, str]]]:
+    """The two sides of a before/after benchmark and a worker environment for each.
+
+    ``before``: git revision ``before`` exported into ``tmp/before``; ``after``: this tree.
+    Each side's environment has its tree first on ``PYTHONPATH`` and a numba cache of its
+    own (``NUMBA_CACHE_DIR``, a new directory under ``tmp``), so neither loads the other's
+    compiled kernels.
+    """
+    (tmp / "before").mkdir()
+    trees = {"before": export_revision(before, tmp / "before"), "after": REPO}
+    envs = {}
+    for side, tree in trees.items():
+        cache = tmp / f"numba-{side}"
+        cache.mkdir()
+        envs[side] = dict(os.environ, PYTHONPATH=str(tree), NUMBA_CACHE_DIR=str(cache))
+    return trees, envs
