@@ -244,7 +244,7 @@ class MavlinkLink:
         self._mav: Any = None  # its MAVLink encoder
         self._vehicle_heard = False
         self.udp_peers: OnePeerUdp | None = None  # udpin: who we write to (set by open)
-        self._second_vehicles: set[tuple] = set()  # udpin: addresses already reported
+        self._second_vehicles: set[tuple] = set()  # udpin: addresses already said
         self._datagram_link = False  # a UDP connection (set by open)
         self.session: AutopilotSession | None = None
         if self.cfg.profile == "autopilot":
@@ -696,19 +696,17 @@ class MavlinkLink:
         return peers is not None and peers.from_other_peer(VEHICLE_HANDOVER_S)
 
     def _second_vehicle_seen(self) -> None:
-        """Say once per address that a second vehicle with the vehicle's ids is ignored."""
+        """Say once per address that a second vehicle with the vehicle's ids is ignored, for
+        at most :data:`UDPIN_MAX_PEERS` addresses (the rest are counted, not said)."""
         peers = self.udp_peers
-        assert peers is not None and peers.sender is not None
-        if peers.sender in self._second_vehicles:
+        assert peers is not None and peers.sender is not None and peers.peer is not None
+        if peers.sender in self._second_vehicles or len(self._second_vehicles) >= UDPIN_MAX_PEERS:
             return
-        if len(self._second_vehicles) < UDPIN_MAX_PEERS:
-            self._second_vehicles.add(peers.sender)
+        self._second_vehicles.add(peers.sender)
         detail = (
             f"a second vehicle with system id {self.cfg.target_system} at "
             f"{peers.sender[0]}:{peers.sender[1]} is ignored: the companion follows the one at "
             f"{peers.peer[0]}:{peers.peer[1]}"
-            if peers.peer
-            else ""
         )
         if self.session is not None:
             self.session.say("second_vehicle", detail, logging.WARNING)

@@ -85,6 +85,17 @@ def test_commands_go_only_to_the_vehicle_and_strangers_are_capped():
         link.close()
 
 
+def _autopilot_link(port: int) -> MavlinkLink:
+    """An open autopilot-profile link (the ArduPilot route) on ``udpin`` 127.0.0.1:``port``."""
+    link = MavlinkLink(
+        LinkConfig(
+            connection=f"udpin:127.0.0.1:{port}", profile="autopilot", output="ardupilot_lua"
+        )
+    )
+    link.open()
+    return link
+
+
 def _state_datagram(mav, t_ms: int, z: float) -> bytes:
     """LOCAL_POSITION_NED then ATTITUDE (which completes a frame) at ``t_ms``, NED ``z`` m."""
     return D.MAVLink_local_position_ned_message(t_ms, 0, 0, z, 0, 0, 0).pack(mav) + (
@@ -95,12 +106,7 @@ def _state_datagram(mav, t_ms: int, z: float) -> bytes:
 @pytest.mark.slow
 def test_a_second_vehicle_with_the_same_ids_is_ignored_until_the_first_falls_silent():
     port = free_udp_port()
-    link = MavlinkLink(
-        LinkConfig(
-            connection=f"udpin:127.0.0.1:{port}", profile="autopilot", output="ardupilot_lua"
-        )
-    )
-    link.open()
+    link = _autopilot_link(port)
     first, second = _socket(), _socket()
     mav_first, mav_second = D.MAVLink(None, 1, 1), D.MAVLink(None, 1, 1)  # both system 1
     frames: list = []
@@ -141,4 +147,32 @@ def test_a_second_vehicle_with_the_same_ids_is_ignored_until_the_first_falls_sil
     finally:
         first.close()
         second.close()
+        link.close()
+
+
+@pytest.mark.slow
+def test_second_vehicles_from_many_addresses_are_said_once_each_up_to_the_cap():
+    port = free_udp_port()
+    link = _autopilot_link(port)
+    vehicle = _socket()
+    others = [_socket() for _ in range(UDPIN_MAX_PEERS + 3)]
+    hb = D.MAVLink_heartbeat_message(2, 3, 129, 0, 4, 3)
+    try:
+        vehicle.sendto(hb.pack(D.MAVLink(None, 1, 1)), ("127.0.0.1", port))
+        link.poll(0.2)
+        assert link.vehicle_heard
+        foreign_before = link.counters.rx_foreign
+        for _ in range(3):  # each address three times, the vehicle heard between them
+            for s in others:
+                s.sendto(hb.pack(D.MAVLink(None, 1, 1)), ("127.0.0.1", port))
+            vehicle.sendto(hb.pack(D.MAVLink(None, 1, 1)), ("127.0.0.1", port))
+            end = time.monotonic() + 0.2
+            while time.monotonic() < end:
+                link.poll(0.02)
+        said = [e for e in link.session.take_events() if e.kind == "second_vehicle"]
+        assert len(said) == UDPIN_MAX_PEERS  # one per address, no more than the cap
+        assert link.counters.rx_foreign - foreign_before == 3 * len(others)  # every one counted
+    finally:
+        for s in [vehicle, *others]:
+            s.close()
         link.close()
