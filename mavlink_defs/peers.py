@@ -11,7 +11,9 @@ bound. :class:`OnePeerUdp` replaces the connection's ``recv`` and ``write``:
 * once pinned, writes go to that address only, and a peer that moves to a new
   port is followed by pinning again;
 * while the pinned peer is heard, a second sender with the same ids (a second
-  vehicle on the port) can be told apart (:meth:`OnePeerUdp.from_other_peer`);
+  vehicle, or a second companion, on the port) can be told apart
+  (:meth:`OnePeerUdp.from_other_peer`, with :data:`HANDOVER_S` as the silence after
+  which the peer counts as gone);
 * before that, writes go to at most ``candidates`` of the newest senders
   (0: nothing is sent until a peer is pinned).
 
@@ -28,6 +30,10 @@ from collections import OrderedDict
 from typing import Any
 
 _log = logging.getLogger(__name__)
+
+#: Seconds of silence from the pinned peer after which a new address with the peer's ids is
+#: followed (a restarted process on a new port); before that it is a second peer, refused.
+HANDOVER_S = 1.0
 
 #: Receive errors that mean "nothing to read now" (ECONNREFUSED: an ICMP from an earlier send).
 _QUIET_ERRNOS = (errno.EAGAIN, errno.EWOULDBLOCK, errno.ECONNREFUSED)

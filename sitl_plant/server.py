@@ -55,7 +55,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from mavlink_defs import connect, load_dialect
-from mavlink_defs.peers import OnePeerUdp
+from mavlink_defs.peers import HANDOVER_S, OnePeerUdp
 from mavlink_defs.signing import REJECT_PREFIX, SigningConfig, SigningPolicy
 from sitl_plant.autopilots import AUTOPILOT_NAMES, make_autopilot
 from sitl_plant.autopilots.base import COMPANION
@@ -79,6 +79,10 @@ from sitl_plant.protocol import (
 from sitl_plant.vehicles import failsafe_setpoints
 
 _log = logging.getLogger(__name__)
+
+#: Addresses of refused second companions that are logged and said by STATUSTEXT (later ones
+#: are only counted as rejected), so many senders cannot flood the log.
+SECOND_COMPANIONS_SAID = 8
 
 
 @dataclass(frozen=True)
@@ -218,6 +222,11 @@ class Link:
     def peer(self, addr: Any) -> None:
         if self._peers is not None:
             self._peers.pin(addr)
+
+    def second_peer(self) -> bool:
+        """The datagram being parsed is from another address than the companion's, which was
+        heard within :data:`~mavlink_defs.peers.HANDOVER_S` (udpin only; else False)."""
+        return self._peers is not None and self._peers.from_other_peer(HANDOVER_S)
 
     @property
     def ready(self) -> bool:
@@ -403,6 +412,9 @@ class PlantServer:
         self._report_tokens = server_config.statustext_per_s
         self._report_time = clock()
         self._suppressed = 0
+        self._second_companions: set[Any] = (
+            set()
+        )  # addresses refused (at most SECOND_COMPANIONS_SAID)
 
     # ---- small pieces -------------------------------------------------------------
 
@@ -647,6 +659,9 @@ class PlantServer:
                     self._from_ground_station(event.msg, addr)
                     continue
                 if addr is not None and self.link.peer != addr:
+                    if self.link.second_peer():
+                        self._refuse_second_companion(addr)
+                        continue
                     _log.info("companion at %s", addr)
                     self.link.peer = addr
                 if isinstance(event, PeerMessage) and self.autopilot is not None:
@@ -668,6 +683,24 @@ class PlantServer:
                 break  # the awaited answer has arrived; later datagrams wait for the next poll
             got = self.link.recv()
         return commands
+
+    def _refuse_second_companion(self, addr: Any) -> None:
+        """A message with the companion's ids from ``addr`` while the companion's own address
+        was heard within :data:`~mavlink_defs.peers.HANDOVER_S`: a second companion on the
+        port, refused (counted as rejected; said once per address, up to
+        :data:`SECOND_COMPANIONS_SAID` addresses). After that silence the new address is
+        followed instead (a restarted companion on a new port)."""
+        self.counters.rejected += 1
+        if (
+            addr in self._second_companions
+            or len(self._second_companions) >= SECOND_COMPANIONS_SAID
+        ):
+            return
+        self._second_companions.add(addr)
+        _log.warning(
+            "second companion at %s refused: the companion at %s is active", addr, self.link.peer
+        )
+        self.report_bad_input(f"second companion at {addr[0]}:{addr[1]} refused")
 
     def _stamp_window(self) -> StampWindow:
         """The stamps a command may carry now (lockstep: the frame just published)."""

@@ -50,7 +50,7 @@ from mavlink_defs.fastdecode import FastDecoder
 from mavlink_defs.fastencode import MessageCodec, pack_v2
 from mavlink_defs.fixedframes import FixedFrames
 from mavlink_defs.frames import flip_xyz
-from mavlink_defs.peers import OnePeerUdp
+from mavlink_defs.peers import HANDOVER_S, OnePeerUdp
 from mavlink_defs.signing import SigningPolicy, is_signing_rejection
 
 _log = logging.getLogger(__name__)
@@ -61,7 +61,7 @@ UDPIN_MAX_PEERS = 8
 #: ``udpin``: while the vehicle's address was heard within this many seconds, messages with
 #: the vehicle's ids from any other address are a second vehicle's (counted as foreign);
 #: after that silence the new address is followed (a restarted autopilot's new port).
-VEHICLE_HANDOVER_S = 1.0
+VEHICLE_HANDOVER_S = HANDOVER_S
 #: The messages of a state frame, decoded by :class:`FastDecoder` on an unsigned UDP link.
 STATE_MESSAGES = ("ATTITUDE", "LOCAL_POSITION_NED", "FFB_ACTUATOR_STATE")
 #: STATUSTEXT messages kept between two control steps (more are counted as dropped).

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 
 import pytest
 
 from mavlink_defs.frames import flip_axes
+from mavlink_defs.peers import HANDOVER_S
 from sitl_plant.loopback import Frame, FrameClient
 from sitl_plant.plant import PlantConfig
 from sitl_plant.server import PlantServer, ServerConfig
@@ -233,6 +235,45 @@ def test_bad_input_over_the_wire_is_counted_and_reported() -> None:
             and server.counters.clamped == 1
         )
         assert all(map(math.isfinite, server.plant.x))
+
+
+def test_a_second_companion_is_refused_until_the_first_falls_silent() -> None:
+    """Two clients with the companion's ids on one plant port: while the first is heard, the
+    second's HEARTBEAT and commands are refused (counted as rejected, said once) and it gets no
+    frame; after more than HANDOVER_S of the first's silence the second is followed."""
+    cfg = ServerConfig(
+        connection="udpin:127.0.0.1:0", lockstep=True, statustext_per_s=100.0, resend_s=0.1
+    )
+    with plant_and_client(PlantConfig(vehicle="quadrotor"), cfg) as (server, first):
+        port = server.link.local_address()[1]
+        second = FrameClient(f"udpout:127.0.0.1:{port}")
+        try:
+            first.hello()
+            f0 = first.next_frame()
+            second.hello()
+            second.answer(f0.time_usec, [1.0] * 4)  # the awaited stamp, from the wrong address
+            first.answer(f0.time_usec, [0.0] * 4)
+            f1 = first.next_frame()
+            assert f1.time_usec == 4000
+            assert f1.actuators == pytest.approx((0.0, 0.0, 0.0, 0.0))  # the first's command
+            second.answer(f1.time_usec, [1.0] * 4)
+            first.answer(f1.time_usec, [0.0] * 4)
+            f2 = first.next_frame()
+            assert f2.time_usec == 8000 and f2.actuators == pytest.approx((0.0,) * 4)
+            assert server.counters.rejected == 3  # HEARTBEAT + two commands
+            assert second.next_frame(timeout=0.3) is None  # nothing was sent to it
+            texts = " | ".join(first.statustext)
+            assert texts.count("second companion at 127.0.0.1:") == 1, texts
+            time.sleep(HANDOVER_S + 0.2)  # the first falls silent
+            second.hello()
+            taken = second.next_frame(timeout=2.0)  # the awaited frame, re-sent to the new peer
+            assert taken is not None and taken.time_usec == 8000
+            second.answer(taken.time_usec, [0.5] * 4)
+            f3 = second.next_frame()
+            assert f3.time_usec == 12000
+            assert server.counters.rejected == 3  # the second was followed, not refused
+        finally:
+            second.close()
 
 
 def test_lockstep_resends_unanswered_frame() -> None:
