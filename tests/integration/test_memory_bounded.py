@@ -1,11 +1,13 @@
 """The companion's memory stays flat over a long lockstep flight (the summary is streamed).
 
-Flies the trainer (the cheaper plant) for 10 simulated minutes in lockstep
-against ``ffb-sitl`` and reads this process's resident memory (the companion
-runs here) at 1 minute and at the end. The bound is 5 MB of growth after the
-first minute: 9 minutes are 135 000 steps, so an in-memory record of every
-sample (about 600 bytes per step) would grow by about 77 MB, and even a leak of
-40 bytes per step fails it.
+Flies the trainer (the cheaper plant) for 10 simulated minutes in lockstep, the
+plant hosted in this process behind the in-memory MAVLink pipe (the same frames
+and commands as ``ffb-sitl`` over UDP, without two processes taking turns), and
+reads this process's resident memory (the companion and the plant run here) at
+1 minute and at the end. The bound is 5 MB of growth after the first minute:
+9 minutes are 135 000 steps, so an in-memory record of every sample (about 600
+bytes per step) would grow by about 77 MB, and even a leak of 40 bytes per step
+of either side fails it.
 """
 
 from __future__ import annotations
@@ -66,7 +68,7 @@ def test_ten_thousands_of_steps_leave_the_companion_memory_flat():
         first_state_timeout_s=60.0,  # the plant's start-up on a loaded machine
         failsafe=FailsafeConfig(state_timeout_s=2.0),
     )
-    with PlantProcess(PlantOptions(vehicle="quadrotor", lockstep=True)) as plant:
+    with PlantProcess(PlantOptions(vehicle="quadrotor", lockstep=True), in_process=True) as plant:
         res = CompanionRun(
             cfg,
             LinkConfig(connection=plant.connection),
