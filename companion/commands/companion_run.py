@@ -108,6 +108,15 @@ def add_loop_arguments(p: argparse.ArgumentParser, duration_default: float | Non
         help="the summary's model match is measured from this plant time on, s (default 2)",
     )
     p.add_argument(
+        "--loop-delay-ms",
+        type=float,
+        default=0.0,
+        metavar="MS",
+        help="ffb mode: the loop's delay (ms, measurement behind command; fractions of a step "
+        "interpolated) the feedback's nominal output is matched to, so the feedback does not "
+        "push against the delay during a transient (default 0: the designed wiring)",
+    )
+    p.add_argument(
         "--actuator-state",
         choices=("measured", "estimate"),
         default="measured",
@@ -298,6 +307,7 @@ def loop_config(args: argparse.Namespace, record: bool = False) -> LoopConfig:
         failsafe=FailsafeConfig(state_timeout_s=state_timeout_ms(args) / 1000.0),
         record=record,
         settle_s=args.model_match_after,
+        loop_delay_s=getattr(args, "loop_delay_ms", 0.0) / 1000.0,
     )
 
 

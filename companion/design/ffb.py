@@ -94,6 +94,36 @@ class FfFbController:
         d = self.design
         return series(d._W1, series(self.controller_shaped_matrices(), append(d._W2, d._W2)))
 
+    def split_physical_matrices(self) -> tuple[Matrices, Matrices]:
+        """The Ff/Fb law split at its nominal output, in physical units.
+
+        ``u = U_ff r + U_fb (y_nom - y)`` with ``y_nom`` the nominal response
+        (:meth:`nominal_response_matrices`): ``U_ff = W1 X W2`` and
+        ``U_fb = W1 K W2``. Connected so (``y_nom`` undelayed) it is the transfer
+        function of :meth:`controller_physical_matrices`, since
+        ``W1 K W2 W2^-1 Y W2 = W1 K Y W2``; with ``y_nom`` delayed it is the
+        delay-matched wiring of :class:`companion.runtime.controller.FfFbCore`.
+
+        Returns
+        -------
+        feedforward : Matrices
+            ``U_ff``: ``r`` (p, physical) -> ``u`` (m, physical).
+        feedback : Matrices
+            ``U_fb``: ``y_nom - y`` (p, physical) -> ``u`` (m, physical).
+
+        Raises
+        ------
+        ValueError
+            For the feedback-only controller (``mode="fb"``), which has no nominal output.
+        """
+        if self.mode != "ffb":
+            raise ValueError("feedback only (mode 'fb') has no nominal output to split at")
+        d, m = self.design, self.ninputs
+        X = Matrices(self._Q.A, self._Q.B, self._Q.C[:m], self._Q.D[:m])
+        feedforward = series(d._W1, series(X, d._W2))
+        feedback = series(d._W1, series(d._K, d._W2))
+        return feedforward, feedback
+
     def controller_physical(self) -> ct.StateSpace:
         """Continuous ``StateSpace``: inputs ``[r (p); y (p)]`` physical, output ``u`` (m) physical."""
         return self.controller_physical_matrices().to_statespace()

@@ -14,6 +14,24 @@ PROFILES = ("sitl", "autopilot")
 OUTPUTS = ("hil", "set_actuator_control_target", "do_set_actuator", "ardupilot_lua", "px4_zenoh")
 
 
+#: The largest loop delay the feedback's nominal output is matched to, s.
+MAX_LOOP_DELAY_S = 0.1
+
+
+def check_loop_delay(loop_delay_s: float, mode: str) -> None:
+    """ValueError unless ``loop_delay_s`` (s) is in ``[0, MAX_LOOP_DELAY_S]``, and 0 for
+    feedback only (``mode="fb"`` has no nominal output to delay)."""
+    if not (math.isfinite(loop_delay_s) and 0 <= loop_delay_s <= MAX_LOOP_DELAY_S):
+        raise ValueError(
+            f"loop delay must be in [0, {MAX_LOOP_DELAY_S * 1e3:g}] ms, got {loop_delay_s * 1e3:g} ms"
+        )
+    if loop_delay_s > 0 and mode != "ffb":
+        raise ValueError(
+            "a matched loop delay needs the Ff/Fb mode: feedback only has no nominal output "
+            "to delay (use --mode ffb, or a loop delay of 0)"
+        )
+
+
 @dataclass(frozen=True)
 class LinkConfig:
     """MAVLink link.
@@ -141,6 +159,10 @@ class LoopConfig:
         actuator_source: tri-rotor: ``measured`` (FFB_ACTUATOR_STATE when present) or
             ``estimate`` (the companion's actuator model driven by its commands).
         settle_s: plant time (s) after which the summary's model match is measured.
+        loop_delay_s: the loop delay (s, ``ffb`` mode only) the feedback's nominal output
+            is matched to: the feedback compares the measured output with the nominal
+            output of this long before (:mod:`companion.runtime.controller`); 0 (default)
+            flies the designed wiring.
     """
 
     vehicle: str = "trirotor"
@@ -157,6 +179,7 @@ class LoopConfig:
     record: bool = True
     actuator_source: str = "measured"
     settle_s: float = 2.0
+    loop_delay_s: float = 0.0
     failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
 
     def __post_init__(self) -> None:
@@ -170,6 +193,7 @@ class LoopConfig:
             self.duration_s > 0 and math.isfinite(self.duration_s)
         ):
             raise ValueError(f"duration must be positive, got {self.duration_s} s")
+        check_loop_delay(self.loop_delay_s, self.mode)
         if not 0 <= self.antiwindup_gain <= 1:
             raise ValueError(f"anti-windup gain must be in [0, 1], got {self.antiwindup_gain}")
 

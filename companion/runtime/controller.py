@@ -25,11 +25,30 @@ weights), so that ``A - L C`` is Schur stable; ``kappa`` is
 thus behaves as an observer driven by what the actuators really do, and no
 state integrates an error the actuators cannot remove; with no saturation the
 correction is zero and the designed controller runs unchanged.
+
+Delay-matched nominal output (``loop_delay_steps`` ``d`` > 0, Ff/Fb only; off by
+default). The controller's ``[r; y]`` form is the Ff/Fb split
+``u = U_ff r + U_fb (y_nom - y)`` with ``y_nom = N r`` its nominal output
+(:meth:`companion.design.ffb.FfFbController.split_physical_matrices`); its ``r``
+input carries ``U_ff + U_fb N``. Fed the measured output
+
+    y_fed[k] = y[k] + (y_nom[k] - y_nom[k - d])
+
+the same controller gives ``u = U_ff r + U_fb (y_nom[k - d] - y)``: the feedforward
+undelayed, the feedback comparing the measurement with the nominal output of ``d``
+steps before (a loop whose measurement answers the command of ``d`` steps ago shows
+no error while it follows the nominal response). Exact for the discretised models
+too (Tustin maps series and parallel connections to the same connections of the
+discretised parts). A fractional ``d`` interpolates linearly between the two stored
+nominal outputs around it (:func:`companion.runtime.controller_kernel.delay_matched_output`).
+Then the nominal model is stepped before the command (on the state-to-actuator
+path, one small update more); with ``d = 0`` nothing of this runs.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, TypeVar
@@ -38,6 +57,7 @@ import numpy as np
 
 from companion.design._matrices import Matrices
 from companion.design.discretise import DiscreteStateSpace
+from companion.runtime.config import check_loop_delay
 from companion.vehicles.design_file import SavedDesign
 from companion.vehicles.law_template import ControlLaw, StepResult
 from companion.vehicles.laws import QuadrotorLaw, TriRotorLaw, make_law
@@ -115,6 +135,9 @@ class FfFbCore:
     nominal_model: DiscreteStateSpace
     antiwindup_gain: float = 1.0
     offset: np.ndarray = field(default=None)  # type: ignore[arg-type]
+    #: The loop delay the feedback's nominal output is matched to, in loop steps (``>= 0``,
+    #: fractional allowed; 0: the designed wiring, see the module docstring).
+    loop_delay_steps: float = 0.0
 
     def __post_init__(self) -> None:
         p = self.nominal_model.noutputs
@@ -122,6 +145,14 @@ class FfFbCore:
             raise ValueError(
                 f"controller has {self.controller.ninputs} inputs, expected [r; y] = {2 * p} for {p} outputs"
             )
+        d = float(self.loop_delay_steps)
+        if not (d >= 0 and math.isfinite(d)):
+            raise ValueError(f"loop delay must be a finite number of steps >= 0, got {d}")
+        self._delay_n, self._delay_f = int(math.floor(d)), d - math.floor(d)
+        self._history = np.zeros((self._delay_n + 2, p))
+        self._step = 0
+        self._y_nom = np.zeros(p)
+        self._y_fed = np.zeros(p)
         self.L = antiwindup_gain_matrix(self.controller, self.antiwindup_gain)
         if self.offset is None:
             self.offset = np.zeros(p)
@@ -146,10 +177,19 @@ class FfFbCore:
         k.controller_output(c.C, c.D, c.x.copy(), zp, zp, zp, e, u)
         k.controller_advance(c.A, c.B, c.x.copy(), e, self._L_kernel, u, u)
         k.state_space_step(nm.A, nm.B, nm.C, nm.D, nm.x.copy(), zp, np.zeros(p))
+        if self.delayed:
+            k.delay_matched_output(
+                self._history.copy(), 0, self._delay_n, self._delay_f, zp, zp, e[:p]
+            )
 
     @property
     def p(self) -> int:
         return self.nominal_model.noutputs
+
+    @property
+    def delayed(self) -> bool:
+        """Whether the feedback's nominal output is delay-matched (``loop_delay_steps > 0``)."""
+        return self.loop_delay_steps > 0
 
     def _settle(self) -> None:
         """Advance the nominal model for the last step if its result was never read."""
@@ -163,14 +203,29 @@ class FfFbCore:
         self.controller.reset()
         self.nominal_model.reset()
         self.offset = np.array(y0, dtype=float)
+        self._history[:] = 0.0
+        self._step = 0
 
     def compute(self, r: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Controller output ``u`` for reference ``r`` and measured ``y``."""
         self._settle()
         c = self.controller
         u = np.empty(c.C.shape[0])
+        if self.delayed:
+            y = self._delay_matched(r, y)
         self._kernel.controller_output(c.C, c.D, c.x, r, y, self.offset, self._e, u)
         return u
+
+    def _delay_matched(self, r: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Step the nominal model on ``r`` now; the measured output the controller is fed."""
+        n, k = self.nominal_model, self._kernel
+        np.subtract(r, self.offset, out=self._rd)
+        k.state_space_step(n.A, n.B, n.C, n.D, n.x, self._rd, self._y_nom)
+        k.delay_matched_output(
+            self._history, self._step, self._delay_n, self._delay_f, self._y_nom, y, self._y_fed
+        )
+        self._step += 1
+        return self._y_fed
 
     def nominal(self) -> np.ndarray:
         """Advance the nominal model on this step's reference; its output (physical units).
@@ -192,7 +247,12 @@ class FfFbCore:
         output: np.ndarray,
         virtual: np.ndarray,
     ) -> StepResult:
-        """This step's :class:`StepResult`, its nominal response evaluated on first read."""
+        """This step's :class:`StepResult`, its nominal response evaluated on first read
+        (delay-matched: already evaluated in :meth:`compute`)."""
+        if self.delayed:
+            return StepResult(
+                command, normalised, saturated, output, virtual, self._y_nom + self.offset
+            )
         self._last = StepResult(command, normalised, saturated, output, virtual, self.nominal)
         return self._last
 
@@ -254,6 +314,7 @@ def build_law(
     antiwindup_gain: float = 1.0,
     actuator_source: str = "measured",
     design: SavedDesign | None = None,
+    loop_delay_s: float = 0.0,
 ) -> tuple[ControlLaw, dict]:
     """Design (``companion.design``) or load, discretise and wrap the controller for ``vehicle``.
 
@@ -261,21 +322,27 @@ def build_law(
     ``design`` the controller is synthesised now with the paper's weights of the
     vehicle's family; with a saved design (``ffb design synthesize --out``) its
     controller is used as saved, after checking it was made for this vehicle file.
+    ``loop_delay_s`` (s, ``>= 0``; Ff/Fb only) matches the feedback's nominal output to the
+    loop's delay (:class:`FfFbCore`, ``loop_delay_steps = loop_delay_s / dt``); 0 flies the
+    designed wiring.
 
     Returns ``(law, summary)`` where ``summary`` is the design summary served on
     telemetry (gammas, margin, loop rate, mode).
 
     Raises:
-        ValueError: a saved design made for another vehicle file.
+        ValueError: a saved design made for another vehicle file; a loop delay that is
+            negative, not finite, or given for feedback only (which has no nominal output).
     """
     from companion.design.discretise import discretise, discretise_controller
+
+    check_loop_delay(loop_delay_s, mode)
 
     profile = vehicle if isinstance(vehicle, VehicleProfile) else load_profile(vehicle)
     C_c, N_c, figures, source = continuous_design(profile, mode, design)
     wp = prewarp_rad_s or 0.0
     C = discretise_controller(C_c, dt, wp)
     N = discretise(N_c, dt, wp)
-    core = FfFbCore(C, N, antiwindup_gain)
+    core = FfFbCore(C, N, antiwindup_gain, loop_delay_steps=loop_delay_s / dt)
     law = make_law(profile, core, dt, actuator_source=actuator_source)
     summary = {
         "vehicle": profile.family,
@@ -288,5 +355,7 @@ def build_law(
         "controller_states": int(C.A.shape[0]),
         "antiwindup": f"back-calculation, gain {antiwindup_gain}",
     }
+    if loop_delay_s > 0:
+        summary["loop_delay_matched_s"] = loop_delay_s
     summary.update(figures)
     return law, summary

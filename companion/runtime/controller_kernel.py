@@ -4,8 +4,8 @@ The one implementation of the discrete state-space update (``y = C x + D u``,
 ``x <- A x + B u``) on the matrices and state of
 :class:`companion.design.discretise.DiscreteStateSpace`, with the deviation
 coordinates and the anti-windup correction of
-:class:`companion.runtime.controller.FfFbCore` folded in, on float64 numpy
-arrays: at the loop rate the generic numpy calls on these small matrices cost
+:class:`companion.runtime.controller.FfFbCore` folded in, and the
+delay-matched feedback input (:func:`delay_matched_output`), on float64 numpy arrays: at the loop rate the generic numpy calls on these small matrices cost
 more than their arithmetic.
 
 This module imports numba; :class:`~companion.runtime.controller.FfFbCore`
@@ -84,3 +84,24 @@ def state_space_step(A, B, C, D, x, u, y):
     _affine(A, x, B, u, xn)
     for i in range(n):
         x[i] = xn[i]
+
+
+@numba.njit(cache=True, fastmath=_REASSOCIATE)
+def delay_matched_output(history, k, n, f, y_nom, y, y_fed):
+    """The measured output the controller is fed when its nominal output is delay-matched.
+
+    ``y_fed = y + (y_nom[k] - y_nom(k - n - f))``: ``history`` (``n + 2`` rows of ``p``)
+    is a ring of the nominal outputs (deviation coordinates), row ``k % (n + 2)`` is
+    written with ``y_nom`` (step ``k``'s); the delayed output is the linear interpolation
+    ``(1 - f) y_nom[k - n] + f y_nom[k - n - 1]`` (``0 <= f < 1``; rows never written
+    are the zeros of the rest before the run). ``y_fed`` written in place.
+    """
+    m, p = history.shape
+    i = k % m
+    for j in range(p):
+        history[i, j] = y_nom[j]
+    a = (k - n + m) % m
+    b = (k - n - 1 + m) % m
+    for j in range(p):
+        delayed = (1.0 - f) * history[a, j] + f * history[b, j]
+        y_fed[j] = y[j] + (y_nom[j] - delayed)

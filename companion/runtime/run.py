@@ -69,6 +69,7 @@ class CompanionRun:
             cfg.antiwindup_gain,
             cfg.actuator_source,
             design=load_design(cfg.design_file) if cfg.design_file else None,
+            loop_delay_s=cfg.loop_delay_s,
         )
         tel = self.telemetry if self.telemetry is not None else NullTelemetry()
         tel.serve_design(self.design_summary(law_summary, law))
