@@ -8,13 +8,18 @@ that lag; both asked at 50 Hz on the ground link), the script's command age and,
 trainer, each step's overshoot of the plant's true attitude and which output sat at an end
 of its PWM range when; asserts nothing. Needs ``FFB_FIRMWARE_DIR``. Usage::
 
-    FFB_FIRMWARE_DIR=... python bench/bench_ardupilot_flight.py [--flight trainer-ffb] [--seconds 8]
-        [--param NAME=VALUE ...]
+    FFB_FIRMWARE_DIR=... [chrt -f 20] python bench/bench_ardupilot_flight.py [--flight trainer-ffb]
+        [--seconds 8] [--instance 7] [--loop-delay-ms 6] [--param NAME=VALUE ...]
 
 * ``trainer-ffb`` / ``trainer-fb``: the trainer's square waves, combined or feedback only;
 * ``helix``: the tri-rotor's helix from the ground, once ArduCopter sends LOCAL_POSITION_NED.
 
-ArduCopter 4.6.3 ``--model JSON -I 2`` (speedup 1) on ``ffb-sitl``'s JSON physics in
+``--loop-delay-ms`` is passed to the companion (Ff/Fb flights: the feedback's nominal
+output matched to the loop's delay). ``chrt -f 20`` in front runs ArduCopter, the physics
+and the companion (its children) under SCHED_FIFO priority 20.
+
+ArduCopter 4.6.3 ``--model JSON -I instance`` (default 2; serial0 / serial1 on
+127.0.0.1:14752 / 14753 + 4 (instance - 2), physics on 9002 + 10 instance; speedup 1) on ``ffb-sitl``'s JSON physics in
 this process, with ``ffb export ardupilot-lua``'s script and ``.parm``, armed by a
 ground station on serial1; the companion (``--profile autopilot --output
 ardupilot_lua``) on serial0 takes its state from ArduCopter's EKF. The ground station
@@ -26,6 +31,7 @@ it so on serial1).
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -64,8 +70,23 @@ FLIGHTS = {
 }
 
 
-def fly(flight: str, seconds: float, params: list[str]) -> None:
+def ports(instance: int) -> tuple[int, int]:
+    """The companion's (serial0) and the ground station's (serial1) UDP ports of ``instance``."""
+    return 14752 + 4 * (instance - 2), 14753 + 4 * (instance - 2)
+
+
+def fly(
+    flight: str, seconds: float, params: list[str], instance: int = 2, loop_delay_ms: float = 0.0
+) -> None:
     vehicle, options = FLIGHTS[flight]
+    if loop_delay_ms:
+        options = [*options, "--loop-delay-ms", f"{loop_delay_ms:g}"]
+    companion_port, gcs_port = ports(instance)
+    policy = "SCHED_FIFO" if os.sched_getscheduler(0) == os.SCHED_FIFO else "normal scheduler"
+    print(
+        f"flight {flight}, instance {instance}, companion options {options}, params {params}; "
+        f"{policy}; load average at the start {os.getloadavg()}"
+    )
     tmp = Path(tempfile.mkdtemp(prefix="bench_ardupilot_flight_"))
     physics = JsonPhysics(PlantConfig(vehicle=vehicle), SensorConfig(home=JSON_HOME))
     probe = TruthProbe(physics)
@@ -73,7 +94,14 @@ def fly(flight: str, seconds: float, params: list[str]) -> None:
     extra.write_text("".join(f"{p.replace('=', ' ')}\n" for p in params))
     t0 = time.monotonic()
     with json_physics_rig(
-        tmp, physics, vehicle, need_position=vehicle == "trirotor", defaults=[extra]
+        tmp,
+        physics,
+        vehicle,
+        companion_port,
+        gcs_port,
+        instance,
+        need_position=vehicle == "trirotor",
+        defaults=[extra],
     ) as gcs:
         print(f"ArduCopter armed and ready after {time.monotonic() - t0:.1f} s")
         # ArduCopter's estimate on the ground link too (serial1), against the truth below
@@ -83,8 +111,8 @@ def fly(flight: str, seconds: float, params: list[str]) -> None:
         cmd = [
             sys.executable, "-m", "companion.cli", "companion",
             "--profile", "autopilot", "--output", "ardupilot_lua", "--vehicle", vehicle,
-            "--mavlink", "udpin:127.0.0.1:14752", "--duration", f"{seconds:g}", "--no-telemetry",
-            *options,
+            "--mavlink", f"udpin:127.0.0.1:{companion_port}", "--duration", f"{seconds:g}", "--no-telemetry",
+            "--json", str(tmp / "summary.json"), *options,
         ]  # fmt: skip
         flew_from = time.monotonic()
         out, err = tmp / "companion.out", tmp / "companion.err"
@@ -98,6 +126,7 @@ def fly(flight: str, seconds: float, params: list[str]) -> None:
                 proc.wait(10)
         flew_to = time.monotonic()
         print(out.read_text())
+        print_figures(tmp / "summary.json")
         ended_wall = None
         for line in err.read_text().splitlines():
             if "WARNING" in line or "ERROR" in line:
@@ -295,6 +324,27 @@ def print_state_lag(probe: TruthProbe, gcs, t0: float, t1: float) -> None:
     )
 
 
+def print_figures(path: Path) -> None:
+    """One line of the companion's summary: overshoot (%), model match (after its settle
+    time), saturated steps, failsafe entries, deadline misses."""
+    if not path.exists():
+        print("no companion summary")
+        return
+    s = json.loads(path.read_text())
+    ch = s["channels"]
+    over = {k: v["overshoot_pct"] for k, v in ch.items() if v.get("overshoot_pct") is not None}
+    match = {k: v["model_match_max"] for k, v in ch.items()}
+    print(
+        "figures: overshoot % "
+        + ", ".join(f"{k} {v:.2f}" for k, v in over.items())
+        + "; model match "
+        + ", ".join(f"{k} {v:.4f}" for k, v in match.items() if v is not None)
+        + f"; saturated steps {s['actuators']['saturated_steps']}; failsafe "
+        f"{s['failsafe_events']}; deadline misses {s['loop']['deadline_misses']} of "
+        f"{s['loop']['steps']}; plant {s['duration_s']:.1f} s; ended {s['ended']}"
+    )
+
+
 def print_script_reports(gcs, since: float) -> None:
     """The script's per-second reports during the flight: update rate, and the age of the
     commands it wrote (ffb_lagm mean, ffb_lagx largest; ms of ArduPilot's clock)."""
@@ -321,11 +371,20 @@ def main() -> None:
     p.add_argument(
         "--param", action="append", default=[], help="NAME=VALUE, an ArduPilot parameter more"
     )
+    p.add_argument(
+        "--instance", type=int, default=2, help="ArduCopter's -I (moves its ports; default 2)"
+    )
+    p.add_argument(
+        "--loop-delay-ms",
+        type=float,
+        default=0.0,
+        help="the companion's --loop-delay-ms (Ff/Fb flights; default 0)",
+    )
     args = p.parse_args()
     if arducopter_dir() is None:
         print("set FFB_FIRMWARE_DIR to the folder holding arducopter-sitl/")
         return
-    fly(args.flight, args.seconds, args.param)
+    fly(args.flight, args.seconds, args.param, args.instance, args.loop_delay_ms)
 
 
 if __name__ == "__main__":
