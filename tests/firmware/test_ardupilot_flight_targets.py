@@ -1,17 +1,23 @@
 """Flights through the real ArduCopter 4.6.3 and the Lua route held to their targets, the
 plant as ArduCopter's JSON physics (the flights of ``bench/bench_ardupilot_flight.py``).
 
-Each flight has an ArduCopter start of its own (``--model JSON``, ``-I 2``, speedup 1, the
-exported script and ``.parm`` of its vehicle; :func:`tests.utils.arducopter.json_physics_rig`
-arms it from a ground station on serial1). The companion (``--profile autopilot --output
-ardupilot_lua``, state from ArduCopter's EKF) runs on serial0 and writes its summary
-(``--json``). ArduCopter and the physics run in lockstep: on an overloaded machine
+The trainer's flights share one ArduCopter start (``--model JSON``, ``-I 7``, speedup 1, the
+exported script and ``.parm`` of the trainer; :func:`tests.utils.arducopter.json_physics_rig`
+arms it from a ground station on serial1), flown one after the other. The companion
+(``--profile autopilot --output ardupilot_lua``, state from ArduCopter's EKF) runs on
+serial0 and writes its summary (``--json``). ArduCopter and the physics run in lockstep: on an overloaded machine
 ArduCopter's clock falls behind the wall clock and the companion's wall-time loop then sees
 a slowed vehicle; below :data:`MIN_PACE` of real time over the flight the test is skipped
 with the measured figures, never passed.
 
 * the trainer's square waves, feedback only: overshoot at least 5 % on roll and pitch
-  (the feedforward is what removes it), no failsafe.
+  (the feedforward is what removes it), no failsafe;
+* the same, Ff/Fb with the feedback's nominal output matched to the route's loop delay
+  (``--loop-delay-ms 6``): overshoot at most 2 % on roll and pitch, no failsafe.
+
+A flight that missed more than :data:`MAX_MISSED_FRACTION` of its frames (the machine
+took the companion's core) is skipped with its figures too: its figures are not a
+real-time loop's.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from __future__ import annotations
 import json
 import os
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -44,8 +51,15 @@ INSTANCE, COMPANION_PORT, GCS_PORT = 7, 14772, 14773
 #: ArduCopter's clock over real time (physics s per wall s while the companion ran) below
 #: which the machine is taken as overloaded and the flight's figures as not a real-time flight's.
 MIN_PACE = 0.5
+#: Deadline misses over loop steps above which a flight is taken as not a real-time loop's.
+MAX_MISSED_FRACTION = 0.05
 #: Feedback-only overshoot, at least, % (roll and pitch).
 FB_MIN_PCT = 5.0
+#: Ff/Fb overshoot, at most, % (roll and pitch).
+FFB_MAX_PCT = 2.0
+#: The route's loop delay the Ff/Fb trainer's nominal output is matched to, ms (measured
+#: 6-8 ms; docs/autopilot.md).
+LOOP_DELAY_MS = 6.0
 #: Plant seconds of the trainer flight (roll steps at 1 and 7 s, pitch at 1 and 5 s).
 TRAINER_S = 8.0
 
@@ -71,54 +85,90 @@ class PacedPhysics(JsonPhysics):
         return (s[-1][1] - s[0][1]) / (s[-1][0] - s[0][0])
 
 
-def fly(tmp: Path, vehicle: str, seconds: float, *options: str) -> tuple[dict[str, Any], str]:
-    """One flight: ArduCopter started and armed, the companion flown for ``seconds`` of plant
-    time with ``options``; its summary and the figures line. Skips when the pace was below
-    :data:`MIN_PACE`."""
-    physics = PacedPhysics(PlantConfig(vehicle=vehicle), SensorConfig(home=JSON_HOME))
+@pytest.fixture(scope="class")
+def trainer(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[PacedPhysics, Any]]:
+    """The trainer's ArduCopter, started and armed once for :class:`TestTrainer`'s flights
+    (stopped after them)."""
+    physics = PacedPhysics(PlantConfig(vehicle="quadrotor"), SensorConfig(home=JSON_HOME))
+    tmp = tmp_path_factory.mktemp("trainer_rig")
+    with json_physics_rig(tmp, physics, "quadrotor", COMPANION_PORT, GCS_PORT, INSTANCE) as gcs:
+        yield physics, gcs
+
+
+def fly(
+    tmp: Path,
+    physics: PacedPhysics,
+    gcs: Any,
+    vehicle: str,
+    seconds: float,
+    *options: str,
+    real_time: bool = True,
+) -> tuple[dict[str, Any], str]:
+    """One flight on an armed ArduCopter: the companion flown for ``seconds`` of plant time
+    with ``options``; its summary and the figures line. Skips when the pace was below
+    :data:`MIN_PACE` or, with ``real_time`` (a target that missed frames only make harder),
+    more than :data:`MAX_MISSED_FRACTION` of the frames were missed."""
     summary = tmp / "summary.json"
     log = tmp / "companion.out"
-    with json_physics_rig(
-        tmp,
-        physics,
-        vehicle,
-        COMPANION_PORT,
-        GCS_PORT,
-        INSTANCE,
-        need_position=vehicle == "trirotor",
-    ) as gcs:
-        proc = companion_process(
-            log, COMPANION_PORT, "--vehicle", vehicle, "--duration", f"{seconds:g}",
-            "--no-telemetry", "--json", str(summary), *options,
-        )  # fmt: skip
-        try:
-            t0 = time.monotonic()
-            gcs.pump(seconds * 4 + 60.0, lambda: proc.poll() is not None)
-            t1 = time.monotonic()
-            rc = proc.poll()
-        finally:
-            stop_companion(proc)
+    proc = companion_process(
+        log, COMPANION_PORT, "--vehicle", vehicle, "--duration", f"{seconds:g}",
+        "--no-telemetry", "--json", str(summary), *options,
+    )  # fmt: skip
+    try:
+        t0 = time.monotonic()
+        gcs.pump(seconds * 4 + 60.0, lambda: proc.poll() is not None)
+        t1 = time.monotonic()
+        rc = proc.poll()
+    finally:
+        stop_companion(proc)
     text = log.read_text()
     assert rc == 0, f"companion ended with {rc}: {text[-3000:]}"
     s = json.loads(summary.read_text())
     pace = physics.pace(t0, t1)
     load = os.getloadavg()[0]
+    missed, steps = s["loop"]["deadline_misses"], s["loop"]["steps"]
     figures = (
         f"plant {s['duration_s']:.1f} s in {t1 - t0:.1f} s wall, ArduCopter's pace {pace:.2f}x, "
         f"load {load:.1f}; failsafe {s['failsafe_events']}; saturated steps "
-        f"{s['actuators']['saturated_steps']}; deadline misses {s['loop']['deadline_misses']} of "
-        f"{s['loop']['steps']}; plant restarts {s['plant_restarts']}; ended {s['ended']}"
+        f"{s['actuators']['saturated_steps']}; deadline misses {missed} of "
+        f"{steps}; plant restarts {s['plant_restarts']}; ended {s['ended']}"
     )
     if not pace >= MIN_PACE:
         pytest.skip(f"machine overloaded, ArduCopter below {MIN_PACE}x of real time: {figures}")
+    if real_time and missed > MAX_MISSED_FRACTION * max(steps, 1):
+        pytest.skip(
+            f"machine overloaded, the companion missed {missed} of {steps} frames: {figures}"
+        )
     return s, figures
 
 
-def test_trainer_feedback_only_through_arducopter_overshoots(tmp_path: Path) -> None:
-    s, figures = fly(tmp_path, "quadrotor", TRAINER_S, "--mode", "fb")
-    over = {k: s["channels"][k]["overshoot_pct"] for k in ("roll", "pitch")}
-    print(f"\ntrainer fb through ArduCopter: overshoot roll {over['roll']:.2f} % pitch "
-          f"{over['pitch']:.2f} %; {figures}")  # fmt: skip
-    assert s["duration_s"] >= TRAINER_S - 0.1, figures
-    assert all(v is not None and v >= FB_MIN_PCT for v in over.values()), (over, figures)
-    assert s["failsafe_events"] == 0, figures
+class TestTrainer:
+    """The trainer's square waves on one ArduCopter start: feedback only, then Ff/Fb."""
+
+    def test_trainer_feedback_only_through_arducopter_overshoots(
+        self, tmp_path: Path, trainer
+    ) -> None:
+        s, figures = fly(
+            tmp_path, *trainer, "quadrotor", TRAINER_S, "--mode", "fb", real_time=False
+        )
+        over = {k: s["channels"][k]["overshoot_pct"] for k in ("roll", "pitch")}
+        print(f"\ntrainer fb through ArduCopter: overshoot roll {over['roll']:.2f} % pitch "
+              f"{over['pitch']:.2f} %; {figures}")  # fmt: skip
+        assert s["duration_s"] >= TRAINER_S - 0.1, figures
+        assert all(v is not None and v >= FB_MIN_PCT for v in over.values()), (over, figures)
+        assert s["failsafe_events"] == 0, figures
+
+    def test_trainer_ffb_delay_matched_through_arducopter_within_two_percent(
+        self, tmp_path: Path, trainer
+    ) -> None:
+        s, figures = fly(
+            tmp_path, *trainer, "quadrotor", TRAINER_S, "--mode", "ffb",
+            "--loop-delay-ms", f"{LOOP_DELAY_MS:g}",
+        )  # fmt: skip
+        over = {k: s["channels"][k]["overshoot_pct"] for k in ("roll", "pitch")}
+        print(f"\ntrainer ffb (loop delay {LOOP_DELAY_MS:g} ms) through ArduCopter: overshoot roll "
+              f"{over['roll']:.2f} % pitch {over['pitch']:.2f} %; {figures}")  # fmt: skip
+        assert s["design"]["loop_delay_matched_s"] == LOOP_DELAY_MS / 1000.0
+        assert s["duration_s"] >= TRAINER_S - 0.1, figures
+        assert all(v is not None and v <= FFB_MAX_PCT for v in over.values()), (over, figures)
+        assert s["failsafe_events"] == 0, figures
