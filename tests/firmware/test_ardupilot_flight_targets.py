@@ -127,7 +127,11 @@ def fly(
     pace = physics.pace(t0, t1)
     load = os.getloadavg()[0]
     missed, steps = s["loop"]["deadline_misses"], s["loop"]["steps"]
+    over = {
+        k: v["overshoot_pct"] for k, v in s["channels"].items() if v["overshoot_pct"] is not None
+    }
     figures = (
+        "overshoot " + ", ".join(f"{k} {v:.2f} %" for k, v in over.items()) + "; "
         f"plant {s['duration_s']:.1f} s in {t1 - t0:.1f} s wall, ArduCopter's pace {pace:.2f}x, "
         f"load {load:.1f}; failsafe {s['failsafe_events']}; saturated steps "
         f"{s['actuators']['saturated_steps']}; deadline misses {missed} of "
