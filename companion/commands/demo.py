@@ -243,6 +243,8 @@ def _single(args, cfg: LoopConfig, traj, tel: Telemetry, signing, model) -> int:
     """One run (and, with ``--plots``, the uncertainty and disturbance scenarios).
 
     ``model`` is :func:`plant_model_options`' ``(ffb-sitl options, start position)``.
+    A ``--loop-delay-ms`` applies to the Ff/Fb runs; feedback only has no nominal output
+    to delay and flies without it.
     """
     plant_extra, start = model
     label = _label(args) + ("_preview" if args.preview else "")
@@ -325,6 +327,8 @@ def _compare(args, cfg: LoopConfig, traj, tel: Telemetry, signing, model) -> int
     """Ff/Fb, feedback only (the same K) and Ff/Fb with preview on the same plant; one table.
 
     ``model`` is :func:`plant_model_options`' ``(ffb-sitl options, start position)``.
+    A ``--loop-delay-ms`` applies to the Ff/Fb runs; feedback only has no nominal output
+    to delay and flies without it.
     """
     plant_extra, start = model
     label = _label(args)
@@ -336,7 +340,7 @@ def _compare(args, cfg: LoopConfig, traj, tel: Telemetry, signing, model) -> int
     )
     runs: list[tuple[str, LoopConfig, object]] = [
         ("ffb", replace(cfg, mode="ffb"), traj),
-        ("fb", replace(cfg, mode="fb"), traj),
+        ("fb", replace(cfg, mode="fb", loop_delay_s=0.0), traj),  # no nominal output to delay
     ]
     refused: dict[str, str] = {}
     try:
