@@ -156,8 +156,7 @@ class TestTrainer:
             tmp_path, *trainer, "quadrotor", TRAINER_S, "--mode", "fb", real_time=False
         )
         over = {k: s["channels"][k]["overshoot_pct"] for k in ("roll", "pitch")}
-        print(f"\ntrainer fb through ArduCopter: overshoot roll {over['roll']:.2f} % pitch "
-              f"{over['pitch']:.2f} %; {figures}")  # fmt: skip
+        print(f"\ntrainer fb through ArduCopter: {figures}")
         assert s["duration_s"] >= TRAINER_S - 0.1, figures
         assert all(v is not None and v >= FB_MIN_PCT for v in over.values()), (over, figures)
         assert s["failsafe_events"] == 0, figures
@@ -170,8 +169,7 @@ class TestTrainer:
             "--loop-delay-ms", f"{LOOP_DELAY_MS:g}",
         )  # fmt: skip
         over = {k: s["channels"][k]["overshoot_pct"] for k in ("roll", "pitch")}
-        print(f"\ntrainer ffb (loop delay {LOOP_DELAY_MS:g} ms) through ArduCopter: overshoot roll "
-              f"{over['roll']:.2f} % pitch {over['pitch']:.2f} %; {figures}")  # fmt: skip
+        print(f"\ntrainer ffb (loop delay {LOOP_DELAY_MS:g} ms) through ArduCopter: {figures}")
         assert s["design"]["loop_delay_matched_s"] == LOOP_DELAY_MS / 1000.0
         assert s["duration_s"] >= TRAINER_S - 0.1, figures
         assert all(v is not None and v <= FFB_MAX_PCT for v in over.values()), (over, figures)
