@@ -308,17 +308,69 @@ class Px4Flight:
         self.stop()
 
 
-#: A wall-time gap between two consecutive plant steps at least this long (s) is the
-#: simulation standing still (the machine stalled the rig, so PX4, in lockstep, stopped
-#: too): most of the companion's 0.1 s state timeout, which it can then cross.
-SIM_STALL_S = 0.08
-
-
 def longest_sim_stall(truth: list[tuple[float, int, Any, Any]], t0: float, t1: float) -> float:
     """The longest wall-time gap (s) between consecutive plant steps of ``truth`` (the rig's
     per-step ``(wall time, PX4 clock, pose, setpoints)``) with both steps in ``[t0, t1]``."""
-    walls = [w for w, _us, _pose, _sp in truth if t0 <= w <= t1]
-    return max((b - a for a, b in zip(walls, walls[1:], strict=False)), default=0.0)
+    return _longest_gap(truth, t0, t1)[0]
+
+
+def _longest_gap(
+    truth: list[tuple[float, int, Any, Any]], t0: float, t1: float
+) -> tuple[float, int]:
+    """The longest gap of :func:`longest_sim_stall` and the index in ``truth`` of the step
+    that ends it (-1: no two steps in ``[t0, t1]``)."""
+    best, at = 0.0, -1
+    prev: float | None = None
+    for i, (w, _us, _pose, _sp) in enumerate(truth):
+        if not t0 <= w <= t1:
+            continue
+        if prev is not None and w - prev > best:
+            best, at = w - prev, i
+        prev = w
+    return best, at
+
+
+def stall_report(flight: Px4Flight, t0: float, t1: float) -> str:
+    """What happened in the longest gap between two plant steps within ``[t0, t1]``
+    (monotonic s): its length and wall-clock time (as in the companion's log), the CPU
+    time the rig's thread used in it (about the gap: the thread ran, e.g. a garbage
+    collection it triggered; about 0: it waited for the GIL or the scheduler), PX4's clock
+    either side (the plant's lockstep stamps), this process's garbage collections that
+    overlap it, those of 20 ms or more in the window, and the companion's failsafe lines."""
+    rig = flight.rig
+    truth, cpu = list(rig.truth), list(rig.step_cpu)
+    gap, i = _longest_gap(truth, t0, t1)
+    if i < 1:
+        return "no two plant steps in the window"
+    a, b = truth[i - 1][0], truth[i][0]
+    wall = a + time.time() - time.monotonic()
+    clock = time.strftime("%H:%M:%S", time.localtime(wall)) + f".{int(wall % 1 * 1e3):03d}"
+    pauses = rig.gc.overlapping(a, b)
+    overlap = ", ".join(
+        f"gen {g} {1e3 * (e - s):.0f} ms from {1e3 * (s - a):+.0f} ms ({n} collected)"
+        for s, e, g, n in pauses
+        if e - s >= 0.001
+    )
+    overlap += (
+        f"{'; ' if overlap else ''}{sum(e - s < 0.001 for s, e, _g, _n in pauses)} under 1 ms"
+    )
+    long = ", ".join(
+        f"gen {g} {1e3 * (e - s):.0f} ms at {s - t0:.2f} s"
+        for s, e, g, _n in rig.gc.overlapping(t0, t1)
+        if e - s >= 0.02
+    )
+    failsafe = [
+        ln.split(" WARNING ")[0] + ": " + ln.rsplit(": ", 1)[-1]
+        for ln in flight.log()[flight.mark :].splitlines()
+        if "failsafe entered" in ln or "failsafe left" in ln
+    ]
+    return (
+        f"longest gap {1e3 * gap:.0f} ms between plant steps {i - 1} and {i} (at {clock}, "
+        f"{a - t0:.2f} s into the window); the rig's thread used {1e3 * (cpu[i] - cpu[i - 1]):.0f}"
+        f" ms CPU in it; PX4 clock {truth[i - 1][1] / 1e6:.3f} -> {truth[i][1] / 1e6:.3f} s; "
+        f"garbage collections in it: {overlap}; of 20 ms or more in the window: "
+        f"{long or 'none'}; companion failsafe: {'; '.join(failsafe[:4]) or 'none'}"
+    )
 
 
 def require_flown(s: dict[str, Any], wall_s: float, min_s: float) -> None:

@@ -4,11 +4,15 @@
 in a thread on ``4560 + instance``, PX4 instance ``instance`` against it, and a pymavlink
 ground station (system 255) on PX4's offboard link (PX4 sends to ``14540 + instance``),
 with a reader thread recording what arrives and when each kind of message first came.
+From :meth:`Px4Rig.start` to :meth:`Px4Rig.stop` the process's garbage collector sees
+only the objects made since the start (``gc.freeze``), so that a full collection cannot
+stand the lockstep simulation still; :class:`GcPauses` records the collections.
 """
 
 from __future__ import annotations
 
 import collections
+import gc
 import os
 import queue
 import threading
@@ -23,6 +27,35 @@ from sitl_plant.plant import PlantConfig
 from tests.utils.px4_sih import Px4Process
 
 INSTANCE = 1
+
+
+class GcPauses:
+    """Python's garbage collections in this process while installed (``gc.callbacks``):
+    ``(start, stop)`` monotonic times (s), the generation and the objects collected, so a
+    stall of the rig's thread can be set against them."""
+
+    def __init__(self) -> None:
+        self.pauses: list[tuple[float, float, int, int]] = []
+        self._start = 0.0
+
+    def _callback(self, phase: str, info: dict[str, int]) -> None:
+        now = time.monotonic()
+        if phase == "start":
+            self._start = now
+        else:
+            self.pauses.append((self._start, now, info["generation"], info["collected"]))
+
+    def install(self) -> None:
+        if self._callback not in gc.callbacks:
+            gc.callbacks.append(self._callback)
+
+    def remove(self) -> None:
+        if self._callback in gc.callbacks:
+            gc.callbacks.remove(self._callback)
+
+    def overlapping(self, t0: float, t1: float) -> list[tuple[float, float, int, int]]:
+        """The collections that overlap ``[t0, t1]``."""
+        return [p for p in self.pauses if p[1] >= t0 and p[0] <= t1]
 
 
 class Px4Rig:
@@ -45,6 +78,9 @@ class Px4Rig:
         self.instance = instance
         self.px4_system = instance + 1
         self.truth: list[tuple[float, int, tuple[float, ...], tuple[float, ...]]] = []
+        #: per plant step: the CPU time (s) the rig's thread had used by then
+        self.step_cpu: list[float] = []
+        self.gc = GcPauses()
         self.server = Px4SimulatorServer(
             plant,
             Px4SimulatorConfig(port=4560 + instance, sessions=sessions, speed=speed),
@@ -75,6 +111,7 @@ class Px4Rig:
         y = plant.spec.outputs(plant.x)
         pose_ned = (y[6], -y[7], -y[8], y[0], -y[1], -y[2])
         self.truth.append((time.monotonic(), t_us, pose_ned, tuple(setpoints)))
+        self.step_cpu.append(time.thread_time())
 
     def latest_truth(self) -> tuple[float, ...]:
         """The plant's latest pose, NED: x, y, z (m), roll, pitch, yaw (rad)."""
@@ -143,7 +180,26 @@ class Px4Rig:
                 return bool(hb.base_mode & 128)
         return None
 
+    @staticmethod
+    def _freeze_collector() -> None:
+        """Collect once, then move every object of this process out of the collector's
+        reach (``gc.freeze``) until :meth:`stop`.
+
+        The plant steps in a thread of this process, and PX4's clock is the plant's: a
+        full (generation 2) collection stops every thread, so the whole lockstep simulation
+        stands still for as long as it traverses the process's objects (measured: 130-500
+        ms wall in this test process, about 0.5 us CPU per object, more on a loaded
+        machine; a test worker that ran many tests holds more), longer than the
+        companion's 100 ms state timeout. After the freeze a collection sees only what was
+        made since: the plant's steps and the messages received. The one collection here
+        runs before PX4 starts, so it stalls nothing.
+        """
+        gc.collect()
+        gc.freeze()
+
     def start(self) -> Px4Rig:
+        self.gc.install()
+        self._freeze_collector()
         self.thread.start()
         self.reader.start()
         self.px4.start()
@@ -156,3 +212,5 @@ class Px4Rig:
         self._closing.set()
         self.reader.join(5)
         self.gcs.close()
+        self.gc.remove()
+        gc.unfreeze()  # the frozen objects back to the oldest generation: collectable again

@@ -35,7 +35,13 @@ import signal
 import time
 
 import pytest
-from px4_flight import QUIET_LOAD, SIM_STALL_S, Px4Flight, longest_sim_stall, require_flown
+from px4_flight import (
+    QUIET_LOAD,
+    Px4Flight,
+    longest_sim_stall,
+    require_flown,
+    stall_report,
+)
 from px4_zenoh_helpers import PX4_MAIN_OFFBOARD
 
 from companion.runtime.px4_zenoh_session import NAV_STATE_OFFBOARD, nav_state_name
@@ -51,13 +57,17 @@ HELIX_S = 10.0
 AIRBORNE_M = 0.3
 #: The least plant time a flight must have flown to count (2 s start-up + 4 s matched).
 MIN_FLOWN_S = 6.0
+#: PX4 instance of the module (2; ``FFB_PX4_FLIGHT_INSTANCE`` moves a run beside a suite's
+#: PX4s) and the test's Zenoh router port, which moves with it.
+FLIGHT_INSTANCE = int(os.environ.get("FFB_PX4_FLIGHT_INSTANCE", "2"))
+ZENOH_PORT = 17460 + FLIGHT_INSTANCE
 
 
 @pytest.fixture(scope="module")
 def flight():
     """PX4 + plant, the router served by the test (the companions connect to it: a killed
     companion does not take PX4's router away; see the SIGKILL test)."""
-    with Px4Flight("trirotor") as f:
+    with Px4Flight("trirotor", instance=FLIGHT_INSTANCE, zenoh_port=ZENOH_PORT) as f:
         f.serve_router()
         yield f
 
@@ -87,19 +97,18 @@ def test_helix_through_px4_matches_the_model(flight: Px4Flight) -> None:
         f"{s['loop']['steps']}; top {z_top:.2f} m; ended {s['ended']} ({s.get('reason')}); "
         f"load {os.getloadavg()[0]:.1f}; longest simulation stall {stall * 1e3:.0f} ms"
     )
+    report = stall_report(flight, t_off, t_end)
+    print(report)
     assert rc == 0, flight.log()[-3000:]
     require_flown(s, t_end - t_off, MIN_FLOWN_S)
     assert all(v is not None and v <= 0.05 for v in match.values()), match
     assert s["actuators"]["saturated_steps"] == 0
-    if s["failsafe_events"] and (os.getloadavg()[0] > QUIET_LOAD or stall >= SIM_STALL_S):
-        # PX4's lockstep clock stops with the simulation, so its states stop too; the
-        # companion's 100 ms state timeout then counts a stall of the whole rig (its
-        # processes: the plant, PX4, the companion as PX4's Zenoh router), not the route
+    if s["failsafe_events"] and os.getloadavg()[0] > QUIET_LOAD:
         pytest.skip(
-            f"{s['failsafe_events']} failsafe entries while the lockstep simulation stood "
-            f"still {stall * 1e3:.0f} ms between two plant steps (load {os.getloadavg()[0]:.1f})"
+            f"{s['failsafe_events']} failsafe entries on a machine too loaded for a real-time "
+            f"flight (load {os.getloadavg()[0]:.1f}): {report}"
         )
-    assert s["failsafe_events"] == 0, f"longest simulation stall {stall * 1e3:.0f} ms"
+    assert s["failsafe_events"] == 0, report
     assert left == [], f"PX4 left OFFBOARD during the flight: {left[:3]}"
     assert z_top > 0.9, f"the vehicle climbed only to {z_top:.2f} m"
 
