@@ -45,6 +45,11 @@ from vehicle_defs import bundled
 #: load 22 on 2 cores) and PX4's lockstep ran at 0.2-0.4 of real time.
 QUIET_LOAD = 3.0 * (os.cpu_count() or 2)
 
+#: The flights' PX4 instance: 2, or ``FFB_PX4_INSTANCE`` (a run beside a suite's PX4s).
+FLIGHT_INSTANCE = int(os.environ.get("FFB_PX4_INSTANCE", "2"))
+#: The flights' Zenoh router port is this plus the instance (17462 for instance 2).
+ZENOH_PORT_BASE = 17460
+
 #: MAV_CMD ids the ground station uses.
 CMD_ARM, CMD_DO_SET_MODE = 400, 176
 #: DO_SET_MODE params of PX4's Hold: custom mode, AUTO, LOITER.
@@ -102,13 +107,19 @@ class Px4Flight:
         family: ``trirotor`` or ``quadrotor`` (the bundled vehicle file, its PX4 airframe).
         instance: PX4 instance (simulator port ``4560 + instance``, ground station
             ``14540 + instance``).
-        zenoh_port: the port of the companion's router (PX4's bridge connects there).
+        zenoh_port: the port of the companion's router (PX4's bridge connects there);
+            default :data:`ZENOH_PORT_BASE` + ``instance``.
         speed: the plant's pace (plant s per wall s; 1 = real time).
     """
 
     def __init__(
-        self, family: str, instance: int = 2, zenoh_port: int = 17462, speed: float = 1.0
+        self,
+        family: str,
+        instance: int = FLIGHT_INSTANCE,
+        zenoh_port: int | None = None,
+        speed: float = 1.0,
     ) -> None:
+        zenoh_port = ZENOH_PORT_BASE + instance if zenoh_port is None else zenoh_port
         self.family = family
         self.endpoint = f"tcp/127.0.0.1:{zenoh_port}"
         self.zenoh_port = zenoh_port

@@ -26,7 +26,8 @@ from sitl_plant.backends.px4_simulator import Px4SimulatorConfig, Px4SimulatorSe
 from sitl_plant.plant import PlantConfig
 from tests.utils.px4_sih import Px4Process
 
-INSTANCE = 1
+#: The rigs' PX4 instance: 1, or ``FFB_PX4_INSTANCE`` (a run beside a suite's PX4s).
+INSTANCE = int(os.environ.get("FFB_PX4_INSTANCE", "1"))
 
 
 class GcPauses:

@@ -57,17 +57,13 @@ HELIX_S = 10.0
 AIRBORNE_M = 0.3
 #: The least plant time a flight must have flown to count (2 s start-up + 4 s matched).
 MIN_FLOWN_S = 6.0
-#: PX4 instance of the module (2; ``FFB_PX4_FLIGHT_INSTANCE`` moves a run beside a suite's
-#: PX4s) and the test's Zenoh router port, which moves with it.
-FLIGHT_INSTANCE = int(os.environ.get("FFB_PX4_FLIGHT_INSTANCE", "2"))
-ZENOH_PORT = 17460 + FLIGHT_INSTANCE
 
 
 @pytest.fixture(scope="module")
 def flight():
     """PX4 + plant, the router served by the test (the companions connect to it: a killed
     companion does not take PX4's router away; see the SIGKILL test)."""
-    with Px4Flight("trirotor", instance=FLIGHT_INSTANCE, zenoh_port=ZENOH_PORT) as f:
+    with Px4Flight("trirotor") as f:
         f.serve_router()
         yield f
 
