@@ -188,9 +188,9 @@ class Px4Rig:
 
         The plant steps in a thread of this process, and PX4's clock is the plant's: a
         full (generation 2) collection stops every thread, so the whole lockstep simulation
-        stands still for as long as it traverses the process's objects (measured: 130-500
-        ms wall in this test process, about 0.5 us CPU per object, more on a loaded
-        machine; a test worker that ran many tests holds more), longer than the
+        stands still for as long as it traverses the process's objects (measured in the
+        helix test's process, about 220 000 objects: 90-125 ms of CPU, 100-520 ms wall
+        at load 2-7; a test worker that ran many tests may hold more), longer than the
         companion's 100 ms state timeout. After the freeze a collection sees only what was
         made since: the plant's steps and the messages received. The one collection here
         runs before PX4 starts, so it stalls nothing.
