@@ -155,6 +155,8 @@ class Loop:
     design's and the set-up's objects never need scanning again: shorter
     collector pauses in the loop); build it before the link sends its first
     HEARTBEAT, so that no collection pause falls after the plant heard us.
+    :meth:`run` unfreezes it at its end, so a process that flies run after run
+    (a campaign worker) can still collect what each run leaves behind.
     """
 
     def __init__(
@@ -691,6 +693,13 @@ class Loop:
             RouteRefused: the identified firmware ignores the output route (nothing sent).
             Exception: whatever failed inside the run (``ended`` is ``error``).
         """
+        try:
+            return self._run()
+        finally:
+            gc.unfreeze()  # the objects frozen at construction can be collected again
+
+    def _run(self) -> RunResult:
+        """:meth:`run`, with the collector still frozen."""
         failure: BaseException | None = None
         try:
             ended, reason = self._fly()

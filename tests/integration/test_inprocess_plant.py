@@ -158,3 +158,28 @@ def _without_seq(datagram: bytes) -> bytes:
         out[i + 4] = out[end - 2] = out[end - 1] = 0
         i = end
     return bytes(out)
+
+
+def test_runs_one_after_another_leave_no_objects_behind() -> None:
+    """A campaign worker flies run after run in one process: each run's loop freezes the
+    collector at its start and unfreezes it at its end, so nothing a run leaves behind is
+    kept frozen (uncollectable) for the rest of the process (before: about 23 objects a run)."""
+    import gc
+
+    def objects_after_a_run(seed: int) -> int:
+        cfg = LoopConfig(
+            vehicle="quadrotor",
+            duration_s=0.5,
+            lockstep=True,
+            record=False,
+            failsafe=FailsafeConfig(state_timeout_s=5.0),
+        )
+        run_scenario(
+            cfg, uncertainty="none", disturbance="none", seed=seed, label="again", in_process=True
+        )
+        assert gc.get_freeze_count() == 0, "the run left the collector frozen"
+        gc.collect()
+        return len(gc.get_objects())
+
+    counts = [objects_after_a_run(seed) for seed in range(10)]
+    assert counts[-1] - counts[2] < 50, counts
