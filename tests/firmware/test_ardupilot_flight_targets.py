@@ -5,9 +5,20 @@ The trainer's flights share one ArduCopter start (``--model JSON``, ``-I 7``, sp
 exported script and ``.parm`` of the trainer; :func:`tests.utils.arducopter.json_physics_rig`
 arms it from a ground station on serial1), flown one after the other. The companion
 (``--profile autopilot --output ardupilot_lua``, state from ArduCopter's EKF) runs on
-serial0 and writes its summary (``--json``). ArduCopter and the physics run in lockstep: on an overloaded machine
-ArduCopter's clock falls behind the wall clock and the companion's wall-time loop then sees
-a slowed vehicle; below :data:`MIN_PACE` of real time over the flight the test is skipped
+serial0 and writes its summary (``--json``). The flights start right after arming, before
+the EKF uses GPS (40.9 s of ArduCopter's clock after boot on every start, the clock being
+the lockstep physics'), so that switch falls inside the second flight; waiting for it
+(``need_position``, 17 s more) was tried and the Ff/Fb flight still went past 2 % in two
+of four runs (3.34 % pitch; 5.83 / 6.57 %), so the switch is not what sets those figures.
+Without it the Ff/Fb flight went past 2 % in 4 of 17 runs (worst channel 2.14-20.74 %;
+one more skipped), at loads 1.5-5.1 with 3-54 missed frames and pace 1.00x; in the eight
+runs that timed it, the longest gap between ArduCopter's frames was 8.6-16.3 ms and no
+full garbage collection ran in this process during a flight. Neither a set-up nor a load
+cause is shown: the cause is not yet found.
+
+ArduCopter and the physics run in lockstep: on an overloaded machine ArduCopter's clock
+falls behind the wall clock and the companion's wall-time loop then sees a slowed
+vehicle; below :data:`MIN_PACE` of real time over the flight the test is skipped
 with the measured figures, never passed.
 
 * the trainer's square waves, feedback only: overshoot at least 5 % on roll and pitch
@@ -62,16 +73,28 @@ FFB_MAX_PCT = 2.0
 LOOP_DELAY_MS = 6.0
 #: Plant seconds of the trainer flight (roll steps at 1 and 7 s, pitch at 1 and 5 s).
 TRAINER_S = 8.0
+#: Wall time between two of ArduCopter's physics frames above which the gap is kept, s
+#: (lockstep: ArduCopter's clock stands still in it; at speedup 1 it paces itself in bursts,
+#: measured 1000-1400 gaps over 5 ms in an 8 s flight, the longest 9-16 ms).
+STALL_NOTE_S = 0.005
 
 
 class PacedPhysics(JsonPhysics):
-    """The JSON physics, keeping (monotonic wall time s, physics time s) every 12th step."""
+    """The JSON physics, keeping (monotonic wall time s, physics time s) every 12th step,
+    and every gap between two steps longer than :data:`STALL_NOTE_S` as (monotonic s
+    before, monotonic s after, physics time s)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
         self.clock: list[tuple[float, float]] = []
+        self.stalls: list[tuple[float, float, float]] = []
+        self._last_wall: float | None = None
 
     def handle(self, data: bytes) -> bytes | None:
+        now = time.monotonic()
+        if self._last_wall is not None and now - self._last_wall > STALL_NOTE_S:
+            self.stalls.append((self._last_wall, now, self.time_s))
+        self._last_wall = now
         reply = super().handle(data)
         if self.counters.steps % 12 == 0:
             self.clock.append((time.monotonic(), self.time_s))
@@ -83,6 +106,10 @@ class PacedPhysics(JsonPhysics):
         if len(s) < 2 or s[-1][0] <= s[0][0]:
             return float("nan")
         return (s[-1][1] - s[0][1]) / (s[-1][0] - s[0][0])
+
+    def stalls_between(self, t0: float, t1: float) -> list[float]:
+        """The kept gaps (s) that overlap monotonic times ``t0`` to ``t1``."""
+        return [b - a for a, b, _ in self.stalls if t0 <= b and a <= t1]
 
 
 @pytest.fixture(scope="class")
@@ -130,12 +157,15 @@ def fly(
     over = {
         k: v["overshoot_pct"] for k, v in s["channels"].items() if v["overshoot_pct"] is not None
     }
+    stalls = physics.stalls_between(t0, t1)
     figures = (
         "overshoot " + ", ".join(f"{k} {v:.2f} %" for k, v in over.items()) + "; "
         f"plant {s['duration_s']:.1f} s in {t1 - t0:.1f} s wall, ArduCopter's pace {pace:.2f}x, "
         f"load {load:.1f}; failsafe {s['failsafe_events']}; saturated steps "
         f"{s['actuators']['saturated_steps']}; deadline misses {missed} of "
-        f"{steps}; plant restarts {s['plant_restarts']}; ended {s['ended']}"
+        f"{steps}; plant restarts {s['plant_restarts']}; ended {s['ended']}; ArduCopter's "
+        f"frames more than {STALL_NOTE_S * 1e3:g} ms apart {len(stalls)} times, longest "
+        f"{max(stalls, default=0.0) * 1e3:.1f} ms"
     )
     if not pace >= MIN_PACE:
         pytest.skip(f"machine overloaded, ArduCopter below {MIN_PACE}x of real time: {figures}")
@@ -150,10 +180,11 @@ class TestTrainer:
     """The trainer's square waves on one ArduCopter start: feedback only, then Ff/Fb."""
 
     def test_trainer_feedback_only_through_arducopter_overshoots(
-        self, tmp_path: Path, trainer
+        self, tmp_path: Path, trainer: tuple[PacedPhysics, Any]
     ) -> None:
+        physics, gcs = trainer
         s, figures = fly(
-            tmp_path, *trainer, "quadrotor", TRAINER_S, "--mode", "fb", real_time=False
+            tmp_path, physics, gcs, "quadrotor", TRAINER_S, "--mode", "fb", real_time=False
         )
         over = {k: s["channels"][k]["overshoot_pct"] for k in ("roll", "pitch")}
         print(f"\ntrainer fb through ArduCopter: {figures}")
@@ -162,10 +193,11 @@ class TestTrainer:
         assert s["failsafe_events"] == 0, figures
 
     def test_trainer_ffb_delay_matched_through_arducopter_within_two_percent(
-        self, tmp_path: Path, trainer
+        self, tmp_path: Path, trainer: tuple[PacedPhysics, Any]
     ) -> None:
+        physics, gcs = trainer
         s, figures = fly(
-            tmp_path, *trainer, "quadrotor", TRAINER_S, "--mode", "ffb",
+            tmp_path, physics, gcs, "quadrotor", TRAINER_S, "--mode", "ffb",
             "--loop-delay-ms", f"{LOOP_DELAY_MS:g}",
         )  # fmt: skip
         over = {k: s["channels"][k]["overshoot_pct"] for k in ("roll", "pitch")}
