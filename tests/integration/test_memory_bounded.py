@@ -1,11 +1,12 @@
 """The companion's memory stays flat over a long lockstep flight (the summary is streamed).
 
-Flies the trainer (the cheaper plant) for 10 simulated minutes in lockstep
+Flies the trainer (the cheaper plant) for 4 simulated minutes in lockstep
 against ``ffb-sitl`` and reads this process's resident memory (the companion
-runs here) at 1 minute and at the end. The bound is 5 MB of growth after the
-first minute: 9 minutes are 135 000 steps, so an in-memory record of every
-sample (about 600 bytes per step) would grow by about 77 MB, and even a leak of
-40 bytes per step fails it.
+runs here) at 1 minute and at the end. The bound is 1.5 MB of growth after the
+first minute: 3 minutes are 45 000 steps, so an in-memory record of every
+sample (about 600 bytes per step) would grow by about 26 MB, and even a leak of
+35 bytes per step fails it (over 10 minutes with a 5 MB bound, 39 bytes per step
+did). Measured over 9 minutes after the first: 0.11 MB.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from companion.trajectories import make_trajectory
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 
-FLIGHT_S = 600.0
+FLIGHT_S = 240.0
 BASELINE_S = 60.0
 
 
@@ -79,6 +80,6 @@ def test_ten_thousands_of_steps_leave_the_companion_memory_flat():
     print(
         f"companion RSS growth from {BASELINE_S:.0f} s to {FLIGHT_S:.0f} s: {growth / 2**20:.2f} MB"
     )
-    assert growth < 5 * 2**20, (
+    assert growth < 1.5 * 2**20, (
         f"companion RSS grew by {growth / 2**20:.1f} MB after the first minute"
     )
