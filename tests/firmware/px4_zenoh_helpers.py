@@ -44,7 +44,9 @@ def sub_mode(custom_mode: int) -> int:
 
 
 class GroundStation:
-    """A ground station on PX4's 14550 link; see the module docstring."""
+    """A ground station on PX4's 14550 link; see the module docstring. It keeps only what
+    system 1 (PX4 instance 0) sends: PX4 sends that link to 14550 from every instance, so
+    another PX4 on the machine reaches the same port."""
 
     def __init__(self, address: str = "udpin:127.0.0.1:14550") -> None:
         self.conn = mavutil.mavlink_connection(address, source_system=255, source_component=190)
@@ -73,10 +75,12 @@ class GroundStation:
                 continue
             if m is None:
                 continue
+            if m.get_srcSystem() != 1:  # every PX4 instance sends its ground link to 14550
+                continue
             t = time.monotonic()
             kind = m.get_type()
             with self.lock:
-                if kind == "HEARTBEAT" and m.get_srcSystem() == 1 and m.get_srcComponent() == 1:
+                if kind == "HEARTBEAT" and m.get_srcComponent() == 1:
                     self.heartbeats.append((t, int(m.base_mode), int(m.custom_mode)))
                 elif kind == "SERVO_OUTPUT_RAW":
                     self.servo.append((t, [getattr(m, f"servo{i}_raw") for i in range(1, 9)]))
