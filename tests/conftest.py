@@ -22,10 +22,8 @@ _INTEGRATION = Path(__file__).parent / "integration"
 #: Tests against the real PX4 and ArduCopter SITL builds (``tests/utils/firmware.py``).
 _FIRMWARE = Path(__file__).parent / "firmware"
 #: Integration tests whose assertions depend on wall-clock timing (real-time loops,
-#: deadlines, timeouts, retries, paced publishers). The suite runs on two pytest-xdist
-#: workers (``-n 2 --dist loadgroup`` in pyproject.toml): these run one after another
-#: in one group, the lockstep closed loops (CPU-bound, timing-free) in the other, so
-#: two timing-sensitive tests never share the machine; unit tests fill in beside them.
+#: deadlines, timeouts, retries, paced publishers): one group, one after another, so two
+#: of them never share the machine.
 _WALL_CLOCK_FILES = frozenset(
     {
         "test_autopilot_closed_loop.py",
@@ -41,27 +39,100 @@ _WALL_CLOCK_FILES = frozenset(
         "test_tlog_replay.py",
     }
 )
+#: On three or more workers: the real-time groups, in the order the workers take them.
+LONG_GROUPS = ("firmware-px4", "firmware-ardupilot", "wall-clock")
+#: The PX4 modules that run first in their group, beside the other real-time groups only
+#: (their Zenoh bridge tests miss samples when CPU-bound tests share the two cores).
+_PX4_FIRST_FILES = (
+    "test_px4_zenoh_route.py",
+    "test_px4_zenoh_security.py",
+    "test_px4_zenoh_check.py",
+)
+#: The lockstep integration modules that take longest (about 10-55 s each), handed out
+#: first among those that fill in once a real-time group is done, so that none of them
+#: starts last and holds one worker while the others idle.
+_LONG_LOCKSTEP_FILES = (
+    "test_memory_bounded.py",
+    "test_campaign.py",
+    "test_summary_on_every_stop.py",
+    "test_closed_loop_trainer.py",
+    "test_mavsdk_ground_station.py",
+    "test_preview_tracking.py",
+    "test_plant_launcher.py",
+    "test_lockstep_failsafe_clock.py",
+    "test_closed_loop_trirotor.py",
+)
+
+
+def _workers() -> int:
+    """The number of pytest-xdist workers of this run (1 without xdist or with ``-n 0``)."""
+    return int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+
+
+def xdist_group_of(path: Path, workers: int = 2) -> str | None:
+    """The pytest-xdist group of the tests in ``path`` (None: none, any worker).
+
+    On two workers (the default, ``-n 2`` in pyproject.toml):
+
+    * ``firmware``: the real PX4 and ArduCopter tests, one after another (fixed ports,
+      real time).
+    * ``wall-clock``: the integration modules of ``_WALL_CLOCK_FILES``.
+    * ``lockstep``: every other integration module (lockstep closed loops: CPU-bound, no
+      wall-clock bound). The unit tests fill in beside the groups.
+
+    On three or more (``-n 3``: shorter, but more real-time tests at once; see
+    docs/testing.md):
+
+    * ``firmware-px4`` / ``firmware-ardupilot``: each stack one test after another, the two
+      beside each other (they share no port: PX4 instances 0-2 on 14540-14542, 14550,
+      18570-18572, 4560-4562, its Zenoh routers on 17447-17462; ArduCopter instances 1-3
+      and 7 on 14651, 14752-14773, 9012-9072).
+    * ``wall-clock`` as above.
+    * ``lockstep:<module>``: each other integration module a group of its own (its module
+      fixtures set up once); these and the unit tests fill in on any free worker.
+    """
+    if _FIRMWARE in path.parents:
+        if workers < 3:
+            return "firmware"
+        return "firmware-ardupilot" if path.name.startswith("test_ardupilot") else "firmware-px4"
+    if _INTEGRATION in path.parents:
+        if path.name in _WALL_CLOCK_FILES:
+            return "wall-clock"
+        return "lockstep" if workers < 3 else f"lockstep:{path.stem}"
+    return None
+
+
+def _schedule_rank(path: Path) -> tuple[int, int, int]:
+    """Where a test comes in the collection, and so in pytest-xdist's queue: the real-time
+    groups first (the Zenoh PX4 modules first in theirs), then the long lockstep modules,
+    then everything else in its collected order."""
+    group = xdist_group_of(path, workers=3)
+    if group in LONG_GROUPS:
+        first = _PX4_FIRST_FILES.index(path.name) if path.name in _PX4_FIRST_FILES else 99
+        return (0, LONG_GROUPS.index(group), first)
+    if path.name in _LONG_LOCKSTEP_FILES and _INTEGRATION in path.parents:
+        return (1, _LONG_LOCKSTEP_FILES.index(path.name), 0)
+    return (2, 0, 0)
 
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Everything under tests/integration (processes, sockets, real time) is ``slow``,
-    in one of two pytest-xdist groups (see ``_WALL_CLOCK_FILES``); everything under
-    tests/firmware (real autopilot SITL) is ``slow`` and in a third group of its own,
-    one firmware test after another (fixed ports, real time), beside the other groups.
+    """Everything under tests/integration (processes, sockets, real time) and tests/firmware
+    (real autopilot SITL) is ``slow`` and in a pytest-xdist group (:func:`xdist_group_of`,
+    ``--dist loadgroup`` in pyproject.toml); on three or more workers the items are
+    ordered by :func:`_schedule_rank` (a stable sort: a module's tests stay together).
 
     Elsewhere a test longer than about 2 s carries ``@pytest.mark.slow`` itself, so
     ``pytest -m "not slow"`` is the quick run.
     """
+    workers = _workers()
     for item in items:
-        if _FIRMWARE in item.path.parents:
-            # Real autopilot SITL processes: real time, fixed ports, one after another.
+        group = xdist_group_of(item.path, workers)
+        if group is not None:
             item.add_marker(pytest.mark.slow)
-            item.add_marker(pytest.mark.xdist_group("firmware"))
-        elif _INTEGRATION in item.path.parents:
-            item.add_marker(pytest.mark.slow)
-            group = "wall-clock" if item.path.name in _WALL_CLOCK_FILES else "lockstep"
             item.add_marker(pytest.mark.xdist_group(group))
+    if workers >= 3:
+        items.sort(key=lambda item: _schedule_rank(item.path))
 
 
 def pytest_sessionstart(session: pytest.Session) -> None:
