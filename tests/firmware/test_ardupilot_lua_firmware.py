@@ -178,9 +178,6 @@ def test_disarmed_the_companion_s_commands_are_not_applied(vehicle):
 
 def test_armed_as_a_ground_station_arms(vehicle):
     deadline = time.monotonic() + 60.0
-    # the wait for the pre-arm checks (about 20 s of ArduCopter's clock after boot) run
-    # through faster; back at speedup 1 before the arming
-    vehicle.gcs.fast_forward_to_prearm(60.0)
     result = None
     while time.monotonic() < deadline:
         result = vehicle.gcs.arm(True)

@@ -237,63 +237,8 @@ class GroundLink:
             int(m.result) for _, m in self.seen["COMMAND_ACK"][before:] if m.command == command
         )
 
-    def param_set(self, name: str, value: float, seconds: float = 3.0) -> bool:
-        """PARAM_SET ``name`` (a float parameter); whether ArduPilot's PARAM_VALUE echo
-        carried ``value``."""
-        before = len(self.seen.get("PARAM_VALUE", []))
-        self.conn.mav.param_set_send(
-            self.target_system,
-            self.target_component,
-            name.encode(),
-            value,
-            M.MAV_PARAM_TYPE_REAL32,
-        )
-
-        def echoed() -> bool:
-            return any(
-                m.param_id == name and m.param_value == value
-                for _, m in self.seen.get("PARAM_VALUE", [])[before:]
-            )
-
-        return self.pump(seconds, echoed)
-
-    def prearm_passed(self) -> bool:
-        """The newest SYS_STATUS says the pre-arm checks pass (MAV_SYS_STATUS_PREARM_CHECK
-        healthy; ArduCopter sends SYS_STATUS once it is asked for)."""
-        status = self.seen.get("SYS_STATUS")
-        bit = M.MAV_SYS_STATUS_PREARM_CHECK
-        return bool(status) and bool(status[-1][1].onboard_control_sensors_health & bit)
-
     def set_interval(self, msg_id: int, rate_hz: float) -> int | None:
         return self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / rate_hz)
-
-    def fast_forward_to_prearm(
-        self, seconds: float, until: Callable[[], bool] | None = None
-    ) -> bool:
-        """Run ArduCopter at SIM_SPEEDUP :data:`BOOT_SPEEDUP` until its pre-arm checks pass
-        (and ``until()`` holds), at most ``seconds``; then SIM_SPEEDUP 1 again, checked on its
-        clock (SYSTEM_TIME) to run at most 1.5 times real time (RuntimeError otherwise), and
-        the two streams this asked for (SYS_STATUS, SYSTEM_TIME) off again. Whether the
-        checks passed. Lockstep or its own physics: the same boot, only sooner."""
-        streams = (M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_SYSTEM_TIME)
-        for msg_id in streams:
-            self.set_interval(msg_id, 10.0)
-        if not self.param_set("SIM_SPEEDUP", BOOT_SPEEDUP):
-            raise RuntimeError(f"ArduCopter did not take SIM_SPEEDUP {BOOT_SPEEDUP:g}")
-        passed = self.pump(seconds, lambda: self.prearm_passed() and (until is None or until()))
-        if not self.param_set("SIM_SPEEDUP", 1.0):
-            raise RuntimeError("ArduCopter did not take SIM_SPEEDUP 1")
-        since = time.monotonic()
-        self.pump(1.2)
-        times = [(t, m.time_boot_ms) for t, m in self.seen.get("SYSTEM_TIME", []) if t >= since]
-        for msg_id in streams:
-            self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, -1)
-        if len(times) < 2:
-            raise RuntimeError("no SYSTEM_TIME from ArduCopter after SIM_SPEEDUP 1")
-        pace = 1e-3 * (times[-1][1] - times[0][1]) / (times[-1][0] - times[0][0])
-        if pace > 1.5:  # at speedup 1 at most real time (less on a loaded machine)
-            raise RuntimeError(f"ArduCopter at {pace:.2f}x real time after SIM_SPEEDUP 1")
-        return passed
 
     def arm(self, arm: bool = True, force: bool = False) -> int | None:
         return self.command(
@@ -331,13 +276,6 @@ class GroundLink:
 
 #: Wall seconds a rig waits from ArduCopter's start for it to arm.
 ARM_WAIT_S = 150.0
-#: ArduCopter's SIM_SPEEDUP in a rig from its script's start until its pre-arm checks pass
-#: (and, when the rig needs it, its EKF gives a position): that wait is about 20 s of
-#: ArduCopter's clock, which it runs through as fast as the physics answers up to this many
-#: times real time (in lockstep, so it is the same boot); then SIM_SPEEDUP 1, before the
-#: arming, for everything a test does. Until the script has said it runs the speedup is 1:
-#: ArduCopter sends no STATUSTEXT before it has heard the ground station.
-BOOT_SPEEDUP = 8.0
 
 #: The home both ArduCopter and the JSON physics' sensor model use (lat deg, lon deg, alt m).
 JSON_HOME = (47.397742, 8.545594, 488.0)
@@ -359,8 +297,7 @@ def json_physics_rig(
     127.0.0.1:9002 + 10 instance) with ``vehicle``'s exported script and ``.parm``; serial0
     to ``companion_port``, serial1 to the yielded ground link, which has armed it (and, with
     ``need_position``, seen LOCAL_POSITION_NED); ``defaults``: more parameter files after the
-    exported ``.parm``. ArduCopter waits for its pre-arm checks at :data:`BOOT_SPEEDUP` and
-    runs at speedup 1 from before the arming on. ArduCopter is stopped before the physics."""
+    exported ``.parm``. ArduCopter is stopped before the physics."""
     from companion.cli import main as ffb
     from sitl_plant.backends.ardupilot_json import JsonPhysicsServer, JsonServerConfig, json_port
 
@@ -392,18 +329,13 @@ def json_physics_rig(
         if not gcs.wait_text("ffb: actuator script running", 40.0):
             raise RuntimeError(f"the script did not start: {gcs.texts}")
         gcs.set_interval(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10.0)
-
-        def positioned() -> bool:
-            return len(gcs.seen.get("LOCAL_POSITION_NED", [])) >= 5
-
         # ArduCopter passes its pre-arm checks about 20 s of its own time after boot; on a
         # loaded machine its clock runs at a fraction of real time (0.25x seen at load 24)
-        wait_s = ARM_WAIT_S - (time.monotonic() - t0)
-        if not gcs.fast_forward_to_prearm(wait_s, positioned if need_position else None):
-            raise RuntimeError(f"pre-arm checks not passed: {[t for _, t in gcs.texts[-5:]]}")
         if not gcs.arm_when_ready(ARM_WAIT_S - (time.monotonic() - t0)):
             raise RuntimeError(f"not armed: {[t for _, t in gcs.texts[-5:]]}")
-        if need_position and not gcs.pump(90.0, positioned):
+        if need_position and not gcs.pump(
+            90.0, lambda: len(gcs.seen.get("LOCAL_POSITION_NED", [])) >= 5
+        ):
             raise RuntimeError("no LOCAL_POSITION_NED from ArduCopter")
         yield gcs
     finally:
