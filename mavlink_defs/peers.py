@@ -59,6 +59,7 @@ class OnePeerUdp:
         self.candidates: OrderedDict[tuple, None] = OrderedDict()
         self.peer: tuple | None = None
         self.sender: tuple | None = None
+        self.second_peers_said: set[tuple] = set()  # see :meth:`say_second_peer`
         self.peer_heard_at = -float("inf")  # monotonic s of the pinned peer's newest datagram
         self.tx_errors = 0
         conn.recv = self.recv  # pymavlink's recv_msg reads through this
@@ -101,6 +102,17 @@ class OnePeerUdp:
             and self.sender != self.peer
             and time.monotonic() - self.peer_heard_at < silence_s
         )
+
+    def say_second_peer(self, limit: int) -> bool:
+        """Whether the sender of the datagram being parsed, a second peer
+        (:meth:`from_other_peer`), is to be reported now: the first time from that address,
+        and fewer than ``limit`` addresses reported so far (the rest are only counted, so
+        many senders cannot flood a log)."""
+        addr = self.sender
+        if addr is None or addr in self.second_peers_said or len(self.second_peers_said) >= limit:
+            return False
+        self.second_peers_said.add(addr)
+        return True
 
     def pin(self, addr: tuple | None = None) -> bool:
         """From now on write only to ``addr`` (default: the sender of the datagram being parsed).

@@ -228,6 +228,11 @@ class Link:
         heard within :data:`~mavlink_defs.peers.HANDOVER_S` (udpin only; else False)."""
         return self._peers is not None and self._peers.from_other_peer(HANDOVER_S)
 
+    def say_second_peer(self, limit: int) -> bool:
+        """Whether the second peer sending the datagram being parsed is to be reported now
+        (:meth:`mavlink_defs.peers.OnePeerUdp.say_second_peer`; udpin only, else False)."""
+        return self._peers is not None and self._peers.say_second_peer(limit)
+
     @property
     def ready(self) -> bool:
         """Whether the plant knows where to send (udpin: once the companion was heard)."""
@@ -412,9 +417,6 @@ class PlantServer:
         self._report_tokens = server_config.statustext_per_s
         self._report_time = clock()
         self._suppressed = 0
-        self._second_companions: set[Any] = (
-            set()
-        )  # addresses refused (at most SECOND_COMPANIONS_SAID)
 
     # ---- small pieces -------------------------------------------------------------
 
@@ -691,12 +693,8 @@ class PlantServer:
         :data:`SECOND_COMPANIONS_SAID` addresses). After that silence the new address is
         followed instead (a restarted companion on a new port)."""
         self.counters.rejected += 1
-        if (
-            addr in self._second_companions
-            or len(self._second_companions) >= SECOND_COMPANIONS_SAID
-        ):
+        if not self.link.say_second_peer(SECOND_COMPANIONS_SAID):
             return
-        self._second_companions.add(addr)
         _log.warning(
             "second companion at %s refused: the companion at %s is active", addr, self.link.peer
         )

@@ -58,10 +58,6 @@ _log = logging.getLogger(__name__)
 _M = mavutil.mavlink
 #: ``udpin``: peers pymavlink may write to before the vehicle is heard (newest kept).
 UDPIN_MAX_PEERS = 8
-#: ``udpin``: while the vehicle's address was heard within this many seconds, messages with
-#: the vehicle's ids from any other address are a second vehicle's (counted as foreign);
-#: after that silence the new address is followed (a restarted autopilot's new port).
-VEHICLE_HANDOVER_S = HANDOVER_S
 #: The messages of a state frame, decoded by :class:`FastDecoder` on an unsigned UDP link.
 STATE_MESSAGES = ("ATTITUDE", "LOCAL_POSITION_NED", "FFB_ACTUATOR_STATE")
 #: STATUSTEXT messages kept between two control steps (more are counted as dropped).
@@ -180,7 +176,7 @@ class LinkCounters:
         rx_messages: well-formed, authenticated messages parsed (from anyone).
         rx_foreign: of those, from a system/component other than the vehicle's, or (on
             ``udpin``) with the vehicle's ids from a second address while the vehicle's own
-            address is heard (:data:`VEHICLE_HANDOVER_S`): a second vehicle on the port.
+            address is heard (:data:`~mavlink_defs.peers.HANDOVER_S`): a second vehicle on the port.
         rx_other_target: of those, from the vehicle but addressed to another system or
             component (a ``target_system``/``target_component`` field neither 0 nor ours).
         rx_echo: of those, our own messages echoed back (e.g. by a router); not a rejection.
@@ -244,7 +240,6 @@ class MavlinkLink:
         self._mav: Any = None  # its MAVLink encoder
         self._vehicle_heard = False
         self.udp_peers: OnePeerUdp | None = None  # udpin: who we write to (set by open)
-        self._second_vehicles: set[tuple] = set()  # udpin: addresses already said
         self._datagram_link = False  # a UDP connection (set by open)
         self.session: AutopilotSession | None = None
         if self.cfg.profile == "autopilot":
@@ -691,18 +686,17 @@ class MavlinkLink:
 
     def _from_second_vehicle(self) -> bool:
         """``udpin``: the datagram being parsed has the vehicle's ids but another address
-        than the vehicle's, which was heard within :data:`VEHICLE_HANDOVER_S`."""
+        than the vehicle's, which was heard within :data:`~mavlink_defs.peers.HANDOVER_S`."""
         peers = self.udp_peers
-        return peers is not None and peers.from_other_peer(VEHICLE_HANDOVER_S)
+        return peers is not None and peers.from_other_peer(HANDOVER_S)
 
     def _second_vehicle_seen(self) -> None:
         """Say once per address that a second vehicle with the vehicle's ids is ignored, for
         at most :data:`UDPIN_MAX_PEERS` addresses (the rest are counted, not said)."""
         peers = self.udp_peers
         assert peers is not None and peers.sender is not None and peers.peer is not None
-        if peers.sender in self._second_vehicles or len(self._second_vehicles) >= UDPIN_MAX_PEERS:
+        if not peers.say_second_peer(UDPIN_MAX_PEERS):
             return
-        self._second_vehicles.add(peers.sender)
         detail = (
             f"a second vehicle with system id {self.cfg.target_system} at "
             f"{peers.sender[0]}:{peers.sender[1]} is ignored: the companion follows the one at "
