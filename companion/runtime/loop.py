@@ -324,6 +324,7 @@ class Loop:
         self._trajectory_t0 = self._plant_time(frame)  # 0 at the first start
         self.law.reset(frame)
         if self.engagements > 1:
+            self.stats.engage(self._trajectory_t0)
             detail = (
                 f"engagement {self.engagements}: the restarted vehicle's state taken as the "
                 f"start, trajectory at t = 0 from run time {self._trajectory_t0:.3f} s"

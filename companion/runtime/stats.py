@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
@@ -36,6 +37,16 @@ class StepLike(Protocol):
     def before(self) -> float: ...
     @property
     def after(self) -> float: ...
+
+
+@dataclass(frozen=True)
+class _StepAt:
+    """A step of a later engagement, at its run time ``t`` (s)."""
+
+    t: float
+    channel: int
+    before: float
+    after: float
 
 
 class LogHistogram:
@@ -150,11 +161,18 @@ class StepOvershoot:
     Steps are fetched from ``steps(horizon)`` (the trajectory's discontinuities
     in ``[0, horizon]``) a block ahead of the samples, so only the steps not yet
     passed are held.
+
+    Sample times are the run's time, which goes on across engagements; ``steps``
+    gives trajectory time. A new engagement (:meth:`engage`) starts the trajectory
+    again at a run time ``t0``: from then on its steps are taken at ``t0`` plus
+    their trajectory time, and the window in force at the restart ends there.
     """
 
     def __init__(self, steps: Callable[[float], Sequence[StepLike]], channel: int) -> None:
         self._steps = steps
         self.channel = channel
+        self._offset = 0.0  # run time (s) of the current engagement's trajectory t = 0
+        self._earlier_step = False  # an earlier engagement had a step in force
         self._horizon = -math.inf
         self._pending: list[StepLike] = []  # steps after the current one, by time
         self._current: StepLike | None = None
@@ -165,9 +183,28 @@ class StepOvershoot:
         the caller may skip :meth:`add` for it."""
 
     def _mine(self, horizon: float) -> list[StepLike]:
-        return [
-            s for s in self._steps(horizon) if s.channel == self.channel and s.after != s.before
+        """This channel's steps up to run time ``horizon``, at their run times."""
+        off = self._offset
+        mine = [
+            s
+            for s in self._steps(horizon - off)
+            if s.channel == self.channel and s.after != s.before
         ]
+        if off == 0.0:
+            return mine
+        return [_StepAt(s.t + off, s.channel, s.before, s.after) for s in mine]
+
+    def engage(self, t0: float) -> None:
+        """A new engagement: the trajectory starts again at run time ``t0`` (s, not before
+        the last sample). The step in force closes with the samples before ``t0``; the
+        steps still pending are the old engagement's and go."""
+        self._close()
+        self._earlier_step = self._earlier_step or self._current is not None
+        self._current = None
+        self._pending = []
+        self._offset = float(t0)
+        self._horizon = math.nextafter(self._offset, -math.inf)  # a step at t = 0 is fetched
+        self.quiet_until = -math.inf
 
     def _extend(self, t: float) -> None:
         old = self._horizon
@@ -211,7 +248,7 @@ class StepOvershoot:
         (every step up to the horizon is passed or pending, in order) when they tell, so that
         a summary during a long flight does not list all its steps again."""
         s = self._current
-        if s is not None and s.t <= duration_s:
+        if self._earlier_step or (s is not None and s.t <= duration_s):
             return True
         if s is None:
             if self._pending and self._pending[0].t <= duration_s:

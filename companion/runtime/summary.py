@@ -32,7 +32,8 @@ class RunStatistics:
         actuator_limits: ``(m, 2)`` lower and upper limit of each actuator.
         steps: the trajectory's ``steps(horizon)`` (its discontinuities), for
             the overshoot figures.
-        settle_s: model match is measured from this plant time on, s.
+        settle_s: model match is measured from this time on, s (of the run, and again
+            after each new engagement: :meth:`engage`).
 
     Samples taken in failsafe count for the actuator peaks, the step count and
     the timing figures, not for the error figures (the safe output does not
@@ -53,6 +54,7 @@ class RunStatistics:
         self.channels = list(channels)
         self.actuator_limits = np.asarray(actuator_limits, dtype=float)
         self.settle_s = float(settle_s)
+        self._settled_from = self.settle_s  # run time (s) from which model match counts
         self.last_t: float | None = None
         self._accumulate = summary_kernel.accumulate
         self._counts = np.zeros(3, dtype=np.int64)  # steps, outside failsafe, ... and settled
@@ -95,7 +97,7 @@ class RunStatistics:
         """
         t = s.t
         if not self._accumulate(
-            t, self.settle_s, s.failsafe, s.r, s.y, s.y_nominal, s.command,
+            t, self._settled_from, s.failsafe, s.r, s.y, s.y_nominal, s.command,
             self._counts, self._peak, self._sq_total, self._sq_comp,
             self._max_error, self._model_match, self._scratch,
         ):  # fmt: skip
@@ -114,6 +116,16 @@ class RunStatistics:
             if t > ov.quiet_until:
                 ov.add(t, y[ov.channel])
         self._quiet_until = min(ov.quiet_until for ov in self._overshoot)
+
+    def engage(self, t0: float) -> None:
+        """A new engagement (a restarted vehicle flown from its trajectory's start) at run
+        time ``t0`` (s): the overshoot windows follow the trajectory's steps from ``t0`` on
+        (:meth:`StepOvershoot.engage`), and model match pauses for ``settle_s`` again, as
+        after the first start. The other figures go on over the whole run."""
+        for ov in self._overshoot:
+            ov.engage(t0)
+        self._quiet_until = -math.inf
+        self._settled_from = float(t0) + self.settle_s
 
     @property
     def actuator_peak(self) -> np.ndarray:
@@ -151,7 +163,8 @@ class RunStatistics:
         """The statistics of a recorded run's samples at plant time ``t >= after_s`` (s).
 
         The same accumulation as in flight (:meth:`add`, sample by sample): over the
-        whole log they are the run summary's figures. ``steps`` as in the constructor
+        whole log of a run with one engagement they are the run summary's figures (the
+        log does not keep when a restarted vehicle was engaged again). ``steps`` as in the constructor
         (default: no steps, so no overshoot figures). The log's timing columns
         (``extra["step_us"]``, ``extra["latency_us"]``) are counted where it has them.
         """
@@ -194,7 +207,7 @@ def summarize(
     """Build the summary dictionary from a run's streamed statistics.
 
     ``model_match_max`` is the largest ``|y - y_nominal|`` after ``stats.settle_s``
-    (reported as ``model_match_after_s``), ``rms_error`` and ``max_error`` are over
+    of each engagement (reported as ``model_match_after_s``), ``rms_error`` and ``max_error`` are over
     the whole run; all in the channel's unit (m or rad). Samples taken in
     failsafe are excluded from the error figures. ``p50_step_us`` and
     ``p99_step_us`` carry the relative accuracy of :class:`LogHistogram` (0.5 %).

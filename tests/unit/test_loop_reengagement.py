@@ -112,6 +112,9 @@ def test_a_rebooted_autopilot_is_re_engaged_only_once_armed_with_the_trajectory_
     )
     law, _ = build_law("quadrotor", "ffb", cfg.dt)
     loop = Loop(cfg, link, law, Ramp())
+    engaged_at: list[float] = []
+    stats_engage = loop.stats.engage
+    loop.stats.engage = lambda t0: (engaged_at.append(t0), stats_engage(t0))[-1]
     res = loop.run()
     assert res.summary["ended"] == "signal"
     assert loop.plant_restarts == 1 and loop.engagements == 2
@@ -132,8 +135,10 @@ def test_a_rebooted_autopilot_is_re_engaged_only_once_armed_with_the_trajectory_
     # ... and so does the second's, from the first armed frame on
     for j in range(250):
         assert abs(log.reference[500 + j, roll] - Ramp().reference(j * PERIOD_US / 1e6)[0]) < 1e-12
-    # the run's time went on: the second engagement starts after the first ended
+    # the run's time went on: the second engagement starts after the first ended, and the
+    # run's statistics were told (their step windows and settling time start again there)
     assert log.t[500] > log.t[499]
+    assert engaged_at == [log.t[500]]
     # the failsafe was never needed: frames kept coming; none is left active
     assert res.summary["failsafe_events"] == res.summary["failsafe_exits"]
     assert not loop.failsafe.active

@@ -240,3 +240,68 @@ def test_run_statistics_are_numpy_on_the_whole_arrays() -> None:
     for q in (0.5, 0.99):
         exact = np.percentile(step_us, 100 * q)
         assert abs(stats.step_us.quantile(q) - exact) <= 0.005 * exact
+
+
+def test_a_new_engagement_takes_the_trajectory_s_steps_from_its_own_run_time() -> None:
+    """A trajectory with a step up (0 -> 1 at trajectory t = 1 s) and back down (1 -> 0 at
+    t = 3 s) on channel 0. A first engagement flies from run time 0 and reaches the level
+    exactly; the vehicle restarts at run time 1.5 s; a second engagement flies from run time
+    2 s, so its steps come at run times 3 and 5 s, and it overshoots the step up by 10 %
+    (1.1 at run time 3.2 s). Taken at the first engagement's times, that 1.1 falls in the
+    window of the step down (run time 3 s on), where it is no overshoot: the figure would
+    be 0."""
+
+    def steps(horizon: float) -> list[_Step]:
+        table = [_Step(1.0, 0, 0.0, 1.0), _Step(3.0, 0, 1.0, 0.0)]
+        return [s for s in table if s.t <= horizon]
+
+    def fly(engage: bool) -> float | None:
+        ov = StepOvershoot(steps, 0)
+        for k in range(150):  # first engagement, run time 0-1.5 s: exact
+            t = k / 100
+            ov.add(t, 1.0 if t >= 1.0 else 0.0)
+        if engage:
+            ov.engage(2.0)
+        for k in range(200, 700):  # second engagement, run time 2-7 s (trajectory 0-5 s)
+            t = k / 100
+            level = 1.0 if 3.0 <= t < 5.0 else 0.0
+            ov.add(t, 1.1 if k == 320 else level)
+        return ov.result(7.0)
+
+    assert fly(engage=True) == pytest.approx(10.0)
+    assert fly(engage=False) == pytest.approx(0.0)
+
+
+def test_an_engagement_keeps_an_earlier_step_s_figure_when_the_new_one_has_none_yet() -> None:
+    def steps(horizon: float) -> list[_Step]:
+        return [_Step(1.0, 0, 0.0, 1.0)] if horizon >= 1.0 else []
+
+    ov = StepOvershoot(steps, 0)
+    for k in range(150):
+        t = k / 100
+        ov.add(t, 1.2 if k == 120 else (1.0 if t >= 1.0 else 0.0))
+    ov.engage(2.0)
+    for k in range(200, 250):  # the second engagement's step (run time 3 s) not reached
+        ov.add(k / 100, 0.0)
+    assert ov.result(2.5) == pytest.approx(20.0)
+
+
+def test_run_statistics_engage_restarts_the_settling_time() -> None:
+    """Model match counts from ``settle_s`` of the run, and again ``settle_s`` after a new
+    engagement: a mismatch right after the restart (the start-up transient) is not counted,
+    one after the settling time is."""
+    from companion.runlog import Sample
+    from companion.runtime.summary import RunStatistics
+
+    stats = RunStatistics(["a"], np.ones((1, 2)), lambda horizon: [], settle_s=1.0)
+    zero, one = np.zeros(1), np.ones(1)
+
+    def add(t: float, mismatch: float) -> None:
+        stats.add(Sample(t, zero, zero, np.array([mismatch]), one, one, one, False, 1.0, 1.0))
+
+    add(0.5, 9.0)  # before settling: not counted
+    add(1.5, 0.1)
+    stats.engage(3.0)
+    add(3.5, 5.0)  # the new engagement's start-up: not counted
+    add(4.5, 0.3)
+    assert stats.channel("a", 5.0)["model_match_max"] == pytest.approx(0.3)
