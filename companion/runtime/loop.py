@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import gc
 import logging
+import math
 import threading
 import time
 from collections import deque
@@ -57,6 +58,11 @@ _log = logging.getLogger(__name__)
 RESTART_BACKSTEP_S = 0.25
 #: While state flows but the vehicle is not armed or not in its mode: say why every this many s.
 WAITING_REPORT_S = 5.0
+#: A gap between two frames counts as ``floor(gap / dt + CATCH_UP_SLACK)`` control periods
+#: (``Loop._catch_up``): a gap shorter than 1.75 periods is one, so the jitter of the time
+#: stamps (an autopilot's are whole milliseconds: a quarter period at 250 Hz) makes no
+#: skipped period, and a lost frame's gap (two periods) makes one.
+CATCH_UP_SLACK = 0.25
 
 #: The failsafe transitions a run keeps for its result (the oldest are dropped beyond this).
 MAX_EVENTS = 10_000
@@ -215,6 +221,9 @@ class Loop:
         self._last_safe_send = -np.inf
         self._last_frame_wall: float | None = None
         self._last_ctrl_us: int | None = None
+        #: law steps run for skipped control periods (:meth:`_catch_up`), and their bound per gap
+        self.catch_up_steps = 0
+        self._max_catch_up = max(1, math.ceil(cfg.failsafe.state_timeout_s / cfg.dt))
         self.plant_restarts = 0
         #: engagements so far: the first start and one per restarted plant that was re-engaged
         self.engagements = 0
@@ -369,7 +378,7 @@ class Loop:
         t_traj = t - self._trajectory_t0
         r_fed = self.traj.reference(t_traj)
         r = self._desired(t_traj) if self._desired is not None else r_fed
-        res, transition = self._control(frame, r_fed, start)
+        res, transition = self._control(frame, r_fed, start, t_traj)
         out = (
             _Output(res.command, res.normalised, res.saturated)
             if res is not None
@@ -386,10 +395,11 @@ class Loop:
         self._publish(t, frame, r, res, out, timing, r_fed)
 
     def _control(
-        self, frame: StateFrame, r: np.ndarray, now: float
+        self, frame: StateFrame, r: np.ndarray, now: float, t_traj: float
     ) -> tuple[StepResult | None, Transition | None]:
         """Validate ``frame``, step the law on it, move the failsafe.
 
+        ``r`` is the reference at ``t_traj`` (s, trajectory time), the frame's time.
         Returns the law's result (``None``: the safe output is due) and the
         failsafe transition, if any.
         """
@@ -404,15 +414,41 @@ class Loop:
         if reason is not None:
             return None, fs.enter(at, reason, FailsafeCause.INVALID_STATE)
         fs.mark_fresh(at)
-        if fs.active and not self._resumable(frame):
+        reset = fs.active and not self._resumable(frame)
+        if reset:
             self.law.reset(frame)  # restart from this state; the reference resumes through N
         try:
+            if not reset:
+                self._catch_up(frame, t_traj)
             res = self.law.step(r, frame)
         except ControlLawError as exc:
             reason = f"control law refused: {exc}"
             return None, fs.enter(at, reason, FailsafeCause.CONTROL_FAILED)
         self._last_ctrl_us = frame.time_usec
         return res, fs.leave(at)
+
+    def _catch_up(self, frame: StateFrame, t_traj: float) -> None:
+        """Step the law once for each control period ``frame`` comes after the last step's
+        frame by more than one (states lost on the link, or dropped by a late real-time
+        loop), so that the discrete controller and its nominal model keep the plant's time.
+
+        A gap counts ``floor(gap / dt + CATCH_UP_SLACK)`` periods (:data:`CATCH_UP_SLACK`:
+        the time stamps' jitter makes no period of its own). Each skipped period ``k`` is
+        stepped on the trajectory's reference at its time and on ``frame`` (the newest state: the skipped ones never came); its command is not
+        sent (the vehicle held the last one). At most the failsafe's state timeout of
+        periods is caught up: a longer gap has entered the failsafe, which restarts the law
+        from the state. A law refusal propagates as on the real step.
+        """
+        if self._last_ctrl_us is None:
+            return
+        dt = self.cfg.dt
+        periods = math.floor((frame.time_usec - self._last_ctrl_us) / (1e6 * dt) + CATCH_UP_SLACK)
+        if periods <= 1:
+            return
+        skipped = min(periods - 1, self._max_catch_up)
+        for k in range(skipped, 0, -1):
+            self.law.step(self.traj.reference(t_traj - k * dt), frame)
+        self.catch_up_steps += skipped
 
     def _output(self, res: StepResult | None, now: float, frame: StateFrame) -> _Output:
         """The law's command, or the failsafe's safe output when there is no result (on
@@ -877,6 +913,7 @@ class Loop:
             failsafe_events=self.failsafe.entries,
             link=self.link.counters.rejections(),
         )
+        summary["loop"]["catch_up_steps"] = self.catch_up_steps
         summary["failsafe_exits"] = self.failsafe.exits
         summary["plant_restarts"] = self.plant_restarts
         summary["engagements"] = self.engagements
