@@ -8,6 +8,8 @@
   needs; ``tests/firmware/conftest.py`` makes it available).
 * :class:`Spy`: a Zenoh client of the companion's router that records every sample
   published on ``fmu/in/**`` (what the companion sends PX4), with arrival times.
+* :func:`write_bridge_files`: PX4's Zenoh bridge files (``zenoh/pub.csv``, ``sub.csv``)
+  written without starting the bridge, with or without the reliable-publisher fix.
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ from dataclasses import dataclass
 
 import pytest
 import zenoh
+
+from tests.utils.px4_sih import RELIABLE_FIX_PARAM, Px4Process
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
@@ -269,3 +273,27 @@ def wait_router(port: int, proc: subprocess.Popen, timeout: float = 60.0) -> Non
         assert proc.poll() is None, "the companion ended before serving the router"
         assert time.monotonic() < end, f"nothing listens on port {port} after {timeout:g} s"
         time.sleep(0.1)
+
+
+def apply_reliable_fix(px4: Px4Process) -> None:
+    """The reliable-publisher fix as a user applies it (``ZENOH_PUB_REL 1``, and
+    ``rel=reliable`` replaced by ``rel=best_effort`` in ``zenoh/pub.csv``); it takes effect
+    at the bridge's next start."""
+    px4.param_set(*RELIABLE_FIX_PARAM)
+    pub = px4.rootfs / "zenoh" / "pub.csv"
+    pub.write_text(pub.read_text().replace("rel=reliable", "rel=best_effort"))
+
+
+def write_bridge_files(px4: Px4Process, best_effort: bool = False) -> None:
+    """PX4's bridge files, ``zenoh/pub.csv`` and ``sub.csv``, as its first start writes them
+    (``px4-zenoh config``, at once: a bridge started and stopped again to get them costs
+    about 6 s, its stop waiting out its own timeout without a router) and ``net.txt`` for
+    the PX4's router port (written at PX4's start); the bridge stays stopped. With
+    ``best_effort``: the reliable-publisher fix (:func:`apply_reliable_fix`)."""
+    px4.shell("zenoh", "config")
+    folder = px4.rootfs / "zenoh"
+    missing = [name for name in ("pub.csv", "sub.csv", "net.txt") if not (folder / name).exists()]
+    if missing:
+        raise RuntimeError(f"px4-zenoh config wrote no {missing} in {folder}")
+    if best_effort:
+        apply_reliable_fix(px4)

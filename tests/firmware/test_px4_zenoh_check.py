@@ -4,7 +4,7 @@ Without the reliable-publisher fix the check sees the best-effort topics arrive 
 VehicleStatus hardly at all, says so with the fix and exits 1; with the fix it
 reports the route honoured, PX4's version (AUTOPILOT_VERSION over MAVLink), the
 keys and the measured rates, and exits 0. A PX4 that does not declare a route
-topic gives an error naming it.
+topic gives an error naming it. Each test has a PX4 start of its own.
 """
 
 from __future__ import annotations
@@ -17,7 +17,12 @@ import tempfile
 from pathlib import Path
 
 import pytest
-from px4_zenoh_helpers import companion_command, wait_router
+from px4_zenoh_helpers import (
+    apply_reliable_fix,
+    companion_command,
+    wait_router,
+    write_bridge_files,
+)
 
 from tests.utils.firmware import needs_px4
 from tests.utils.px4_sih import Px4Sih
@@ -28,22 +33,25 @@ PORT = 17448
 ENDPOINT = f"tcp/127.0.0.1:{PORT}"
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def px4():
+    """A PX4 of the test's own, its bridge's files written, the bridge not started: a start
+    takes about a second, less than stopping a started bridge again (its stop waits out a
+    timeout of its own, 4-6 s), so each test's check meets a fresh bridge."""
     with tempfile.TemporaryDirectory(prefix="ffb-px4z-check-") as tmp:
         p = Px4Sih(Path(tmp), zenoh_port=PORT)
         p.start()
         try:
             p.shell("logger", "stop")
-            p.zenoh_restart()  # writes zenoh/*.csv and net.txt
-            p.shell("zenoh", "stop")
+            write_bridge_files(p)  # zenoh/*.csv; net.txt for PORT
             yield p
         finally:
             p.stop()
 
 
 def run_check(px4: Px4Sih) -> tuple[int, str]:
-    """The check as a user runs it; PX4's bridge started once the router listens."""
+    """The check as a user runs it; PX4's bridge started once the router listens (and left
+    running: the test's PX4 ends with the test)."""
     cmd = companion_command(
         ENDPOINT,
         "quadrotor",
@@ -65,7 +73,6 @@ def run_check(px4: Px4Sih) -> tuple[int, str]:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait(5)
-        px4.shell("zenoh", "stop")
 
 
 def rate(out: str, topic: str) -> float:
@@ -87,9 +94,7 @@ def test_check_without_the_fix_names_the_reliable_publisher_problem(px4):
 
 
 def test_check_with_the_fix_reports_the_route_honoured(px4):
-    px4.param_set("ZENOH_PUB_REL", "1")
-    pub = px4.rootfs / "zenoh" / "pub.csv"
-    pub.write_text(pub.read_text().replace("rel=reliable", "rel=best_effort"))
+    apply_reliable_fix(px4)  # ZENOH_PUB_REL 1, rel=best_effort in zenoh/pub.csv
     rc, out = run_check(px4)
     print(out)
     assert rc == 0, out
@@ -110,6 +115,7 @@ def test_check_with_the_fix_reports_the_route_honoured(px4):
 
 
 def test_a_topic_px4_does_not_declare_is_named(px4):
+    apply_reliable_fix(px4)  # so that the missing topic is the one thing the check refuses
     sub = px4.rootfs / "zenoh" / "sub.csv"
     original = sub.read_text()
     sub.write_text(

@@ -36,6 +36,7 @@ from px4_zenoh_helpers import (
     Spy,
     companion_command,
     wait_router,
+    write_bridge_files,
 )
 
 from px4_msgs import BUNDLED, codec, definition, type_hash
@@ -72,8 +73,7 @@ def px4():
                 ("SIH_IZZ", "50"),
             ):
                 p.param_set(name, value)  # too heavy to lift, too stiff to tip over
-            p.zenoh_restart(best_effort=True)  # writes zenoh/pub.csv, applies the fix
-            p.shell("zenoh", "stop")
+            write_bridge_files(p, best_effort=True)  # zenoh/*.csv with the fix applied
             yield p
         finally:
             p.stop()

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from px4_zenoh_helpers import GroundStation
+from px4_zenoh_helpers import GroundStation, write_bridge_files
 
 from companion.runtime.config import LinkConfig
 from companion.runtime.px4_zenoh import Px4ZenohLink, Px4ZenohOptions
@@ -134,8 +134,7 @@ def px4():
                 ("SIH_IZZ", "50"),
             ):
                 p.param_set(name, value)
-            p.zenoh_restart(best_effort=True)
-            p.shell("zenoh", "stop")
+            write_bridge_files(p, best_effort=True)  # zenoh/*.csv with the fix applied
             yield p
         finally:
             p.stop()
