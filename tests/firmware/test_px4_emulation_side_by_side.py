@@ -9,12 +9,14 @@ arming and disarming, AUTOPILOT_VERSION. One table of what PX4 answers (measured
 binary) is asserted for both sides; the differences kept on purpose are asserted as they
 are on each side (docs/autopilot.md, "Emulated vs real PX4"), so a change on either side
 shows here. The emulated side runs without the firmware; the real one is skipped then,
-with the firmware marker's reason. One PX4 start for the module.
+with the firmware marker's reason. One PX4 start for the module; the two sides are probed at
+the same time.
 """
 
 from __future__ import annotations
 
 import tempfile
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +24,7 @@ import pytest
 
 from companion.runtime.plant_process import free_udp_port
 from tests.utils.arducopter import GroundLink, M
-from tests.utils.firmware import needs_px4
+from tests.utils.firmware import needs_px4, px4_dir
 from tests.utils.mavlink_probe import early_arm, emulation, probe, px4_exchanges
 
 pytestmark = pytest.mark.timeout(180)
@@ -65,9 +67,22 @@ def _emulated() -> dict[str, Any]:
         gcs.close()
 
 
+@pytest.fixture(scope="module")
+def probed() -> dict[str, dict[str, Any]]:
+    """Both sides probed at once, each in a thread of its own on its own port (the probe is
+    a fixed sequence of windows and settling waits, about 17 s of waiting on either side,
+    so one after the other it took twice that); the real side only with the firmware."""
+    sides = {"emulated": _emulated}
+    if px4_dir() is not None:
+        sides["real"] = _real
+    with ThreadPoolExecutor(max_workers=len(sides)) as pool:
+        running = {name: pool.submit(run) for name, run in sides.items()}
+        return {name: future.result() for name, future in running.items()}
+
+
 @pytest.fixture(scope="module", params=["emulated", pytest.param("real", marks=needs_px4)])
-def side(request) -> tuple[str, dict[str, Any]]:
-    found = _real() if request.param == "real" else _emulated()
+def side(request, probed) -> tuple[str, dict[str, Any]]:
+    found = probed[request.param]
     print(request.param, found)
     return request.param, found
 
