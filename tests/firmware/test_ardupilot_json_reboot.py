@@ -4,9 +4,10 @@ streams again and, once a ground station has armed the restarted ArduCopter, dri
 again through the restarted script.
 
 The plant (:class:`JsonPhysics` in a thread, instance 3: 127.0.0.1:9032) runs the trainer;
-ArduCopter (``--model JSON``, ``-I 3``, speedup 1) the exported trainer script and ``.parm``,
-serial0 to ``ffb companion --profile autopilot --output ardupilot_lua --vehicle quadrotor``
-(square waves, state from ArduCopter's EKF), serial1 to the ground station here, which arms it.
+ArduCopter (``--model JSON``, ``-I 3``; each boot a fast one up to its pre-arm checks, then
+speedup 1) the exported trainer script and ``.parm``, serial0 to ``ffb companion --profile
+autopilot --output ardupilot_lua --vehicle quadrotor`` (square waves, state from ArduCopter's
+EKF), serial1 to the ground station here, which arms it.
 After the companion's commands have reached the physics, ArduCopter is killed (SIGKILL, a power
 cut) and started again on the same working directory (its ``eeprom.bin``), as a power cycle.
 """
@@ -63,7 +64,7 @@ def test_arducopter_restarted_on_the_json_physics_resets_it_and_the_companion_re
     log = tmp_path / "companion.out"
     companion = None
     rig = json_physics_rig(
-        tmp_path, physics, "quadrotor", COMPANION_PORT, GCS_PORT, instance=INSTANCE
+        tmp_path, physics, "quadrotor", COMPANION_PORT, GCS_PORT, instance=INSTANCE, fast_boot=True
     )
     with rig as gcs:
         sitl = gcs.sitl
@@ -101,7 +102,11 @@ def test_arducopter_restarted_on_the_json_physics_resets_it_and_the_companion_re
             # physics again through the restarted script. On a loaded machine the restarted
             # SITL's two IMUs can fail the pre-arm consistency check for minutes ("Arm: Gyros
             # inconsistent", both fed by the one physics): then the station forces the arming
-            armed = gcs.arm_when_ready(30.0) or gcs.arm(True, force=True) == 0
+            # (its checks waited for at a higher speedup, its clock back at real time before
+            # the arming, as on the first boot)
+            passed, paces = gcs.fast_forward_to_prearm(30.0)
+            print(f"restarted: pre-arm checks passed {passed}, then clock paces {paces}")
+            armed = gcs.arm_when_ready(5.0) or gcs.arm(True, force=True) == 0
             assert armed, gcs.texts[-5:]
             armed_again = time.monotonic()
             again = DrivenWatch(physics)

@@ -177,6 +177,10 @@ def test_disarmed_the_companion_s_commands_are_not_applied(vehicle):
 
 
 def test_armed_as_a_ground_station_arms(vehicle):
+    # a fast boot: the wait for the pre-arm checks (about 20 s of ArduCopter's clock after
+    # boot) at a higher speedup, its clock back at real time before the arming
+    passed, paces = vehicle.gcs.fast_forward_to_prearm(60.0)
+    print(f"pre-arm checks passed: {passed}; ArduCopter's clock after it (x real time): {paces}")
     deadline = time.monotonic() + 60.0
     result = None
     while time.monotonic() < deadline:

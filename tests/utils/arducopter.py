@@ -7,7 +7,11 @@ bounded in time. Its MAVLink serial0 is a ``udpclient`` to 127.0.0.1 (loopback o
 
 :class:`GroundLink` is a pymavlink ``udpin`` socket on that port with a chosen
 system/component id: HEARTBEATs, SET_MESSAGE_INTERVAL, arming as a ground station (system
-255), parameter reads, and a record of what arrives (by type, with arrival times).
+255), parameter reads and writes, and a record of what arrives (by type, with arrival
+times). Its :meth:`GroundLink.fast_forward_to_prearm` is the fast boot a test may ask for
+(and :func:`json_physics_rig` with ``fast_boot``): the wait for the pre-arm checks at a
+higher SIM_SPEEDUP, then speedup 1 and ArduCopter's clock measured back at real time before
+anything timed.
 """
 
 from __future__ import annotations
@@ -237,6 +241,82 @@ class GroundLink:
             int(m.result) for _, m in self.seen["COMMAND_ACK"][before:] if m.command == command
         )
 
+    def param_set(self, name: str, value: float, seconds: float = 3.0) -> bool:
+        """PARAM_SET ``name`` (a float parameter); whether ArduPilot's PARAM_VALUE echo
+        carried ``value``."""
+        before = len(self.seen.get("PARAM_VALUE", []))
+        self.conn.mav.param_set_send(
+            self.target_system, self.target_component, name.encode(), value, M.MAV_PARAM_TYPE_REAL32
+        )
+
+        def echoed() -> bool:
+            return any(
+                m.param_id == name and m.param_value == value
+                for _, m in self.seen.get("PARAM_VALUE", [])[before:]
+            )
+
+        return self.pump(seconds, echoed)
+
+    def prearm_passed(self) -> bool:
+        """The newest SYS_STATUS says the pre-arm checks pass (MAV_SYS_STATUS_PREARM_CHECK
+        healthy; ArduCopter sends SYS_STATUS once asked for it)."""
+        status = self.seen.get("SYS_STATUS")
+        bit = M.MAV_SYS_STATUS_PREARM_CHECK
+        return bool(status) and bool(status[-1][1].onboard_control_sensors_health & bit)
+
+    def clock_pace(self, window_s: float) -> float | None:
+        """ArduCopter's clock over the last ``window_s`` wall seconds, in times real time:
+        the SYSTEM_TIME ``time_boot_ms`` advance over the wall time between the first and
+        the last that arrived then (None with fewer than two)."""
+        now = time.monotonic()
+        times = [
+            (t, m.time_boot_ms) for t, m in self.seen.get("SYSTEM_TIME", []) if t >= now - window_s
+        ]
+        if len(times) < 2 or times[-1][0] <= times[0][0]:
+            return None
+        return 1e-3 * (times[-1][1] - times[0][1]) / (times[-1][0] - times[0][0])
+
+    def fast_forward_to_prearm(
+        self, seconds: float, until: Callable[[], bool] | None = None
+    ) -> tuple[bool, list[float]]:
+        """A fast boot: ArduCopter at SIM_SPEEDUP :data:`BOOT_SPEEDUP` until its pre-arm
+        checks pass (and ``until()`` holds), at most ``seconds``; then SIM_SPEEDUP 1 and a
+        wait until its clock is back at real time, measured on that clock
+        (:data:`SETTLED_WINDOWS` consecutive windows of :data:`PACE_WINDOW_S` with
+        SYSTEM_TIME advancing at most :data:`PACE_MAX` times the wall's), at most
+        :data:`SETTLE_S`. The two streams this asked for (SYS_STATUS, SYSTEM_TIME) are off
+        again at the end. Whether the checks passed, and the paces measured after the
+        speedup went back (times real time); RuntimeError when the clock did not settle.
+
+        The boot is the same, only sooner (lockstep on the JSON physics, or ArduPilot's own
+        physics stepped on its own clock); what is timed comes after it, at speedup 1."""
+        streams = (M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_SYSTEM_TIME)
+        for msg_id in streams:
+            self.set_interval(msg_id, 20.0)
+        try:
+            if not self.param_set("SIM_SPEEDUP", BOOT_SPEEDUP):
+                raise RuntimeError(f"ArduCopter did not take SIM_SPEEDUP {BOOT_SPEEDUP:g}")
+            passed = self.pump(seconds, lambda: self.prearm_passed() and (until is None or until()))
+            if not self.param_set("SIM_SPEEDUP", 1.0):
+                raise RuntimeError("ArduCopter did not take SIM_SPEEDUP 1")
+            paces: list[float] = []
+            settled = 0
+            end = time.monotonic() + SETTLE_S
+            while settled < SETTLED_WINDOWS:
+                if time.monotonic() >= end:
+                    raise RuntimeError(f"ArduCopter's clock not back at 1x: paces {paces}")
+                self.pump(PACE_WINDOW_S)
+                pace = self.clock_pace(PACE_WINDOW_S)
+                if pace is None:
+                    settled = 0
+                    continue
+                paces.append(round(pace, 3))
+                settled = settled + 1 if pace <= PACE_MAX else 0
+            return passed, paces
+        finally:
+            for msg_id in streams:
+                self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, -1)
+
     def set_interval(self, msg_id: int, rate_hz: float) -> int | None:
         return self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / rate_hz)
 
@@ -277,6 +357,19 @@ class GroundLink:
 #: Wall seconds a rig waits from ArduCopter's start for it to arm.
 ARM_WAIT_S = 150.0
 
+#: SIM_SPEEDUP of a fast boot (:meth:`GroundLink.fast_forward_to_prearm`): the wait for the
+#: pre-arm checks, about 20 s of ArduCopter's clock, run through up to this many times real
+#: time (in lockstep on the JSON physics: the same boot, sooner).
+BOOT_SPEEDUP = 8.0
+#: After a fast boot ArduCopter's clock counts as back at real time when it advanced at most
+#: this many times the wall's in each of :data:`SETTLED_WINDOWS` consecutive windows of
+#: :data:`PACE_WINDOW_S` wall seconds (less is a loaded machine: as after a boot at speedup 1).
+PACE_MAX = 1.05
+PACE_WINDOW_S = 0.5
+SETTLED_WINDOWS = 2
+#: Wall seconds a fast boot waits for the clock to settle.
+SETTLE_S = 10.0
+
 #: The home both ArduCopter and the JSON physics' sensor model use (lat deg, lon deg, alt m).
 JSON_HOME = (47.397742, 8.545594, 488.0)
 
@@ -291,13 +384,17 @@ def json_physics_rig(
     instance: int = 2,
     need_position: bool = False,
     defaults: Sequence[Path] = (),
+    fast_boot: bool = False,
 ) -> Iterator[GroundLink]:
     """ArduCopter (``--model JSON``, ``-I instance``) on ``physics`` (a
     :class:`sitl_plant.backends.ardupilot_json.JsonPhysics`, served in a thread on
     127.0.0.1:9002 + 10 instance) with ``vehicle``'s exported script and ``.parm``; serial0
     to ``companion_port``, serial1 to the yielded ground link, which has armed it (and, with
     ``need_position``, seen LOCAL_POSITION_NED); ``defaults``: more parameter files after the
-    exported ``.parm``. ArduCopter is stopped before the physics."""
+    exported ``.parm``; ``fast_boot``: the wait for the pre-arm checks (and the position) at
+    SIM_SPEEDUP :data:`BOOT_SPEEDUP`, back at real time on ArduCopter's clock before the
+    arming (:meth:`GroundLink.fast_forward_to_prearm`; off by default: speedup 1 throughout).
+    ArduCopter is stopped before the physics."""
     from companion.cli import main as ffb
     from sitl_plant.backends.ardupilot_json import JsonPhysicsServer, JsonServerConfig, json_port
 
@@ -329,13 +426,18 @@ def json_physics_rig(
         if not gcs.wait_text("ffb: actuator script running", 40.0):
             raise RuntimeError(f"the script did not start: {gcs.texts}")
         gcs.set_interval(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10.0)
+
+        def positioned() -> bool:
+            return len(gcs.seen.get("LOCAL_POSITION_NED", [])) >= 5
+
         # ArduCopter passes its pre-arm checks about 20 s of its own time after boot; on a
         # loaded machine its clock runs at a fraction of real time (0.25x seen at load 24)
+        if fast_boot:
+            wait_s = ARM_WAIT_S - (time.monotonic() - t0)
+            gcs.fast_forward_to_prearm(wait_s, positioned if need_position else None)
         if not gcs.arm_when_ready(ARM_WAIT_S - (time.monotonic() - t0)):
             raise RuntimeError(f"not armed: {[t for _, t in gcs.texts[-5:]]}")
-        if need_position and not gcs.pump(
-            90.0, lambda: len(gcs.seen.get("LOCAL_POSITION_NED", [])) >= 5
-        ):
+        if need_position and not gcs.pump(90.0, positioned):
             raise RuntimeError("no LOCAL_POSITION_NED from ArduCopter")
         yield gcs
     finally:
