@@ -1,17 +1,22 @@
 """``ffb-sitl --autopilot ardupilot-4.6`` beside the real ArduCopter 4.6.3 SITL, on the same exchanges.
 
 The same probe (:func:`tests.utils.mavlink_probe.probe`, as the companion: system 1
-component 191) runs against each, one after the other on port 14752: HEARTBEAT fields,
-STATUSTEXT at start, stream rates before and after SET_MESSAGE_INTERVAL (50 Hz asked),
-the ACKs of SET_MESSAGE_INTERVAL, REQUEST_MESSAGE and arming. What must match is
+component 191) runs against each, both at once (the real one on port 14752, the emulation
+on a free port): HEARTBEAT fields, STATUSTEXT at start, stream rates before and after
+SET_MESSAGE_INTERVAL (50 Hz asked), the ACKs of SET_MESSAGE_INTERVAL, REQUEST_MESSAGE and
+arming. What must match is
 asserted equal; the differences kept on purpose are asserted as they are, so a change on
 either side shows here (docs/autopilot.md lists them).
 """
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
 import pytest
 
+from companion.runtime.plant_process import free_udp_port
 from tests.utils.arducopter import ArduCopterSitl, GroundLink, M
 from tests.utils.firmware import needs_arducopter
 from tests.utils.mavlink_probe import emulation, probe
@@ -22,23 +27,35 @@ PORT = 14752
 RATE_HZ = 50.0
 
 
-@pytest.fixture(scope="module")
-def both(tmp_path_factory):
-    found = {}
+def _real(workdir: Path) -> dict:
     gcs = GroundLink(PORT, system=1, component=191)
-    sitl = ArduCopterSitl(tmp_path_factory.mktemp("arducopter_probe"), PORT)
+    sitl = ArduCopterSitl(workdir, PORT)
     sitl.start()
     try:
-        found["real"] = probe(gcs, rate_hz=RATE_HZ)
+        return probe(gcs, rate_hz=RATE_HZ)
     finally:
         sitl.stop()
         gcs.close()
-    gcs = GroundLink(PORT, system=1, component=191)
+
+
+def _emulated() -> dict:
+    port = free_udp_port()
+    gcs = GroundLink(port, system=1, component=191)
     try:
-        with emulation(PORT, "ardupilot-4.6"):
-            found["emulated"] = probe(gcs, rate_hz=RATE_HZ)
+        with emulation(port, "ardupilot-4.6"):
+            return probe(gcs, rate_hz=RATE_HZ)
     finally:
         gcs.close()
+
+
+@pytest.fixture(scope="module")
+def both(tmp_path_factory):
+    """The two probed at once, each in a thread of its own on its own port (the probe's
+    windows and settling waits are most of its time, so one after the other took twice it)."""
+    workdir = tmp_path_factory.mktemp("arducopter_probe")
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        real, emulated = pool.submit(_real, workdir), pool.submit(_emulated)
+        found = {"real": real.result(), "emulated": emulated.result()}
     print(found)
     return found["real"], found["emulated"]
 
