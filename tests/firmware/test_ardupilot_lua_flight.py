@@ -2,10 +2,10 @@
 ArduCopter's JSON physics; the companion SIGKILLed mid-flight, the release measured at the physics.
 
 The plant (:class:`JsonPhysicsServer` in a thread, instance 2: 127.0.0.1:9022) records the
-PWM of every servo packet with its wall and physics time. ArduCopter (``--model JSON``,
-``-I 2``; a fast boot, then speedup 1) runs the exported tri-rotor script and ``.parm``; its
-serial0 goes to the companion (``udpin:127.0.0.1:14752``), its serial1 to a ground station
-here (127.0.0.1:14753), which arms it and waits for LOCAL_POSITION_NED (ArduCopter sends it
+PWM of every servo packet with its wall and physics time. ArduCopter (``--model JSON``, ``-I 2``,
+speedup 1) runs the exported tri-rotor script and ``.parm``; its serial0 goes to the
+companion (``udpin:127.0.0.1:14752``), its serial1 to a ground station here
+(127.0.0.1:14753), which arms it and waits for LOCAL_POSITION_NED (ArduCopter sends it
 once its EKF uses GPS). Then ``ffb companion --profile autopilot --output ardupilot_lua
 --vehicle trirotor --trajectory helix`` runs with ArduCopter's EKF as its state, and is
 SIGKILLed once its commands have reached the physics for 2 s of ArduPilot's clock; the
@@ -63,7 +63,10 @@ def flight(tmp_path_factory):
     physics = RecordingPhysics(PlantConfig(vehicle="trirotor"), SensorConfig(home=JSON_HOME))
     log = tmp / "companion.out"
     companion = None
-    with json_physics_rig(tmp, physics, "trirotor", need_position=True, fast_boot=True) as gcs:
+    # booted at speedup 1 throughout (the rig's fast boot is left off here: with it 3 of 8 runs
+    # missed the release bounds below, ArduCopter's clock running 1.16-1.76x the wall's
+    # around the kill; none of 5 without it; the cause is not known)
+    with json_physics_rig(tmp, physics, "trirotor", need_position=True) as gcs:
         try:
             companion = companion_process(
                 log, COMPANION_PORT, "--vehicle", "trirotor", "--trajectory", "helix",
