@@ -63,6 +63,9 @@ def flight(tmp_path_factory):
     physics = RecordingPhysics(PlantConfig(vehicle="trirotor"), SensorConfig(home=JSON_HOME))
     log = tmp / "companion.out"
     companion = None
+    # booted at speedup 1 throughout (the rig's fast boot is left off here: with it 3 of 8 runs
+    # missed the release bounds below, ArduCopter's clock running 1.16-1.76x the wall's
+    # around the kill; none of 5 without it; the cause is not known)
     with json_physics_rig(tmp, physics, "trirotor", need_position=True) as gcs:
         try:
             companion = companion_process(
