@@ -10,9 +10,22 @@ of its PWM range when; asserts nothing. Needs ``FFB_FIRMWARE_DIR``. Usage::
 
     FFB_FIRMWARE_DIR=... [chrt -f 20] python bench/bench_ardupilot_flight.py [--flight trainer-ffb]
         [--seconds 8] [--instance 7] [--loop-delay-ms 6] [--param NAME=VALUE ...]
+        [--gcs-mavlink 1] [--gcs-no-streams] [--settle 10] [--sniff]
 
 * ``trainer-ffb`` / ``trainer-fb``: the trainer's square waves, combined or feedback only;
 * ``helix``: the tri-rotor's helix from the ground, once ArduCopter sends LOCAL_POSITION_NED.
+
+``--gcs-mavlink 1``: the ground station sends MAVLink 1 (ArduCopter still answers it in
+MAVLink 2 on serial1; it forwards the station's MAVLink 1 HEARTBEAT to serial0 as it came).
+``--gcs-no-streams``: the ground link asks nothing during the flight (and stops the rig's
+LOCAL_POSITION_NED there). ``--settle S``: S wall seconds between the rig being ready and the
+companion's start (ArduCopter's EKF switches to GPS about when LOCAL_POSITION_NED starts,
+and its estimate converges for seconds after). ``--sniff`` (root): every datagram of both
+links recorded on the loopback interface by a raw socket in a child process (it sends
+nothing), for each link's message rates and bytes, the ``time_boot_ms`` steps of ATTITUDE
+and LOCAL_POSITION_NED and the state's age on arrival (the physics clock at the datagram
+minus ``time_boot_ms``: it includes an offset between the two clocks, so compare links and
+runs, not absolute values).
 
 ``--loop-delay-ms`` is passed to the companion (Ff/Fb flights: the feedback's nominal
 output matched to the loop's delay). ``chrt -f 20`` in front runs ArduCopter, the physics
@@ -32,7 +45,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import os
+import pickle
+import socket
+import struct
 import subprocess
 import sys
 import tempfile
@@ -76,16 +93,35 @@ def ports(instance: int) -> tuple[int, int]:
 
 
 def fly(
-    flight: str, seconds: float, params: list[str], instance: int = 2, loop_delay_ms: float = 0.0
+    flight: str,
+    seconds: float,
+    params: list[str],
+    instance: int = 2,
+    loop_delay_ms: float = 0.0,
+    gcs_mavlink: int = 2,
+    gcs_streams: bool = True,
+    sniff: bool = False,
+    settle_s: float = 0.0,
 ) -> None:
     vehicle, options = FLIGHTS[flight]
+    if gcs_mavlink == 1:  # the ground link is opened after the companion's dialect set MAVLINK20
+        opener = mavutil.mavlink_connection
+
+        def mavlink1_connection(*a: object, **k: object):
+            os.environ.pop("MAVLINK20", None)
+            conn = opener(*a, **k)
+            conn.first_byte = False  # no switch to MAVLink 2 on ArduCopter's first frame
+            return conn
+
+        mavutil.mavlink_connection = mavlink1_connection
     if loop_delay_ms:
         options = [*options, "--loop-delay-ms", f"{loop_delay_ms:g}"]
     companion_port, gcs_port = ports(instance)
     policy = "SCHED_FIFO" if os.sched_getscheduler(0) == os.SCHED_FIFO else "normal scheduler"
     print(
         f"flight {flight}, instance {instance}, companion options {options}, params {params}; "
-        f"{policy}; load average at the start {os.getloadavg()}"
+        f"{policy}; ground station MAVLink {gcs_mavlink}, its streams "
+        f"{'on' if gcs_streams else 'off'}; load average at the start {os.getloadavg()}"
     )
     tmp = Path(tempfile.mkdtemp(prefix="bench_ardupilot_flight_"))
     physics = JsonPhysics(PlantConfig(vehicle=vehicle), SensorConfig(home=JSON_HOME))
@@ -104,10 +140,19 @@ def fly(
         defaults=[extra],
     ) as gcs:
         print(f"ArduCopter armed and ready after {time.monotonic() - t0:.1f} s")
-        # ArduCopter's estimate on the ground link too (serial1), against the truth below
-        gcs.set_interval(mavutil.mavlink.MAVLINK_MSG_ID_ATTITUDE, GCS_ATTITUDE_HZ)
-        if vehicle == "trirotor":
-            gcs.set_interval(mavutil.mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, GCS_ATTITUDE_HZ)
+        if gcs_streams:  # ArduCopter's estimate on the ground link too (serial1), against the truth
+            gcs.set_interval(mavutil.mavlink.MAVLINK_MSG_ID_ATTITUDE, GCS_ATTITUDE_HZ)
+            if vehicle == "trirotor":
+                gcs.set_interval(mavutil.mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, GCS_ATTITUDE_HZ)
+        else:  # nothing streamed on serial1 (interval -1: the rig's LOCAL_POSITION_NED off)
+            gcs.command(
+                mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                mavutil.mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                -1,
+            )
+        if settle_s:  # ArduCopter's estimate left to settle on GPS before the companion starts
+            gcs.pump(settle_s)
+        sniffer = LoopbackSniffer({companion_port, gcs_port}) if sniff else None
         cmd = [
             sys.executable, "-m", "companion.cli", "companion",
             "--profile", "autopilot", "--output", "ardupilot_lua", "--vehicle", vehicle,
@@ -125,6 +170,7 @@ def fly(
                     proc.kill()
                 proc.wait(10)
         flew_to = time.monotonic()
+        kept = sniffer.stop() if sniffer is not None else []
         print(out.read_text())
         print_figures(tmp / "summary.json")
         ended_wall = None
@@ -134,11 +180,20 @@ def fly(
             if "run ended (duration)" in line:
                 ended_wall = _log_wall_time(line)
         print_pace(probe, flew_from, flew_to)
+        if kept and ended_wall is not None:  # the flight itself (its take-off is in ``seconds``)
+            flown = seconds
+            ended = ended_wall - time.time() + time.monotonic()
+            links = {"serial0 (companion)": companion_port, "serial1 (ground station)": gcs_port}
+            print(f"the links over the flight's last {flown:g} wall s:")
+            print_link_traffic(kept, probe, links, ended - flown, ended)
         print_state_lag(probe, gcs, flew_from, flew_to)
         if ended_wall is not None and vehicle == "quadrotor":
             print_step_overshoots(probe, ended_wall, seconds)
             print_saturation(probe, ended_wall, seconds)
-        print("ArduCopter says:", [t for _, t in gcs.texts[-6:]])
+        print(
+            "ArduCopter says (wall s from the companion's start):",
+            [f"{t - flew_from:+.1f} {text}" for t, text in gcs.texts[-8:]],
+        )
         print_script_reports(gcs, flew_from)
     print(physics.counters)
     print(f"load average (1, 5, 15 min) at the end: {os.getloadavg()}")
@@ -180,6 +235,134 @@ class TruthProbe:
         """Samples with monotonic time in ``[t0, t1]``."""
         with self._lock:
             return [s for s in self.samples if t0 <= s[1] <= t1]
+
+
+class LoopbackSniffer:
+    """Every UDP datagram on the loopback interface to or from ``ports`` (a raw AF_PACKET
+    socket in a child process; needs root), kept as (monotonic s, source port, destination
+    port, payload bytes) and handed back by :meth:`stop`. It only listens: nothing is sent."""
+
+    def __init__(self, ports: set[int]) -> None:
+        self.ports = ports
+        self._out = tempfile.mktemp(prefix="bench_sniff_", suffix=".pkl")
+        self._stop = multiprocessing.Event()
+        self._proc = multiprocessing.get_context("fork").Process(target=self._run, daemon=True)
+        self._proc.start()
+
+    def _run(self) -> None:
+        s = socket.socket(socket.AF_PACKET, socket.SOCK_DGRAM, socket.htons(0x0800))
+        s.bind(("lo", 0))
+        s.settimeout(0.2)
+        kept = []
+        while not self._stop.is_set():
+            try:
+                data, addr = s.recvfrom(65535)
+            except TimeoutError:
+                continue
+            if addr[2] == socket.PACKET_OUTGOING or len(data) < 28 or data[9] != 17:
+                continue  # each loopback packet is seen twice; UDP only
+            ihl = (data[0] & 0x0F) * 4
+            sport, dport = struct.unpack_from("!HH", data, ihl)
+            if sport in self.ports or dport in self.ports:
+                kept.append((time.monotonic(), sport, dport, bytes(data[ihl + 8 :])))
+        with open(self._out, "wb") as f:
+            pickle.dump(kept, f)
+
+    def stop(self) -> list[tuple[float, int, int, bytes]]:
+        self._stop.set()
+        self._proc.join(30)
+        with open(self._out, "rb") as f:
+            kept = pickle.load(f)
+        os.unlink(self._out)
+        return kept
+
+
+def mavlink_frames(payload: bytes) -> list[tuple[int, int, int, bytes]]:
+    """The MAVLink frames of one datagram: (version 1 or 2, message id, frame bytes, payload)."""
+    frames, i = [], 0
+    while i + 8 <= len(payload):
+        if payload[i] == 0xFD:
+            n, incompat = payload[i + 1], payload[i + 2]
+            msgid = payload[i + 7] | payload[i + 8] << 8 | payload[i + 9] << 16
+            size = 12 + n + (13 if incompat & 1 else 0)
+            frames.append((2, msgid, size, payload[i + 10 : i + 10 + n]))
+        elif payload[i] == 0xFE:
+            n = payload[i + 1]
+            size = 8 + n
+            frames.append((1, payload[i + 5], size, payload[i + 6 : i + 6 + n]))
+        else:
+            break
+        i += size
+    return frames
+
+
+def print_link_traffic(
+    kept: list[tuple[float, int, int, bytes]],
+    probe: TruthProbe,
+    link_ports: dict[str, int],
+    t0: float,
+    t1: float,
+) -> None:
+    """Per link (the companion's serial0, the ground station's serial1), while the companion
+    ran: ArduCopter's messages to it (MAVLink version, rate and bytes per second by type),
+    what it sent (rates), and the state's age on arrival (physics clock at the datagram
+    minus the message's ``time_boot_ms``, p50 / p99 / max, ms) of ATTITUDE and
+    LOCAL_POSITION_NED."""
+    truth = np.array(probe.between(t0 - 1.0, t1 + 1.0))
+    span = t1 - t0
+    for name, port in link_ports.items():
+        down: dict[int, list[float]] = {}
+        nbytes: dict[int, int] = {}
+        up: dict[int, int] = {}
+        versions: dict[str, set[int]] = {"to it": set(), "from it": set()}
+        ages: dict[int, list[float]] = {30: [], 32: []}
+        stamps: dict[int, list[int]] = {30: [], 32: []}
+        for t, sport, dport, payload in kept:
+            if not t0 <= t <= t1:
+                continue
+            if dport == port:
+                for ver, msgid, size, body in mavlink_frames(payload):
+                    versions["to it"].add(ver)
+                    down.setdefault(msgid, []).append(t)
+                    nbytes[msgid] = nbytes.get(msgid, 0) + size
+                    if msgid in ages and len(body) >= 4 and len(truth) > 2:
+                        phys = float(np.interp(t, truth[:, 1], truth[:, 2]))
+                        boot_ms = struct.unpack_from("<I", body)[0]
+                        stamps[msgid].append(boot_ms)
+                        ages[msgid].append((phys - boot_ms * 1e-3) * 1e3)
+            elif sport == port:
+                for ver, msgid, _, _ in mavlink_frames(payload):
+                    versions["from it"].add(ver)
+                    up[msgid] = up.get(msgid, 0) + 1
+        total = sum(nbytes.values()) / span
+        rates = ", ".join(
+            f"{k}: {len(v) / span:.1f} Hz {nbytes[k] / span:.0f} B/s"
+            for k, v in sorted(down.items(), key=lambda kv: -len(kv[1]))
+        )
+        print(
+            f"{name} (port {port}), MAVLink versions {versions}: ArduCopter sent {total:.0f} B/s "
+            f"[{rates}]; it sent {{{', '.join(f'{k}: {n / span:.1f} Hz' for k, n in up.items())}}}"
+        )
+        for msgid, a in ages.items():
+            if a:
+                gaps = np.diff(down[msgid]) * 1e3
+                steps = np.diff(stamps[msgid])
+                values, counts = np.unique(steps, return_counts=True)
+                share = ", ".join(
+                    f"{v} ms {c / len(steps):.0%}"
+                    for v, c in zip(values, counts)
+                    if c > 0.01 * len(steps)
+                )
+                print(
+                    f"  {name} message {msgid} time_boot_ms steps (ArduPilot's clock): {share}; "
+                    f"mean {steps.mean():.2f} ms"
+                )
+                print(
+                    f"  {name} message {msgid} state age on arrival p50 / p99 / max "
+                    f"{np.percentile(a, 50):.1f} / {np.percentile(a, 99):.1f} / {max(a):.1f} ms; "
+                    f"gap p50 / p99 / max {np.percentile(gaps, 50):.1f} / "
+                    f"{np.percentile(gaps, 99):.1f} / {gaps.max():.1f} ms"
+                )
 
 
 def _log_wall_time(line: str) -> float:
@@ -299,18 +482,18 @@ def print_state_lag(probe: TruthProbe, gcs, t0: float, t1: float) -> None:
         tp = np.array([m.time_boot_ms * 1e-3 for _, m in pos])
         # NED from home to NWU from the start: x as it is, y and z negated, less the start
         e = np.array([[m.x, -m.y, -m.z] for _, m in pos])
-        rms = []
+        fits: list[tuple[float, np.ndarray]] = []
         for lag in LAGS_MS:
             t = tp - lag * 1e-3
             ok = (t >= truth[0, 2]) & (t <= truth[-1, 2])
             ref = np.column_stack([np.interp(t[ok], truth[:, 2], truth[:, c]) for c in (7, 8, 9)])
             d = e[ok] - ref
             d -= d.mean(axis=0)  # the estimate's origin is not the plant's start
-            rms.append((float(np.sqrt(np.mean(d**2))), np.abs(d).max(0)))
-        k = int(np.argmin([r for r, _ in rms]))
+            fits.append((float(np.sqrt(np.mean(d**2))), np.abs(d).max(0)))
+        k = int(np.argmin([r for r, _ in fits]))
         figures.append(
-            f"position {LAGS_MS[k]:.2f} ms (rms {rms[k][0]:.4f} m, largest x / y / z "
-            + " / ".join(f"{v:.4f}" for v in rms[k][1])
+            f"position {LAGS_MS[k]:.2f} ms (rms {fits[k][0]:.4f} m, largest x / y / z "
+            + " / ".join(f"{v:.4f}" for v in fits[k][1])
             + " m, less the mean offset)"
         )
     arrival = np.array([t for t, _ in att])
@@ -380,11 +563,40 @@ def main() -> None:
         default=0.0,
         help="the companion's --loop-delay-ms (Ff/Fb flights; default 0)",
     )
+    p.add_argument(
+        "--gcs-mavlink", type=int, choices=(1, 2), default=2, help="the ground station's MAVLink"
+    )
+    p.add_argument(
+        "--gcs-no-streams",
+        action="store_true",
+        help="ask no stream on the ground link (serial1) during the flight",
+    )
+    p.add_argument(
+        "--sniff",
+        action="store_true",
+        help="record both links' datagrams on loopback (raw socket, root): rates, bytes, state age",
+    )
+    p.add_argument(
+        "--settle",
+        type=float,
+        default=0.0,
+        help="wall s to wait after the rig is ready (armed, LOCAL_POSITION_NED) before flying",
+    )
     args = p.parse_args()
     if arducopter_dir() is None:
         print("set FFB_FIRMWARE_DIR to the folder holding arducopter-sitl/")
         return
-    fly(args.flight, args.seconds, args.param, args.instance, args.loop_delay_ms)
+    fly(
+        args.flight,
+        args.seconds,
+        args.param,
+        args.instance,
+        args.loop_delay_ms,
+        args.gcs_mavlink,
+        not args.gcs_no_streams,
+        args.sniff,
+        args.settle,
+    )
 
 
 if __name__ == "__main__":
