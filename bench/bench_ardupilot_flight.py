@@ -244,7 +244,8 @@ class LoopbackSniffer:
 
     def __init__(self, ports: set[int]) -> None:
         self.ports = ports
-        self._out = tempfile.mktemp(prefix="bench_sniff_", suffix=".pkl")
+        fd, self._out = tempfile.mkstemp(prefix="bench_sniff_", suffix=".pkl")
+        os.close(fd)
         self._stop = multiprocessing.Event()
         self._proc = multiprocessing.get_context("fork").Process(target=self._run, daemon=True)
         self._proc.start()
