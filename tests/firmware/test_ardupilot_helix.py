@@ -14,9 +14,9 @@ ArduCopter (serial0's streams were measured the same with and without it). The c
 ArduCopter's EKF on serial0) flies 10 s of plant time and writes its summary (``--json``);
 the model match is the one it reports, on the state it sees.
 
-Measured (docs/autopilot.md): 13 of 15 runs met the target, the last eight in a row;
-x 0.016-0.054 m and y 0.019-0.045 m, one run with 2 failsafe entries (its cause not
-recorded); 64-66 s per module at pace 1.00x.
+Measured (docs/autopilot.md): 21 of 23 runs met the target, the last 19 in a row;
+x 0.015-0.054 m and y 0.019-0.045 m, one run with 2 failsafe entries (its cause not
+recorded); 63.6-66.1 s per module at pace 1.00x, load 1.3-5.2.
 
 ArduCopter and the physics run in lockstep: on an overloaded machine ArduCopter's clock
 falls behind the wall clock and the companion's wall-time loop sees a slowed vehicle; below
