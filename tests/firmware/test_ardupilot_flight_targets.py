@@ -3,21 +3,45 @@ plant as ArduCopter's JSON physics (the flights of ``bench/bench_ardupilot_fligh
 
 The trainer's flight runs on one ArduCopter start (``--model JSON``, ``-I 7``, speedup 1, the
 exported script and ``.parm`` of the trainer; :func:`tests.utils.arducopter.json_physics_rig`
-arms it from a ground station on serial1). The companion (``--profile autopilot --output
-ardupilot_lua``, state from ArduCopter's EKF) runs on serial0 and writes its summary
-(``--json``).
+arms it from a ground station on serial1, which also asks ATTITUDE at 50 Hz). The companion
+(``--profile autopilot --output ardupilot_lua``, state from ArduCopter's EKF) runs on serial0
+and writes its summary (``--json``); the flight leaves ``record.npz`` in its ``tmp_path``
+(the plant's true attitude, rates and PWM per physics step, ArduCopter's ATTITUDE of the
+ground link) beside the companion's output.
 
 * the trainer's square waves, feedback only: overshoot at least 5 % on roll and pitch
   (the feedforward is what removes it), no failsafe.
 
-The Ff/Fb flight (``--loop-delay-ms 6``, the feedback's nominal output matched to the
-route's loop delay; target at most 2 % on roll and pitch) is not in the suite: flown after
-this flight on the same start it went past 2 % in 4 of 17 runs (worst channel 2.14-20.74 %),
-at loads 1.5-5.1 with 3-54 missed frames and pace 1.00x, and in 2 of 4 runs that first
-waited for the EKF's switch to GPS; the longest gap between ArduCopter's frames was
-8.6-16.3 ms and no full garbage collection ran in this process during a flight. The cause is
-not found; ``bench/bench_ardupilot_flight.py --flight trainer-ffb --loop-delay-ms 6`` flies
-it (docs/autopilot.md gives the measured runs).
+The Ff/Fb flight (``--loop-delay-ms 6``; target at most 2 % on roll and pitch) is not in
+the suite: no set-up was found in which every run met it. Flown first on the fresh start
+(the feedback-only flight second), 41 runs, load 0.7-5.2, pace 0.99-1.00x:
+
+* on the normal scheduler, 1 of 7 past 2 % (6.04 / 16.94 %, 126 of 2003 states dropped at
+  load 5.2). The companion steps its controller once per state it processes, so a dropped
+  state (a deadline miss) leaves the controller a step behind the plant's clock and
+  stretches the feedforward's transient; the bundled trainer in lockstep with states lost
+  (``ffb demo --lockstep --link-delay-ms 6 --link-loss 0,P``, five seeds) went up to
+  3.56 / 4.78 % at 3 % lost and 11.31 % at 6 % (0.26 / 0.25 % with none);
+* with the companion under ``--realtime-priority 20`` (SCHED_FIFO: 0-4 deadline misses per
+  flight), 2 of 30 past 2 %: roll 6.54 % and 2.05 %, the other 28 at 0.28-2.00 % roll and
+  0.10-1.81 % pitch. The 9 flights with a figure above 1.6 % each peaked 0.23-0.26 s after
+  a step (the 7 s roll step, 25 to -25 mrad, in 7 of them, both failures among them), the
+  truth too (1.5-3.8 mrad further than in the runs near 0 %). The script applies the
+  newest command at each of its updates (about 190 a second against the companion's 250):
+  in the 120 ms after the 7 s step 21-26 of the 30 commands reached the outputs, each held
+  2.5-10 ms, a different choice each run, so the feedforward's torque pulse differs from
+  run to run (``--rate-hz 200``: 3.65 % roll in one of four runs);
+* the feedback-only flight, second, stayed at 7.94-28.84 % roll and 6.35-16.43 % pitch
+  (all 41).
+
+Flown second (after this flight on the same start) the Ff/Fb flight had gone past 2 % in
+4 of 17 runs: it then started where the feedback-only flight left the trainer (about
+-28 / -48 mrad roll / pitch, the waves' last levels: the trainer has no restoring torque
+and the outputs stop at 0 V), later in ArduCopter's time, where the EKF's attitude is
+further off the truth (0.4-3.8 mrad in the first flight, 2.1-5.4 mrad in the second,
+growing with ArduCopter's time since boot), and across the EKF's switch to GPS (40.9 s of
+ArduCopter's clock). ``bench/bench_ardupilot_flight.py --flight trainer-ffb
+--loop-delay-ms 6`` flies it (docs/autopilot.md gives the measured runs).
 
 ArduCopter and the physics run in lockstep: on an overloaded machine ArduCopter's clock
 falls behind the wall clock and the companion's wall-time loop then sees a slowed
@@ -34,6 +58,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from sitl_plant.backends.ardupilot_json import JsonPhysics
@@ -41,6 +66,7 @@ from sitl_plant.plant import PlantConfig
 from sitl_plant.sensors import SensorConfig
 from tests.utils.arducopter import (
     JSON_HOME,
+    M,
     companion_process,
     json_physics_rig,
     stop_companion,
@@ -68,12 +94,15 @@ STALL_NOTE_S = 0.005
 
 class PacedPhysics(JsonPhysics):
     """The JSON physics, keeping (monotonic wall time s, physics time s) every 12th step,
-    and every gap between two steps longer than :data:`STALL_NOTE_S` as (monotonic s
-    before, monotonic s after, physics time s)."""
+    every gap between two steps longer than :data:`STALL_NOTE_S` as (monotonic s
+    before, monotonic s after, physics time s), and every step's truth in :attr:`truth`
+    (monotonic s, physics time s, true roll, pitch rad, roll rate, pitch rate rad/s in
+    body FLU / earth NWU, and the four PWM values of the step, us)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
         self.clock: list[tuple[float, float]] = []
+        self.truth: list[tuple[float, ...]] = []
         self.stalls: list[tuple[float, float, float]] = []
         self._last_wall: float | None = None
 
@@ -82,7 +111,11 @@ class PacedPhysics(JsonPhysics):
         if self._last_wall is not None and now - self._last_wall > STALL_NOTE_S:
             self.stalls.append((self._last_wall, now, self.time_s))
         self._last_wall = now
+        steps = self.counters.steps
         reply = super().handle(data)
+        if self.counters.steps != steps and self.plant is not None:
+            y = self.plant.observe()
+            self.truth.append((now, self.time_s, y[0], y[1], y[3], y[4], *self.last_pwm[:4]))
         if self.counters.steps % 12 == 0:
             self.clock.append((time.monotonic(), self.time_s))
         return reply
@@ -106,6 +139,8 @@ def trainer(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[PacedPhy
     physics = PacedPhysics(PlantConfig(vehicle="quadrotor"), SensorConfig(home=JSON_HOME))
     tmp = tmp_path_factory.mktemp("trainer_rig")
     with json_physics_rig(tmp, physics, "quadrotor", COMPANION_PORT, GCS_PORT, INSTANCE) as gcs:
+        # ArduCopter's estimate on the ground link too, kept beside the truth (record.npz)
+        gcs.set_interval(M.MAVLINK_MSG_ID_ATTITUDE, 50.0)
         yield physics, gcs
 
 
@@ -143,6 +178,18 @@ def fly(
         k: v["overshoot_pct"] for k, v in s["channels"].items() if v["overshoot_pct"] is not None
     }
     stalls = physics.stalls_between(t0, t1)
+    record = np.array([r for r in physics.truth if t0 <= r[0] <= t1])
+    attitude = np.array(
+        [(t, m.time_boot_ms * 1e-3, m.roll, -m.pitch, m.rollspeed, -m.pitchspeed)
+         for t, m in gcs.seen.get("ATTITUDE", []) if t0 <= t <= t1]
+    )  # fmt: skip
+    np.savez(tmp / "record.npz", truth=record, attitude=attitude)
+    named: dict[str, list[float]] = {}
+    for t, m in gcs.seen.get("NAMED_VALUE_FLOAT", []):
+        if t0 <= t <= t1:
+            named.setdefault(m.name, []).append(float(m.value))
+    age_mean, age_max = named.get("ffb_lagm", [float("nan")]), named.get("ffb_lagx", [float("nan")])
+    start = record[0] if len(record) else np.full(10, np.nan)
     figures = (
         "overshoot " + ", ".join(f"{k} {v:.2f} %" for k, v in over.items()) + "; "
         f"plant {s['duration_s']:.1f} s in {t1 - t0:.1f} s wall, ArduCopter's pace {pace:.2f}x, "
@@ -150,7 +197,10 @@ def fly(
         f"{s['actuators']['saturated_steps']}; deadline misses {missed} of "
         f"{steps}; plant restarts {s['plant_restarts']}; ended {s['ended']}; ArduCopter's "
         f"frames more than {STALL_NOTE_S * 1e3:g} ms apart {len(stalls)} times, longest "
-        f"{max(stalls, default=0.0) * 1e3:.1f} ms"
+        f"{max(stalls, default=0.0) * 1e3:.1f} ms; at the companion's start true roll / "
+        f"pitch {start[2] * 1e3:.2f} / {start[3] * 1e3:.2f} mrad, rates {start[4] * 1e3:.2f} / "
+        f"{start[5] * 1e3:.2f} mrad/s, PWM {start[6:10].tolist()}; command age per second mean "
+        f"{min(age_mean):.1f}-{max(age_mean):.1f} ms, largest {max(age_max):.0f} ms"
     )
     if not pace >= MIN_PACE:
         pytest.skip(f"machine overloaded, ArduCopter below {MIN_PACE}x of real time: {figures}")
