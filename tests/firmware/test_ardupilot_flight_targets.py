@@ -17,11 +17,14 @@ the suite: no set-up was found in which every run met it. Flown first on the fre
 (the feedback-only flight second), 41 runs, load 0.7-5.2, pace 0.99-1.00x:
 
 * on the normal scheduler, 1 of 7 past 2 % (6.04 / 16.94 %, 126 of 2003 states dropped at
-  load 5.2). The companion steps its controller once per state it processes, so a dropped
-  state (a deadline miss) leaves the controller a step behind the plant's clock and
-  stretches the feedforward's transient; the bundled trainer in lockstep with states lost
+  load 5.2). The companion stepped its controller once per state it processed, so a
+  dropped state (a deadline miss) left the controller a step behind the plant's clock and
+  stretched the feedforward's transient; the bundled trainer in lockstep with states lost
   (``ffb demo --lockstep --link-delay-ms 6 --link-loss 0,P``, five seeds) went up to
-  3.56 / 4.78 % at 3 % lost and 11.31 % at 6 % (0.26 / 0.25 % with none);
+  3.56 / 4.78 % at 3 % lost and 11.31 % at 6 % (0.26 / 0.25 % with none). The companion
+  now catches the skipped periods up (``Loop._catch_up``): on the normal scheduler 1 of 10
+  runs went past 2 % (2.19 % roll; the others 0.27-1.98 % roll, 0.26-1.92 % pitch, load
+  0.5-1.2), the route's pick of commands below being what is left;
 * with the companion under ``--realtime-priority 20`` (SCHED_FIFO: 0-4 deadline misses per
   flight), 2 of 30 past 2 %: roll 6.54 % and 2.05 %, the other 28 at 0.28-2.00 % roll and
   0.10-1.81 % pitch. The 9 flights with a figure above 1.6 % each peaked 0.23-0.26 s after
