@@ -177,10 +177,10 @@ def test_disarmed_the_companion_s_commands_are_not_applied(vehicle):
 
 
 def test_armed_as_a_ground_station_arms(vehicle):
-    # a fast boot: the wait for the pre-arm checks (about 20 s of ArduCopter's clock after
-    # boot) at a higher speedup, its clock back at real time before the arming
-    passed, paces = vehicle.gcs.fast_forward_to_prearm(60.0)
-    print(f"pre-arm checks passed: {passed}; ArduCopter's clock after it (x real time): {paces}")
+    # the wait for the pre-arm checks runs at speedup 1 (the rig's fast boot, GroundLink.
+    # fast_forward_to_prearm, is left off here: with it two CI runs each failed one of this
+    # module's stream checks, a SERVO_OUTPUT_RAW sample inside a stream not the commanded PWM,
+    # though 13 runs of the module alone passed; the cause is not known)
     deadline = time.monotonic() + 60.0
     result = None
     while time.monotonic() < deadline:
