@@ -54,7 +54,6 @@ with the measured figures, never passed.
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from collections.abc import Iterator
@@ -70,9 +69,8 @@ from sitl_plant.sensors import SensorConfig
 from tests.utils.arducopter import (
     JSON_HOME,
     M,
-    companion_process,
+    fly_companion,
     json_physics_rig,
-    stop_companion,
 )
 from tests.utils.firmware import needs_arducopter
 
@@ -158,22 +156,8 @@ def fly(
     """One flight on an armed ArduCopter: the companion flown for ``seconds`` of plant time
     with ``options``; its summary and the figures line. Skips when the pace was below
     :data:`MIN_PACE`."""
-    summary = tmp / "summary.json"
-    log = tmp / "companion.out"
-    proc = companion_process(
-        log, COMPANION_PORT, "--vehicle", vehicle, "--duration", f"{seconds:g}",
-        "--no-telemetry", "--json", str(summary), *options,
-    )  # fmt: skip
-    try:
-        t0 = time.monotonic()
-        gcs.pump(seconds * 4 + 60.0, lambda: proc.poll() is not None)
-        t1 = time.monotonic()
-        rc = proc.poll()
-    finally:
-        stop_companion(proc)
-    text = log.read_text()
-    assert rc == 0, f"companion ended with {rc}: {text[-3000:]}"
-    s = json.loads(summary.read_text())
+    flight = fly_companion(tmp, gcs, COMPANION_PORT, vehicle, seconds, *options)
+    s, t0, t1 = flight.summary, flight.t0, flight.t1
     pace = physics.pace(t0, t1)
     load = os.getloadavg()[0]
     missed, steps = s["loop"]["deadline_misses"], s["loop"]["steps"]

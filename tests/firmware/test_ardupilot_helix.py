@@ -26,9 +26,7 @@ figures, never passed.
 
 from __future__ import annotations
 
-import json
 import os
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -39,7 +37,7 @@ from pymavlink import mavutil
 from sitl_plant.plant import PlantConfig
 from sitl_plant.sensors import SensorConfig
 from tests.firmware.test_ardupilot_flight_targets import MIN_PACE, STALL_NOTE_S, PacedPhysics
-from tests.utils.arducopter import JSON_HOME, companion_process, json_physics_rig, stop_companion
+from tests.utils.arducopter import JSON_HOME, fly_companion, json_physics_rig
 from tests.utils.firmware import needs_arducopter
 
 pytestmark = [needs_arducopter, pytest.mark.timeout(300)]
@@ -94,21 +92,11 @@ def test_helix_through_arducopter_matches_the_model(
     tmp_path: Path, helix_rig: tuple[PacedPhysics, Any]
 ) -> None:
     physics, gcs = helix_rig
-    summary, log = tmp_path / "summary.json", tmp_path / "companion.out"
-    proc = companion_process(
-        log, COMPANION_PORT, "--vehicle", "trirotor", "--trajectory", "helix", "--takeoff", "4",
-        "--duration", f"{HELIX_S:g}", "--no-telemetry", "--json", str(summary),
+    flight = fly_companion(
+        tmp_path, gcs, COMPANION_PORT, "trirotor", HELIX_S,
+        "--trajectory", "helix", "--takeoff", "4",
     )  # fmt: skip
-    try:
-        t0 = time.monotonic()
-        gcs.pump(HELIX_S * 4 + 60.0, lambda: proc.poll() is not None)
-        t1 = time.monotonic()
-        rc = proc.poll()
-    finally:
-        stop_companion(proc)
-    text = log.read_text()
-    assert rc == 0, f"companion ended with {rc}: {text[-3000:]}"
-    s = json.loads(summary.read_text())
+    s, text, t0, t1 = flight.summary, flight.output, flight.t0, flight.t1
     match = {k: s["channels"][k]["model_match_max"] for k in ("x", "y", "z")}
     pace = physics.pace(t0, t1)
     stalls = physics.stalls_between(t0, t1)

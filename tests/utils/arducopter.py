@@ -16,6 +16,7 @@ anything timed.
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
@@ -26,6 +27,7 @@ import time
 from collections import defaultdict
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -154,6 +156,41 @@ def companion_process(log: Path, port: int, *options: str) -> subprocess.Popen[b
         stderr=subprocess.STDOUT,
         start_new_session=True,
     )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class CompanionFlight:
+    """One flight of :func:`fly_companion`: the companion's ``--json`` summary, its output,
+    and the monotonic times (s) it was started and seen to end."""
+
+    summary: dict[str, Any]
+    output: str
+    t0: float
+    t1: float
+
+
+def fly_companion(
+    tmp: Path, gcs: GroundLink, port: int, vehicle: str, seconds: float, *options: str
+) -> CompanionFlight:
+    """The companion (:func:`companion_process` on ``port``) flown for ``seconds`` of plant
+    time with ``options`` while ``gcs`` is pumped (at most ``4 seconds + 60`` s of wall
+    time), then stopped; its summary (``tmp/summary.json``) and output
+    (``tmp/companion.out``). Fails with the output's end when it did not exit 0."""
+    summary, log = tmp / "summary.json", tmp / "companion.out"
+    proc = companion_process(
+        log, port, "--vehicle", vehicle, "--duration", f"{seconds:g}",
+        "--no-telemetry", "--json", str(summary), *options,
+    )  # fmt: skip
+    try:
+        t0 = time.monotonic()
+        gcs.pump(seconds * 4 + 60.0, lambda: proc.poll() is not None)
+        t1 = time.monotonic()
+        rc = proc.poll()
+    finally:
+        stop_companion(proc)
+    text = log.read_text()
+    assert rc == 0, f"companion ended with {rc}: {text[-3000:]}"
+    return CompanionFlight(json.loads(summary.read_text()), text, t0, t1)
 
 
 def stop_companion(proc: subprocess.Popen[bytes] | None) -> None:
