@@ -119,8 +119,11 @@ def foreign_session(folder: Path, endpoint: str) -> zenoh.Session:
     return zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def px4():
+    """A PX4 of the test's own (a start takes about a second): a flight ends with the
+    bridge stopped, an offboard loss that leaves the armed PX4 in its failsafe, in which
+    the route rightly streams nothing, so the next flight needs a fresh PX4."""
     with tempfile.TemporaryDirectory(prefix="ffb-px4z-acl-") as tmp:
         p = Px4Sih(Path(tmp) / "px4", zenoh_port=PORT)
         p.start()
@@ -138,6 +141,18 @@ def px4():
             yield p
         finally:
             p.stop()
+
+
+@pytest.fixture
+def gcs(px4):
+    """A :class:`GroundStation` that heard the test's PX4."""
+    g = GroundStation()
+    try:
+        g.wait_heard()
+        g.request_servo_outputs(50)
+        yield g
+    finally:
+        g.close()
 
 
 @pytest.fixture(scope="module")
