@@ -16,10 +16,10 @@ from pathlib import Path
 
 import pytest
 
-from companion.runtime.plant_process import free_udp_port
 from tests.utils.arducopter import ArduCopterSitl, GroundLink, M
 from tests.utils.firmware import needs_arducopter
 from tests.utils.mavlink_probe import emulation, probe
+from tests.utils.ports import quiet_udp_port
 
 pytestmark = needs_arducopter
 
@@ -39,7 +39,7 @@ def _real(workdir: Path) -> dict:
 
 
 def _emulated() -> dict:
-    port = free_udp_port()
+    port = quiet_udp_port()
     gcs = GroundLink(port, system=1, component=191)
     try:
         with emulation(port, "ardupilot-4.6"):

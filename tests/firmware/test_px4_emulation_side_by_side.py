@@ -22,10 +22,10 @@ from typing import Any
 
 import pytest
 
-from companion.runtime.plant_process import free_udp_port
 from tests.utils.arducopter import GroundLink, M
 from tests.utils.firmware import needs_px4, px4_dir
 from tests.utils.mavlink_probe import early_arm, emulation, probe, px4_exchanges
+from tests.utils.ports import quiet_udp_port
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -58,7 +58,7 @@ def _real() -> dict[str, Any]:
 
 
 def _emulated() -> dict[str, Any]:
-    port = free_udp_port()
+    port = quiet_udp_port()
     gcs = GroundLink(port, system=1, component=191)
     try:
         with emulation(port, "px4-1.15"):

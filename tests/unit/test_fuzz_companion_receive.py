@@ -2,7 +2,7 @@
 
 The code under test is exactly what the control loop runs: a real
 ``udpin:127.0.0.1`` link (on a free port below the ephemeral range, see
-:func:`_quiet_port`), fuzzed datagrams sent
+:func:`tests.utils.ports.quiet_udp_port`), fuzzed datagrams sent
 from a loopback socket, then :meth:`MavlinkLink.poll` (``poll`` -> ``_handle``
 -> ``_frame`` -> ``state_from_mavlink``), and every returned
 :class:`StateFrame` through :meth:`Failsafe.validate`, the check the loop makes
@@ -37,7 +37,6 @@ Hypothesis is bounded (``max_examples``), derandomised and database-less.
 from __future__ import annotations
 
 import math
-import random
 import select
 import socket
 import struct
@@ -71,6 +70,7 @@ from tests.utils.mavlink_fuzz import (
     wrong_crc_frames,
     wrong_length_frames,
 )
+from tests.utils.ports import quiet_udp_port
 
 pytestmark = [pytest.mark.timeout(120), pytest.mark.slow]
 
@@ -124,26 +124,6 @@ def in_envelope(frame: StateFrame, cfg: FailsafeConfig = ENVELOPE) -> bool:
     )
 
 
-#: Ports the harness's link is bound in: below Linux's ephemeral range (32768-60999), which
-#: the suite's companions, plants and autopilots bind with port 0. An autopilot (PX4, ArduCopter)
-#: keeps streaming to the last address it heard, a companion's that has ended; a link bound
-#: to that port again by chance received those streams between the fuzzed datagrams.
-QUIET_PORTS = range(20000, 30000)
-
-
-def _quiet_port(rng: random.Random = random.SystemRandom()) -> int:
-    """A UDP port of :data:`QUIET_PORTS` free on 127.0.0.1 now."""
-    for _ in range(200):
-        port = rng.choice(QUIET_PORTS)
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-            try:
-                probe.bind(("127.0.0.1", port))
-            except OSError:
-                continue
-        return port
-    raise RuntimeError(f"no free UDP port in {QUIET_PORTS}")
-
-
 class Harness:
     """A companion link on ``udpin:127.0.0.1:<a quiet port>``, a loopback sender, and the failsafe check."""
 
@@ -151,7 +131,7 @@ class Harness:
         output = "hil" if profile == "sitl" else "set_actuator_control_target"
         self.link = MavlinkLink(
             LinkConfig(
-                connection=f"udpin:127.0.0.1:{_quiet_port()}", profile=profile, output=output
+                connection=f"udpin:127.0.0.1:{quiet_udp_port()}", profile=profile, output=output
             )
         )
         self.link.open()
