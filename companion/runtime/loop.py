@@ -434,10 +434,11 @@ class Loop:
 
         A gap counts ``floor(gap / dt + CATCH_UP_SLACK)`` periods (:data:`CATCH_UP_SLACK`:
         the time stamps' jitter makes no period of its own). Each skipped period ``k`` is
-        stepped on the trajectory's reference at its time and on ``frame`` (the newest state: the skipped ones never came); its command is not
-        sent (the vehicle held the last one). At most the failsafe's state timeout of
-        periods is caught up: a longer gap has entered the failsafe, which restarts the law
-        from the state. A law refusal propagates as on the real step.
+        stepped on the trajectory's reference at its time and on ``frame`` (the newest
+        state: the skipped ones never came); its command is not sent (the vehicle held the
+        last one). At most the failsafe's state timeout of periods is caught up: a longer
+        gap has entered the failsafe, which restarts the law from the state. A law refusal
+        propagates as on the real step.
         """
         if self._last_ctrl_us is None:
             return

@@ -18,12 +18,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 
 from companion.design.overshoot import overshoot_pct_of_reach
+from companion.trajectories.template import Step
 
 
 class StepLike(Protocol):
@@ -37,16 +37,6 @@ class StepLike(Protocol):
     def before(self) -> float: ...
     @property
     def after(self) -> float: ...
-
-
-@dataclass(frozen=True)
-class _StepAt:
-    """A step of a later engagement, at its run time ``t`` (s)."""
-
-    t: float
-    channel: int
-    before: float
-    after: float
 
 
 class LogHistogram:
@@ -192,7 +182,7 @@ class StepOvershoot:
         ]
         if off == 0.0:
             return mine
-        return [_StepAt(s.t + off, s.channel, s.before, s.after) for s in mine]
+        return [Step(s.t + off, s.channel, s.before, s.after) for s in mine]
 
     def engage(self, t0: float) -> None:
         """A new engagement: the trajectory starts again at run time ``t0`` (s, not before
