@@ -22,6 +22,8 @@ import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import pytest
@@ -195,9 +197,10 @@ class GroundStation:
         raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
 
 
-@pytest.fixture(scope="module")
-def gcs(px4):
-    """A :class:`GroundStation` that heard PX4 (after the module's ``px4`` fixture)."""
+@contextmanager
+def heard_ground_station() -> Iterator[GroundStation]:
+    """A :class:`GroundStation` that heard PX4 and asked for SERVO_OUTPUT_RAW at 50 Hz;
+    closed at the end."""
     g = GroundStation()
     try:
         g.wait_heard()
@@ -205,6 +208,13 @@ def gcs(px4):
         yield g
     finally:
         g.close()
+
+
+@pytest.fixture(scope="module")
+def gcs(px4):
+    """A :class:`GroundStation` that heard PX4 (after the module's ``px4`` fixture)."""
+    with heard_ground_station() as g:
+        yield g
 
 
 @dataclass

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from px4_zenoh_helpers import GroundStation, write_bridge_files
+from px4_zenoh_helpers import GroundStation, heard_ground_station, write_bridge_files
 
 from companion.runtime.config import LinkConfig
 from companion.runtime.px4_zenoh import Px4ZenohLink, Px4ZenohOptions
@@ -146,13 +146,8 @@ def px4():
 @pytest.fixture
 def gcs(px4):
     """A :class:`GroundStation` that heard the test's PX4."""
-    g = GroundStation()
-    try:
-        g.wait_heard()
-        g.request_servo_outputs(50)
+    with heard_ground_station() as g:
         yield g
-    finally:
-        g.close()
 
 
 @pytest.fixture(scope="module")
