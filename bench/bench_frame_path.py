@@ -194,11 +194,21 @@ def bench_plant(frames: int) -> tuple[float, float]:
 #: The timed items of a lockstep frame: (label, module, attribute path). The plant's answer
 #: runs inside the companion's send (the memory pipe calls it), physics, packing and the
 #: command's check inside the plant's answer; the nominal response is read in the statistics.
+#: ``A|B`` in module and path: the first of the alternatives the measured tree has (the
+#: function was renamed or moved between revisions).
 ITEMS = (
     ("plant answer (all of it)", "sitl_plant.inprocess", "InProcessPlant._on_receive"),
     ("  physics (4 RK4 steps)", "sitl_plant.plant", "Plant.advance"),
-    ("  state frame packing", "sitl_plant.server", "state_frame_bytes"),
-    ("  command check", "sitl_plant.server", "awaited_command"),
+    (
+        "  state frame packing",
+        "sitl_plant.server|sitl_plant.protocol",
+        "state_frame_bytes|StateFramePacker.pack",
+    ),
+    (
+        "  command check",
+        "sitl_plant.server|sitl_plant.protocol",
+        "awaited_command|AwaitedCommand.take",
+    ),
     ("companion receive (poll)", "companion.runtime.link", "MavlinkLink.poll"),
     ("  state frame parse", "companion.runtime.link", "MavlinkLink._whole_frame"),
     ("law step", "companion.vehicles.laws", "{law}.step"),
@@ -257,13 +267,18 @@ def _timed_items(vehicle: str, traj) -> tuple[dict[str, list[float]], list]:
     cls = type(traj)
     spent: dict[str, list[float]] = {}
     undo = []
-    for label, module, path in ITEMS:
-        module = module.format(traj_module=cls.__module__.rsplit(".", 1)[-1])
-        path = path.format(law=law, traj=cls.__name__)
-        owner = importlib.import_module(module)
-        *outer, name = path.split(".")
-        for part in outer:
-            owner = getattr(owner, part)
+    for label, modules, paths in ITEMS:
+        for module, path in zip(modules.split("|"), paths.split("|")):
+            module = module.format(traj_module=cls.__module__.rsplit(".", 1)[-1])
+            path = path.format(law=law, traj=cls.__name__)
+            owner = importlib.import_module(module)
+            *outer, name = path.split(".")
+            for part in outer:
+                owner = getattr(owner, part, None)
+            if owner is not None and hasattr(owner, name):
+                break
+        else:
+            raise AttributeError(f"{label.strip()}: none of {paths} in {modules}")
         original = getattr(owner, name)
         cell = spent.setdefault(label, [0.0])
 

@@ -76,15 +76,14 @@ class InProcessPlant:
             return
         t0 = time.perf_counter()  # not process_time: a system call on some machines
         server = self.server
-        commands = server.receive_waiting()
-        server.housekeeping()
-        if server.done():
-            pass
-        elif not self._started:  # the companion was heard: the run begins (as wait_for_companion)
-            self._started = True
-            server.lockstep_begin()
-        elif commands:
-            server.lockstep_answer(commands[-1])
+        if self._started:  # the run is on: answer the awaited command
+            server.lockstep_step()
+        else:
+            server.receive_waiting()
+            server.housekeeping()
+            if not server.done():  # the companion was heard: the run begins (as wait_for_companion)
+                self._started = True
+                server.lockstep_begin()
         self.busy_s += time.perf_counter() - t0
 
     def _on_idle(self, timeout_s: float) -> None:

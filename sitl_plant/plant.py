@@ -32,6 +32,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from sitl_plant.dynamics.compiled import GROUND, OK
 from sitl_plant.uncertainty import (
     DisturbanceSpec,
@@ -181,6 +183,12 @@ class Plant:
         return self._compiled
 
     @property
+    def command(self) -> np.ndarray:
+        """The model's command buffer (physical units, float64): a caller may write the
+        command here and pass this array to :meth:`advance`, which then copies nothing."""
+        return self._kernel.u_cmd
+
+    @property
     def time_s(self) -> float:
         """Plant time (s)."""
         return self.steps * self.dt
@@ -190,7 +198,7 @@ class Plant:
         """True once the vehicle hit the ground or the integration diverged (state frozen)."""
         return self.crash_reason is not None
 
-    def advance(self, u_cmd: Sequence[float], n: int) -> bool:
+    def advance(self, u_cmd: Sequence[float] | np.ndarray, n: int) -> bool:
         """Advance ``n`` physics steps (``n dt`` s) holding command ``u_cmd`` (physical units):
         the same as ``n`` calls of :meth:`step`, in one model call per disturbance segment.
         Returns whether any step's applied input hit a limit (:attr:`saturated` is the
@@ -198,7 +206,8 @@ class Plant:
         kernel = self._kernel
         if n <= 0:
             return False
-        kernel.u_cmd[:] = u_cmd
+        if u_cmd is not kernel.u_cmd:  # not written into :attr:`command` already
+            kernel.u_cmd[:] = u_cmd
         kernel.load(self.x, self.x_filter)
         any_sat = sat = False
         left = n

@@ -35,9 +35,10 @@ from functools import lru_cache
 from types import ModuleType
 from typing import Any, NamedTuple
 
+import numpy as np
+
 from mavlink_defs import load_dialect
 from mavlink_defs.fastdecode import FastDecoder
-from mavlink_defs.fastencode import MessageCodec, pack_v2
 from mavlink_defs.fixedframes import FixedFrames
 from mavlink_defs.frames import flip_axes
 from mavlink_defs.signing import REJECT_PREFIX, SigningPolicy
@@ -281,32 +282,55 @@ def _fixed_layout_command(
     return _checked_command(name, list(v[at + 2 : at + 18]), v[at], policy, window)
 
 
+class AwaitedCommand:
+    """The lockstep answer's short way: one whole HIL_ACTUATOR_CONTROLS from the companion,
+    stamped with the awaited frame's time, every control finite and the used ones within
+    the limits (nothing to clamp), read by the compiled :class:`FrameReader`.
+
+    Such a datagram is what :func:`receive` makes an unclamped :class:`Command` of, and the
+    controls are that command's; anything else is left to :func:`receive`, which
+    classifies it (and the plant counts and reports it).
+
+    Attributes:
+        controls: after a successful :meth:`take`, the used controls (normalised, float64).
+    """
+
+    def __init__(self, dialect: ModuleType, policy: RxPolicy) -> None:
+        from mavlink_defs.framing import READ, FrameReader  # numba: when a plant runs
+
+        reader = FrameReader(
+            dialect, "HIL_ACTUATOR_CONTROLS", policy.companion_system, policy.companion_component
+        )
+        n = len(policy.norm_min)
+        at = reader.index("controls")
+        reader.lower[at : at + n] = policy.norm_min
+        reader.upper[at : at + n] = policy.norm_max
+        self._reader = reader
+        self._read = READ
+        self._stamp = reader.index("time_usec")
+        self.controls = reader.values[at : at + n]
+
+    def take(self, data: bytes, awaited_us: int) -> bool:
+        """Whether ``data`` is the awaited answer to the frame stamped ``awaited_us`` (us)."""
+        reader = self._reader
+        reader.lower[self._stamp] = reader.upper[self._stamp] = awaited_us
+        return reader.read(data) == self._read
+
+
+@lru_cache(maxsize=16)
+def _awaited(dialect: ModuleType, policy: RxPolicy) -> AwaitedCommand:
+    return AwaitedCommand(dialect, policy)
+
+
 def awaited_command(
     data: bytes, dialect: ModuleType, policy: RxPolicy, awaited_us: int
 ) -> Command | None:
-    """The lockstep answer's short way: the :class:`Command` that :func:`receive` makes of
-    ``data`` when ``data`` is one whole HIL_ACTUATOR_CONTROLS in its fixed layout
-    (:class:`FixedFrames`) from the companion, stamped ``awaited_us``, with every control
-    finite and the used ones within the limits (nothing to clamp); ``None`` for anything
-    else, which :func:`receive` classifies (and the plant counts and reports).
-    """
-    layout = _hil_layout(dialect)
-    v = layout.unpack(data)
-    if v is None:
+    """The :class:`Command` that :func:`receive` makes of ``data`` when ``data`` is the
+    lockstep answer :class:`AwaitedCommand` takes; ``None`` for anything else."""
+    awaited = _awaited(dialect, policy)
+    if not awaited.take(data, awaited_us):
         return None
-    src, at = layout.sender_at[0], layout.payload_at[0]
-    if v[at] != awaited_us or not policy.is_companion(v[src], v[src + 1]):
-        return None
-    # wire order: time_usec, flags, controls[16], mode; every control finite, the used ones
-    # within the limits (what _checked_command accepts unclamped: its clamp gives them back)
-    controls = v[at + 2 : at + 18]
-    if not all(map(math.isfinite, controls)):
-        return None
-    used = controls[: len(policy.norm_min)]
-    for x, lo, hi in zip(used, policy.norm_min, policy.norm_max):
-        if lo > x or hi < x:
-            return None
-    return Command(awaited_us, used, False, "HIL_ACTUATOR_CONTROLS")
+    return Command(awaited_us, tuple(awaited.controls.tolist()), False, "HIL_ACTUATOR_CONTROLS")
 
 
 def receive(
@@ -377,18 +401,92 @@ def state_frame(
     ]
 
 
-@lru_cache(maxsize=4)
-def _frame_layout(dialect: ModuleType) -> FixedFrames:
-    """The fixed layout of a whole state frame (no payload truncated) in ``dialect``."""
-    return FixedFrames(dialect, ("ATTITUDE", "LOCAL_POSITION_NED", "FFB_ACTUATOR_STATE"))
+#: The state frame's values, one float64 array (:class:`StateFramePacker`): the published
+#: 12-vector (paper frames), the actuator values (8, zero padded), then these.
+_Y, _ACT, _MS, _T_US, _VEHICLE, _COUNT, _FLAGS = 0, 12, 20, 21, 22, 23, 24
+STATE_SOURCE_SIZE = 25
+STATE_MESSAGES = ("ATTITUDE", "LOCAL_POSITION_NED", "FFB_ACTUATOR_STATE")
 
 
-@lru_cache(maxsize=4)
-def _frame_codecs(dialect: ModuleType) -> tuple[MessageCodec, MessageCodec, MessageCodec]:
-    """The codecs of ATTITUDE, LOCAL_POSITION_NED and FFB_ACTUATOR_STATE in ``dialect``."""
-    names = ("ATTITUDE", "LOCAL_POSITION_NED", "FFB_ACTUATOR_STATE")
-    a, p, s = (MessageCodec.of(dialect, n) for n in names)
-    return a, p, s
+def _state_sources() -> dict[str, dict[str, int | list[int]]]:
+    """Where each field of a state frame comes from in the :class:`StateFramePacker`'s
+    source, NED/FRD by the signs of :func:`flip_axes`."""
+    signs = flip_axes((1.0, 1.0, 1.0)).tolist()
+
+    def flipped(at: int) -> list[int]:  # a 3-vector at ``at`` (paper frames) on the wire
+        return [i if sign > 0 else ~i for i, sign in zip(range(at, at + 3), signs)]
+
+    att, rates, pos, vel = (flipped(_Y + 3 * i) for i in range(4))
+    return {
+        "ATTITUDE": dict(
+            time_boot_ms=_MS, **dict(zip(("roll", "pitch", "yaw"), att)),
+            **dict(zip(("rollspeed", "pitchspeed", "yawspeed"), rates)),
+        ),
+        "LOCAL_POSITION_NED": dict(
+            time_boot_ms=_MS, **dict(zip(("x", "y", "z"), pos)),
+            **dict(zip(("vx", "vy", "vz"), vel)),
+        ),
+        "FFB_ACTUATOR_STATE": dict(
+            time_usec=_T_US, values=list(range(_ACT, _ACT + 8)), vehicle=_VEHICLE,
+            count=_COUNT, flags=_FLAGS,
+        ),
+    }  # fmt: skip
+
+
+class StateFramePacker:
+    """Packs :func:`state_frame` as one datagram of unsigned MAVLink 2 frames, from sender
+    ``system``/``component``, with the compiled :class:`FrameEncoder`: the same bytes as
+    pymavlink packing the three messages one after the other (zero tails truncated).
+
+    :attr:`source` holds the frame's values; :meth:`pack_source` packs it as it is (a
+    caller that wrote the published state into ``source[0:12]`` and the actuator values
+    into ``source[12:20]`` itself), :meth:`pack` fills it first.
+    """
+
+    def __init__(self, dialect: ModuleType, system: int, component: int) -> None:
+        from mavlink_defs.framing import FrameEncoder  # numba: when a plant runs
+
+        self._encoder = FrameEncoder(
+            dialect, STATE_MESSAGES, _state_sources(), STATE_SOURCE_SIZE, system, component
+        )
+        self.source = np.zeros(STATE_SOURCE_SIZE)
+        #: views of :attr:`source`: the published state, the actuator values
+        self.y, self.actuators = self.source[_Y : _Y + 12], self.source[_ACT : _ACT + 8]
+
+    def pack(
+        self,
+        seq: int,
+        time_usec: int,
+        y: Sequence[float],
+        actuators: Sequence[float],
+        vehicle: int,
+        flags: int,
+    ) -> bytes:
+        """The state frame of ``y`` (paper frames) and ``actuators`` (at most 8), sequence
+        numbers ``seq`` to ``seq + 2`` (mod 256).
+
+        Raises:
+            ValueError: more than 8 actuators, or a value its wire field cannot carry.
+        """
+        n = len(actuators)
+        if n > 8:
+            raise ValueError(f"FFB_ACTUATOR_STATE carries at most 8 actuator values, got {n}")
+        src = self.source
+        src[_Y : _Y + 12] = y
+        src[_ACT : _ACT + n] = actuators
+        src[_ACT + n : _ACT + 8] = 0.0
+        return self.pack_source(seq, time_usec, vehicle, n, flags)
+
+    def pack_source(self, seq: int, time_usec: int, vehicle: int, count: int, flags: int) -> bytes:
+        """The state frame of :attr:`source`'s state and actuator values as they are, with
+        ``count`` actuators; sequence numbers ``seq`` to ``seq + 2`` (mod 256)."""
+        self.source[_MS:] = ((time_usec // 1000) & 0xFFFFFFFF, time_usec, vehicle, count, flags)
+        return self._encoder.pack(self.source, seq)
+
+
+@lru_cache(maxsize=8)
+def _state_packer(dialect: ModuleType, system: int, component: int) -> StateFramePacker:
+    return StateFramePacker(dialect, system, component)
 
 
 def state_frame_bytes(
@@ -400,45 +498,9 @@ def state_frame_bytes(
     vehicle: int,
     flags: int,
 ) -> bytes:
-    """:func:`state_frame` packed by ``mav`` (unsigned MAVLink 2) as one datagram, directly.
-
-    The same bytes as packing the three messages with pymavlink one after the
-    other (sequence numbers ``mav.seq`` to ``mav.seq + 2``; the caller advances
-    ``mav.seq`` by 3), without building message objects: the plant's send path
-    of every lockstep frame. The NED/FRD conversion is :func:`flip_axes` on floats.
-    """
-    ms = (time_usec // 1000) & 0xFFFFFFFF
-    (r, p, w, rx, ry, rz, px, py, pz, vx, vy, vz) = y
-    values = list(actuators) + [0.0] * (8 - len(actuators))
-    seq, system, component = mav.seq, mav.srcSystem, mav.srcComponent
-    # flip_axes: (x, y, z) -> (x, -y, -z) for attitude, rates, position and velocity
-    att = (ms, r, -p, -w, rx, -ry, -rz)
-    pos = (ms, px, -py, -pz, vx, -vy, -vz)
-    act = (time_usec, *values, vehicle, len(actuators), flags)
-    whole = _frame_layout(dialect).pack(seq, system, component, (att, pos, act))
-    if whole is not None:
-        return whole
-    att_codec, pos_codec, act_codec = _frame_codecs(dialect)  # a payload is truncated
-    return (
-        pack_v2(
-            att_codec,
-            att_codec.payload.pack(*att),
-            seq,
-            system,
-            component,
-        )
-        + pack_v2(
-            pos_codec,
-            pos_codec.payload.pack(*pos),
-            (seq + 1) % 256,
-            system,
-            component,
-        )
-        + pack_v2(
-            act_codec,
-            act_codec.payload.pack(*act),
-            (seq + 2) % 256,
-            system,
-            component,
-        )
-    )
+    """:func:`state_frame` packed by ``mav`` (unsigned MAVLink 2) as one datagram, directly
+    (:class:`StateFramePacker`): the same bytes as packing the three messages with
+    pymavlink one after the other (sequence numbers ``mav.seq`` to ``mav.seq + 2``; the
+    caller advances ``mav.seq`` by 3), without building message objects."""
+    packer = _state_packer(dialect, mav.srcSystem, mav.srcComponent)
+    return packer.pack(mav.seq, time_usec, y, actuators, vehicle, flags)

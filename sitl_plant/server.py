@@ -54,6 +54,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from mavlink_defs import connect, load_dialect
 from mavlink_defs.peers import HANDOVER_S, OnePeerUdp
 from mavlink_defs.signing import REJECT_PREFIX, SigningConfig, SigningPolicy
@@ -63,18 +65,19 @@ from sitl_plant.autopilots.peers import GroundStations
 from sitl_plant.link_impairment import ImpairmentSpec, LinkImpairment
 from sitl_plant.plant import Plant, PlantConfig
 from sitl_plant.protocol import (
+    COMMAND_MESSAGES,
     IGNORED,
     MALFORMED,
     REJECTED,
+    AwaitedCommand,
     Command,
     PeerMessage,
     Rejected,
     RxPolicy,
     StampWindow,
-    awaited_command,
+    StateFramePacker,
     receive,
     state_frame,
-    state_frame_bytes,
 )
 from sitl_plant.vehicles import failsafe_setpoints
 
@@ -393,18 +396,25 @@ class PlantServer:
         self._last_published = -math.inf  # clock() when a frame was last published (s)
         self._observed_k = -1  # the frame whose state is in _observed (re-sends repeat it)
         self._observed: tuple[list[float], list[float]] = ([], [])
-        # one datagram per frame, unsigned, all three messages: packed by state_frame_bytes
-        self._pack_directly = (
-            server_config.frame_datagram
+        # one datagram per frame, unsigned, all three messages: packed directly (compiled)
+        self._packer = (
+            StateFramePacker(
+                self.dialect, server_config.plant_system, server_config.plant_component
+            )
+            if server_config.frame_datagram
             and self.signing is None
             and self.autopilot is None
             and float(self.dialect.WIRE_PROTOCOL_VERSION) == 2.0
+            else None
         )
-        # lockstep, unsigned, no emulated firmware: the awaited command's short way
-        self._awaited_short = (
-            server_config.lockstep and self.signing is None and self.autopilot is None
+        # lockstep, unsigned, no emulated firmware: the awaited command's short way (compiled)
+        self._awaited = (
+            AwaitedCommand(self.dialect, self.policy)
+            if server_config.lockstep and self.signing is None and self.autopilot is None
+            else None
         )
         self._rx_fds = [self.link.fileno()]  # what poll waits on
+        self._scale = np.array(self.spec.scale, dtype=np.float64)  # normalised -> physical
         self.k = 0  # control step index: plant time t_k = k * period
         self.failsafe = False
         self.saturated = False  # a clamp happened in the last control period
@@ -451,10 +461,9 @@ class PlantServer:
         self._frame_lost = self.impairment is not None and self.impairment.state_lost(self.k)
         if self._frame_lost:
             pass  # lost on the link: never sent
-        elif self._pack_directly:  # the same bytes as below, without pymavlink's message objects
-            frame = state_frame_bytes(
-                self.dialect,
-                self.link.mav,
+        elif self._packer is not None:  # the same bytes as below, without message objects
+            frame = self._packer.pack(
+                self.link.mav.seq,
                 self.k * self.period_us,  # t_us
                 y,
                 act,
@@ -635,13 +644,53 @@ class PlantServer:
         got = self.link.recv()
         if got is None:
             return []
-        if self._awaited_short and (got[1] is None or got[1] == self.link.peer):
-            command = awaited_command(got[0], self.dialect, self.policy, self.k * self.period_us)
-            if command is not None:
-                self._last_accepted_us = command.time_usec
+        awaited = self._awaited
+        if awaited is not None and (got[1] is None or got[1] == self.link.peer):
+            t_us = self.k * self.period_us
+            if awaited.take(got[0], t_us):
+                self._last_accepted_us = t_us
                 self.counters.accepted += 1
-                return [command]
+                return [Command(t_us, tuple(awaited.controls.tolist()), False, COMMAND_MESSAGES[0])]
         return self._receive_from(got)
+
+    def lockstep_step(self) -> bool:
+        """Lockstep: read the datagram waiting on the link and answer the awaited command in
+        it (advance one control period, publish the next frame); returns whether it did.
+
+        The awaited command (:class:`~sitl_plant.protocol.AwaitedCommand`, compiled) goes
+        straight to the model's command buffer, without a :class:`Command`; anything else
+        takes :meth:`receive_waiting`'s general way, and a command found there is
+        answered by :meth:`lockstep_answer`. The housekeeping runs between the receive and
+        the answer, and no command is applied once the run is :meth:`done`, as in
+        :meth:`receive_waiting`, :meth:`housekeeping`, :meth:`lockstep_answer` in turn.
+        """
+        got = self.link.recv()
+        awaited = self._awaited
+        if got is not None and awaited is not None and (got[1] is None or got[1] == self.link.peer):
+            t_us = self.k * self.period_us
+            if awaited.take(got[0], t_us):
+                self._last_accepted_us = t_us
+                self.counters.accepted += 1
+                self.housekeeping()
+                if self.done():
+                    return False
+                if self.impairment is not None:
+                    controls = tuple(awaited.controls.tolist())
+                    self.lockstep_answer(Command(t_us, controls, False, COMMAND_MESSAGES[0]))
+                    return True
+                u = self.plant.command
+                np.multiply(awaited.controls, self._scale, out=u)  # to_physical, in place
+                self._advance(u)
+                self.k += 1
+                self.publish_frame()
+                self.housekeeping(force_status=True)
+                return True
+        commands = self._receive_from(got) if got is not None else []
+        self.housekeeping()
+        if commands and not self.done():
+            self.lockstep_answer(commands[-1])
+            return True
+        return False
 
     def _receive_from(self, got: tuple[bytes, Any] | None) -> list[Command]:
         """:meth:`receive_waiting`'s general way, from the datagram ``got`` already read."""
@@ -786,7 +835,7 @@ class PlantServer:
         if self.signing is not None:
             self.signing.close()  # after the last send: persists the own timestamp
 
-    def _advance(self, u_phys: Sequence[float]) -> None:
+    def _advance(self, u_phys: Sequence[float] | np.ndarray) -> None:
         """One control period holding ``u_phys`` for every physics step (one plant call)."""
         sat = self.plant.advance(u_phys, self.substeps)
         self.saturated = self.saturated or sat
@@ -804,12 +853,16 @@ class PlantServer:
         self.lockstep_begin()
         while not self.done():
             wait = self._last_published + self.sc.resend_s - self.clock()
-            commands = self.poll(min(0.1, max(0.0, wait)))
-            self.housekeeping()
-            if commands:
-                self.lockstep_answer(commands[-1])
+            try:
+                ready, _, _ = select.select(self._rx_fds, [], [], min(0.1, max(0.0, wait)))
+            except InterruptedError:  # pragma: no cover - PEP 475 retries select
+                ready = []
+            if ready:
+                if self.lockstep_step():
+                    continue
             else:
-                self.lockstep_resend_if_due()
+                self.housekeeping()
+            self.lockstep_resend_if_due()
 
     def lockstep_resend_if_due(self) -> None:
         """Lockstep: publish the unanswered frame again once ``resend_s`` (wall s) has passed

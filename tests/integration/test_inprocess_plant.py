@@ -74,24 +74,32 @@ def test_in_process_flight_is_the_udp_flight_bit_for_bit(
     assert not memory._PIPES  # both ends closed with the run
 
 
+#: Model errors and sensor noise on a perfect link: the short way's command goes straight
+#: into the model (no link impairment to pass through).
+NOISY = ("--frame-datagram", "--sensor-noise", "0.002,0.01,0.001,0.005")
+
+
+@pytest.mark.parametrize("extra", [IMPAIRED, NOISY], ids=["impaired", "perfect-link"])
 def test_awaited_command_short_way_flies_the_general_path_bit_for_bit(
-    monkeypatch: pytest.MonkeyPatch,
+    monkeypatch: pytest.MonkeyPatch, extra: tuple[str, ...]
 ) -> None:
     """The plant's lockstep short way for the awaited command changes nothing of a flight
-    with every model error and link fault, and is taken for nearly every command."""
-    from sitl_plant import protocol, server
+    with every model error (and every link fault), and is taken for nearly every command."""
+    from sitl_plant import protocol
 
     taken = []
+    take = protocol.AwaitedCommand.take
 
-    def counted(*args):
-        command = protocol.awaited_command(*args)
-        taken.append(command is not None)
-        return command
+    def counted(self, data, awaited_us):
+        got = take(self, data, awaited_us)
+        taken.append(got)
+        return got
 
-    monkeypatch.setattr(server, "awaited_command", counted)
-    short = _fly("trirotor", True, IMPAIRED, 2.0)
-    monkeypatch.setattr(server, "awaited_command", lambda *args: None)  # always the general way
-    general = _fly("trirotor", True, IMPAIRED, 2.0)
+    monkeypatch.setattr(protocol.AwaitedCommand, "take", counted)
+    short = _fly("trirotor", True, extra, 2.0)
+    # always the general way
+    monkeypatch.setattr(protocol.AwaitedCommand, "take", lambda self, data, awaited_us: False)
+    general = _fly("trirotor", True, extra, 2.0)
     _same_flight(short, general)
     assert short.summary["link"] == general.summary["link"]
     assert len(taken) >= 450 and sum(taken) >= 0.95 * len(taken)

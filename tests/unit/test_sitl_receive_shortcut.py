@@ -103,7 +103,9 @@ def test_awaited_command_is_what_receive_accepts(data: bytes) -> None:
 
 def test_awaited_command_takes_only_the_plain_answer() -> None:
     taken = [protocol.awaited_command(d, D, TRI, 4000) is not None for d in CASES]
-    assert taken == [True] + [False] * 14  # not clamped, stamps, senders, NaN or other layouts
+    # the plain answer, whole or with its zero tail truncated; not clamped, other stamps,
+    # senders, NaN, other messages, several frames or a frame cut short
+    assert taken == [True] + [False] * 5 + [True] + [False] * 8
     assert protocol.awaited_command(_hil(OK), D, TRI, 8000) is None
     edges = [0.0, 1.0, 0.0, -1.0, 1.0, -1.0]  # on the limits: nothing to clamp
     assert protocol.awaited_command(_hil(edges), D, TRI, 4000) == Command(
@@ -136,4 +138,4 @@ def test_awaited_command_agrees_with_receive(
         assert events == [command]
     else:  # left to receive(): anything but an unclamped command for the awaited frame
         plain = len(events) == 1 and isinstance(events[0], Command) and not events[0].clamped
-        assert not plain or mode == 0  # a truncated payload is not the fixed layout
+        assert not plain
