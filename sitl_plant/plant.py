@@ -125,11 +125,14 @@ class Plant:
             config.vehicle, config.vehicle_file, dict(config.vehicle_scale)
         )
         self.dt = 1.0 / config.physics_rate_hz
-        self.x: list[float] = self.spec.initial_state(
+        # The state: these lists, or (None) the model's arrays after an advance; the lists
+        # are made from those when read (see :attr:`x`).
+        self._x: list[float] | None = self.spec.initial_state(
             config.initial_position, config.initial_attitude
         )
+        self._x_filter: list[float] = []
+        self._u_applied: list[float] | None = list(self.spec.u_trim)
         self.steps = 0
-        self.u_applied: list[float] = list(self.spec.u_trim)
         self.saturated = False  # the last step's applied input hit a limit
         self.crash_reason: str | None = None
         #: with ground contact: the last step ended resting on the ground
@@ -138,8 +141,6 @@ class Plant:
         n = self.spec.n_inputs
         in_model = self.spec.n_rho > 0  # the model error acts on rho inside the model
         input_filter: InputFilter | None = None
-        #: filter states of an uncertainty inside the model (tri-rotor), integrated with x
-        self.x_filter: list[float] = []
         #: tri-rotor: the disturbance's factors ``1 + d`` on each component of rho
         self.rho_gain: list[float] | None = None
         form = (
@@ -165,15 +166,17 @@ class Plant:
                 self.rho_gain = [1.0] * channels
             self._disturbance = InputDisturbance(config.disturbance, dist_rng, self.dt)
         if form is not None:
-            self.x_filter = [0.0] * (self.spec.n_rho * form.order)
+            self._x_filter = [0.0] * (self.spec.n_rho * form.order)
         self._noise = SensorNoise(config.noise, noise_rng) if config.noise.enabled else None
         self._compiled = compiled
         self._kernel: PlantKernel = self.spec.model_kernel(
             form, input_filter, config.disturbance, compiled
         )
+        #: the actuator values in the model's arrays (:meth:`VehicleSpec.actuator_source`)
+        self._actuator_view = self.spec.actuator_source(self._kernel.x, self._kernel.u_applied)
         self._kernel_offsets: list[float] | None = None  # the disturbance the kernel holds
-        #: the published outputs the model computed in the last advance, and of which state
-        self._published: tuple[list[float], list[float] | None] = ([], None)
+        #: the model computed the published outputs of its state in the last advance
+        self._published = False
         if compiled:
             self._kernel.warm_up()
 
@@ -181,6 +184,47 @@ class Plant:
     def compiled(self) -> bool:
         """Whether the model runs compiled (see the class docstring)."""
         return self._compiled
+
+    @property
+    def x(self) -> list[float]:
+        """The model states (SI units, paper frames; :attr:`VehicleSpec.n_states` of them).
+
+        A list the caller may change in place (the next :meth:`advance` starts from it)
+        or replace; after an advance the state lives in the model's arrays and this list
+        is made from them when first read."""
+        if self._x is None:
+            self._x, self._x_filter = self._kernel.store()
+        return self._x
+
+    @x.setter
+    def x(self, value: list[float]) -> None:
+        if self._x is None:  # keep the filter states the model holds
+            self._x_filter = self._kernel.store()[1]
+        self._x = value
+
+    @property
+    def x_filter(self) -> list[float]:
+        """Filter states of an uncertainty inside the model (tri-rotor), integrated with
+        :attr:`x` (a list, as :attr:`x`)."""
+        if self._x is None:
+            self._x, self._x_filter = self._kernel.store()
+        return self._x_filter
+
+    @x_filter.setter
+    def x_filter(self, value: list[float]) -> None:
+        self.x  # noqa: B018 - the model's states as lists first, then this replaced
+        self._x_filter = value
+
+    @property
+    def u_applied(self) -> list[float]:
+        """The last step's applied input (after disturbance and saturation, physical units)."""
+        if self._u_applied is None:
+            self._u_applied = self._kernel.u_applied.tolist()
+        return self._u_applied
+
+    @u_applied.setter
+    def u_applied(self, value: list[float]) -> None:
+        self._u_applied = value
 
     @property
     def command(self) -> np.ndarray:
@@ -208,7 +252,8 @@ class Plant:
             return False
         if u_cmd is not kernel.u_cmd:  # not written into :attr:`command` already
             kernel.u_cmd[:] = u_cmd
-        kernel.load(self.x, self.x_filter)
+        if self._x is not None:  # the state as lists (read, changed or set): the model takes it
+            kernel.load(self._x, self._x_filter)
         any_sat = sat = False
         left = n
         while left > 0:
@@ -225,11 +270,10 @@ class Plant:
             frozen = self.crash_reason is not None  # then only the inputs advance
             accepted, outcome, seg_sat, sat = kernel.advance(m, self.dt, frozen)
             any_sat = any_sat or seg_sat
-            x, x_filter = kernel.store()
             if frozen:
                 self.steps += m
                 continue
-            self.x, self.x_filter = x, x_filter
+            self._x = None  # the state after the accepted steps is the model's
             if outcome == OK:
                 self.steps += m
                 self.on_ground = False
@@ -242,9 +286,9 @@ class Plant:
                     left += rest
                 else:
                     self.steps += rest
-        self.u_applied = kernel.u_applied.tolist()
+        self._u_applied = None  # the model's, read when asked for
         self.saturated = sat
-        self._published = (x[:], kernel.published())
+        self._published = True
         return any_sat
 
     def step(self, u_cmd: Sequence[float]) -> None:
@@ -303,16 +347,46 @@ class Plant:
         xdot = self._kernel.derivative(self.x, self.x_filter, self.u_applied)
         return xdot[: self.spec.n_states]
 
+    def _model_outputs(self) -> list[float] | None:
+        """The published 12-vector the model computed in the last advance, if it is of the
+        current state (no state set or changed since), else None."""
+        if not self._published:
+            return None
+        y = self._kernel.published()
+        if y is None or self._x is None:
+            return y
+        model_x, _ = self._kernel.store()
+        return y if model_x == self._x else None
+
     def observe(self) -> list[float]:
         """Published state (paper frames): attitude (rad), body rates (rad/s),
         position and velocity (earth NWU, m, m/s); with sensor noise if configured."""
-        of, y = self._published
-        if y is None or of != self.x:  # not computed by the model for the current state
+        y = self._model_outputs()
+        if y is None:  # not computed by the model for the current state
             y = self.spec.outputs(self.x)
-        else:
-            y = y[:]  # the caller's own list, as from outputs()
         return self._noise.apply(y) if self._noise is not None else y
 
     def actuator_values(self) -> list[float]:
         """Actuator state for FFB_ACTUATOR_STATE (rad/s, rad, or applied V)."""
         return self.spec.actuator_values(self.x, self.u_applied)
+
+    def observe_into(self, y_out: np.ndarray, actuators_out: np.ndarray) -> int:
+        """:meth:`observe` into ``y_out`` (12 entries) and :meth:`actuator_values` into
+        ``actuators_out`` (at least as many entries as actuators; the rest untouched):
+        the same numbers and the same noise draw, from the model's arrays when the
+        state is the model's (no list of it read or set since the last advance).
+        Returns the number of actuator values."""
+        kernel = self._kernel
+        y = kernel.y
+        if y is None or self._x is not None or self._u_applied is not None or not self._published:
+            act = self.actuator_values()
+            y_out[:] = self.observe()
+            actuators_out[: len(act)] = act
+            return len(act)
+        if self._noise is not None:
+            self._noise.apply_into(y, y_out)
+        else:
+            y_out[:] = y
+        act_view = self._actuator_view
+        actuators_out[: len(act_view)] = act_view
+        return len(act_view)

@@ -396,6 +396,7 @@ class PlantServer:
         self._last_published = -math.inf  # clock() when a frame was last published (s)
         self._observed_k = -1  # the frame whose state is in _observed (re-sends repeat it)
         self._observed: tuple[list[float], list[float]] = ([], [])
+        self._n_actuators = 0  # with the packer: the actuator values in its source
         # one datagram per frame, unsigned, all three messages: packed directly (compiled)
         self._packer = (
             StateFramePacker(
@@ -454,24 +455,27 @@ class PlantServer:
         A lockstep re-send of frame ``k`` repeats it: the state (and its sensor noise) is
         observed once per frame, so a re-send draws no noise and changes no later frame.
         """
+        packer = self._packer
         if self._observed_k != self.k:
-            self._observed = (self.plant.observe(), self.plant.actuator_values())
+            if packer is not None:  # straight into the packer's values (a re-send repeats them)
+                self._n_actuators = self.plant.observe_into(packer.y, packer.actuators)
+            else:
+                self._observed = (self.plant.observe(), self.plant.actuator_values())
             self._observed_k = self.k
-        y, act = self._observed
         self._frame_lost = self.impairment is not None and self.impairment.state_lost(self.k)
         if self._frame_lost:
             pass  # lost on the link: never sent
-        elif self._packer is not None:  # the same bytes as below, without message objects
-            frame = self._packer.pack(
+        elif packer is not None:  # the same bytes as below, without message objects
+            frame = packer.pack_source(
                 self.link.mav.seq,
                 self.k * self.period_us,  # t_us
-                y,
-                act,
                 self.vehicle_enum,
+                self._n_actuators,
                 self._flags(),
             )
             self.link.send_packed(frame, 3)
         else:
+            y, act = self._observed
             msgs = state_frame(self.dialect, self.t_us, y, act, self.vehicle_enum, self._flags())
             if self.autopilot is not None:
                 # a firmware's streams: what is due, no FFB_ACTUATOR_STATE
@@ -496,7 +500,15 @@ class PlantServer:
                 self.dialect.MAV_SEVERITY_CRITICAL, f"plant crashed: {self.plant.crash_reason}"
             )
         if self.on_frame is not None:
+            y, act = self._observed_lists()
             self.on_frame(self.t_us, y, act)
+
+    def _observed_lists(self) -> tuple[list[float], list[float]]:
+        """The frame's published state and actuator values as observed (lists)."""
+        packer = self._packer
+        if packer is None:
+            return self._observed
+        return packer.y.tolist(), packer.actuators[: self._n_actuators].tolist()
 
     def statustext(self, severity: int, text: str) -> None:
         """STATUSTEXT to the companion (truncated to 50 chars) and a log line (full text)."""

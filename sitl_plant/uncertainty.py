@@ -326,7 +326,8 @@ class SensorNoise:
             [spec.attitude_rad, spec.rate_rad_s, spec.position_m, spec.velocity_m_s], 3
         )
         self._rng = rng
-        self._rows: list[list[float]] = []  # scaled draws of the current block
+        self._block = np.zeros((0, 12))  # scaled draws of the current block
+        self._rows: list[list[float]] = []  # ... as lists
         self._next = 0
 
     def apply(self, y: Sequence[float]) -> list[float]:
@@ -337,12 +338,23 @@ class SensorNoise:
         """
         if len(y) != 12:
             raise ValueError(f"sensor noise needs the published 12-vector, got {len(y)} values")
+        i = self._take()  # first: it may draw a new block
+        return list(map(operator.add, y, self._rows[i]))
+
+    def apply_into(self, y: np.ndarray, out: np.ndarray) -> None:
+        """:meth:`apply` of the 12-vector array ``y`` into the array ``out`` (the same sums,
+        the same draw)."""
+        i = self._take()  # first: it may draw a new block
+        np.add(y, self._block[i], out=out)
+
+    def _take(self) -> int:
+        """The index of the next row of draws in the block (a new block when it is used up)."""
         if self._next == len(self._rows):
-            self._rows = (self._rng.standard_normal((NOISE_BLOCK, 12)) * self._sigma).tolist()
+            self._block = self._rng.standard_normal((NOISE_BLOCK, 12)) * self._sigma
+            self._rows = self._block.tolist()
             self._next = 0
-        row = self._rows[self._next]
         self._next += 1
-        return list(map(operator.add, y, row))
+        return self._next - 1
 
 
 #: index of :class:`InstrumentNoise`'s stream among :func:`rng_streams` of the plant's seed

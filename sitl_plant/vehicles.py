@@ -10,7 +10,9 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeVar
+
+import numpy as np
 
 from sitl_plant.dynamics import quadrotor, trirotor
 from sitl_plant.uncertainty import CompanionForm, DisturbanceSpec, InputFilter
@@ -21,6 +23,8 @@ if TYPE_CHECKING:
     from sitl_plant.dynamics.compiled import PlantKernel
 
 VEHICLES = FAMILIES
+#: A state or input vector: a list, or a numpy array (a view of it where sliced).
+Vector = TypeVar("Vector", Sequence[float], np.ndarray)
 
 
 @dataclass(frozen=True)
@@ -109,9 +113,14 @@ class VehicleSpec:
     def actuator_values(self, x: Sequence[float], u_applied: Sequence[float]) -> list[float]:
         """FFB_ACTUATOR_STATE.values: tri-rotor actuator states (rad/s, rad);
         trainer applied voltages after saturation (V)."""
+        return list(self.actuator_source(x, u_applied))
+
+    def actuator_source(self, x: Vector, u_applied: Vector) -> Vector:
+        """Where :meth:`actuator_values` are: a slice of the state ``x`` (tri-rotor) or
+        ``u_applied`` itself (trainer); of numpy arrays, a view."""
         if self.name == "trirotor":
-            return list(x[12:18])
-        return list(u_applied)
+            return x[12:18]
+        return u_applied
 
 
 def _trirotor_spec(vehicle: VehicleFile) -> VehicleSpec:

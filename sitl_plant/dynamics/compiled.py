@@ -90,6 +90,13 @@ class PlantKernel(Protocol):
     u_cmd: np.ndarray
     #: the last step's applied input (after disturbance and saturation, physical units)
     u_applied: np.ndarray
+    #: the model states (and in-model filter states after them) loaded or advanced
+    x: np.ndarray
+
+    @property
+    def y(self) -> np.ndarray | None:
+        """The published 12-vector (paper frames) of :attr:`x` after the last
+        :meth:`advance`, if the model computes it there (:meth:`published`), else None."""
 
     def load(self, x: Sequence[float], x_filter: Sequence[float]) -> None:
         """Take the plant's state (model states and in-model filter states)."""

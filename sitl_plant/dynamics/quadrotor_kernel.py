@@ -242,6 +242,8 @@ class QuadrotorKernel:
         self.x = np.zeros(N_STATES)
         self.x_new = np.zeros(N_STATES)
         self._work = np.zeros((5, N_STATES))
+        #: the trainer's published vector is its state (:meth:`VehicleSpec.outputs`)
+        self.y = None
 
     def load(self, x: Sequence[float], x_filter: Sequence[float]) -> None:
         """Take the six states (the trainer has no in-model filter states)."""

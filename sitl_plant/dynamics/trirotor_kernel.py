@@ -344,7 +344,8 @@ class TrirotorKernel:
         self.x = np.zeros(self.n_states)
         self.x_new = np.zeros(self.n_states)
         self._work = np.zeros((5, self.n_states))
-        self._y = np.zeros(12)
+        #: the published 12-vector of the loaded state after the last :meth:`advance`
+        self.y = np.zeros(12)
 
     def load(self, x: Sequence[float], x_filter: Sequence[float]) -> None:
         """Take the 18 model states and the ``Delta^2`` states (6 n, or none)."""
@@ -368,14 +369,14 @@ class TrirotorKernel:
             self.u_applied,
             self._work,
             self.x_new,
-            self._y,
+            self.y,
         )
         return accepted, outcome, bool(sat), bool(sat)  # interpreted: numpy's bools
 
     def published(self) -> list[float] | None:
         """The published 12-vector of the loaded state after the last :meth:`advance`
         (:func:`outputs_into`, computed in the same call)."""
-        return self._y.tolist()  # type: ignore[no-any-return]
+        return self.y.tolist()  # type: ignore[no-any-return]
 
     def store(self) -> tuple[list[float], list[float]]:
         """The 18 model states and the ``Delta^2`` states after the accepted steps."""
