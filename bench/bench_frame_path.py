@@ -202,7 +202,7 @@ ITEMS = (
     (
         "  state frame packing",
         "sitl_plant.server|sitl_plant.protocol",
-        "state_frame_bytes|StateFramePacker.pack",
+        "state_frame_bytes|StateFramePacker.pack_source",
     ),
     (
         "  command check",
