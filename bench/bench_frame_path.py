@@ -35,6 +35,13 @@ turn, and says whether the digests agree.
     python bench/bench_frame_path.py [--frames 5000] [--repeat 3]
     python bench/bench_frame_path.py --lockstep [--seconds 10] [--repeat 5]
                                      [--vehicle trirotor|quadrotor] [--before REF] [--rounds 2]
+    python bench/bench_frame_path.py --plant-answer [--frames 5000] [--repeat 3]
+                                     [--vehicle trirotor|quadrotor] [--before REF] [--rounds 2]
+
+With ``--plant-answer`` it measures the plant's side of a lockstep frame alone
+(:func:`plant_answer`): a plant in this process answered through the memory pipe
+by commands packed beforehand, the CPU of each answer (command in, checked, one
+control period advanced, the next state frame packed and sent).
 """
 
 from __future__ import annotations
@@ -401,6 +408,85 @@ def _print_lockstep(side: str, r: dict) -> None:
         print(f"    digests: {d}")
 
 
+def plant_answer(args: argparse.Namespace) -> dict:
+    """The plant's answer alone: a lockstep plant hosted in this process
+    (:class:`sitl_plant.inprocess.InProcessPlant`, paper uncertainty, ``--frame-datagram``)
+    answered through the memory pipe by commands packed beforehand (the hover trim,
+    echoing each frame's stamp), ``--frames`` frames per run: the thread's CPU time of
+    each ``write`` of a command, in which the plant checks it, advances one control
+    period and packs and sends the next state frame. Median and mean per run, us."""
+    from mavlink_defs import memory
+    from mavlink_defs.fixedframes import FixedFrames
+    from sitl_plant.inprocess import InProcessPlant
+
+    dialect = load_dialect()
+    command = FixedFrames(dialect, ("HIL_ACTUATOR_CONTROLS",))
+    frame = FixedFrames(dialect, ("ATTITUDE", "LOCAL_POSITION_NED", "FFB_ACTUATOR_STATE"))
+    stamp_at = frame.payload_at[2]
+    runs = []
+    for _ in range(args.repeat + 1):  # the first loads the compiled kernels: not counted
+        name = memory.new_pipe_name()
+        plant = InProcessPlant(
+            ["--vehicle", args.vehicle, "--lockstep", "--mavlink", memory.LISTEN_PREFIX + name,
+             "--uncertainty", "paper", "--frame-datagram"]
+        )  # fmt: skip
+        spec = plant.server.spec
+        controls = [u / s for u, s in zip(spec.u_trim, spec.scale)]
+        controls += [0.0] * (16 - len(controls))
+        pipe = memory.MemoryConnection(memory.CONNECT_PREFIX + name, 1, 191)
+        stamp = 0
+        pipe.write(command.pack(0, 1, 191, [(0, 0, *controls, 128)]) or b"")  # starts the run
+        cpu = []
+        for k in range(1, args.frames + 1):
+            while pipe.inbox:
+                data = pipe.inbox.popleft()
+                values = frame.unpack(data)
+                if values is not None:
+                    stamp = values[stamp_at]
+            data = command.pack(k % 256, 1, 191, [(stamp, 0, *controls, 128)]) or b""
+            c0 = time.thread_time()
+            pipe.write(data)
+            cpu.append(time.thread_time() - c0)
+        frames = plant.frames
+        plant.close()
+        pipe.close()
+        if frames != args.frames + 1:
+            raise SystemExit(f"the plant answered {frames - 1} of {args.frames} commands")
+        runs.append({"median_us": _median_us(cpu), "mean_us": statistics.fmean(cpu) * 1e6})
+    return {
+        "code": str(Path(sys.modules["sitl_plant"].__file__).resolve().parents[1]),
+        "runs": runs[1:],
+        "load": os.getloadavg()[0],
+    }
+
+
+def _plant_answer_main(args: argparse.Namespace) -> int:
+    from bench.revisions import run_worker, side_trees
+
+    def show(side: str, r: dict) -> None:
+        med = statistics.median(x["median_us"] for x in r["runs"])
+        print(
+            f"  {side}: {med:.1f} us CPU per plant answer (median of {len(r['runs'])} runs' "
+            f"median frames of {args.frames}; every run: "
+            + ", ".join(f"{x['median_us']:.1f} (mean {x['mean_us']:.1f})" for x in r["runs"])
+            + f" us); load {r['load']:.2f}"
+        )
+
+    print(f"plant answer bench ({args.vehicle}, the plant alone, memory pipe)")
+    if args.before is None:
+        show("this tree", plant_answer(args))
+        return 0
+    argv = ["--plant-answer", "--vehicle", args.vehicle, "--frames", str(args.frames)]
+    argv += ["--repeat", str(args.repeat)]
+    with tempfile.TemporaryDirectory(prefix="ffb-bench-answer-trees-") as tmp:
+        trees, envs = side_trees(args.before, Path(tmp))
+        order = ["before", "after"]
+        for k in range(args.rounds):
+            for side in order if k % 2 == 0 else order[::-1]:
+                show(side, run_worker(__file__, trees[side], argv, envs[side], timeout=900))
+    return 0
+
+
 def _lockstep_main(args: argparse.Namespace) -> int:
     from bench.revisions import REPO, run_worker, side_trees
 
@@ -437,15 +523,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=5000, help="frames per run")
     ap.add_argument("--repeat", type=int, default=3, help="runs; the median is reported")
     ap.add_argument("--lockstep", action="store_true", help="whole in-memory lockstep flights")
+    ap.add_argument(
+        "--plant-answer", action="store_true", help="the plant's answer alone (memory pipe)"
+    )
     ap.add_argument("--vehicle", choices=("trirotor", "quadrotor"), default="trirotor")
     ap.add_argument("--seconds", type=float, default=10.0, help="--lockstep: s per flight")
-    ap.add_argument("--before", default=None, help="--lockstep: git revision of a 'before' side")
-    ap.add_argument("--rounds", type=int, default=2, help="--lockstep --before: turns per side")
+    ap.add_argument(
+        "--before", default=None, help="--lockstep, --plant-answer: git revision of a 'before' side"
+    )
+    ap.add_argument("--rounds", type=int, default=2, help="--before: turns per side")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.worker:
-        print(json.dumps(lockstep(args)))
+        print(json.dumps(plant_answer(args) if args.plant_answer else lockstep(args)))
         return 0
+    if args.plant_answer:
+        return _plant_answer_main(args)
     if args.lockstep:
         return _lockstep_main(args)
     comp = [bench_companion(args.frames) for _ in range(args.repeat)]

@@ -189,20 +189,32 @@ class FrameReader:
         self.name = name
         self.fields = [(field, i) for field, i, _ in values]
         self.plan = np.array(
-            [cls.id, cls.crc_extra, cls.unpacker.size, len(values), system, component]  # type: ignore[attr-defined]
+            [cls.id, cls.crc_extra, cls.unpacker.size, len(values), system, component, 0, 0]  # type: ignore[attr-defined]
             + [WIRE_TYPES[c][0] for _, _, c in values],
             dtype=np.int64,
         )
         n = len(values)
         #: rows: the lower bounds, the upper bounds, the values read and after them the
-        #: frame's sequence number, system and component
-        self.work = np.zeros((3, n + 3))
+        #: frame's sequence number, system and component, the scales of :meth:`scale_into`
+        self.work = np.zeros((4, n + 3))
         self.work[0, :] = -FINITE
         self.work[1, :] = FINITE
         self.lower, self.upper = self.work[0, :n], self.work[1, :n]
         self.values = self.work[2, :n]
         #: the frame read: sequence number, system, component
         self.header = self.work[2, n:]
+        self._out = np.zeros(0)
+
+    def scale_into(self, field: str, scale: Sequence[float], out: np.ndarray) -> None:
+        """On every :data:`READ`, also write the values of array field ``field`` times
+        ``scale`` (one factor per element, float64) into ``out`` (float64, as many
+        entries as ``scale``, from the field's first element on)."""
+        first = self.index(field)
+        if len(out) != len(scale) or out.dtype != np.float64:
+            raise ValueError(f"scale_into needs a float64 out of {len(scale)} entries")
+        self.work[3, first : first + len(scale)] = scale
+        self.plan[6], self.plan[7] = first, len(scale)
+        self._out = out
 
     def index(self, field: str, i: int = 0) -> int:
         """Where value ``field[i]`` sits in :attr:`values` (and the bounds)."""
@@ -214,7 +226,7 @@ class FrameReader:
         :attr:`header` read) or :data:`NOT_THE_FRAME` (anything else: another message, a
         signed frame, a bad CRC, a frame cut short, trailing bytes). A payload truncated
         by MAVLink 2 (trailing zero bytes dropped) reads as the whole one."""
-        return decode_frame(data, self.plan, self.work)  # type: ignore[no-any-return]
+        return decode_frame(data, self.plan, self.work, self._out)  # type: ignore[no-any-return]
 
 
 @numba.njit(cache=True)
@@ -324,9 +336,10 @@ def encode_frames(out: np.ndarray, source: np.ndarray, plan: np.ndarray, seq: in
 
 
 @numba.njit(cache=True)
-def decode_frame(data: bytes, plan: np.ndarray, work: np.ndarray) -> int:
+def decode_frame(data: bytes, plan: np.ndarray, work: np.ndarray, out: np.ndarray) -> int:
     """Read ``data`` as one frame of ``plan``'s message (:class:`FrameReader`): its wire
-    values into ``work[2]``, after them its sequence number, system and component;
+    values into ``work[2]``, after them its sequence number, system and component, and on
+    :data:`READ` the scaled values of :meth:`FrameReader.scale_into` into ``out``;
     returns :data:`READ`, :data:`OUT_OF_BOUNDS` or :data:`NOT_THE_FRAME`."""
     n = len(data)
     msg_id, crc_extra, size, count = plan[0], plan[1], plan[2], plan[3]
@@ -353,7 +366,7 @@ def decode_frame(data: bytes, plan: np.ndarray, work: np.ndarray) -> int:
     inside = data[5] == system and data[6] == component
     p = 0
     for k in range(count):
-        code = plan[6 + k]
+        code = plan[8 + k]
         width = _type_size(code)
         u = np.uint64(0)
         for b in range(width):  # the truncated tail reads as zeros
@@ -376,7 +389,12 @@ def decode_frame(data: bytes, plan: np.ndarray, work: np.ndarray) -> int:
             v = np.float64(s)
         values[k] = v
         inside = inside and lower[k] <= v <= upper[k]
-    return READ if inside else OUT_OF_BOUNDS
+    if not inside:
+        return OUT_OF_BOUNDS
+    first = plan[6]
+    for k in range(plan[7]):
+        out[k] = values[first + k] * work[3, first + k]
+    return READ
 
 
 __all__ = [

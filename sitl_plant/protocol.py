@@ -291,11 +291,24 @@ class AwaitedCommand:
     controls are that command's; anything else is left to :func:`receive`, which
     classifies it (and the plant counts and reports it).
 
+    Args:
+        dialect: the pymavlink dialect module.
+        policy: the plant's receive policy (sender, limits).
+        scale, physical: with both, every successful :meth:`take` also writes the used
+            controls times ``scale`` (physical = normalised * scale) into ``physical``
+            (float64, one entry per used control).
+
     Attributes:
         controls: after a successful :meth:`take`, the used controls (normalised, float64).
     """
 
-    def __init__(self, dialect: ModuleType, policy: RxPolicy) -> None:
+    def __init__(
+        self,
+        dialect: ModuleType,
+        policy: RxPolicy,
+        scale: Sequence[float] | None = None,
+        physical: np.ndarray | None = None,
+    ) -> None:
         from mavlink_defs.framing import READ, FrameReader  # numba: when a plant runs
 
         reader = FrameReader(
@@ -305,6 +318,8 @@ class AwaitedCommand:
         at = reader.index("controls")
         reader.lower[at : at + n] = policy.norm_min
         reader.upper[at : at + n] = policy.norm_max
+        if scale is not None and physical is not None:
+            reader.scale_into("controls", scale, physical)
         self._reader = reader
         self._read = READ
         self._stamp = reader.index("time_usec")

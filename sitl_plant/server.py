@@ -349,6 +349,8 @@ class PlantServer:
         self.counters = Counters()
         self.substeps = plant_config.physics_rate_hz // server_config.control_rate_hz
         self.period_us = 1_000_000 // server_config.control_rate_hz
+        d = server_config.duration_s
+        self._end_us = None if d is None else round(d * 1e6)  # plant time of the end (us)
         self.policy = RxPolicy(
             norm_min=self.spec.norm_min,
             norm_max=self.spec.norm_max,
@@ -410,12 +412,11 @@ class PlantServer:
         )
         # lockstep, unsigned, no emulated firmware: the awaited command's short way (compiled)
         self._awaited = (
-            AwaitedCommand(self.dialect, self.policy)
+            AwaitedCommand(self.dialect, self.policy, self.spec.scale, self.plant.command)
             if server_config.lockstep and self.signing is None and self.autopilot is None
             else None
         )
         self._rx_fds = [self.link.fileno()]  # what poll waits on
-        self._scale = np.array(self.spec.scale, dtype=np.float64)  # normalised -> physical
         self.k = 0  # control step index: plant time t_k = k * period
         self.failsafe = False
         self.saturated = False  # a clamp happened in the last control period
@@ -690,9 +691,7 @@ class PlantServer:
                     controls = tuple(awaited.controls.tolist())
                     self.lockstep_answer(Command(t_us, controls, False, COMMAND_MESSAGES[0]))
                     return True
-                u = self.plant.command
-                np.multiply(awaited.controls, self._scale, out=u)  # to_physical, in place
-                self._advance(u)
+                self._advance(self.plant.command)  # the take wrote the physical command there
                 self.k += 1
                 self.publish_frame()
                 self.housekeeping(force_status=True)
@@ -782,8 +781,8 @@ class PlantServer:
 
     def done(self) -> bool:
         """Whether the run is over: stopped, or the plant time reached ``duration_s``."""
-        d = self.sc.duration_s
-        return self.stop.is_set() or (d is not None and self.t_us >= round(d * 1e6))
+        end = self._end_us
+        return self.stop.is_set() or (end is not None and self.k * self.period_us >= end)
 
     def wait_for_companion(self) -> bool:
         """Block until the companion's first packet arrives; False if stopped first."""

@@ -183,7 +183,7 @@ def test_reader_reads_pymavlink_values(controls: list[float], stamp: int, mode: 
     assert reader.values[reader.index("mode")] == msg.mode
     assert reader.values[at : at + 16].tolist() == list(msg.controls)
     assert reader.header.tolist() == [msg.get_seq(), 1, 191]
-    assert framing.decode_frame.py_func(data, reader.plan, reader.work.copy()) == READ
+    assert framing.decode_frame.py_func(data, reader.plan, reader.work.copy(), np.zeros(0)) == READ
 
 
 def test_reader_bounds_and_refusals() -> None:
@@ -203,3 +203,20 @@ def test_reader_bounds_and_refusals() -> None:
     for data in (b"", good[:-1], good + b"\x00", good + good, bad_crc, heartbeat, signed,
                  bytes([0xFE]) + good[1:]):  # fmt: skip
         assert reader.read(data) == NOT_THE_FRAME, data
+
+
+def test_reader_scales_a_field_into_an_array_on_read_only() -> None:
+    reader = FrameReader(D, "HIL_ACTUATOR_CONTROLS", 1, 191)
+    at = reader.index("controls")
+    reader.upper[at] = 1.0
+    out = np.full(3, -7.0)
+    reader.scale_into("controls", [2.0, 0.1, -3.0], out)
+    controls = [0.5, 0.3, 0.25]
+    assert reader.read(_hil(controls)) == READ
+    wire = [np.float32(c).item() for c in controls]  # float32 on the wire
+    assert out.tolist() == [c * s for c, s in zip(wire, [2.0, 0.1, -3.0])]
+    assert out.tolist() == [v * s for v, s in zip(reader.values[at : at + 3], [2.0, 0.1, -3.0])]
+    assert reader.read(_hil([1.5, 9.0, 9.0])) == OUT_OF_BOUNDS  # then out is left alone
+    assert out.tolist() == [1.0, 0.1 * np.float32(0.3).item(), -0.75]
+    with pytest.raises(ValueError, match="float64 out of 3 entries"):
+        reader.scale_into("controls", [1.0] * 3, np.zeros(2))
