@@ -415,6 +415,7 @@ def plant_answer(args: argparse.Namespace) -> dict:
     echoing each frame's stamp), ``--frames`` frames per run: the thread's CPU time of
     each ``write`` of a command, in which the plant checks it, advances one control
     period and packs and sends the next state frame. Median and mean per run, us."""
+    from bench.machine_speed import machine_reference_ms
     from mavlink_defs import memory
     from mavlink_defs.fixedframes import FixedFrames
     from sitl_plant.inprocess import InProcessPlant
@@ -424,6 +425,7 @@ def plant_answer(args: argparse.Namespace) -> dict:
     frame = FixedFrames(dialect, ("ATTITUDE", "LOCAL_POSITION_NED", "FFB_ACTUATOR_STATE"))
     stamp_at = frame.payload_at[2]
     runs = []
+    reference = machine_reference_ms()
     for _ in range(args.repeat + 1):  # the first loads the compiled kernels: not counted
         name = memory.new_pipe_name()
         plant = InProcessPlant(
@@ -452,7 +454,15 @@ def plant_answer(args: argparse.Namespace) -> dict:
         pipe.close()
         if frames != args.frames + 1:
             raise SystemExit(f"the plant answered {frames - 1} of {args.frames} commands")
-        runs.append({"median_us": _median_us(cpu), "mean_us": statistics.fmean(cpu) * 1e6})
+        after = machine_reference_ms()
+        runs.append(
+            {
+                "median_us": _median_us(cpu),
+                "mean_us": statistics.fmean(cpu) * 1e6,
+                "reference_ms": max(reference, after),
+            }
+        )
+        reference = after
     return {
         "code": str(Path(sys.modules["sitl_plant"].__file__).resolve().parents[1]),
         "runs": runs[1:],
@@ -468,7 +478,10 @@ def _plant_answer_main(args: argparse.Namespace) -> int:
         print(
             f"  {side}: {med:.1f} us CPU per plant answer (median of {len(r['runs'])} runs' "
             f"median frames of {args.frames}; every run: "
-            + ", ".join(f"{x['median_us']:.1f} (mean {x['mean_us']:.1f})" for x in r["runs"])
+            + ", ".join(
+                f"{x['median_us']:.1f} (mean {x['mean_us']:.1f}; reference {x['reference_ms']:.1f} ms)"
+                for x in r["runs"]
+            )
             + f" us); load {r['load']:.2f}"
         )
 
