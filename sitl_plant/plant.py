@@ -377,15 +377,18 @@ class Plant:
         state is the model's (no list of it read or set since the last advance).
         Returns the number of actuator values."""
         kernel = self._kernel
-        y = kernel.y
-        if y is None or self._x is not None or self._u_applied is not None or not self._published:
+        if self._x is not None or self._u_applied is not None or not self._published:
             act = self.actuator_values()
             y_out[:] = self.observe()
             actuators_out[: len(act)] = act
             return len(act)
+        y = kernel.y
+        if y is None:  # the model does not compute them: the vehicle's outputs of its state
+            y_out[:] = self.spec.outputs(kernel.x)
+            y = y_out
         if self._noise is not None:
             self._noise.apply_into(y, y_out)
-        else:
+        elif y is not y_out:
             y_out[:] = y
         act_view = self._actuator_view
         actuators_out[: len(act_view)] = act_view

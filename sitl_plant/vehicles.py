@@ -102,7 +102,7 @@ class VehicleSpec:
             )
         return quadrotor.initial_state(attitude)
 
-    def outputs(self, x: Sequence[float]) -> list[float]:
+    def outputs(self, x: Sequence[float] | np.ndarray) -> list[float]:
         """Published 12-vector in paper frames: attitude (rad), body rates (rad/s),
         position (earth NWU, m), velocity (earth NWU, m/s). Trainer: position and
         velocity are zero (fixed pivot)."""

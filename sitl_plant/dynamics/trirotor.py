@@ -196,7 +196,7 @@ def initial_state(
     return [0.0] * 6 + att + pos + [trim.omega] * 3 + [trim.alpha] * 3
 
 
-def outputs(x: Sequence[float]) -> list[float]:
+def outputs(x: Sequence[float] | np.ndarray) -> list[float]:
     """The published 12-vector of the 18 model states ``x`` (paper frames): attitude (rad),
     body rates (rad/s), position and velocity (earth NWU, m, m/s), by
     :func:`sitl_plant.dynamics.trirotor_kernel.outputs_into` (compiled)."""

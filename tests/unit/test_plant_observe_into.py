@@ -72,8 +72,8 @@ def test_observe_into_is_observe_and_actuator_values(vehicle: str) -> None:
         assert lists.crashed and arrays.crashed
         assert listed and listed[0] > 100
         assert listed == list(range(listed[0], 300))
-    else:  # the trainer's published vector is its state: always the lists' way
-        assert listed == list(range(300))
+    else:  # the model's arrays throughout
+        assert listed == []
 
 
 def test_noise_into_an_array_is_the_list_noise() -> None:
