@@ -29,6 +29,13 @@ from mavlink_defs.framing import (
 )
 
 D = load_dialect()
+
+
+def _plain(f):
+    """The function's Python source, interpreted (``f`` itself under NUMBA_DISABLE_JIT=1)."""
+    return getattr(f, "py_func", f)
+
+
 #: messages covering every numeric wire type: u8/u16/u32/u64, i8 (none in these: see
 #: below), i16, i32, float; with array fields
 NAMES = ("GLOBAL_POSITION_INT", "SYS_STATUS", "HIL_ACTUATOR_CONTROLS", "SCALED_PRESSURE")
@@ -133,7 +140,7 @@ def test_encoder_interpreted_gives_the_compiled_bytes() -> None:
         compiled = np.zeros(encoder.max_bytes, np.uint8)
         plain = np.zeros(encoder.max_bytes, np.uint8)
         n = framing.encode_frames(compiled, source, encoder.plan, 200)
-        assert framing.encode_frames.py_func(plain, source, encoder.plan, 200) == n
+        assert _plain(framing.encode_frames)(plain, source, encoder.plan, 200) == n
         assert compiled[:n].tobytes() == plain[:n].tobytes()
 
 
@@ -183,7 +190,7 @@ def test_reader_reads_pymavlink_values(controls: list[float], stamp: int, mode: 
     assert reader.values[reader.index("mode")] == msg.mode
     assert reader.values[at : at + 16].tolist() == list(msg.controls)
     assert reader.header.tolist() == [msg.get_seq(), 1, 191]
-    assert framing.decode_frame.py_func(data, reader.plan, reader.work.copy(), np.zeros(0)) == READ
+    assert _plain(framing.decode_frame)(data, reader.plan, reader.work.copy(), np.zeros(0)) == READ
 
 
 def test_reader_bounds_and_refusals() -> None:
