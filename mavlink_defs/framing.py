@@ -233,7 +233,7 @@ class FrameReader:
 def crc_mcrf4xx(buf: np.ndarray, start: int, end: int, crc: int) -> int:
     """CRC-16/MCRF4XX (MAVLink's X.25 accumulation) of ``buf[start:end]`` from ``crc``."""
     for i in range(start, end):
-        tmp = (np.int64(buf[i]) ^ (crc & 0xFF)) & 0xFF  # int64: no uint8 wrap-around interpreted
+        tmp = (int(buf[i]) ^ (crc & 0xFF)) & 0xFF  # an int: no uint8 wrap-around interpreted
         tmp = (tmp ^ (tmp << 4)) & 0xFF
         crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
     return crc
@@ -241,7 +241,7 @@ def crc_mcrf4xx(buf: np.ndarray, start: int, end: int, crc: int) -> int:
 
 @numba.njit(cache=True)
 def _crc_byte(b: int, crc: int) -> int:
-    tmp = (np.int64(b) ^ (crc & 0xFF)) & 0xFF
+    tmp = (int(b) ^ (crc & 0xFF)) & 0xFF
     tmp = (tmp ^ (tmp << 4)) & 0xFF
     return ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
 
