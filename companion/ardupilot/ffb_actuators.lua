@@ -7,6 +7,14 @@
 -- limits and writes it with SRV_Channels:set_output_pwm_chan_timeout, so that a
 -- silent companion releases the outputs to ArduPilot within TIMEOUT_MS.
 --
+-- Every accepted command is written, in the order received, one per update: the
+-- companion sends about 250 a second and ArduPilot runs the script about 280-390 times
+-- a second (asked every PERIOD_MS; its scheduler gives fewer, in its own clock's steps),
+-- so writing only the newest of each update dropped about one command in four, a
+-- different one each run. Commands wait in order; when more than MAX_WAITING wait (the
+-- script fell behind), the older ones are skipped (counted) and the second newest is
+-- written, so that none is held back more than MAX_WAITING updates.
+--
 -- Rejected (counted, never applied): packets too short to hold a MAVLink 2
 -- header, other message ids, other source system/component, another target
 -- system, group other than 0, any non-finite used control. A packet whose used
@@ -20,7 +28,8 @@
 -- Every REPORT_MS it sends its counters as NAMED_VALUE_FLOAT: ffb_acc
 -- (accepted), ffb_rej (rejected), ffb_upd (updates run), ffb_full (updates that
 -- found the message queue full: later packets may have been dropped), ffb_app
--- (updates that wrote the outputs), ffb_most (most messages one update read) and
+-- (updates that wrote the outputs: commands written), ffb_skip (commands skipped
+-- by the MAX_WAITING bound), ffb_most (most messages one update read) and
 -- ffb_qage (longest time an accepted message waited in the queue, ms) since the
 -- last report, and the age of the commands written since the last report, ms of
 -- ArduPilot's clock: ffb_lagm (mean) and ffb_lagx (largest). A command's age is
@@ -45,8 +54,10 @@ local PWM_MIN = {1000, 1000, 1000, 1000}
 local PWM_MAX = {2000, 2000, 2000, 2000}
 local RELEASE_PWM = {0, 0, 0, 0}
 local TIMEOUT_MS = 100
-local PERIOD_MS = 2
+local PERIOD_MS = 1
 local MAX_PER_UPDATE = 16
+local MAX_WAITING = 2
+local MIN_GAP_US = 2400
 local QUEUE_LENGTH = 10
 local REPORT_MS = 1000
 local REQUIRE_ARMED = true
@@ -61,13 +72,15 @@ local PAYLOAD_BYTES = 43 -- time_usec (8), controls (8 x 4), group, target syste
 
 stats = {accepted = 0, rejected = 0, released = 0, updates = 0, full = 0, applied = 0,
          most = 0, queue_age_ms = 0, last_reason = "", lag_sum_ms = 0, lag_count = 0,
-         lag_max_ms = 0}
+         lag_max_ms = 0, skipped = 0}
 local MAX_LAG_MS = 1000
 local last_rx_ms = nil
+local last_write_us = nil
 local driving = false
 local released = false
 local next_report_ms = nil
 local rejected_reported = 0
+waiting = {}
 
 local function reject(reason)
   stats.rejected = stats.rejected + 1
@@ -146,13 +159,14 @@ local function stop_driving(text)
   gcs:send_text(MAV_SEVERITY_WARNING, text)
 end
 
-local function apply(controls, now)
+local function apply(controls, now, now_us)
   if REQUIRE_ARMED and not arming:is_armed() then
     if driving then
       stop_driving("ffb: vehicle disarmed, outputs released")
     end
     return
   end
+  last_write_us = now_us
   for i = 1, #CHANNELS do
     SRV_Channels:set_output_pwm_chan_timeout(CHANNELS[i], to_pwm(i, controls[i]), TIMEOUT_MS)
   end
@@ -178,6 +192,7 @@ local function report(now)
     gcs:send_named_float("ffb_app", stats.applied)
     gcs:send_named_float("ffb_most", stats.most)
     gcs:send_named_float("ffb_qage", stats.queue_age_ms)
+    gcs:send_named_float("ffb_skip", stats.skipped)
     if stats.lag_count > 0 then
       gcs:send_named_float("ffb_lagm", stats.lag_sum_ms / stats.lag_count)
       gcs:send_named_float("ffb_lagx", stats.lag_max_ms)
@@ -193,10 +208,28 @@ local function report(now)
   end
 end
 
+-- The oldest accepted command not yet written (nil when none waits); skips the older ones
+-- when more than MAX_WAITING wait, so that a command is written in order or dropped, never
+-- held back for more than MAX_WAITING updates.
+local function next_command()
+  local n = #waiting
+  if n == 0 then
+    return nil
+  end
+  if n > MAX_WAITING then
+    stats.skipped = stats.skipped + n - MAX_WAITING
+    local kept = {}
+    for i = n - MAX_WAITING + 1, n do
+      kept[#kept + 1] = waiting[i]
+    end
+    waiting = kept
+  end
+  return table.remove(waiting, 1)
+end
+
 function update()
   local now = millis():toint()
   stats.updates = stats.updates + 1
-  local newest = nil
   local read = 0
   for _ = 1, MAX_PER_UPDATE do
     local raw, _, received = mavlink:receive_chan()
@@ -212,7 +245,7 @@ function update()
       end
     end
     if controls == "release" then
-      newest = nil
+      waiting = {}
       if not released then
         released = true
         stats.released = stats.released + 1
@@ -220,7 +253,7 @@ function update()
       end
     elseif controls ~= nil then
       stats.accepted = stats.accepted + 1
-      newest = controls
+      waiting[#waiting + 1] = controls
       released = false
     end
   end
@@ -230,10 +263,17 @@ function update()
   if read > stats.most then
     stats.most = read
   end
-  if newest ~= nil then
+  -- at most one write per MIN_GAP_US (the main loop's output period): a second write
+  -- before the main loop has output the first would overwrite it
+  local now_us = micros()
+  local command = nil
+  if #waiting > 0 and (last_write_us == nil or (now_us - last_write_us):toint() >= MIN_GAP_US) then
+    command = next_command()
+  end
+  if command ~= nil then
     last_rx_ms = now
-    apply(newest, now)
-  elseif last_rx_ms ~= nil and now - last_rx_ms > TIMEOUT_MS then
+    apply(command, now, now_us)
+  elseif #waiting == 0 and last_rx_ms ~= nil and now - last_rx_ms > TIMEOUT_MS then
     last_rx_ms = nil
     stop_driving("ffb: companion silent, outputs released")
   end
