@@ -102,8 +102,11 @@ def fly(
     gcs_streams: bool = True,
     sniff: bool = False,
     settle_s: float = 0.0,
+    script_template: Path | None = None,
+    period_ms: int | None = None,
 ) -> None:
     vehicle, options = FLIGHTS[flight]
+    export_with(script_template, period_ms)
     if gcs_mavlink == 1:  # the ground link is opened after the companion's dialect set MAVLINK20
         opener = mavutil.mavlink_connection
 
@@ -121,8 +124,10 @@ def fly(
     print(
         f"flight {flight}, instance {instance}, companion options {options}, params {params}; "
         f"{policy}; ground station MAVLink {gcs_mavlink}, its streams "
-        f"{'on' if gcs_streams else 'off'}; load average at the start {os.getloadavg()}"
+        f"{'on' if gcs_streams else 'off'}; script {script_template or 'packaged'}, period "
+        f"{period_ms or 'default'} ms; load average at the start {os.getloadavg()}"
     )
+    load_start = os.getloadavg()[0]
     tmp = Path(tempfile.mkdtemp(prefix="bench_ardupilot_flight_"))
     physics = JsonPhysics(PlantConfig(vehicle=vehicle), SensorConfig(home=JSON_HOME))
     probe = TruthProbe(physics)
@@ -160,6 +165,7 @@ def fly(
             "--json", str(tmp / "summary.json"), *options,
         ]  # fmt: skip
         flew_from = time.monotonic()
+        cpu_from = process_cpu_s(gcs.sitl.proc.pid if gcs.sitl and gcs.sitl.proc else None)
         out, err = tmp / "companion.out", tmp / "companion.err"
         with out.open("w") as fo, err.open("w") as fe:
             proc = subprocess.Popen(cmd, cwd=ROOT, stdout=fo, stderr=fe, text=True)
@@ -170,33 +176,73 @@ def fly(
                     proc.kill()
                 proc.wait(10)
         flew_to = time.monotonic()
+        cpu_to = process_cpu_s(gcs.sitl.proc.pid if gcs.sitl and gcs.sitl.proc else None)
         kept = sniffer.stop() if sniffer is not None else []
         print(out.read_text())
-        print_figures(tmp / "summary.json")
+        result: dict[str, object] = {"flight": flight, "load_start": load_start}
+        result.update(print_figures(tmp / "summary.json"))
         ended_wall = None
         for line in err.read_text().splitlines():
             if "WARNING" in line or "ERROR" in line:
                 print(line)
             if "run ended (duration)" in line:
                 ended_wall = _log_wall_time(line)
-        print_pace(probe, flew_from, flew_to)
+        result["pace"] = print_pace(probe, flew_from, flew_to)
+        if cpu_from is not None and cpu_to is not None:
+            result["arducopter_cpu"] = round((cpu_to - cpu_from) / (flew_to - flew_from), 3)
+            print(f"ArduCopter's CPU while the companion ran: {result['arducopter_cpu']} s per s")
         if kept and ended_wall is not None:  # the flight itself (its take-off is in ``seconds``)
             flown = seconds
             ended = ended_wall - time.time() + time.monotonic()
             links = {"serial0 (companion)": companion_port, "serial1 (ground station)": gcs_port}
             print(f"the links over the flight's last {flown:g} wall s:")
             print_link_traffic(kept, probe, links, ended - flown, ended)
+            sent = sent_commands(kept, companion_port, physics)
+            t_start = trajectory_start(probe, ended_wall, seconds)
+            result.update(print_command_fate(sent, probe, t_start))
         print_state_lag(probe, gcs, flew_from, flew_to)
         if ended_wall is not None and vehicle == "quadrotor":
-            print_step_overshoots(probe, ended_wall, seconds)
+            result.update(print_step_overshoots(probe, ended_wall, seconds))
             print_saturation(probe, ended_wall, seconds)
         print(
             "ArduCopter says (wall s from the companion's start):",
             [f"{t - flew_from:+.1f} {text}" for t, text in gcs.texts[-8:]],
         )
-        print_script_reports(gcs, flew_from)
+        result.update(print_script_reports(gcs, flew_from))
     print(physics.counters)
     print(f"load average (1, 5, 15 min) at the end: {os.getloadavg()}")
+    result["load_end"] = os.getloadavg()[0]
+    print("RESULT " + json.dumps(result))
+
+
+def process_cpu_s(pid: int | None) -> float | None:
+    """User plus system CPU time of process ``pid`` so far, s (None without one)."""
+    if pid is None:
+        return None
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def export_with(script_template: Path | None, period_ms: int | None) -> None:
+    """Make the rig's ``ffb export ardupilot-lua`` (run in this process) fill ``script_template``
+    (a version of the script to compare, its configuration block filled as the packaged
+    one's) and ``period_ms`` (the update period) instead of the packaged ones."""
+    import dataclasses
+
+    import companion.ardupilot as lua
+    import companion.commands.export as export
+
+    if script_template is not None:
+        text = Path(script_template).read_text(encoding="utf-8")
+        lua.script_template = lambda: text  # type: ignore[assignment]
+    if period_ms is not None:
+        render = lua.render_script
+        export.render_script = lambda cfg: render(  # type: ignore[assignment]
+            dataclasses.replace(cfg, period_ms=period_ms)
+        )
 
 
 class TruthProbe:
@@ -209,14 +255,20 @@ class TruthProbe:
     def __init__(self, physics: JsonPhysics, every: int = 4) -> None:
         self.samples: list[tuple[float, ...]] = []
         self.at_limit: list[tuple[float, int]] = []
+        #: (physics time s at the step's end, PWM us of the used outputs in wire order) per step
+        self.frames: list[tuple[float, tuple[int, ...]]] = []
         self._lock = threading.Lock()
         handle, n = physics.handle, [0]
         ends = [(o.channel, o.pwm_min_us, o.pwm_max_us) for o in physics.outputs]
+        used = [o.channel - 1 for o in physics.outputs]
 
         def probed(data: bytes) -> bytes | None:
+            steps = physics.counters.steps
             reply = handle(data)
             n[0] += 1
             pwm = physics.last_pwm
+            if physics.counters.steps != steps and len(pwm) > max(used):
+                self.frames.append((physics.time_s, tuple(pwm[i] for i in used)))
             for ch, lo, hi in ends:
                 if ch <= len(pwm) and pwm[ch - 1] in (lo, hi):
                     self.at_limit.append((physics.time_s, ch))
@@ -366,21 +418,114 @@ def print_link_traffic(
                 )
 
 
+#: MAVLink id of SET_ACTUATOR_CONTROL_TARGET, the companion's command on this route.
+COMMAND_ID = 139
+#: Runs of the physics' PWM searched ahead of the last matched one for the next command.
+MATCH_AHEAD = 8
+#: Window after the trainer's roll step at 7 s (25 to -25 mrad) whose commands are counted, s.
+STEP_WINDOW = (7.0, 7.12)
+
+
+def sent_commands(
+    kept: list[tuple[float, int, int, bytes]], companion_port: int, physics: JsonPhysics
+) -> list[tuple[float, tuple[int, ...]]]:
+    """The companion's commands on the wire, in order: (monotonic s sent, the PWM (us) the
+    script maps each to, in wire order, rounded as the script rounds); releases left out."""
+    out = []
+    for t, sport, _, payload in kept:
+        if sport != companion_port:
+            continue
+        for _, msgid, _, body in mavlink_frames(payload):
+            if msgid != COMMAND_ID:
+                continue
+            controls = struct.unpack_from("<8f", body.ljust(43, b"\0"), 8)
+            used = controls[: len(physics.outputs)]
+            if any(c != c for c in used):
+                continue
+            out.append((t, tuple(int(o.pwm(c) + 0.5) for o, c in zip(physics.outputs, used))))
+    return out
+
+
+def print_command_fate(
+    sent: list[tuple[float, tuple[int, ...]]], probe: TruthProbe, t_start: float | None
+) -> dict[str, object]:
+    """What became of each command at the physics: the commands sent (consecutive equal PWM
+    merged: they cannot be told apart at the outputs), how many of them the physics saw (its
+    PWM, matched in order, :data:`MATCH_AHEAD` runs ahead at most), how long each was held
+    there (physics ms) and its lag from the send (physics ms); the same for those sent in
+    :data:`STEP_WINDOW` of the trajectory."""
+    with probe._lock:
+        frames = list(probe.frames)
+        samples = np.array(probe.samples)
+    if len(sent) < 10 or len(frames) < 10 or len(samples) < 10:
+        return {}
+    runs: list[list] = []  # [physics s begin, physics s end, pwm]
+    prev_t = frames[0][0]
+    for t, pwm in frames:
+        if runs and runs[-1][2] == pwm:
+            runs[-1][1] = t
+        else:
+            runs.append([prev_t, t, pwm])
+        prev_t = t
+    distinct: list[tuple[float, tuple[int, ...]]] = []
+    for t, pwm in sent:
+        if not distinct or distinct[-1][1] != pwm:
+            distinct.append((t, pwm))
+    sent_phys = np.interp([t for t, _ in distinct], samples[:, 1], samples[:, 2])
+    j = next((k for k, r in enumerate(runs) if r[2] == distinct[0][1] and r[0] >= sent_phys[0]), 0)
+    fate: list[tuple[float, float | None, float | None]] = []  # (sent physics s, held ms, lag ms)
+    for (_, pwm), at in zip(distinct, sent_phys):
+        k = next((k for k in range(j, min(j + MATCH_AHEAD, len(runs))) if runs[k][2] == pwm), None)
+        if k is None:
+            fate.append((at, None, None))
+            continue
+        fate.append((at, 1e3 * (runs[k][1] - runs[k][0]), 1e3 * (runs[k][0] - at)))
+        j = k + 1
+
+    def figures(rows: list[tuple[float, float | None, float | None]]) -> dict[str, object]:
+        held = np.array([h for _, h, _ in rows if h is not None])
+        lag = np.array([g for _, _, g in rows if g is not None])
+        if not len(held):
+            return {"sent": len(rows), "seen": 0}
+        return {
+            "sent": len(rows),
+            "seen": len(held),
+            "held_ms_p5_p50_p95_max": [round(float(np.percentile(held, q)), 2) for q in (5, 50, 95)]
+            + [round(float(held.max()), 2)],
+            "lag_ms_p5_p50_p95_max": [round(float(np.percentile(lag, q)), 2) for q in (5, 50, 95)]
+            + [round(float(lag.max()), 2)],
+        }
+
+    whole = figures(fate)
+    result: dict[str, object] = {"commands": whole}
+    print(f"commands at the physics over the flight (consecutive equal PWM merged): {whole}")
+    if t_start is not None:
+        a, b = t_start + STEP_WINDOW[0], t_start + STEP_WINDOW[1]
+        step = figures([r for r in fate if a <= r[0] < b])
+        holds = [None if h is None else round(h, 2) for t, h, _ in fate if a <= t < b]
+        print(f"commands sent {STEP_WINDOW[0]:g}-{STEP_WINDOW[1]:g} s into the trajectory: {step}")
+        print(f"  held at the physics, ms (None: never seen), in order: {holds}")
+        result["step_window"] = step
+    return result
+
+
 def _log_wall_time(line: str) -> float:
     """Epoch seconds of a log line's ``%(asctime)s`` (local time, ms)."""
     stamp = " ".join(line.split(" ", 2)[:2])
     return datetime.strptime(stamp, "%Y-%m-%d %H:%M:%S,%f").timestamp()
 
 
-def print_pace(probe: TruthProbe, t0: float, t1: float) -> None:
+def print_pace(probe: TruthProbe, t0: float, t1: float) -> float | None:
     """ArduCopter's clock over real time while the companion ran (lockstep: physics s per wall s)."""
     s = probe.between(t0, t1)
+    pace = None
     if len(s) >= 2 and s[-1][1] > s[0][1]:
         pace = (s[-1][2] - s[0][2]) / (s[-1][1] - s[0][1])
         print(
             f"ArduCopter's pace while the companion ran: {pace:.2f}x of real time "
             f"({s[-1][2] - s[0][2]:.1f} physics s in {s[-1][1] - s[0][1]:.1f} wall s)"
         )
+    return pace
 
 
 def trajectory_start(probe: TruthProbe, ended_wall: float, seconds: float) -> float | None:
@@ -391,20 +536,24 @@ def trajectory_start(probe: TruthProbe, ended_wall: float, seconds: float) -> fl
     return None if at is None else at[2] - seconds
 
 
-def print_step_overshoots(probe: TruthProbe, ended_wall: float, seconds: float) -> None:
+def print_step_overshoots(
+    probe: TruthProbe, ended_wall: float, seconds: float
+) -> dict[str, list[float]]:
     """Each square-wave step's overshoot of the plant's true roll / pitch, % (and when its peak
     came, s after the step): the step's window runs to the next step on the channel, the last
     to :data:`END_MARGIN_S` before the run's end (the clock is late by the log line's
     latency, and the companion's safe output at the end is no step's response)."""
     t_start = trajectory_start(probe, ended_wall, seconds)
     if t_start is None:
-        return
+        return {}
     with probe._lock:
         samples = list(probe.samples)
     steps = [s for s in SquareWaves().steps(seconds) if s.after != s.before]
+    out: dict[str, list[float]] = {}
     for ch, name in enumerate(("roll", "pitch")):
         mine = sorted((s for s in steps if s.channel == ch), key=lambda s: s.t)
         figures = []
+        out[f"true_{name}"] = []
         for k, st in enumerate(mine):
             end = mine[k + 1].t if k + 1 < len(mine) else seconds - END_MARGIN_S
             sign = 1.0 if st.after > st.before else -1.0
@@ -417,7 +566,9 @@ def print_step_overshoots(probe: TruthProbe, ended_wall: float, seconds: float) 
                 worst, when = max(past)
                 pct = max(0.0, worst / abs(st.after - st.before) * 100.0)
                 figures.append(f"step at {st.t:g} s: {pct:.2f} % (peak +{when:.2f} s)")
+                out[f"true_{name}"].append(round(pct, 2))
         print(f"per-step overshoot of the true {name}: {figures}")
+    return out
 
 
 def print_saturation(probe: TruthProbe, ended_wall: float, seconds: float) -> None:
@@ -508,12 +659,12 @@ def print_state_lag(probe: TruthProbe, gcs, t0: float, t1: float) -> None:
     )
 
 
-def print_figures(path: Path) -> None:
+def print_figures(path: Path) -> dict[str, object]:
     """One line of the companion's summary: overshoot (%), model match (after its settle
-    time), saturated steps, failsafe entries, deadline misses."""
+    time), saturated steps, failsafe entries, deadline misses; the same as a dict."""
     if not path.exists():
         print("no companion summary")
-        return
+        return {}
     s = json.loads(path.read_text())
     ch = s["channels"]
     over = {k: v["overshoot_pct"] for k, v in ch.items() if v.get("overshoot_pct") is not None}
@@ -527,11 +678,21 @@ def print_figures(path: Path) -> None:
         f"{s['failsafe_events']}; deadline misses {s['loop']['deadline_misses']} of "
         f"{s['loop']['steps']}; plant {s['duration_s']:.1f} s; ended {s['ended']}"
     )
+    return {
+        "overshoot_pct": over,
+        "model_match": match,
+        "failsafe": s["failsafe_events"],
+        "deadline_misses": s["loop"]["deadline_misses"],
+        "steps": s["loop"]["steps"],
+        "ended": s["ended"],
+    }
 
 
-def print_script_reports(gcs, since: float) -> None:
-    """The script's per-second reports during the flight: update rate, and the age of the
-    commands it wrote (ffb_lagm mean, ffb_lagx largest; ms of ArduPilot's clock)."""
+def print_script_reports(gcs, since: float) -> dict[str, object]:
+    """The script's per-second reports during the flight: update rate, the commands it
+    accepted, wrote and skipped over the flight (its counters' growth from the first report to
+    the last), and the age of the commands it wrote (ffb_lagm mean, ffb_lagx largest; ms of
+    ArduPilot's clock)."""
     named: dict[str, list[float]] = {}
     for t, m in gcs.seen.get("NAMED_VALUE_FLOAT", []):
         if t >= since:
@@ -539,6 +700,13 @@ def print_script_reports(gcs, since: float) -> None:
     upd = named.get("ffb_upd", [])
     rates = [b - a for a, b in zip(upd, upd[1:])]
     print(f"script updates per report (1 s of ArduPilot's clock): {rates}")
+    grown = {k: v[-1] - v[0] for k in ("ffb_acc", "ffb_app", "ffb_skip") if (v := named.get(k))}
+    if grown.get("ffb_acc"):
+        print(
+            f"script counters over the flight: accepted {grown['ffb_acc']:.0f}, written "
+            f"{grown.get('ffb_app', 0):.0f} ({grown.get('ffb_app', 0) / grown['ffb_acc']:.3f} "
+            f"per accepted), skipped {grown.get('ffb_skip', float('nan')):.0f}"
+        )
     lagm, lagx = named.get("ffb_lagm", []), named.get("ffb_lagx", [])
     if lagm:
         print(
@@ -546,6 +714,12 @@ def print_script_reports(gcs, since: float) -> None:
             f"clock: per-second means {[round(v, 1) for v in lagm]}, largest {max(lagx):.0f} "
             f"(per second {[round(v) for v in lagx]})"
         )
+    return {
+        "updates_per_s": rates,
+        "script_counters": grown,
+        "lag_mean_ms": [round(v, 1) for v in lagm],
+        "lag_max_ms": max(lagx, default=None),
+    }
 
 
 def main() -> None:
@@ -583,6 +757,13 @@ def main() -> None:
         default=0.0,
         help="wall s to wait after the rig is ready (armed, LOCAL_POSITION_NED) before flying",
     )
+    p.add_argument(
+        "--script-template",
+        type=Path,
+        help="a version of ffb_actuators.lua to fly instead of the packaged one (its "
+        "configuration block filled the same way), to compare versions",
+    )
+    p.add_argument("--period-ms", type=int, help="the script's update period, ms (default 2)")
     args = p.parse_args()
     if arducopter_dir() is None:
         print("set FFB_FIRMWARE_DIR to the folder holding arducopter-sitl/")
@@ -597,6 +778,8 @@ def main() -> None:
         not args.gcs_no_streams,
         args.sniff,
         args.settle,
+        args.script_template,
+        args.period_ms,
     )
 
 
