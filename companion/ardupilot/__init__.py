@@ -121,7 +121,6 @@ def render_script(cfg: LuaConfig) -> str:
             f"local PERIOD_MS = {cfg.period_ms}",
             "local MAX_PER_UPDATE = 16",
             "local MAX_WAITING = 2",
-            "local MIN_GAP_US = 2400",
             "local QUEUE_LENGTH = 10",
             "local REPORT_MS = 1000",
             f"local REQUIRE_ARMED = {'true' if cfg.require_armed else 'false'}",

@@ -8,12 +8,15 @@
 -- silent companion releases the outputs to ArduPilot within TIMEOUT_MS.
 --
 -- Every accepted command is written, in the order received, one per update: the
--- companion sends about 250 a second and ArduPilot runs the script about 280-390 times
--- a second (asked every PERIOD_MS; its scheduler gives fewer, in its own clock's steps),
--- so writing only the newest of each update dropped about one command in four, a
--- different one each run. Commands wait in order; when more than MAX_WAITING wait (the
+-- companion sends 250 a second, and writing only the newest command of each update
+-- (ArduCopter 4.6.3 SITL ran the script 280-390 times a second asked every 2 ms)
+-- dropped about one in seven to one in four, a different subset each run. Asked every
+-- PERIOD_MS = 1 ms it runs 290-500 times a second (a 0 ms period would re-run it at
+-- once, without sleeping: a busy loop). When more than MAX_WAITING commands wait (the
 -- script fell behind), the older ones are skipped (counted) and the second newest is
--- written, so that none is held back more than MAX_WAITING updates.
+-- written: no command is held back more than MAX_WAITING updates. (Holding writes at
+-- least one 2.5 ms main-loop period apart, so that no write replaces one the main loop
+-- has not output yet, was tried: it cost about 1 ms of median lag and more skips.)
 --
 -- Rejected (counted, never applied): packets too short to hold a MAVLink 2
 -- header, other message ids, other source system/component, another target
@@ -57,7 +60,6 @@ local TIMEOUT_MS = 100
 local PERIOD_MS = 1
 local MAX_PER_UPDATE = 16
 local MAX_WAITING = 2
-local MIN_GAP_US = 2400
 local QUEUE_LENGTH = 10
 local REPORT_MS = 1000
 local REQUIRE_ARMED = true
@@ -75,7 +77,6 @@ stats = {accepted = 0, rejected = 0, released = 0, updates = 0, full = 0, applie
          lag_max_ms = 0, skipped = 0}
 local MAX_LAG_MS = 1000
 local last_rx_ms = nil
-local last_write_us = nil
 local driving = false
 local released = false
 local next_report_ms = nil
@@ -159,14 +160,13 @@ local function stop_driving(text)
   gcs:send_text(MAV_SEVERITY_WARNING, text)
 end
 
-local function apply(controls, now, now_us)
+local function apply(controls, now)
   if REQUIRE_ARMED and not arming:is_armed() then
     if driving then
       stop_driving("ffb: vehicle disarmed, outputs released")
     end
     return
   end
-  last_write_us = now_us
   for i = 1, #CHANNELS do
     SRV_Channels:set_output_pwm_chan_timeout(CHANNELS[i], to_pwm(i, controls[i]), TIMEOUT_MS)
   end
@@ -263,17 +263,11 @@ function update()
   if read > stats.most then
     stats.most = read
   end
-  -- at most one write per MIN_GAP_US (the main loop's output period): a second write
-  -- before the main loop has output the first would overwrite it
-  local now_us = micros()
-  local command = nil
-  if #waiting > 0 and (last_write_us == nil or (now_us - last_write_us):toint() >= MIN_GAP_US) then
-    command = next_command()
-  end
+  local command = next_command()
   if command ~= nil then
     last_rx_ms = now
-    apply(command, now, now_us)
-  elseif #waiting == 0 and last_rx_ms ~= nil and now - last_rx_ms > TIMEOUT_MS then
+    apply(command, now)
+  elseif last_rx_ms ~= nil and now - last_rx_ms > TIMEOUT_MS then
     last_rx_ms = nil
     stop_driving("ffb: companion silent, outputs released")
   end

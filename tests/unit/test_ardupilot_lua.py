@@ -57,11 +57,6 @@ end
 arming = {}
 function arming:is_armed() return armed end
 function millis() return {toint = function() return now_ms end} end
--- micros() as uint64_t_ud: differences of two (__sub) and toint; microseconds
-local micros_mt = {}
-micros_mt.__sub = function(a, b) return setmetatable({us = a.us - b.us}, micros_mt) end
-micros_mt.__index = {toint = function(self) return self.us end}
-function micros() return setmetatable({us = now_us}, micros_mt) end
 gcs = {}
 function gcs:send_text(severity, text) texts[#texts + 1] = {severity = severity, text = text} end
 named = {}
@@ -188,21 +183,17 @@ def _pwm_written(s: Script) -> list[int]:
     return [w[1] for w in s.writes() if w[0] == 0]
 
 
-def test_commands_are_written_in_order_one_per_main_loop_period():
+def test_commands_are_written_in_order_one_per_update():
     """Two commands read in one update: the older is written at that update, the newer at
-    the first update at least 2.5 ms (MIN_GAP_US, ArduCopter's 400 Hz main loop) later, so
-    that the main loop has output the first before the second replaces it."""
+    the next one (not dropped for being older than the newest)."""
     s = Script()
     for v in (0.0, 0.2):
         s.feed(raw_message(sact([v] * 4)))
     s.step(1)
     assert _pwm_written(s) == [1500]
     s.step(1)
-    s.step(1)  # 2 ms after the first write: held
-    assert _pwm_written(s) == [1500]
-    s.step(1)
     assert _pwm_written(s) == [1500, 1600]
-    s.step(3)  # nothing left: nothing written, the outputs hold 1600 until the timeout
+    s.step(1)  # nothing left: nothing written, the outputs hold 1600 until the timeout
     assert _pwm_written(s) == [1500, 1600]
     assert s.stats.accepted == 2 and s.stats.applied == 2 and s.stats.skipped == 0
 
@@ -210,13 +201,13 @@ def test_commands_are_written_in_order_one_per_main_loop_period():
 def test_more_updates_than_commands_skip_nothing_and_keep_the_order():
     """250 commands/s against about 400 updates/s of irregular spacing, as ArduCopter's
     SITL gives them asked every 1 ms (its clock moves in physics frames of 1/1200 s: 2-4
-    frames between updates): every command is written, in the order sent, none waits more
-    than two updates, and two writes are never closer than MIN_GAP_US."""
+    frames between updates): every command is written, in the order sent, and none waits
+    more than two updates."""
     s = Script()
     frame = 1000 / 1200
     gaps = [2 * frame, 3 * frame, 4 * frame, 3 * frame, 2 * frame, 3 * frame]  # 2.36 ms mean
     sent, t, k = [], 0.0, 0
-    waits, written_at = [], []
+    waits = []
     for step in range(400):
         dt = gaps[step % len(gaps)]
         while len(sent) < 200 and 4 * len(sent) + 1 <= t + dt:  # a command every 4 ms
@@ -229,30 +220,24 @@ def test_more_updates_than_commands_skip_nothing_and_keep_the_order():
         if len(_pwm_written(s)) > before:
             k += 1
             waits.append(t - sent[k - 1][0])
-            written_at.append(int(s.g.now_us))
     assert _pwm_written(s) == [pwm for _, pwm in sent]
     assert s.stats.skipped == 0 and s.stats.applied == s.stats.accepted == len(sent) == 200
     assert max(waits) <= 2 * max(gaps)  # written at most two updates after its arrival
-    assert min(b - a for a, b in zip(written_at, written_at[1:])) >= 2400
 
 
-def test_a_pair_sent_at_once_reaches_two_main_loop_periods():
-    """A late companion sends the periods it skipped at once (its catch-up): the pair is
-    written 2.4 ms apart at least, not within one main-loop period (the second would then
-    replace the first before the main loop output it)."""
+def test_pairs_sent_at_once_are_both_written_in_order():
+    """A late companion sends the periods it skipped at once (its catch-up): each pair is
+    written at two consecutive updates, older first, with nothing skipped."""
     s = Script()
-    frame = 1000 / 1200
-    times = []
     for pair in range(20):
         s.feed(raw_message(sact([pair / 32] * 4)))
         s.feed(raw_message(sact([pair / 32 + 1 / 64] * 4)))
-        for _ in range(10):  # 8.3 ms: an update per frame, the next pair after it
-            before = len(_pwm_written(s))
-            s.step(frame)
-            if len(_pwm_written(s)) > before:
-                times.append(int(s.g.now_us))
-    assert len(times) == 40 and s.stats.skipped == 0
-    assert min(b - a for a, b in zip(times, times[1:])) >= 2400
+        for _ in range(3):
+            s.step(1000 / 1200 * 3)
+    expected = [
+        1000 + int((v + 1) / 2 * 1000 + 0.5) for p in range(20) for v in (p / 32, p / 32 + 1 / 64)
+    ]
+    assert _pwm_written(s) == expected and s.stats.skipped == 0
 
 
 def test_a_backlog_is_bounded_the_older_commands_skipped_and_counted():
