@@ -43,9 +43,7 @@ class LuaConfig:
             hold the last PWM written.
         timeout_ms: each output write holds this long; a silent companion releases
             the outputs after it (ms).
-        period_ms: the script's update period asked of ArduPilot (ms; 1: ArduCopter 4.6.3
-            SITL then ran it about 340-450 times a second, more than the companion's 250
-            commands, which the script writes one per update in order).
+        period_ms: the script's update period (ms).
         target_system: the vehicle's system id (``SYSID_THISMAV``).
         companion_system, companion_component: the only accepted sender.
         require_armed: write nothing while the vehicle is disarmed.
@@ -57,7 +55,7 @@ class LuaConfig:
     pwm_min: tuple[int, ...]
     pwm_max: tuple[int, ...]
     timeout_ms: int = 100
-    period_ms: int = 1
+    period_ms: int = 2
     target_system: int = 1
     companion_system: int = 1
     companion_component: int = 191
@@ -120,7 +118,6 @@ def render_script(cfg: LuaConfig) -> str:
             f"local TIMEOUT_MS = {cfg.timeout_ms}",
             f"local PERIOD_MS = {cfg.period_ms}",
             "local MAX_PER_UPDATE = 16",
-            "local MAX_WAITING = 2",
             "local QUEUE_LENGTH = 10",
             "local REPORT_MS = 1000",
             f"local REQUIRE_ARMED = {'true' if cfg.require_armed else 'false'}",

@@ -7,16 +7,13 @@
 -- limits and writes it with SRV_Channels:set_output_pwm_chan_timeout, so that a
 -- silent companion releases the outputs to ArduPilot within TIMEOUT_MS.
 --
--- Every accepted command is written, in the order received, one per update: the
--- companion sends 250 a second, and writing only the newest command of each update
--- (ArduCopter 4.6.3 SITL ran the script 280-390 times a second asked every 2 ms)
--- dropped about one in seven to one in four, a different subset each run. Asked every
--- PERIOD_MS = 1 ms it runs 290-500 times a second (a 0 ms period would re-run it at
--- once, without sleeping: a busy loop). When more than MAX_WAITING commands wait (the
--- script fell behind), the older ones are skipped (counted) and the second newest is
--- written: no command is held back more than MAX_WAITING updates. (Holding writes at
--- least one 2.5 ms main-loop period apart, so that no write replaces one the main loop
--- has not output yet, was tried: it cost about 1 ms of median lag and more skips.)
+-- Each update writes the newest command it read (ArduCopter 4.6.3 SITL runs the script
+-- about 270-380 times a second asked every PERIOD_MS = 2 ms, so 0.85-0.92 of the
+-- companion's 250 commands a second are written). Writing every command in order, one
+-- per update asked every 1 ms, was measured through ArduCopter (docs/autopilot.md): all
+-- were written, at about 0.7 ms more median lag, and the trainer's Ff/Fb overshoot went
+-- past 2 % as often as before; so the newest is kept. (A 0 ms period would make ArduPilot
+-- re-run the script at once, without sleeping: a busy loop.)
 --
 -- Rejected (counted, never applied): packets too short to hold a MAVLink 2
 -- header, other message ids, other source system/component, another target
@@ -31,8 +28,7 @@
 -- Every REPORT_MS it sends its counters as NAMED_VALUE_FLOAT: ffb_acc
 -- (accepted), ffb_rej (rejected), ffb_upd (updates run), ffb_full (updates that
 -- found the message queue full: later packets may have been dropped), ffb_app
--- (updates that wrote the outputs: commands written), ffb_skip (commands skipped
--- by the MAX_WAITING bound), ffb_most (most messages one update read) and
+-- (updates that wrote the outputs), ffb_most (most messages one update read) and
 -- ffb_qage (longest time an accepted message waited in the queue, ms) since the
 -- last report, and the age of the commands written since the last report, ms of
 -- ArduPilot's clock: ffb_lagm (mean) and ffb_lagx (largest). A command's age is
@@ -57,9 +53,8 @@ local PWM_MIN = {1000, 1000, 1000, 1000}
 local PWM_MAX = {2000, 2000, 2000, 2000}
 local RELEASE_PWM = {0, 0, 0, 0}
 local TIMEOUT_MS = 100
-local PERIOD_MS = 1
+local PERIOD_MS = 2
 local MAX_PER_UPDATE = 16
-local MAX_WAITING = 2
 local QUEUE_LENGTH = 10
 local REPORT_MS = 1000
 local REQUIRE_ARMED = true
@@ -74,14 +69,13 @@ local PAYLOAD_BYTES = 43 -- time_usec (8), controls (8 x 4), group, target syste
 
 stats = {accepted = 0, rejected = 0, released = 0, updates = 0, full = 0, applied = 0,
          most = 0, queue_age_ms = 0, last_reason = "", lag_sum_ms = 0, lag_count = 0,
-         lag_max_ms = 0, skipped = 0}
+         lag_max_ms = 0}
 local MAX_LAG_MS = 1000
 local last_rx_ms = nil
 local driving = false
 local released = false
 local next_report_ms = nil
 local rejected_reported = 0
-waiting = {}
 
 local function reject(reason)
   stats.rejected = stats.rejected + 1
@@ -192,7 +186,6 @@ local function report(now)
     gcs:send_named_float("ffb_app", stats.applied)
     gcs:send_named_float("ffb_most", stats.most)
     gcs:send_named_float("ffb_qage", stats.queue_age_ms)
-    gcs:send_named_float("ffb_skip", stats.skipped)
     if stats.lag_count > 0 then
       gcs:send_named_float("ffb_lagm", stats.lag_sum_ms / stats.lag_count)
       gcs:send_named_float("ffb_lagx", stats.lag_max_ms)
@@ -208,28 +201,10 @@ local function report(now)
   end
 end
 
--- The oldest accepted command not yet written (nil when none waits); skips the older ones
--- when more than MAX_WAITING wait, so that a command is written in order or dropped, never
--- held back for more than MAX_WAITING updates.
-local function next_command()
-  local n = #waiting
-  if n == 0 then
-    return nil
-  end
-  if n > MAX_WAITING then
-    stats.skipped = stats.skipped + n - MAX_WAITING
-    local kept = {}
-    for i = n - MAX_WAITING + 1, n do
-      kept[#kept + 1] = waiting[i]
-    end
-    waiting = kept
-  end
-  return table.remove(waiting, 1)
-end
-
 function update()
   local now = millis():toint()
   stats.updates = stats.updates + 1
+  local newest = nil
   local read = 0
   for _ = 1, MAX_PER_UPDATE do
     local raw, _, received = mavlink:receive_chan()
@@ -245,7 +220,7 @@ function update()
       end
     end
     if controls == "release" then
-      waiting = {}
+      newest = nil
       if not released then
         released = true
         stats.released = stats.released + 1
@@ -253,7 +228,7 @@ function update()
       end
     elseif controls ~= nil then
       stats.accepted = stats.accepted + 1
-      waiting[#waiting + 1] = controls
+      newest = controls
       released = false
     end
   end
@@ -263,10 +238,9 @@ function update()
   if read > stats.most then
     stats.most = read
   end
-  local command = next_command()
-  if command ~= nil then
+  if newest ~= nil then
     last_rx_ms = now
-    apply(command, now)
+    apply(newest, now)
   elseif last_rx_ms ~= nil and now - last_rx_ms > TIMEOUT_MS then
     last_rx_ms = nil
     stop_driving("ffb: companion silent, outputs released")

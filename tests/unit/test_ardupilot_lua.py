@@ -23,7 +23,6 @@ D = load_dialect()
 
 STUBS = r"""
 now_ms = 0
-now_us = 0
 armed = true
 queue = {}
 writes = {}
@@ -110,10 +109,8 @@ class Script:
     def feed(self, raw: bytes) -> None:
         self.g.push(raw)
 
-    def step(self, dt_ms: float = 2) -> None:
-        """One update ``dt_ms`` after the last (ArduPilot's clock, us resolution)."""
-        self.g.now_us = max(int(self.g.now_us), 1000 * int(self.g.now_ms)) + round(1000 * dt_ms)
-        self.g.now_ms = int(self.g.now_us) // 1000
+    def step(self, dt_ms: int = 2) -> None:
+        self.g.now_ms += dt_ms
         self.update, _ = self.update()
 
     def writes(self) -> list[tuple[int, int, int]]:
@@ -178,94 +175,13 @@ def test_truncated_payload_is_zero_extended_and_bytes_past_len_are_never_read():
     assert [w[1] for w in s.writes()] == [1750, 1500, 1500, 1500]
 
 
-def _pwm_written(s: Script) -> list[int]:
-    """The PWM of channel 0 at each write (one command per write of all four channels)."""
-    return [w[1] for w in s.writes() if w[0] == 0]
-
-
-def test_commands_are_written_in_order_one_per_update():
-    """Two commands read in one update: the older is written at that update, the newer at
-    the next one (not dropped for being older than the newest)."""
+def test_only_the_newest_setpoint_of_an_update_is_written():
     s = Script()
-    for v in (0.0, 0.2):
+    for v in (0.0, 0.2, 0.4):
         s.feed(raw_message(sact([v] * 4)))
-    s.step(1)
-    assert _pwm_written(s) == [1500]
-    s.step(1)
-    assert _pwm_written(s) == [1500, 1600]
-    s.step(1)  # nothing left: nothing written, the outputs hold 1600 until the timeout
-    assert _pwm_written(s) == [1500, 1600]
-    assert s.stats.accepted == 2 and s.stats.applied == 2 and s.stats.skipped == 0
-
-
-def test_more_updates_than_commands_skip_nothing_and_keep_the_order():
-    """250 commands/s against about 400 updates/s of irregular spacing, as ArduCopter's
-    SITL gives them asked every 1 ms (its clock moves in physics frames of 1/1200 s: 2-4
-    frames between updates): every command is written, in the order sent, and none waits
-    more than two updates."""
-    s = Script()
-    frame = 1000 / 1200
-    gaps = [2 * frame, 3 * frame, 4 * frame, 3 * frame, 2 * frame, 3 * frame]  # 2.36 ms mean
-    sent, t, k = [], 0.0, 0
-    waits = []
-    for step in range(400):
-        dt = gaps[step % len(gaps)]
-        while len(sent) < 200 and 4 * len(sent) + 1 <= t + dt:  # a command every 4 ms
-            v = (len(sent) - 100) / 128  # each its own PWM; exact in float32
-            s.feed(raw_message(sact([v] * 4)))
-            sent.append((4 * len(sent) + 1, 1000 + int((v + 1) / 2 * 1000 + 0.5)))
-        t += dt
-        before = len(_pwm_written(s))
-        s.step(dt)
-        if len(_pwm_written(s)) > before:
-            k += 1
-            waits.append(t - sent[k - 1][0])
-    assert _pwm_written(s) == [pwm for _, pwm in sent]
-    assert s.stats.skipped == 0 and s.stats.applied == s.stats.accepted == len(sent) == 200
-    assert max(waits) <= 2 * max(gaps)  # written at most two updates after its arrival
-
-
-def test_pairs_sent_at_once_are_both_written_in_order():
-    """A late companion sends the periods it skipped at once (its catch-up): each pair is
-    written at two consecutive updates, older first, with nothing skipped."""
-    s = Script()
-    for pair in range(20):
-        s.feed(raw_message(sact([pair / 32] * 4)))
-        s.feed(raw_message(sact([pair / 32 + 1 / 64] * 4)))
-        for _ in range(3):
-            s.step(1000 / 1200 * 3)
-    expected = [
-        1000 + int((v + 1) / 2 * 1000 + 0.5) for p in range(20) for v in (p / 32, p / 32 + 1 / 64)
-    ]
-    assert _pwm_written(s) == expected and s.stats.skipped == 0
-
-
-def test_a_backlog_is_bounded_the_older_commands_skipped_and_counted():
-    """More than two waiting: the older ones are skipped (counted in ffb_skip), the second
-    newest is written at once and the newest at the next update, in order."""
-    s = Script()
-    for v in (0.0, 0.2, 0.4, 0.6, 0.8):
-        s.feed(raw_message(sact([v] * 4)))
-    s.step(3)
-    assert _pwm_written(s) == [1800] and s.stats.skipped == 3  # 0.6, the second newest
-    s.feed(raw_message(sact([1.0] * 4)))
-    s.step(3)
-    assert _pwm_written(s) == [1800, 1900]  # the newest of the five, then the later one
-    s.step(3)
-    assert _pwm_written(s) == [1800, 1900, 2000]
-    assert s.stats.accepted == 6 and s.stats.applied == 3 and s.stats.skipped == 3
-    assert len(s.g.waiting) == 0
-
-
-def test_the_release_drops_the_commands_waiting_before_it():
-    s = Script()
-    for v in (0.0, 0.2):
-        s.feed(raw_message(sact([v] * 4)))
-    s.feed(raw_message(sact([math.nan] * 8)))
     s.step()
-    s.step()
-    assert s.writes() == [] and s.stats.released == 1
-    assert "ffb: outputs released by the companion" in s.texts()
+    assert [w[1] for w in s.writes()] == [1700] * 4
+    assert s.stats.accepted == 3
 
 
 @pytest.mark.parametrize(
@@ -360,7 +276,7 @@ def test_export_cli_writes_the_configured_script(tmp_path):
     lua = lupa.LuaRuntime()
     lua.execute(STUBS)
     update, period = lua.execute(text)  # the exported file runs as it is
-    assert period == 1
+    assert period == 2
     assert main(["export", "ardupilot-lua", "--vehicle", "quadrotor", "--channels", "1,2"]) == 2
 
 
@@ -423,10 +339,9 @@ def test_counters_are_reported_every_second_as_named_values():
         "ffb_rej": 1,
         "ffb_upd": 501,  # reports at the first update 1000 ms after the first one
         "ffb_full": 0,
-        "ffb_app": 2,  # the second newest of the three at once, the newest at the next update
+        "ffb_app": 1,
         "ffb_most": 4,
         "ffb_qage": 0,  # the stub's queue stamps each message with the time it is read
-        "ffb_skip": 1,  # the oldest: more than two waited
     }
     assert "ffb: rejected 1 (last: source 9/191)" in s.texts()  # once, with the report
 
@@ -436,16 +351,16 @@ def test_the_age_of_the_written_commands_is_reported_in_the_autopilot_s_clock():
     time_boot_ms echoed), mean and largest since the last report; stamps of another clock
     (0, ahead, more than 1 s old) are not counted."""
     s = Script()
-    s.g.now_ms, s.g.now_us = 10_000, 10_000_000
+    s.g.now_ms = 10_000
     s.step()  # the first update schedules the first report (1000 ms later)
     start = int(s.g.now_ms)
     lags = [4, 9, 14]
     for lag in lags:
-        s.feed(raw_message(sact([0.1] * 4, time_usec=(int(s.g.now_ms) + 3 - lag) * 1000)))
-        s.step(3)  # the update runs 3 ms later: written at now_ms
+        s.feed(raw_message(sact([0.1] * 4, time_usec=(int(s.g.now_ms) + 2 - lag) * 1000)))
+        s.step()  # the update runs 2 ms later: written at now_ms
     for bad in (0, (int(s.g.now_ms) + 50) * 1000, (int(s.g.now_ms) - 5000) * 1000):
         s.feed(raw_message(sact([0.1] * 4, time_usec=bad)))
-        s.step(3)
+        s.step()
     while int(s.g.now_ms) < start + 1000:
         s.step()
     report = {n: v for n, v, _ in s.named()}
