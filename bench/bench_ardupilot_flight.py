@@ -11,6 +11,7 @@ of its PWM range when; asserts nothing. Needs ``FFB_FIRMWARE_DIR``. Usage::
     FFB_FIRMWARE_DIR=... [chrt -f 20] python bench/bench_ardupilot_flight.py [--flight trainer-ffb]
         [--seconds 8] [--instance 7] [--loop-delay-ms 6] [--param NAME=VALUE ...]
         [--gcs-mavlink 1] [--gcs-no-streams] [--settle 10] [--sniff]
+        [--script-template OTHER.lua] [--period-ms 1] [--companion-arg=--rate-hz=200]
 
 * ``trainer-ffb`` / ``trainer-fb``: the trainer's square waves, combined or feedback only;
 * ``helix``: the tri-rotor's helix from the ground, once ArduCopter sends LOCAL_POSITION_NED.
@@ -25,7 +26,13 @@ links recorded on the loopback interface by a raw socket in a child process (it 
 nothing), for each link's message rates and bytes, the ``time_boot_ms`` steps of ATTITUDE
 and LOCAL_POSITION_NED and the state's age on arrival (the physics clock at the datagram
 minus ``time_boot_ms``: it includes an offset between the two clocks, so compare links and
-runs, not absolute values).
+runs, not absolute values), and what became of each of the companion's commands at the
+physics (matched in order with the PWM of every physics frame: how many the physics saw,
+how long each was held, its lag from the send; the same for the 120 ms after the trainer's
+roll step at 7 s). ``--script-template``: another version of the Lua script, exported with
+the same configuration block (to fly two versions interleaved); ``--period-ms``: its update
+period; ``--companion-arg``: one more companion option. The last line, ``RESULT {...}``,
+holds the flight's figures as JSON.
 
 ``--loop-delay-ms`` is passed to the companion (Ff/Fb flights: the feedback's nominal
 output matched to the loop's delay). ``chrt -f 20`` in front runs ArduCopter, the physics
@@ -104,8 +111,10 @@ def fly(
     settle_s: float = 0.0,
     script_template: Path | None = None,
     period_ms: int | None = None,
+    companion_args: tuple[str, ...] = (),
 ) -> None:
     vehicle, options = FLIGHTS[flight]
+    options = [*options, *companion_args]
     export_with(script_template, period_ms)
     if gcs_mavlink == 1:  # the ground link is opened after the companion's dialect set MAVLINK20
         opener = mavutil.mavlink_connection
@@ -420,8 +429,12 @@ def print_link_traffic(
 
 #: MAVLink id of SET_ACTUATOR_CONTROL_TARGET, the companion's command on this route.
 COMMAND_ID = 139
-#: Runs of the physics' PWM searched ahead of the last matched one for the next command.
+#: Runs of the physics' PWM searched ahead of the last matched one for the next command,
+#: among those that began at most MATCH_LAG_S after it was sent and at most MATCH_BEFORE_S
+#: before (the send's physics time is interpolated from the truth samples), s.
 MATCH_AHEAD = 8
+MATCH_LAG_S = 0.05
+MATCH_BEFORE_S = 0.002
 #: Window after the trainer's roll step at 7 s (25 to -25 mrad) whose commands are counted, s.
 STEP_WINDOW = (7.0, 7.12)
 
@@ -451,7 +464,7 @@ def print_command_fate(
 ) -> dict[str, object]:
     """What became of each command at the physics: the commands sent (consecutive equal PWM
     merged: they cannot be told apart at the outputs), how many of them the physics saw (its
-    PWM, matched in order, :data:`MATCH_AHEAD` runs ahead at most), how long each was held
+    PWM, matched in order within :data:`MATCH_AHEAD` runs and :data:`MATCH_LAG_S`), how long each was held
     there (physics ms) and its lag from the send (physics ms); the same for those sent in
     :data:`STEP_WINDOW` of the trajectory."""
     with probe._lock:
@@ -475,7 +488,10 @@ def print_command_fate(
     j = next((k for k, r in enumerate(runs) if r[2] == distinct[0][1] and r[0] >= sent_phys[0]), 0)
     fate: list[tuple[float, float | None, float | None]] = []  # (sent physics s, held ms, lag ms)
     for (_, pwm), at in zip(distinct, sent_phys):
-        k = next((k for k in range(j, min(j + MATCH_AHEAD, len(runs))) if runs[k][2] == pwm), None)
+        while j < len(runs) and runs[j][0] < at - MATCH_BEFORE_S:
+            j += 1  # runs that began before the command was sent are not its
+        ahead = range(j, min(j + MATCH_AHEAD, len(runs)))
+        k = next((k for k in ahead if runs[k][2] == pwm and runs[k][0] <= at + MATCH_LAG_S), None)
         if k is None:
             fate.append((at, None, None))
             continue
@@ -705,7 +721,7 @@ def print_script_reports(gcs, since: float) -> dict[str, object]:
         print(
             f"script counters over the flight: accepted {grown['ffb_acc']:.0f}, written "
             f"{grown.get('ffb_app', 0):.0f} ({grown.get('ffb_app', 0) / grown['ffb_acc']:.3f} "
-            f"per accepted), skipped {grown.get('ffb_skip', float('nan')):.0f}"
+            f"per accepted)" + (f", skipped {grown['ffb_skip']:.0f}" if "ffb_skip" in grown else "")
         )
     lagm, lagx = named.get("ffb_lagm", []), named.get("ffb_lagx", [])
     if lagm:
@@ -764,6 +780,12 @@ def main() -> None:
         "configuration block filled the same way), to compare versions",
     )
     p.add_argument("--period-ms", type=int, help="the script's update period, ms (default 2)")
+    p.add_argument(
+        "--companion-arg",
+        action="append",
+        default=[],
+        help="one more argument for the companion (e.g. --companion-arg=--rate-hz=200)",
+    )
     args = p.parse_args()
     if arducopter_dir() is None:
         print("set FFB_FIRMWARE_DIR to the folder holding arducopter-sitl/")
@@ -780,6 +802,7 @@ def main() -> None:
         args.settle,
         args.script_template,
         args.period_ms,
+        tuple(args.companion_arg),
     )
 
 
