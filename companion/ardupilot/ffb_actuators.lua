@@ -8,7 +8,7 @@
 -- silent companion releases the outputs to ArduPilot within TIMEOUT_MS.
 --
 -- Each update writes the newest command it read (ArduCopter 4.6.3 SITL runs the script
--- about 270-380 times a second asked every PERIOD_MS = 2 ms, so 0.85-0.92 of the
+-- about 260-380 times a second asked every PERIOD_MS = 2 ms, so 0.85-0.92 of the
 -- companion's 250 commands a second are written). Writing every command in order, one
 -- per update asked every 1 ms, was measured through ArduCopter (docs/autopilot.md): all
 -- were written, at about 0.7 ms more median lag, and the trainer's Ff/Fb overshoot went
