@@ -522,6 +522,10 @@ def print_command_fate(
         print(f"commands sent {STEP_WINDOW[0]:g}-{STEP_WINDOW[1]:g} s into the trajectory: {step}")
         print(f"  held at the physics, ms (None: never seen), in order: {holds}")
         result["step_window"] = step
+        # the commands themselves (PWM, wire order), to compare flights: the same or not
+        result["step_window_pwm"] = [
+            list(pwm) for (_, pwm), at in zip(distinct, sent_phys) if a <= at < b
+        ]
     return result
 
 

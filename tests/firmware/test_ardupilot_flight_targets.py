@@ -38,8 +38,8 @@ the suite: no set-up was found in which every run met it. Flown first on the fre
   (all 41);
 * a script writing every command in order (all reached the outputs, 0.998-1.000 per
   accepted, at about 0.7 ms more median lag) did not change that: under SCHED_FIFO 2 of
-  18 flights past 2 % (0.15-2.73 % roll, 0.05-1.75 % pitch) against 1 of 8 for the
-  newest-per-update script flown interleaved (0.12-2.20 / 0.08-2.11 %), and with
+  18 flights past 2 % (0.15-2.73 % roll, 0.05-1.75 % pitch) against 1 of 14 for the
+  newest-per-update script flown interleaved (0.12-2.20 / 0.06-2.11 %), and with
   ``--rate-hz 200`` 1 of 15 (0.27-1.31 % roll, 0.08-2.25 % pitch), load 2.3-6.8.
 
 Flown second (after this flight on the same start) the Ff/Fb flight had gone past 2 % in
