@@ -7,6 +7,14 @@
 -- limits and writes it with SRV_Channels:set_output_pwm_chan_timeout, so that a
 -- silent companion releases the outputs to ArduPilot within TIMEOUT_MS.
 --
+-- Each update writes the newest command it read (ArduCopter 4.6.3 SITL runs the script
+-- about 260-380 times a second asked every PERIOD_MS = 2 ms, so 0.85-0.92 of the
+-- companion's 250 commands a second are written). Writing every command in order, one
+-- per update asked every 1 ms, was measured through ArduCopter (docs/autopilot.md): all
+-- were written, at about 0.7 ms more median lag, and the trainer's Ff/Fb overshoot went
+-- past 2 % as often as before; so the newest is kept. (A 0 ms period would make ArduPilot
+-- re-run the script at once, without sleeping: a busy loop.)
+--
 -- Rejected (counted, never applied): packets too short to hold a MAVLink 2
 -- header, other message ids, other source system/component, another target
 -- system, group other than 0, any non-finite used control. A packet whose used
