@@ -2,15 +2,17 @@
 ArduCopter's JSON physics; the companion SIGKILLed mid-flight, the release measured at the physics.
 
 The plant (:class:`JsonPhysicsServer` in a thread, instance 2: 127.0.0.1:9022) records the
-PWM of every servo packet with its wall and physics time. ArduCopter (``--model JSON``, ``-I 2``,
-speedup 1) runs the exported tri-rotor script and ``.parm``; its serial0 goes to the
-companion (``udpin:127.0.0.1:14752``), its serial1 to a ground station here
-(127.0.0.1:14753), which arms it and waits for LOCAL_POSITION_NED (ArduCopter sends it
-once its EKF uses GPS). Then ``ffb companion --profile autopilot --output ardupilot_lua
+PWM of every servo packet with its wall and physics time. ArduCopter (``--model JSON``, ``-I 2``)
+runs the exported tri-rotor script and ``.parm``; its serial0 goes to the companion
+(``udpin:127.0.0.1:14752``), its serial1 to a ground station here (127.0.0.1:14753), which
+waits for the pre-arm checks and LOCAL_POSITION_NED (ArduCopter sends it once its EKF uses
+GPS) in a fast boot (SIM_SPEEDUP 8, then 1 and its clock measured back at real time) and
+arms it. Then ``ffb companion --profile autopilot --output ardupilot_lua
 --vehicle trirotor --trajectory helix`` runs with ArduCopter's EKF as its state, and is
 SIGKILLed once its commands have reached the physics for 2 s of ArduPilot's clock; the
 release is measured in that clock too (the physics time: the wall's at real time, slower
-on a loaded machine).
+on a loaded machine, faster while ArduCopter catches its clock up after falling behind:
+1.14-1.50x the wall's seen around the kill).
 """
 
 from __future__ import annotations
@@ -33,6 +35,8 @@ pytestmark = needs_arducopter
 
 COMPANION_PORT = 14752
 TIMEOUT_MS = 100.0
+#: ms of ArduPilot's clock the companion's last command may have been written before the kill
+KILL_GAP_MS = 10.0
 CENTRED = (1500, 1500, 1500)  # the servos' release PWM (centre of 1000..2000)
 
 
@@ -63,10 +67,10 @@ def flight(tmp_path_factory):
     physics = RecordingPhysics(PlantConfig(vehicle="trirotor"), SensorConfig(home=JSON_HOME))
     log = tmp / "companion.out"
     companion = None
-    # booted at speedup 1 throughout (the rig's fast boot is left off here: with it 3 of 8 runs
-    # missed the release bounds below, ArduCopter's clock running 1.16-1.76x the wall's
-    # around the kill; none of 5 without it; the cause is not known)
-    with json_physics_rig(tmp, physics, "trirotor", need_position=True) as gcs:
+    # the fast boot: 25-30 s for this fixture against 47 s at speedup 1 (load 6); ArduCopter's
+    # clock may then run faster than the wall's around the kill, which the release, counted
+    # in that clock, does not see
+    with json_physics_rig(tmp, physics, "trirotor", need_position=True, fast_boot=True) as gcs:
         try:
             companion = companion_process(
                 log, COMPANION_PORT, "--vehicle", "trirotor", "--trajectory", "helix",
@@ -113,42 +117,62 @@ def test_the_companion_s_commands_reached_the_physics_through_the_script(flight)
 
 
 def test_sigkill_releases_the_outputs_at_the_physics_within_the_timeout(flight):
-    """Measured from the SIGKILL (the companion's last command left before it) in ArduPilot's
-    clock, the one its timeout counts in (the physics time of the packets; the same as the
-    wall's at real time, slower on a loaded machine): the motors go back to ArduPilot when
-    the timed write runs out, the servos are centred by the script's first update past the
-    timeout."""
+    """Counted in ArduPilot's clock, the one the script's timeout counts in (the physics time
+    of the packets: the wall's at real time, slower on a loaded machine, faster while
+    ArduCopter catches its lockstep clock up after falling behind), from the frame the
+    physics was serving when the SIGKILL was sent (the companion's last command left before
+    it): the motors go back to ArduPilot when the timed write runs out, the servos are
+    centred by the script's first update past the timeout.
+
+    The last write itself is not visible at the physics when the companion's last commands
+    gave the same PWM (seen: 35 ms of unchanged outputs before the kill, the motors then
+    back 102.5 ms after it): so the release is bounded above from the kill's frame (the last
+    command was applied at the latest one script period after it), and below from the
+    physics' last change of the outputs (the last write was at or after it)."""
     physics = flight["physics"]
     seen, clock = physics.seen, physics.clock
     killed = flight["killed_at"]
     k = physics.at(killed)
     at_kill = seen[k - 1][1]
+    kill_clock = clock[k - 1]  # the frame being served at the kill (ArduPilot's clock, s)
     servos = next(i for i in range(k, len(seen)) if seen[i][1][3:6] == CENTRED)
     # after the kill no new command comes (one may still be applied within a script period)
-    k10 = next(i for i in range(k, len(seen)) if clock[i] >= clock[k] + 0.010)
+    k10 = next(i for i in range(k, len(seen)) if clock[i] >= kill_clock + 0.010)
     steady = seen[k10][1]
     motors = next(i for i in range(k10, len(seen)) if seen[i][1][0:3] != steady[0:3])
-    # the last command the script applied: the physics' last change of all six outputs
-    # before the release (a command still queued in the script at the kill is applied after
-    # it, and the timeout counts from that write)
-    last = next(i for i in range(motors - 1, 0, -1) if seen[i - 1][1] != seen[i][1])
-    servos_ms, motors_ms = 1e3 * (clock[servos] - clock[k]), 1e3 * (clock[motors] - clock[k])
-    last_ms = 1e3 * (clock[last] - clock[k])
+    # the physics' last change of the outputs before the release (of the motors or the
+    # servos, whichever came first): the last write is at or after it (a command still
+    # queued in the script at the kill is applied after the kill)
+    released = min(motors, servos)
+    last = next(i for i in range(released - 1, 0, -1) if seen[i - 1][1] != seen[i][1])
+    servos_ms = 1e3 * (clock[servos] - kill_clock)
+    motors_ms = 1e3 * (clock[motors] - kill_clock)
+    last_ms = 1e3 * (clock[last] - kill_clock)
+    changed = next(i for i in range(k - 1, 0, -1) if seen[i - 1][1] != seen[i][1])
+    unchanged_ms = 1e3 * (kill_clock - clock[changed])
+    window = (clock[motors] - clock[k - 1]) / max(seen[motors][0] - seen[k - 1][0], 1e-9)
     print(
         f"after the SIGKILL: motors back with ArduPilot at the physics in {motors_ms:.1f} ms "
         f"of ArduPilot's clock ({1e3 * (seen[motors][0] - killed):.1f} ms wall; PWM "
         f"{at_kill[0:3]} -> {seen[motors][1][0:3]}), servos centred in {servos_ms:.1f} ms "
-        f"({1e3 * (seen[servos][0] - killed):.1f} ms wall); the last command applied "
-        f"{last_ms:.1f} ms after the kill"
+        f"({1e3 * (seen[servos][0] - killed):.1f} ms wall); the outputs last changed "
+        f"{last_ms:.1f} ms after the kill (unchanged for {unchanged_ms:.1f} ms at the kill); "
+        f"ArduPilot's clock at {window:.2f}x the wall's from the kill to the release"
     )
     script_period_ms, loop_ms, frame_ms = 5.3, 2.5, 1.0  # ~190 updates/s, 400 Hz, 1200 Hz
     slack_ms = 5.0  # a loaded 2-core machine
-    assert -10.0 < last_ms <= 30.0  # nothing stale applied long after the companion died
-    motors_after_last = motors_ms - last_ms
-    servos_after_last = servos_ms - last_ms
-    assert 0.0 < motors_after_last <= TIMEOUT_MS + script_period_ms + loop_ms + frame_ms + slack_ms
-    assert (
-        0.0 < servos_after_last <= TIMEOUT_MS + 2 * script_period_ms + loop_ms + frame_ms + slack_ms
-    )
+    assert last_ms <= 30.0  # nothing stale applied long after the companion died
+    # released no later than the timeout after the last write, which was at the latest one
+    # script period after the kill
+    assert motors_ms <= TIMEOUT_MS + script_period_ms + loop_ms + frame_ms + slack_ms
+    assert servos_ms <= TIMEOUT_MS + 2 * script_period_ms + loop_ms + frame_ms + slack_ms
+    # held until the timeout: no sooner than TIMEOUT_MS after the last write (at or after the
+    # last change seen; the write and the release each reach the physics within a loop)
+    assert motors_ms - last_ms >= TIMEOUT_MS - loop_ms - frame_ms
+    assert servos_ms - last_ms >= TIMEOUT_MS - loop_ms - frame_ms
+    # the release came from the kill: the companion was still commanding within one
+    # script period and a stall of the machine before it (else the motors would come back
+    # sooner after the kill)
+    assert motors_ms >= TIMEOUT_MS - KILL_GAP_MS
     texts = [t for at, t in flight["gcs"].texts if at >= killed]
     assert "ffb: companion silent, outputs released" in texts, texts
