@@ -86,6 +86,23 @@ class Vehicle:
         values = [m.value for _, m in self.gcs.seen.get("NAMED_VALUE_FLOAT", []) if m.name == name]
         return values[-1] if values else None
 
+    def report_after_sent(self, name: str = "ffb_rej", seconds: float = 5.0) -> None:
+        """Until a counter report of the script (its ``name`` value) that counts everything
+        sent so far: ArduCopter hands the script what arrives on the link in order, so the
+        packets sent before a REQUEST_MESSAGE are in the script's queue when the request is
+        answered; the script's update that sends the first report after that answer may have
+        read its queue before it, the update of the next report read it after. At most
+        ``seconds`` (reports come every second)."""
+        assert self.gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_SYSTEM_TIME) is not None
+        answered = len(self.gcs.seen.get("NAMED_VALUE_FLOAT", []))
+
+        def reported() -> bool:
+            after = [m.name for _, m in self.gcs.seen.get("NAMED_VALUE_FLOAT", [])[answered:]]
+            starts = [i for i, n in enumerate(after) if n == "ffb_acc"]  # each report's first
+            return len(starts) >= 2 and name in after[starts[1] :]
+
+        assert self.gcs.pump(seconds, reported), f"no {name} report within {seconds:g} s"
+
     def armed(self) -> bool:
         hb = [m for _, m in self.gcs.seen["HEARTBEAT"] if m.get_srcComponent() == 1][-1]
         return bool(hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -197,7 +214,7 @@ def test_decodes_the_companion_s_messages_to_the_mapped_pwm(vehicle):
     vehicle.stream(COMMANDED, 0.6)
     seen = vehicle.outputs_since(t + 0.2)
     assert seen and all(out == COMMANDED_PWM for _, out in seen), seen[-1]
-    vehicle.gcs.pump(2.5)  # a counter report (every second) after the stream
+    vehicle.report_after_sent("ffb_app")  # the counters (reported every second) after it
     assert vehicle.named("ffb_acc") is not None and vehicle.named("ffb_acc") >= 55
     assert vehicle.named("ffb_app") >= 40
 
@@ -236,7 +253,7 @@ def test_packets_from_others_are_ignored(vehicle, source):
     t = time.monotonic()
     vehicle.stream(COMMANDED, 0.4, **source)
     assert all(out == before for _, out in vehicle.outputs_since(t)), before
-    vehicle.gcs.pump(2.1)
+    vehicle.report_after_sent("ffb_rej")
     assert vehicle.named("ffb_rej") >= rejected + 30
 
 
@@ -254,7 +271,7 @@ def test_packets_the_router_drops_never_reach_the_script(vehicle, source):
     t = time.monotonic()
     vehicle.stream(COMMANDED, 0.4, **source)
     assert all(out == before for _, out in vehicle.outputs_since(t)), before
-    vehicle.gcs.pump(2.1)
+    vehicle.report_after_sent("ffb_rej")
     assert vehicle.named("ffb_rej") == rejected
 
 
