@@ -24,6 +24,7 @@ import os
 import signal
 import subprocess
 import tempfile
+import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -76,7 +77,29 @@ def px4():
             write_bridge_files(p, best_effort=True)  # zenoh/*.csv with the fix applied
             yield p
         finally:
-            p.stop()
+            p.stop()  # a bridge stop still running ends with PX4
+            bridge_stopped()
+
+
+#: PX4 bridge stops under way (:func:`stop_bridge_later`).
+_STOPPING: list[threading.Thread] = []
+
+
+def stop_bridge_later(px4: Px4Sih) -> None:
+    """``px4-zenoh stop`` in a thread: a running bridge's stop takes 3-5 s (measured: with or
+    without a router; a stopped bridge's 0.01 s), so it runs while the next test's
+    companion starts (:func:`bridge_stopped` before the bridge starts again)."""
+    t = threading.Thread(target=px4.shell, args=("zenoh", "stop"), kwargs={"timeout": 20.0})
+    t.start()
+    _STOPPING.append(t)
+
+
+def bridge_stopped(timeout: float = 25.0) -> None:
+    """Until the stops of :func:`stop_bridge_later` have returned."""
+    while _STOPPING:
+        t = _STOPPING.pop()
+        t.join(timeout)
+        assert not t.is_alive(), "px4-zenoh stop did not return"
 
 
 def start_companion(px4: Px4Sih, log: Path, *extra: str) -> subprocess.Popen:
@@ -88,6 +111,7 @@ def start_companion(px4: Px4Sih, log: Path, *extra: str) -> subprocess.Popen:
         cmd, env=env, stdout=log.open("wb"), stderr=subprocess.STDOUT, start_new_session=True
     )
     try:
+        bridge_stopped()  # the last test's bridge stop, while the companion starts
         wait_router(PORT, proc)
     except AssertionError:
         stop(proc)
@@ -99,7 +123,8 @@ def start_companion(px4: Px4Sih, log: Path, *extra: str) -> subprocess.Popen:
 @contextmanager
 def companion(px4: Px4Sih, log: Path, *extra: str):
     """A running companion (:func:`start_companion`) and a :class:`Spy` on its router; both
-    stopped (SIGKILL if still running) and PX4's bridge stopped at the end."""
+    stopped (SIGKILL if still running) and PX4's bridge stopping at the end
+    (:func:`stop_bridge_later`)."""
     proc = start_companion(px4, log, *extra)
     spy = None
     try:
@@ -110,7 +135,7 @@ def companion(px4: Px4Sih, log: Path, *extra: str):
         stop(proc, signal.SIGKILL)
         if spy is not None:
             spy.close()
-        px4.shell("zenoh", "stop")
+        stop_bridge_later(px4)
 
 
 def stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, timeout: float = 15.0) -> int:
@@ -166,7 +191,7 @@ def test_rihs01_hashes_equal_the_keys_the_binary_declares(px4, tmp_path):
         time.sleep(2.0)
         sub.undeclare()
     finally:
-        px4.shell("zenoh", "stop")
+        stop_bridge_later(px4)
         session.close()
     eps = px4_endpoints(endpoints_of(spy_tokens))
     declared = {e.message: e.type_hash for e in eps}

@@ -208,7 +208,8 @@ def fly_with_intruders(px4: Px4Sih, gcs: GroundStation, certs: Path, acl: bool) 
             s.close()
         link.release_outputs(0)
         link.close()
-        px4.shell("zenoh", "stop")
+        # the bridge is left running: the PX4 is this test's own and stopped next (a bridge's
+        # stop takes 3-5 s, a PX4's SIGTERM well under one)
 
 
 def test_with_access_control_a_foreign_session_never_reaches_px4(px4, gcs, certs):
