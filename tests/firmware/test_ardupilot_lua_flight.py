@@ -93,10 +93,18 @@ def flight(tmp_path_factory):
 
             assert gcs.pump(120.0, lambda: driven_for(2.0) or companion.poll() is not None)
             assert companion.poll() is None, log.read_text()[-3000:]
+            kill_clock = physics.time_s
             killed_at = time.monotonic()
             os.killpg(companion.pid, signal.SIGKILL)
             companion.wait(10)
-            gcs.pump(1.5)
+
+            def released() -> bool:
+                """Half a second of ArduPilot's clock after the kill (the release is due
+                after 0.1 s) and the script's word for it."""
+                said = any(at >= killed_at and "companion silent" in t for at, t in gcs.texts)
+                return said and physics.time_s >= kill_clock + 0.5
+
+            gcs.pump(5.0, released)
             yield {"physics": physics, "gcs": gcs, "log": log, "killed_at": killed_at}
         finally:
             if companion is not None and companion.poll() is None:
