@@ -220,21 +220,32 @@ def test_decodes_the_companion_s_messages_to_the_mapped_pwm(vehicle):
 
 
 def test_a_silent_companion_releases_the_outputs_within_the_timeout_and_says_so(vehicle):
+    """Counted in ArduCopter's clock, the one the script's timeout counts in (SERVO_OUTPUT_RAW's
+    ``time_usec``; ArduCopter's own physics may run it faster than the wall's while it
+    catches up after falling behind): from the last sample sent before the last command
+    (so up to one sample interval early) to the first sample with the motors released."""
     last = vehicle.stream(COMMANDED, 0.5)
     vehicle.gcs.pump(0.5)
     after = vehicle.outputs_since(last)
     released_at = next(at for at, out in after if out[:3] != COMMANDED_PWM[:3])
-    delay_ms = 1e3 * (released_at - last)
+    samples = vehicle.gcs.seen["SERVO_OUTPUT_RAW"]
+    before_last = [m for at, m in samples if at <= last][-1]
+    released = next(m for at, m in samples if at == released_at)
+    delay_ms = 1e-3 * (released.time_usec - before_last.time_usec)
+    wall_ms = 1e3 * (released_at - last)
     # the script's timeout, one scheduler pass (400 Hz) and one SERVO_OUTPUT_RAW interval
-    assert delay_ms <= TIMEOUT_MS + 2.5 + 1e3 / SERVO_RATE_HZ + 25.0, delay_ms
-    assert delay_ms >= TIMEOUT_MS - 1e3 / SERVO_RATE_HZ, delay_ms  # held until the timeout
+    assert delay_ms <= TIMEOUT_MS + 2.5 + 1e3 / SERVO_RATE_HZ + 25.0, (delay_ms, wall_ms)
+    assert delay_ms >= TIMEOUT_MS - 1e3 / SERVO_RATE_HZ, (delay_ms, wall_ms)  # held until then
     final = after[-1][1]
     assert final[3:] == [1500, 1500, 1500]  # the servos centred by the script
     assert all(pwm < 1250 for pwm in final[:3])  # the motors back with ArduPilot (idle)
     assert any(
         t == "ffb: companion silent, outputs released" for at, t in vehicle.gcs.texts if at > last
     )
-    print(f"released {delay_ms:.1f} ms after the last command")
+    print(
+        f"released {delay_ms:.1f} ms of ArduCopter's clock after the last command "
+        f"({wall_ms:.1f} ms wall)"
+    )
 
 
 @pytest.mark.parametrize(
