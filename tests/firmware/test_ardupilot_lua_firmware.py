@@ -86,6 +86,23 @@ class Vehicle:
         values = [m.value for _, m in self.gcs.seen.get("NAMED_VALUE_FLOAT", []) if m.name == name]
         return values[-1] if values else None
 
+    def report_after_sent(self, name: str = "ffb_rej", seconds: float = 5.0) -> None:
+        """Until a counter report of the script (its ``name`` value) that counts everything
+        sent so far: ArduCopter hands the script what arrives on the link in order, so the
+        packets sent before a REQUEST_MESSAGE are in the script's queue when the request is
+        answered; the script's update that sends the first report after that answer may have
+        read its queue before it, the update of the next report read it after. At most
+        ``seconds`` (reports come every second)."""
+        assert self.gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_SYSTEM_TIME) is not None
+        answered = len(self.gcs.seen.get("NAMED_VALUE_FLOAT", []))
+
+        def reported() -> bool:
+            after = [m.name for _, m in self.gcs.seen.get("NAMED_VALUE_FLOAT", [])[answered:]]
+            starts = [i for i, n in enumerate(after) if n == "ffb_acc"]  # each report's first
+            return len(starts) >= 2 and name in after[starts[1] :]
+
+        assert self.gcs.pump(seconds, reported), f"no {name} report within {seconds:g} s"
+
     def armed(self) -> bool:
         hb = [m for _, m in self.gcs.seen["HEARTBEAT"] if m.get_srcComponent() == 1][-1]
         return bool(hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -197,27 +214,38 @@ def test_decodes_the_companion_s_messages_to_the_mapped_pwm(vehicle):
     vehicle.stream(COMMANDED, 0.6)
     seen = vehicle.outputs_since(t + 0.2)
     assert seen and all(out == COMMANDED_PWM for _, out in seen), seen[-1]
-    vehicle.gcs.pump(2.5)  # a counter report (every second) after the stream
+    vehicle.report_after_sent("ffb_app")  # the counters (reported every second) after it
     assert vehicle.named("ffb_acc") is not None and vehicle.named("ffb_acc") >= 55
     assert vehicle.named("ffb_app") >= 40
 
 
 def test_a_silent_companion_releases_the_outputs_within_the_timeout_and_says_so(vehicle):
+    """Counted in ArduCopter's clock, the one the script's timeout counts in (SERVO_OUTPUT_RAW's
+    ``time_usec``; ArduCopter's own physics may run it faster than the wall's while it
+    catches up after falling behind): from the last sample sent before the last command
+    (so up to one sample interval early) to the first sample with the motors released."""
     last = vehicle.stream(COMMANDED, 0.5)
     vehicle.gcs.pump(0.5)
     after = vehicle.outputs_since(last)
     released_at = next(at for at, out in after if out[:3] != COMMANDED_PWM[:3])
-    delay_ms = 1e3 * (released_at - last)
+    samples = vehicle.gcs.seen["SERVO_OUTPUT_RAW"]
+    before_last = [m for at, m in samples if at <= last][-1]
+    released = next(m for at, m in samples if at == released_at)
+    delay_ms = 1e-3 * (released.time_usec - before_last.time_usec)
+    wall_ms = 1e3 * (released_at - last)
     # the script's timeout, one scheduler pass (400 Hz) and one SERVO_OUTPUT_RAW interval
-    assert delay_ms <= TIMEOUT_MS + 2.5 + 1e3 / SERVO_RATE_HZ + 25.0, delay_ms
-    assert delay_ms >= TIMEOUT_MS - 1e3 / SERVO_RATE_HZ, delay_ms  # held until the timeout
+    assert delay_ms <= TIMEOUT_MS + 2.5 + 1e3 / SERVO_RATE_HZ + 25.0, (delay_ms, wall_ms)
+    assert delay_ms >= TIMEOUT_MS - 1e3 / SERVO_RATE_HZ, (delay_ms, wall_ms)  # held until then
     final = after[-1][1]
     assert final[3:] == [1500, 1500, 1500]  # the servos centred by the script
     assert all(pwm < 1250 for pwm in final[:3])  # the motors back with ArduPilot (idle)
     assert any(
         t == "ffb: companion silent, outputs released" for at, t in vehicle.gcs.texts if at > last
     )
-    print(f"released {delay_ms:.1f} ms after the last command")
+    print(
+        f"released {delay_ms:.1f} ms of ArduCopter's clock after the last command "
+        f"({wall_ms:.1f} ms wall)"
+    )
 
 
 @pytest.mark.parametrize(
@@ -236,7 +264,7 @@ def test_packets_from_others_are_ignored(vehicle, source):
     t = time.monotonic()
     vehicle.stream(COMMANDED, 0.4, **source)
     assert all(out == before for _, out in vehicle.outputs_since(t)), before
-    vehicle.gcs.pump(2.1)
+    vehicle.report_after_sent("ffb_rej")
     assert vehicle.named("ffb_rej") >= rejected + 30
 
 
@@ -254,7 +282,7 @@ def test_packets_the_router_drops_never_reach_the_script(vehicle, source):
     t = time.monotonic()
     vehicle.stream(COMMANDED, 0.4, **source)
     assert all(out == before for _, out in vehicle.outputs_since(t)), before
-    vehicle.gcs.pump(2.1)
+    vehicle.report_after_sent("ffb_rej")
     assert vehicle.named("ffb_rej") == rejected
 
 
