@@ -26,7 +26,7 @@ continuous ones within 0.07 dB up to a tenth of Nyquist (0.27 dB without it,
 for the trainer; see tests/unit/test_discretise.py).
 
 :class:`DiscreteStateSpace` holds the result's matrices and the state the runtime
-updates (:mod:`companion.runtime.controller_kernel` is the update that flies).
+updates (:mod:`companion.vehicles.controller_kernel` is the update that flies).
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ HOLD_LEAD_POLE_RATIO = 10.0
 class DiscreteStateSpace:
     """The matrices of ``x[k+1] = A x[k] + B u[k]``, ``y[k] = C x[k] + D u[k]``, sample
     time ``dt`` s, and the state ``x`` (the runtime's compiled update,
-    :mod:`companion.runtime.controller_kernel`, advances it in place).
+    :mod:`companion.vehicles.controller_kernel`, advances it in place).
 
     Attributes:
         A, B, C, D: discrete matrices.

@@ -40,7 +40,7 @@ steps before (a loop whose measurement answers the command of ``d`` steps ago sh
 no error while it follows the nominal response). Exact for the discretised models
 too (Tustin maps series and parallel connections to the same connections of the
 discretised parts). A fractional ``d`` interpolates linearly between the two stored
-nominal outputs around it (:func:`companion.runtime.controller_kernel.delay_matched_output`).
+nominal outputs around it (:func:`companion.vehicles.controller_kernel.delay_matched_output`).
 Then the nominal model is stepped before the command (on the state-to-actuator
 path, one small update more); with ``d = 0`` nothing of this runs.
 """
@@ -161,26 +161,36 @@ class FfFbCore:
         self._last: StepResult | None = None
         # the compiled updates (numba, imported here: not on the design CLI's path); the
         # correction's gain with no columns when anti-windup is off
-        from companion.runtime import controller_kernel
+        from companion.vehicles import controller_kernel
 
         self._kernel = controller_kernel
         n = self.controller.A.shape[0]
         use_l = self.L is not None and self.antiwindup_gain > 0
         self._L_kernel = np.ascontiguousarray(self.L) if use_l else np.zeros((n, 0))
+        self._pack()
         self._warm_up()
+
+    def _pack(self) -> None:
+        """Build :attr:`kernel_state`: the matrices, states and work arrays of the controller
+        and the nominal model, in the order
+        :func:`companion.vehicles.controller_kernel.core_output` unpacks them (again after a
+        reset: the deviation origin is a new array then)."""
+        c, nm = self.controller, self.nominal_model
+        self.kernel_state = (
+            c.C, c.D, c.x, self.offset, self._e, self._rd, self._y_nom, self._y_fed,
+            self._history, self._delay_n, self._delay_f, self.delayed,
+            c.A, c.B, self._L_kernel, nm.A, nm.B, nm.C, nm.D, nm.x,
+        )  # fmt: skip
 
     def _warm_up(self) -> None:
         """Run the compiled updates once on scratch states: numba compiles them (or loads
         them from its cache) now, when the law is built, not in the first control step."""
-        c, nm, k, p = self.controller, self.nominal_model, self._kernel, self.p
-        zp, e, u = np.zeros(p), np.zeros(2 * p), np.zeros(c.C.shape[0])
-        k.controller_output(c.C, c.D, c.x.copy(), zp, zp, zp, e, u)
-        k.controller_advance(c.A, c.B, c.x.copy(), e, self._L_kernel, u, u)
-        k.state_space_step(nm.A, nm.B, nm.C, nm.D, nm.x.copy(), zp, np.zeros(p))
-        if self.delayed:
-            k.delay_matched_output(
-                self._history.copy(), 0, self._delay_n, self._delay_f, zp, zp, e[:p]
-            )
+        c, k, p = self.controller, self._kernel, self.p
+        scratch = tuple(a.copy() if isinstance(a, np.ndarray) else a for a in self.kernel_state)
+        u = np.zeros(c.C.shape[0])
+        k.core_output(scratch, np.zeros(p), np.zeros(p), 0, u)
+        k.controller_advance(c.A, c.B, scratch[2], scratch[4], self._L_kernel, u, u)
+        k.nominal_output(scratch, np.zeros(p))
 
     @property
     def p(self) -> int:
@@ -205,27 +215,26 @@ class FfFbCore:
         self.offset = np.array(y0, dtype=float)
         self._history[:] = 0.0
         self._step = 0
+        self._pack()
 
     def compute(self, r: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Controller output ``u`` for reference ``r`` and measured ``y``."""
+        """Controller output ``u`` for reference ``r`` and measured ``y``
+        (:func:`~companion.vehicles.controller_kernel.core_output`)."""
         self._settle()
-        c = self.controller
-        u = np.empty(c.C.shape[0])
-        if self.delayed:
-            y = self._delay_matched(r, y)
-        self._kernel.controller_output(c.C, c.D, c.x, r, y, self.offset, self._e, u)
+        u = np.empty(self.controller.C.shape[0])
+        self._kernel.core_output(self.kernel_state, r, y, self._step, u)
+        self.advance_step()
         return u
 
-    def _delay_matched(self, r: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Step the nominal model on ``r`` now; the measured output the controller is fed."""
-        n, k = self.nominal_model, self._kernel
-        np.subtract(r, self.offset, out=self._rd)
-        k.state_space_step(n.A, n.B, n.C, n.D, n.x, self._rd, self._y_nom)
-        k.delay_matched_output(
-            self._history, self._step, self._delay_n, self._delay_f, self._y_nom, y, self._y_fed
-        )
-        self._step += 1
-        return self._y_fed
+    def advance_step(self) -> None:
+        """Count one step of the delay-matched nominal output's ring (after its output)."""
+        if self.delayed:
+            self._step += 1
+
+    @property
+    def step_count(self) -> int:
+        """Steps since the last reset that stepped the delay-matched ring (0 when not delayed)."""
+        return self._step
 
     def nominal(self) -> np.ndarray:
         """Advance the nominal model on this step's reference; its output (physical units).
@@ -233,10 +242,8 @@ class FfFbCore:
         A law passes this method to :class:`StepResult`, which calls it on first read
         (after the command is sent: off the state-to-actuator path).
         """
-        n = self.nominal_model
-        y = np.empty(n.C.shape[0])
-        self._kernel.state_space_step(n.A, n.B, n.C, n.D, n.x, self._rd, y)
-        y += self.offset
+        y = np.empty(self.p)
+        self._kernel.nominal_output(self.kernel_state, y)
         return y
 
     def result(
@@ -250,9 +257,7 @@ class FfFbCore:
         """This step's :class:`StepResult`, its nominal response evaluated on first read
         (delay-matched: already evaluated in :meth:`compute`)."""
         if self.delayed:
-            return StepResult(
-                command, normalised, saturated, output, virtual, self._y_nom + self.offset
-            )
+            return StepResult(command, normalised, saturated, output, virtual, self.nominal())
         self._last = StepResult(command, normalised, saturated, output, virtual, self.nominal)
         return self._last
 

@@ -40,9 +40,9 @@ class StepResult:
         output: measured output y (rad, m; paper frame, yaw unwrapped to the reference).
         virtual: the controller's output u (V, or nu in rad/s^3, m/s^3).
         nominal: the designed nominal response at this step (same units as ``output``).
-            It is evaluated on first read (so the loop reads it after sending the
-            command, off the state-to-actuator path); the law evaluates it before its
-            next step if nobody did, so the nominal model never falls behind.
+            A law gives it as an array (the bundled laws: computed in their one compiled
+            step call), or as a function evaluated on first read (then the law evaluates
+            it before its next step if nobody did, so the nominal model never falls behind).
     """
 
     __slots__ = ("command", "normalised", "saturated", "output", "virtual", "_nominal", "_fn")

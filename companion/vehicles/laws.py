@@ -18,16 +18,17 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from companion.vehicles import trirotor as tr
+from companion.vehicles.law_template import StepResult
 
 if TYPE_CHECKING:
-    from companion.vehicles.law_template import ControlLaw, StepResult
+    from companion.vehicles.law_template import ControlLaw
     from companion.vehicles.profile import VehicleProfile
 
 
-def _unwrap_yaw(y: np.ndarray, r: np.ndarray, yaw_index: int) -> np.ndarray:
-    y = y.copy()
-    y[yaw_index] = r[yaw_index] + math.remainder(y[yaw_index] - r[yaw_index], 2 * math.pi)
-    return y
+def _scratch(state: tuple) -> tuple:
+    """A copy of a core's :attr:`~companion.runtime.controller.FfFbCore.kernel_state` (its
+    arrays copied): a warm-up step on it leaves the core as it was."""
+    return tuple(a.copy() if isinstance(a, np.ndarray) else a for a in state)
 
 
 class QuadrotorLaw:
@@ -42,8 +43,27 @@ class QuadrotorLaw:
         self.profile = profile
         self.channels = profile.channels
         self.actuator_names = profile.actuator_names
-        self.lower = profile.lower
-        self.upper = profile.upper
+        self.lower = np.ascontiguousarray(profile.lower, dtype=float)
+        self.upper = np.ascontiguousarray(profile.upper, dtype=float)
+        self._scale = np.ascontiguousarray(profile.scale, dtype=float)
+        # the compiled step (numba, imported here: not on the design CLI's path)
+        from companion.vehicles import law_kernels
+
+        self._step = law_kernels.quadrotor_step
+        p, m = core.p, core.controller.noutputs
+        self._step(
+            np.zeros(3),
+            0.0,
+            np.zeros(p),
+            _scratch(core.kernel_state),
+            0,
+            self.lower,
+            self.upper,
+            self._scale,
+            np.empty((2, p)),
+            np.empty((3, m)),
+            np.empty(m, dtype=bool),
+        )  # fmt: skip  (numba compiles it, or loads it from its cache, now)
 
     def measured_output(self, frame) -> np.ndarray:
         """``y = (roll, pitch, yaw)``, rad."""
@@ -54,13 +74,22 @@ class QuadrotorLaw:
         self.core.reset(self.measured_output(frame))
 
     def step(self, r: np.ndarray, frame) -> StepResult:
-        """One control step on a valid frame."""
-        y = _unwrap_yaw(self.measured_output(frame), r, 2)
-        u = self.core.compute(r, y)
-        cmd = np.minimum(np.maximum(u, self.lower), self.upper)  # np.clip, cheaper
-        sat = cmd != u
-        self.core.commit(u, cmd)
-        return self.core.result(cmd, self.normalise(cmd), sat, y, u)
+        """One control step on a valid frame (one compiled call,
+        :func:`companion.vehicles.law_kernels.quadrotor_step`)."""
+        att = frame.attitude
+        r_psi = float(r[2])
+        yaw = r_psi + math.remainder(float(att[2]) - r_psi, 2 * math.pi)
+        core = self.core
+        outputs, actuators = np.empty((2, 3)), np.empty((3, len(self._scale)))
+        sat = np.empty(len(self._scale), dtype=bool)
+        self._step(
+            att, yaw, r, core.kernel_state, core.step_count, self.lower, self.upper,
+            self._scale, outputs, actuators, sat,
+        )  # fmt: skip
+        core.advance_step()
+        y, nominal = outputs
+        u, cmd, normalised = actuators
+        return StepResult(cmd, normalised, sat, y, u, nominal)
 
     def normalise(self, command: np.ndarray) -> np.ndarray:
         """Volts -> [-1, 1]."""
@@ -110,19 +139,28 @@ class TriRotorLaw:
         self._work = np.zeros((9, 6))
         self.lower = np.ascontiguousarray(self.lower, dtype=float)
         self.upper = np.ascontiguousarray(self.upper, dtype=float)
-        self._scale = np.asarray(profile.scale, dtype=float)
+        self._scale = np.ascontiguousarray(profile.scale, dtype=float)
+        # the whole step compiled (numba, imported here: not on the design CLI's path)
+        from companion.vehicles import law_kernels
+
+        self._step = law_kernels.trirotor_step
+        self._ok = law_kernels.OK
+        self._fl = (
+            self._constants, float(fl.motor_floor), float(fl.max_tilt), float(fl.max_cond),
+            self.lower, self.upper, self._act_e, self._act_gain, self._scale,
+        )  # fmt: skip
+        self._x = np.empty(18)  # the state of the last step (a refusal's message)
+        self._out = np.empty((3, 6))  # rows: cmd, nu achieved, xa next
         self._warm_up()
 
     def _warm_up(self) -> None:
-        """Run the compiled law once at hover (numba compiles it, or loads it from its
-        cache, now: not in the first control step)."""
-        z3, x = np.zeros(3), np.empty(18)
-        self._kernel.state_vector(z3, z3, z3, z3, self.xa_estimate, 0.0, x)
-        fl = self.fl
-        self._kernel.actuate(
-            x, np.zeros(6), self._constants, fl.motor_floor, fl.max_tilt, fl.max_cond,
-            self.lower, self.upper, self._act_e, self._act_gain, np.zeros((9, 6)),
-            np.empty((3, 6)), np.empty(6, dtype=bool),
+        """Run the compiled step once at hover on scratch states (numba compiles it, or
+        loads it from its cache, now: not in the first control step)."""
+        z3 = np.zeros(3)
+        self._step(
+            z3, z3, z3, z3, self.xa_estimate.copy(), 0.0, np.zeros(6),
+            _scratch(self.core.kernel_state), 0, self._fl, np.empty(18), np.zeros((9, 6)),
+            np.empty((3, 6)), np.empty((6, 6)), np.empty(6, dtype=bool),
         )  # fmt: skip
 
     def measured_output(self, frame) -> np.ndarray:
@@ -165,30 +203,30 @@ class TriRotorLaw:
             self.xa_estimate = np.asarray(frame.actuators[:6], dtype=float).copy()
 
     def step(self, r: np.ndarray, frame) -> StepResult:
-        """One control step on a valid frame.
+        """One control step on a valid frame (one compiled call,
+        :func:`companion.vehicles.law_kernels.trirotor_step`).
 
         Raises:
             FeedbackLinearisationError: the law refused (the loop enters failsafe);
                 the controller state is not advanced.
         """
+        att = frame.attitude
         r_psi = float(r[2])
-        yaw = r_psi + math.remainder(float(frame.attitude[2]) - r_psi, 2 * math.pi)
-        x = self.full_state(frame, yaw)
-        y = x[6:12].copy()
-        nu = self.core.compute(r, y)
-        fl = self.fl
-        out, sat = np.empty((3, 6)), np.empty(6, dtype=bool)  # rows: cmd, nu achieved, xa next
-        status, _ = self._kernel.actuate(
-            x, nu, self._constants, fl.motor_floor, fl.max_tilt, fl.max_cond,
-            self.lower, self.upper, self._act_e, self._act_gain, self._work, out, sat,
+        yaw = r_psi + math.remainder(float(att[2]) - r_psi, 2 * math.pi)
+        core = self.core
+        res, sat = np.empty((6, 6)), np.empty(6, dtype=bool)
+        status = self._step(
+            att, frame.rates, frame.position, frame.velocity, self._actuator_states(frame),
+            yaw, r, core.kernel_state, core.step_count, self._fl, self._x, self._work,
+            self._out, res, sat,
         )  # fmt: skip
-        if status != self._kernel.OK:
+        core.advance_step()
+        if status != self._ok:
             raise tr.FeedbackLinearisationError(
-                tr.refusal_message(status, x, self._work[7], self.fl)
+                tr.refusal_message(status, self._x, self._work[7], self.fl)
             )
-        cmd, nu_achieved, self.xa_estimate = out
-        self.core.commit(nu, nu_achieved)
-        return self.core.result(cmd, cmd / self._scale, sat, y, nu)
+        cmd, normalised, y, nu, nominal, self.xa_estimate = res
+        return StepResult(cmd, normalised, sat, y, nu, nominal)
 
     def normalise(self, command: np.ndarray) -> np.ndarray:
         """Motor speed / its limit in [0, 1]; servo angle / its limit in [-1, 1]."""

@@ -108,6 +108,41 @@ def test_runtime_delay_matched_equals_the_split_with_a_delay_line(vehicle, delay
     assert np.abs(got - undelayed).max() > 1e-6 * np.abs(ref).max()
 
 
+def test_trainer_law_step_delay_matched_equals_the_split_with_a_delay_line():
+    """The trainer law's whole compiled step (``QuadrotorLaw.step``) with a delay-matched
+    nominal output against the same part-by-part simulation, no actuator at a limit."""
+    from companion.runtime.link import StateFrame
+
+    delay_steps = 6.5 / 1000.0 / DT
+    ctrl = _design("quadrotor")
+    ff, fb = ctrl.split_physical_matrices()
+    law, _ = build_law("quadrotor", "ffb", DT, loop_delay_s=delay_steps * DT)
+    rng = np.random.default_rng(5)
+    steps = 1200
+    y0 = rng.uniform(-0.05, 0.05, 3)
+    r = y0 + 0.002 * rng.standard_normal((steps, 3))
+    y = y0 + 0.002 * rng.standard_normal((steps, 3))
+    z3 = np.zeros(3)
+
+    def frame(att: np.ndarray) -> StateFrame:
+        return StateFrame(0, att, z3, z3, z3, np.zeros(4), 0.0)
+
+    law.reset(frame(y0))
+    got, nominal = np.empty((steps, 4)), np.empty((steps, 3))
+    for k in range(steps):
+        res = law.step(r[k], frame(y[k]))
+        assert not res.saturated.any(), k
+        np.testing.assert_array_equal(res.command, res.virtual)
+        got[k], nominal[k] = res.virtual, res.nominal
+    y_nom = _sim(discretise(ctrl.nominal_response_matrices(), DT), r - y0)
+    ref = _sim(discretise_controller(ff, DT), r - y0) + _sim(
+        discretise_controller(fb, DT), _delayed(y_nom, delay_steps) - (y - y0)
+    )
+    assert np.abs(nominal - (y_nom + y0)).max() <= 1e-12 * max(1.0, np.abs(y_nom).max())
+    err = np.abs(got - ref).max() / np.abs(ref).max()
+    assert err <= 1e-11, err
+
+
 def test_reset_clears_the_delay_line():
     law, _ = build_law("quadrotor", "ffb", DT, loop_delay_s=0.008)
     core = law.core

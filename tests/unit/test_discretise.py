@@ -51,7 +51,7 @@ def test_the_runtime_update_of_the_matrices_is_the_discrete_simulation():
     against ``scipy.signal.dlsim`` of the same matrices."""
     from scipy.signal import dlsim
 
-    from companion.runtime.controller_kernel import state_space_step
+    from companion.vehicles.controller_kernel import state_space_step
 
     np.random.seed(3)
     d = discretise(control.rss(3, 2, 2), DT)

@@ -105,3 +105,40 @@ def delay_matched_output(history, k, n, f, y_nom, y, y_fed):
     for j in range(p):
         delayed = (1.0 - f) * history[a, j] + f * history[b, j]
         y_fed[j] = y[j] + (y_nom[j] - delayed)
+
+
+@numba.njit(cache=True)
+def core_output(core, r, y, k, u):
+    """The Ff/Fb core's output ``u`` (written in place) for reference ``r`` and measured ``y``.
+
+    ``core`` is :attr:`companion.runtime.controller.FfFbCore.kernel_state` (its matrices,
+    states and work arrays, in that tuple's order), ``k`` the delay-matched step count.
+    With a delay-matched nominal output the nominal model is stepped on ``r`` first and
+    the controller fed :func:`delay_matched_output`'s ``y_fed``; else :func:`controller_output`
+    on ``y`` alone.
+    """
+    C, D, x, offset, e, rd, y_nom, y_fed, history, n, f, delayed, A, B, L, nA, nB, nC, nD, nx = core
+    if delayed:
+        for i in range(rd.shape[0]):
+            rd[i] = r[i] - offset[i]
+        state_space_step(nA, nB, nC, nD, nx, rd, y_nom)
+        delay_matched_output(history, k, n, f, y_nom, y, y_fed)
+        controller_output(C, D, x, r, y_fed, offset, e, u)
+    else:
+        controller_output(C, D, x, r, y, offset, e, u)
+
+
+@numba.njit(cache=True)
+def nominal_output(core, y_nominal):
+    """The nominal response of the step :func:`core_output` computed, into ``y_nominal``
+    (physical units: the model's output plus the deviation origin). Delay-matched: the
+    output :func:`core_output` already stepped; else the nominal model is stepped now, on
+    the reference's deviation :func:`core_output` left in ``rd``."""
+    C, D, x, offset, e, rd, y_nom, y_fed, history, n, f, delayed, A, B, L, nA, nB, nC, nD, nx = core
+    if delayed:
+        for i in range(y_nominal.shape[0]):
+            y_nominal[i] = y_nom[i] + offset[i]
+    else:
+        state_space_step(nA, nB, nC, nD, nx, rd, y_nominal)
+        for i in range(y_nominal.shape[0]):
+            y_nominal[i] += offset[i]
