@@ -48,7 +48,6 @@ from companion.runtime.config import LinkConfig
 from mavlink_defs import connect
 from mavlink_defs.fastdecode import FastDecoder
 from mavlink_defs.fastencode import MessageCodec, pack_v2
-from mavlink_defs.fixedframes import FixedFrames
 from mavlink_defs.frames import flip_xyz
 from mavlink_defs.peers import HANDOVER_S, OnePeerUdp
 from mavlink_defs.signing import SigningPolicy, is_signing_rejection
@@ -100,6 +99,44 @@ class _PositionFields(NamedTuple):
     vx: float
     vy: float
     vz: float
+
+
+class _FrameFields:
+    """The ATTITUDE and LOCAL_POSITION_NED fields (NED/FRD, read as a message's) of a state
+    frame read by the compiled parser, from its numbers in the paper's frames (``x`` of
+    :func:`~companion.runtime.wire_kernel.parse_state_frame`): the flip is its own inverse."""
+
+    __slots__ = ("time_boot_ms", "_x")
+    _AT = {
+        name: i
+        for i, name in enumerate(
+            (
+                "roll",
+                "pitch",
+                "yaw",
+                "rollspeed",
+                "pitchspeed",
+                "yawspeed",
+                "x",
+                "y",
+                "z",
+                "vx",
+                "vy",
+                "vz",
+            )
+        )
+    }
+
+    def __init__(self, time_boot_ms: int, x: np.ndarray) -> None:
+        self.time_boot_ms = time_boot_ms
+        self._x = x
+
+    def __getattr__(self, name: str) -> float:
+        i = _FrameFields._AT.get(name)
+        if i is None:
+            raise AttributeError(name)
+        v = float(self._x[i])
+        return v if i % 3 == 0 else -v
 
 
 class _ActuatorFields:
@@ -258,9 +295,15 @@ class MavlinkLink:
         # sitl profile on the fast path: (ATTITUDE, LOCAL_POSITION_NED, FFB_ACTUATOR_STATE) ids,
         # a datagram of exactly these three becomes a StateFrame directly (set by open)
         self._frame_ids: tuple[int, int, int] | None = None
-        self._frame_layout: FixedFrames | None = None  # ... and the layout of a whole one
+        # ... and a whole one in its fixed layout parsed by one compiled call, with its arguments
+        self._parse_frame: Any = None
+        self._parse_args: tuple = ()
+        self._not_the_layout = -1
         self._hil_codec: MessageCodec | None = None  # unsigned: commands packed directly
-        self._hil_layout: FixedFrames | None = None  # ... in one struct when not truncated
+        self._pack_hil: Any = None  # ... by one compiled call (HIL_ACTUATOR_CONTROLS as in the
+        self._hil_buf = np.zeros(0, dtype=np.uint8)  # dialect), into this buffer
+        self._hil_args: tuple = ()
+        self._f32: tuple = ()
         self._route_reported = False
         self._do_set_actuator_refused = False
         self._signing: SigningPolicy | None = None
@@ -312,10 +355,12 @@ class MavlinkLink:
     def _fast_paths(self, conn: Any, signing: SigningPolicy | None) -> None:
         """On an unsigned MAVLink 2 link: state frames decoded by :class:`FastDecoder` (UDP)
         and commands packed by :func:`pack_v2`, the same messages and bytes as pymavlink's."""
-        mav = conn.mav
+        mav, cfg = conn.mav, self.cfg
         dialect = sys.modules[type(mav).__module__]
         if signing is not None or mav.signing.sign_outgoing:
             return
+        from companion.runtime import wire_kernel  # numba: only a fast link needs it
+
         if self._datagram_link and mav.callback is None:
             self._fast = FastDecoder(dialect, STATE_MESSAGES)
             if self.cfg.profile == "sitl" and self.session is None:
@@ -323,10 +368,22 @@ class MavlinkLink:
                     getattr(dialect, f"MAVLink_{name.lower()}_message").id
                     for name in STATE_MESSAGES
                 )
-                self._frame_layout = FixedFrames(dialect, STATE_MESSAGES)
+                self._parse_frame = wire_kernel.parse_state_frame
+                self._not_the_layout = wire_kernel.NOT_THE_LAYOUT
+                vehicle = (cfg.target_system, cfg.target_component, cfg.source_component)
+                self._parse_args = (
+                    wire_kernel.frame_plan(dialect, STATE_MESSAGES),
+                    np.array(vehicle, dtype=np.int64),
+                    *wire_kernel.scratch_float32(),
+                )
         if mav.send_callback is None and float(dialect.WIRE_PROTOCOL_VERSION) == 2.0:
-            self._hil_codec = MessageCodec.of(dialect, "HIL_ACTUATOR_CONTROLS")
-            self._hil_layout = FixedFrames(dialect, ("HIL_ACTUATOR_CONTROLS",))
+            self._hil_codec = codec = MessageCodec.of(dialect, "HIL_ACTUATOR_CONTROLS")
+            cls = dialect.MAVLink_hil_actuator_controls_message
+            if cls.unpacker.size == wire_kernel.HIL_PAYLOAD_LEN:
+                self._pack_hil = wire_kernel.pack_actuator_controls
+                self._hil_buf = np.zeros(wire_kernel.HIL_FRAME_SIZE, dtype=np.uint8)
+                self._hil_args = (codec.msg_id, cls.crc_extra)
+                self._f32 = wire_kernel.scratch_float32()
 
     def close(self) -> None:
         """Close the connection, then the signing policy (persists its timestamp). Idempotent."""
@@ -603,12 +660,22 @@ class MavlinkLink:
         FFB_ACTUATOR_STATE from the vehicle with one time stamp; then the frame,
         the counters and the link's state are those :meth:`_handle` gives the three
         messages, without building them. Anything else (``None``) goes that way.
-        A datagram in the frame's fixed layout (no payload truncated) is read with
-        one struct (:class:`FixedFrames`), any other through ``fast``.
+        A datagram in the frame's fixed layout (no payload truncated) is read in one
+        compiled call (:func:`companion.runtime.wire_kernel.parse_state_frame`), any
+        other through ``fast``.
         """
-        v = self._frame_layout.unpack(data) if self._frame_layout is not None else None
-        if v is not None:
-            return self._fixed_frame(v, clock)
+        parse = self._parse_frame
+        if parse is not None:
+            x = np.empty(20)
+            n, t_us = parse(np.frombuffer(data, np.uint8), *self._parse_args, x)
+            if n >= 0:
+                if self.udp_peers is not None and self._from_second_vehicle():
+                    return None
+                self._frame_accepted()
+                self._att = self._pos = _FrameFields(t_us // 1000, x)
+                return StateFrame(t_us, x[0:3], x[3:6], x[6:9], x[9:12], x[12 : 12 + n], clock())
+            if n != self._not_the_layout:
+                return None  # another sender, or inconsistent: counted on the usual way
         got = fast.fields(data)
         if got is None or len(got) != 3:
             return None
@@ -628,43 +695,6 @@ class MavlinkLink:
         self._att = _AttitudeFields._make(att)
         self._pos = _PositionFields._make(pos)
         return state_from_mavlink(self._att, self._pos, _ActuatorFields(*act), clock())
-
-    def _fixed_frame(self, v: tuple, clock) -> StateFrame | None:
-        """:meth:`_whole_frame` of the values of a datagram in the frame's fixed layout
-        (:meth:`FixedFrames.unpack`): the same checks, state and :class:`StateFrame`
-        (:func:`state_from_mavlink`'s conversion NED/FRD -> NWU/FLU on the floats)."""
-        layout = self._frame_layout
-        assert layout is not None
-        a, p, s = layout.payload_at
-        a_src, p_src, s_src = layout.sender_at
-        sender = v[a_src], v[a_src + 1]
-        if sender == (v[p_src], v[p_src + 1]) == (v[s_src], v[s_src + 1]):  # one sender
-            if not self._is_vehicle(*sender):
-                return None
-        elif not (
-            self._is_vehicle(*sender)
-            and self._is_vehicle(v[p_src], v[p_src + 1])
-            and self._is_vehicle(v[s_src], v[s_src + 1])
-        ):
-            return None
-        t_us = v[s]
-        t_ms = t_us // 1000
-        if v[a] != t_ms or v[p] != t_ms:
-            return None  # inconsistent: counted on the usual way
-        self._frame_accepted()
-        self._att = _AttitudeFields._make(v[a : a + 7])
-        self._pos = _PositionFields._make(v[p : p + 7])
-        # FFB_ACTUATOR_STATE in wire order: time_usec, values[8], vehicle, count, flags
-        n = max(0, min(v[s + 10], 8))
-        return StateFrame(
-            t_us,
-            np.array((v[a + 1], -v[a + 2], -v[a + 3])),
-            np.array((v[a + 4], -v[a + 5], -v[a + 6])),
-            np.array((v[p + 1], -v[p + 2], -v[p + 3])),
-            np.array((v[p + 4], -v[p + 5], -v[p + 6])),
-            np.array(v[s + 1 : s + 1 + n], dtype=float),
-            clock(),
-        )
 
     def _frame_accepted(self) -> None:
         """The counters and link state of a whole state frame taken from the vehicle."""
@@ -816,17 +846,17 @@ class MavlinkLink:
         if not self.may_send_actuators:
             self.counters.tx_gated += 1
             return
-        controls = np.asarray(normalised, dtype=float).tolist()
         out = self.cfg.output
+        if out == "hil" and self._hil_codec is not None:
+            try:  # as _send, without its indirection: every frame's answer
+                self._send_hil_packed(self._hil_codec, int(time_usec), normalised)
+                self.counters.tx_messages += 1
+            except OSError as exc:
+                _log.debug("send failed: %s", exc)
+            return
+        controls = np.asarray(normalised, dtype=float).tolist()
         if out == "hil":
             padded = controls + [0.0] * (16 - len(controls))
-            if self._hil_codec is not None:
-                try:  # as _send, without its indirection: every frame's answer
-                    self._send_hil_packed(self._hil_codec, int(time_usec), padded)
-                    self.counters.tx_messages += 1
-                except OSError as exc:
-                    _log.debug("send failed: %s", exc)
-                return
             self._send(
                 self._mav.hil_actuator_controls_send,
                 int(time_usec),
@@ -860,21 +890,33 @@ class MavlinkLink:
         else:  # pragma: no cover - validated in LinkConfig
             raise ValueError(f"unknown output {out!r}")
 
-    def _send_hil_packed(self, codec: MessageCodec, time_usec: int, controls: list[float]) -> None:
+    def _send_hil_packed(self, codec: MessageCodec, time_usec: int, normalised) -> None:
         """``hil_actuator_controls_send(time_usec, controls, SAFETY_ARMED, 0)`` on an unsigned
-        link: the same bytes and bookkeeping as pymavlink's ``MAVLink.send``, packed directly."""
+        link: the same bytes and bookkeeping as pymavlink's ``MAVLink.send``, packed directly
+        (one compiled call, :func:`companion.runtime.wire_kernel.pack_actuator_controls`;
+        what it refuses by :func:`pack_v2`, which raises as pymavlink would)."""
         mav = self._mav
-        values = (time_usec, 0, *controls, _M.MAV_MODE_FLAG_SAFETY_ARMED)  # wire order
-        layout = self._hil_layout
-        buf = layout.pack(mav.seq, mav.srcSystem, mav.srcComponent, (values,)) if layout else None
-        if buf is None:
-            buf = pack_v2(
+        controls = np.asarray(normalised, dtype=float)
+        n = 0
+        if self._pack_hil is not None and controls.ndim == 1 and 0 <= time_usec < 1 << 63:
+            buf = self._hil_buf
+            n = self._pack_hil(
+                buf, mav.seq, mav.srcSystem, mav.srcComponent, *self._hil_args, time_usec,
+                controls, *self._f32,
+            )  # fmt: skip
+        if n:
+            data = buf.tobytes()
+        else:
+            values = controls.tolist()
+            values = [time_usec, 0, *values, *[0.0] * (16 - len(values))]  # wire order
+            values.append(_M.MAV_MODE_FLAG_SAFETY_ARMED)
+            data = pack_v2(
                 codec, codec.payload.pack(*values), mav.seq, mav.srcSystem, mav.srcComponent
             )
-        mav.file.write(buf)
+        mav.file.write(data)
         mav.seq = (mav.seq + 1) % 256
         mav.total_packets_sent += 1
-        mav.total_bytes_sent += len(buf)
+        mav.total_bytes_sent += len(data)
 
     def release_outputs(self, time_usec: int) -> None:
         """``ardupilot_lua``: tell the script to stop driving the outputs now (all controls NaN).

@@ -20,6 +20,7 @@ import time
 import numpy as np
 import pytest
 
+from companion.runtime import wire_kernel
 from companion.runtime.config import LinkConfig
 from companion.runtime.link import MavlinkLink, StateFrame
 from companion.runtime.plant_process import free_udp_port
@@ -138,14 +139,16 @@ def test_whole_frame_path_is_taken_for_plain_frames(monkeypatch: pytest.MonkeyPa
         return out
 
     fixed = []
-    original_fixed = MavlinkLink._fixed_frame
+    original_parse = wire_kernel.parse_state_frame
 
-    def spy_fixed(self, values, clock):
-        fixed.append(len(taken))  # the case being read
-        return original_fixed(self, values, clock)
+    def spy_parse(data, *args):
+        out = original_parse(data, *args)
+        if out[0] != wire_kernel.NOT_THE_LAYOUT:
+            fixed.append(len(taken))  # the case being read
+        return out
 
     monkeypatch.setattr(MavlinkLink, "_whole_frame", spy)
-    monkeypatch.setattr(MavlinkLink, "_fixed_frame", spy_fixed)
+    monkeypatch.setattr(wire_kernel, "parse_state_frame", spy_parse)
     _run(True, _cases())
     assert taken == [True, False, False, False, True, True, False, False, False, False, True] + [
         True,
@@ -159,3 +162,31 @@ def test_whole_frame_path_is_taken_for_plain_frames(monkeypatch: pytest.MonkeyPa
     # the fixed layout reads every whole frame without a truncated payload (foreign, echo and
     # inconsistent ones too, then refuses them); truncated ones go through FastDecoder
     assert fixed == [0, 1, 2, 3, 4, 5, 10, 15, 16, 17]
+
+
+def test_random_frames_parse_as_pymavlink_decodes_them() -> None:
+    """Random float32 fields (subnormals, signed zeros, NaN, infinities), stamps, counts and
+    flags, packed by pymavlink: the compiled parse gives the message path's frames bit for
+    bit, and its counters."""
+    rng = np.random.default_rng(11)
+    special = [math.nan, math.inf, -math.inf, -0.0, 1e-45, 3e-39]
+    datagrams = []
+    for k in range(40):
+        v = (rng.standard_normal(20) * 10.0 ** rng.integers(-30, 30, 20)).astype(np.float32)
+        v[k % 20] = special[k % len(special)]
+        f = [float(a) for a in v]
+        t_us = int(rng.integers(0, 2**40))
+        ms = (t_us // 1000) & 0xFFFFFFFF
+        msgs = [
+            D.MAVLink_attitude_message(ms, *f[0:6]),
+            D.MAVLink_local_position_ned_message(ms, *f[6:12]),
+            D.MAVLink_ffb_actuator_state_message(
+                t_us, f[12:20], 1, int(rng.integers(0, 12)), int(rng.integers(1, 256))
+            ),
+        ]
+        datagrams.append(_datagram(msgs))
+    fast, fast_link = _run(True, datagrams)
+    slow, slow_link = _run(False, datagrams)
+    assert len(fast) == len(slow) > 30
+    assert [_numbers(f) for f in fast] == [_numbers(f) for f in slow]
+    assert dataclasses.asdict(fast_link.counters) == dataclasses.asdict(slow_link.counters)
