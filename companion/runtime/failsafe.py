@@ -36,11 +36,13 @@ from __future__ import annotations
 import enum
 import logging
 import math
+import sys
 from dataclasses import dataclass
 
 import numpy as np
 
 from companion.runtime.config import FailsafeConfig
+from companion.vehicles.compiled import compiled, kernel
 from companion.vehicles.profile import VehicleProfile, load_profile
 
 _log = logging.getLogger(__name__)
@@ -74,13 +76,54 @@ class Transition:
     cause: FailsafeCause
 
 
-def _beyond(values: list[float], limit: float) -> bool:
-    """``max(|v|) > limit`` for finite ``values``, by comparisons (cheaper than the builtins
-    for a few numbers)."""
-    for v in values:
-        if v > limit or -v > limit:
+#: :func:`state_problem`'s answers: a usable state, then each reason a state is not.
+USABLE, NON_FINITE, TILT, RATE, SPEED, DISTANCE = 0, 1, 2, 3, 4, 5
+_NO_ACTUATORS = np.zeros(0)
+
+
+@kernel
+def _finite(a):
+    """Whether every number of the 1-D ``a`` is finite."""
+    for i in range(a.shape[0]):
+        if not math.isfinite(a[i]):
+            return False
+    return True
+
+
+@kernel
+def _beyond(a, n, limit):
+    """Whether ``|a[i]| > limit`` for one of the first ``n`` (finite) numbers of ``a``."""
+    for i in range(n):
+        if a[i] > limit or -a[i] > limit:
             return True
     return False
+
+
+@kernel
+def state_problem(attitude, rates, position, velocity, actuators, limits):
+    """Why a state (paper frames: attitude rad, body rates rad/s, position m, velocity m/s,
+    the actuator states) is not usable: :data:`USABLE`, or the first of :data:`NON_FINITE`
+    (any number, actuators included), :data:`TILT` (``|roll|`` or ``|pitch|`` beyond
+    ``limits[0]`` rad), :data:`RATE` (a body rate beyond ``limits[1]``), :data:`SPEED` (a
+    velocity component beyond ``limits[2]``), :data:`DISTANCE` (a position component
+    beyond ``limits[3]``)."""
+    if not (
+        _finite(attitude)
+        and _finite(rates)
+        and _finite(position)
+        and _finite(velocity)
+        and _finite(actuators)
+    ):
+        return NON_FINITE
+    if _beyond(attitude, 2, limits[0]):
+        return TILT
+    if _beyond(rates, rates.shape[0], limits[1]):
+        return RATE
+    if _beyond(velocity, velocity.shape[0], limits[2]):
+        return SPEED
+    if _beyond(position, position.shape[0], limits[3]):
+        return DISTANCE
+    return USABLE
 
 
 class Failsafe:
@@ -96,6 +139,13 @@ class Failsafe:
         self._cause = FailsafeCause.INVALID_STATE  # of the current (or last) episode
         self._entered_at = -math.inf  # the safe output's schedule starts here
         self._last_valid: float | None = None
+        # the check compiled (numba: compiled, or loaded from its cache, now), on the limits
+        # of the configuration it was given (again if another is set)
+        self._state_problem = compiled(sys.modules[__name__]).state_problem
+        self._limits_of: FailsafeConfig | None = None
+        self._limits = np.zeros(4)
+        z3 = np.zeros(3)
+        self._state_problem(z3, z3, z3, z3, _NO_ACTUATORS, self._limits)
 
     @property
     def active(self) -> bool:
@@ -109,24 +159,30 @@ class Failsafe:
 
     # -- triggers ---------------------------------------------------------------------------
     def validate(self, frame) -> str | None:
-        """Why ``frame`` (a :class:`~companion.runtime.link.StateFrame`) is not usable, or ``None``."""
-        # every frame passes here: plain floats (3-vectors), cheaper than numpy reductions;
-        # every number of the frame finite (actuators included), on lists made once
-        att, rates = frame.attitude.tolist(), frame.rates.tolist()
-        vel, pos = frame.velocity.tolist(), frame.position.tolist()
-        act = frame.actuators.tolist() if frame.actuators is not None else []
-        if not all(map(math.isfinite, att + rates + pos + vel + act)):
-            return "non-finite state"
+        """Why ``frame`` (a :class:`~companion.runtime.link.StateFrame`) is not usable, or
+        ``None`` (:func:`state_problem`, one compiled call)."""
         c = self.cfg
-        if _beyond(att[:2], c.max_tilt_rad):  # roll, pitch
+        if self._limits_of is not c:
+            self._limits_of = c
+            self._limits = np.array(
+                [c.max_tilt_rad, c.max_rate_rad_s, c.max_speed_m_s, c.max_distance_m], dtype=float
+            )
+        act = frame.actuators
+        problem = self._state_problem(
+            frame.attitude, frame.rates, frame.position, frame.velocity,
+            act if act is not None else _NO_ACTUATORS, self._limits,
+        )  # fmt: skip
+        if problem == USABLE:
+            return None
+        if problem == NON_FINITE:
+            return "non-finite state"
+        if problem == TILT:
             return f"tilt beyond {c.max_tilt_rad} rad"
-        if _beyond(rates, c.max_rate_rad_s):
+        if problem == RATE:
             return f"body rate beyond {c.max_rate_rad_s} rad/s"
-        if _beyond(vel, c.max_speed_m_s):
+        if problem == SPEED:
             return f"speed beyond {c.max_speed_m_s} m/s"
-        if _beyond(pos, c.max_distance_m):
-            return f"position beyond {c.max_distance_m} m"
-        return None
+        return f"position beyond {c.max_distance_m} m"
 
     def enter(
         self,
