@@ -110,19 +110,29 @@ class RunLogBuilder:
             ValueError: a vector whose length is not ``p`` (``r``, ``y``, ``y_nominal``)
                 or ``m`` (``command``, ``saturated``, ``actuator_state``).
         """
-        if self.n == len(self._rows):
-            self._rows = np.concatenate([self._rows, np.empty_like(self._rows)])
+        rows, n = self.next_row()
         if not self._write(
-            self._rows, self.n, s.t, s.r, s.y, s.y_nominal, s.command, s.saturated,
+            rows, n, s.t, s.r, s.y, s.y_nominal, s.command, s.saturated,
             s.actuator_state, s.failsafe, s.step_us, s.latency_us,
         ):  # fmt: skip
-            raise ValueError(
-                f"sample does not fit a row of p={self.p} outputs and m={self.m} actuators: "
-                f"r {len(s.r)}, y {len(s.y)}, y_nominal {len(s.y_nominal)}, "
-                f"command {len(s.command)}, saturated {len(s.saturated)}, "
-                f"actuator_state {len(s.actuator_state)}"
-            )
+            raise self.refusal(s)
         self.n += 1
+
+    def next_row(self) -> tuple[np.ndarray, int]:
+        """The row storage and the index of the next sample's row (storage grown if full);
+        a writer fills that row, then counts it (``n += 1``)."""
+        if self.n == len(self._rows):
+            self._rows = np.concatenate([self._rows, np.empty_like(self._rows)])
+        return self._rows, self.n
+
+    def refusal(self, s: Sample) -> ValueError:
+        """The error for a sample whose vectors do not fit a row."""
+        return ValueError(
+            f"sample does not fit a row of p={self.p} outputs and m={self.m} actuators: "
+            f"r {len(s.r)}, y {len(s.y)}, y_nominal {len(s.y_nominal)}, "
+            f"command {len(s.command)}, saturated {len(s.saturated)}, "
+            f"actuator_state {len(s.actuator_state)}"
+        )
 
     def build(self, **meta) -> RunLog:
         """The :class:`RunLog` of the samples so far; ``meta`` gives its other fields."""

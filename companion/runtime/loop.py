@@ -530,9 +530,7 @@ class Loop:
             timing.step_us,
             timing.latency_us,
         )
-        self.stats.add(sample)
-        if self.series is not None:
-            self.series.add(sample)
+        self.stats.add(sample, self.series)  # and into the recording, when recording
 
     def _actuator_state(self, frame: StateFrame) -> np.ndarray:
         """The actuator states the plant reported, NaN where it reported none."""

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.runlog import RunLog, Sample
+from companion.runlog import RunLog, RunLogBuilder, Sample
 from companion.runtime.stats import LogHistogram, StepLike, StepOvershoot
 from companion.runtime.summary_counts import OK_SAMPLES, SETTLED_SAMPLES, STEPS
 
@@ -56,7 +56,9 @@ class RunStatistics:
         self.settle_s = float(settle_s)
         self._settled_from = self.settle_s  # run time (s) from which model match counts
         self.last_t: float | None = None
+        self._kernel = summary_kernel
         self._accumulate = summary_kernel.accumulate
+        self._accumulate_and_record = summary_kernel.accumulate_and_record
         self._counts = np.zeros(3, dtype=np.int64)  # steps, outside failsafe, ... and settled
         self._peak = np.zeros(len(self.actuator_limits))
         self._sq_total, self._sq_comp = np.zeros(p), np.zeros(p)  # Kahan sum of error^2
@@ -86,21 +88,38 @@ class RunStatistics:
         """Samples so far (failsafe ones included)."""
         return int(self._counts[STEPS])
 
-    def add(self, s: Sample) -> None:
+    def add(self, s: Sample, record: RunLogBuilder | None = None) -> None:
         """One control step (its ``saturated`` and ``actuator_state`` are not used here).
 
         The vectors are float64 arrays (``r``, ``y``, ``y_nominal``: p; ``command``: m).
+        With ``record`` the sample is also appended to that recording, in the same compiled
+        call (:func:`companion.runtime.summary_kernel.accumulate_and_record`): as
+        ``record.add(s)`` after this method, and not if this method raises.
 
         Raises:
             ValueError: a vector of another length (nothing of the sample is counted), or
-                a NaN timing figure (:meth:`LogHistogram.add`).
+                a NaN timing figure (:meth:`LogHistogram.add`); with ``record``, also the
+                recording's refusal (:meth:`RunLogBuilder.add`; the figures counted it).
         """
         t = s.t
-        if not self._accumulate(
-            t, self._settled_from, s.failsafe, s.r, s.y, s.y_nominal, s.command,
-            self._counts, self._peak, self._sq_total, self._sq_comp,
-            self._max_error, self._model_match, self._scratch,
-        ):  # fmt: skip
+        if record is None:
+            taken = self._accumulate(
+                t, self._settled_from, s.failsafe, s.r, s.y, s.y_nominal, s.command,
+                self._counts, self._peak, self._sq_total, self._sq_comp,
+                self._max_error, self._model_match, self._scratch,
+            )  # fmt: skip
+            row_refused = False
+        else:
+            rows, n = record.next_row()
+            answer = self._accumulate_and_record(
+                t, self._settled_from, s.failsafe, s.r, s.y, s.y_nominal, s.command,
+                self._counts, self._peak, self._sq_total, self._sq_comp,
+                self._max_error, self._model_match, self._scratch,
+                rows, n, s.saturated, s.actuator_state, s.step_us, s.latency_us,
+            )  # fmt: skip
+            taken = answer != self._kernel.FIGURES_REFUSED
+            row_refused = answer == self._kernel.ROW_REFUSED
+        if not taken:
             raise ValueError(
                 f"sample does not fit {len(self.channels)} channels and {len(self._peak)} "
                 f"actuators: r {len(s.r)}, y {len(s.y)}, y_nominal {len(s.y_nominal)}, "
@@ -109,13 +128,16 @@ class RunStatistics:
         self.last_t = t
         self.step_us.add(s.step_us)
         self.latency_us.add(s.latency_us)
-        if s.failsafe or t <= self._quiet_until:
-            return
-        y = s.y.tolist()
-        for ov in self._overshoot:
-            if t > ov.quiet_until:
-                ov.add(t, y[ov.channel])
-        self._quiet_until = min(ov.quiet_until for ov in self._overshoot)
+        if not (s.failsafe or t <= self._quiet_until):
+            y = s.y.tolist()
+            for ov in self._overshoot:
+                if t > ov.quiet_until:
+                    ov.add(t, y[ov.channel])
+            self._quiet_until = min(ov.quiet_until for ov in self._overshoot)
+        if record is not None:
+            if row_refused:
+                raise record.refusal(s)
+            record.n += 1
 
     def engage(self, t0: float) -> None:
         """A new engagement (a restarted vehicle flown from its trajectory's start) at run

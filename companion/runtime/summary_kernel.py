@@ -20,6 +20,7 @@ from __future__ import annotations
 import numba
 from numba import types
 
+from companion.runlog_kernel import write_sample
 from companion.runtime.summary_counts import OK_SAMPLES, SETTLED_SAMPLES, STEPS
 
 _SAMPLE = types.Array(types.float64, 1, "A")  # a sample's vector, any layout
@@ -97,3 +98,40 @@ def accumulate(
             scratch[j] = y[j] - y_nominal[j]
         max_abs_into(model_match, scratch)
     return True
+
+
+_RECORD_SIGNATURE = types.int64(
+    *_ACCUMULATE_SIGNATURE.args,
+    types.Array(types.float64, 2, "C"),  # rows of the recording
+    types.int64,  # row index
+    types.Array(types.boolean, 1, "A"),  # saturated
+    _SAMPLE,  # actuator_state
+    types.float64,  # step_us
+    types.float64,  # latency_us
+)
+#: :func:`accumulate_and_record`'s answers: both done, the figures refused the sample (nothing
+#: done), the recording refused it (the figures took it).
+RECORDED, FIGURES_REFUSED, ROW_REFUSED = 0, 1, 2
+
+
+@numba.njit(_RECORD_SIGNATURE, cache=True)
+def accumulate_and_record(
+    t, settle_s, failsafe, r, y, y_nominal, command,
+    counts, peak, sq_total, sq_comp, max_error, model_match, scratch,
+    rows, n, saturated, actuator_state, step_us, latency_us,
+):  # pragma: no cover - compiled  # fmt: skip
+    """:func:`accumulate` and then :func:`companion.runlog_kernel.write_sample` of the same
+    sample into row ``n`` of ``rows``, in one call (a recording run's step). Returns
+    :data:`RECORDED`, :data:`FIGURES_REFUSED` (nothing changed) or :data:`ROW_REFUSED`
+    (the figures took the sample, the row is not written)."""
+    if not accumulate(
+        t, settle_s, failsafe, r, y, y_nominal, command,
+        counts, peak, sq_total, sq_comp, max_error, model_match, scratch,
+    ):  # fmt: skip
+        return FIGURES_REFUSED
+    if not write_sample(
+        rows, n, t, r, y, y_nominal, command, saturated, actuator_state, failsafe, step_us,
+        latency_us,
+    ):  # fmt: skip
+        return ROW_REFUSED
+    return RECORDED

@@ -68,3 +68,70 @@ def test_a_sample_of_the_wrong_size_is_refused() -> None:
     with pytest.raises(ValueError, match=r"command 3"):
         builder.add(good._replace(command=np.zeros(3)))
     assert builder.n == 1  # nothing written by the refused samples
+
+
+_META = {
+    "vehicle": "trirotor",
+    "mode": "ffb",
+    "channels": list("abcdef"),
+    "actuator_names": list("uvwxyz"),
+    "actuator_limits": np.ones((6, 2)),
+}
+
+
+def _figures(stats) -> str:
+    """Every figure of ``stats`` as text (NaN compares equal to NaN there)."""
+    return repr(
+        (
+            stats.steps,
+            [stats.channel(c, 1.0) for c in stats.channels],
+            stats.actuator_peak.tolist(),
+            stats.step_us.counts.tolist(),
+            stats.latency_us.counts.tolist(),
+            stats.last_t,
+        )
+    )
+
+
+def test_statistics_and_recording_in_one_call_are_the_two_calls() -> None:
+    """``RunStatistics.add(s, builder)`` (one compiled call for both) leaves the figures and
+    the rows of ``stats.add(s)`` then ``builder.add(s)``, bit for bit; a sample the figures
+    refuse is in neither, one only the recording refuses is counted and not recorded, with
+    the same errors."""
+    from companion.runtime.summary import RunStatistics
+    from companion.trajectories.template import Step
+
+    rng = np.random.default_rng(9)
+    p, m = 6, 6
+    limits = np.column_stack([np.zeros(m), np.full(m, 800.0)])
+
+    def steps(horizon: float) -> list[Step]:  # two steps, for the overshoot figures
+        return [s for s in (Step(0.05, 0, 0.0, 1.0), Step(0.12, 3, 0.0, -0.5)) if s.t <= horizon]
+
+    one = RunStatistics([f"c{j}" for j in range(p)], limits, steps, settle_s=0.1)
+    two = RunStatistics([f"c{j}" for j in range(p)], limits, steps, settle_s=0.1)
+    rec_one, rec_two = RunLogBuilder(p, m, capacity=8), RunLogBuilder(p, m, capacity=8)
+    samples = [_sample(rng, k, p, m) for k in range(60)]
+    short_y = samples[20]._replace(y=np.zeros(p - 1))
+    short_state = samples[40]._replace(actuator_state=np.zeros(m - 2))
+    errors: dict[str, list[str]] = {"one": [], "two": []}
+    for s in [*samples[:30], short_y, *samples[30:], short_state]:
+        try:
+            one.add(s, rec_one)
+        except ValueError as exc:
+            errors["one"].append(str(exc))
+        try:
+            two.add(s)
+            rec_two.add(s)
+        except ValueError as exc:
+            errors["two"].append(str(exc))
+    assert errors["one"] == errors["two"] and len(errors["one"]) == 2
+    assert "y 5" in errors["one"][0] and "actuator_state 4" in errors["one"][1]
+    assert _figures(one) == _figures(two)
+    assert one.steps == 61  # the recording's refusal counted, the figures' not
+    a, b = rec_one.build(**_META), rec_two.build(**_META)
+    assert rec_one.n == rec_two.n == 60
+    for name in ("t", "reference", "output", "nominal", "actuators"):
+        assert getattr(a, name).tobytes() == getattr(b, name).tobytes(), name
+    for key in a.extra:
+        assert a.extra[key].tobytes() == b.extra[key].tobytes(), key
