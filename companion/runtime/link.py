@@ -384,6 +384,16 @@ class MavlinkLink:
                 self._hil_buf = np.zeros(wire_kernel.HIL_FRAME_SIZE, dtype=np.uint8)
                 self._hil_args = (codec.msg_id, cls.crc_extra)
                 self._f32 = wire_kernel.scratch_float32()
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Run the compiled parse and pack once on scratch bytes (numba compiles them, or
+        loads them from its cache, now: not on the first frame or the first answer)."""
+        if self._parse_frame is not None:  # a datagram of another length: refused at once
+            self._parse_frame(np.frombuffer(bytes(1), np.uint8), *self._parse_args, np.empty(20))
+        if self._pack_hil is not None:
+            scratch = np.zeros_like(self._hil_buf)
+            self._pack_hil(scratch, 0, 1, 191, *self._hil_args, 0, np.zeros(6), *self._f32)
 
     def close(self) -> None:
         """Close the connection, then the signing policy (persists its timestamp). Idempotent."""
