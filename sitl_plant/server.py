@@ -54,6 +54,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from mavlink_defs import connect, load_dialect
 from mavlink_defs.peers import HANDOVER_S, OnePeerUdp
 from mavlink_defs.signing import REJECT_PREFIX, SigningConfig, SigningPolicy
@@ -63,18 +65,19 @@ from sitl_plant.autopilots.peers import GroundStations
 from sitl_plant.link_impairment import ImpairmentSpec, LinkImpairment
 from sitl_plant.plant import Plant, PlantConfig
 from sitl_plant.protocol import (
+    COMMAND_MESSAGES,
     IGNORED,
     MALFORMED,
     REJECTED,
+    AwaitedCommand,
     Command,
     PeerMessage,
     Rejected,
     RxPolicy,
     StampWindow,
-    awaited_command,
+    StateFramePacker,
     receive,
     state_frame,
-    state_frame_bytes,
 )
 from sitl_plant.vehicles import failsafe_setpoints
 
@@ -346,6 +349,8 @@ class PlantServer:
         self.counters = Counters()
         self.substeps = plant_config.physics_rate_hz // server_config.control_rate_hz
         self.period_us = 1_000_000 // server_config.control_rate_hz
+        d = server_config.duration_s
+        self._end_us = None if d is None else round(d * 1e6)  # plant time of the end (us)
         self.policy = RxPolicy(
             norm_min=self.spec.norm_min,
             norm_max=self.spec.norm_max,
@@ -393,16 +398,23 @@ class PlantServer:
         self._last_published = -math.inf  # clock() when a frame was last published (s)
         self._observed_k = -1  # the frame whose state is in _observed (re-sends repeat it)
         self._observed: tuple[list[float], list[float]] = ([], [])
-        # one datagram per frame, unsigned, all three messages: packed by state_frame_bytes
-        self._pack_directly = (
-            server_config.frame_datagram
+        self._n_actuators = 0  # with the packer: the actuator values in its source
+        # one datagram per frame, unsigned, all three messages: packed directly (compiled)
+        self._packer = (
+            StateFramePacker(
+                self.dialect, server_config.plant_system, server_config.plant_component
+            )
+            if server_config.frame_datagram
             and self.signing is None
             and self.autopilot is None
             and float(self.dialect.WIRE_PROTOCOL_VERSION) == 2.0
+            else None
         )
-        # lockstep, unsigned, no emulated firmware: the awaited command's short way
-        self._awaited_short = (
-            server_config.lockstep and self.signing is None and self.autopilot is None
+        # lockstep, unsigned, no emulated firmware: the awaited command's short way (compiled)
+        self._awaited = (
+            AwaitedCommand(self.dialect, self.policy, self.spec.scale, self.plant.command)
+            if server_config.lockstep and self.signing is None and self.autopilot is None
+            else None
         )
         self._rx_fds = [self.link.fileno()]  # what poll waits on
         self.k = 0  # control step index: plant time t_k = k * period
@@ -444,25 +456,27 @@ class PlantServer:
         A lockstep re-send of frame ``k`` repeats it: the state (and its sensor noise) is
         observed once per frame, so a re-send draws no noise and changes no later frame.
         """
+        packer = self._packer
         if self._observed_k != self.k:
-            self._observed = (self.plant.observe(), self.plant.actuator_values())
+            if packer is not None:  # straight into the packer's values (a re-send repeats them)
+                self._n_actuators = self.plant.observe_into(packer.y, packer.actuators)
+            else:
+                self._observed = (self.plant.observe(), self.plant.actuator_values())
             self._observed_k = self.k
-        y, act = self._observed
         self._frame_lost = self.impairment is not None and self.impairment.state_lost(self.k)
         if self._frame_lost:
             pass  # lost on the link: never sent
-        elif self._pack_directly:  # the same bytes as below, without pymavlink's message objects
-            frame = state_frame_bytes(
-                self.dialect,
-                self.link.mav,
+        elif packer is not None:  # the same bytes as below, without message objects
+            frame = packer.pack_source(
+                self.link.mav.seq,
                 self.k * self.period_us,  # t_us
-                y,
-                act,
                 self.vehicle_enum,
+                self._n_actuators,
                 self._flags(),
             )
             self.link.send_packed(frame, 3)
         else:
+            y, act = self._observed
             msgs = state_frame(self.dialect, self.t_us, y, act, self.vehicle_enum, self._flags())
             if self.autopilot is not None:
                 # a firmware's streams: what is due, no FFB_ACTUATOR_STATE
@@ -487,7 +501,15 @@ class PlantServer:
                 self.dialect.MAV_SEVERITY_CRITICAL, f"plant crashed: {self.plant.crash_reason}"
             )
         if self.on_frame is not None:
+            y, act = self._observed_lists()
             self.on_frame(self.t_us, y, act)
+
+    def _observed_lists(self) -> tuple[list[float], list[float]]:
+        """The frame's published state and actuator values as observed (lists)."""
+        packer = self._packer
+        if packer is None:
+            return self._observed
+        return packer.y.tolist(), packer.actuators[: self._n_actuators].tolist()
 
     def statustext(self, severity: int, text: str) -> None:
         """STATUSTEXT to the companion (truncated to 50 chars) and a log line (full text)."""
@@ -635,13 +657,51 @@ class PlantServer:
         got = self.link.recv()
         if got is None:
             return []
-        if self._awaited_short and (got[1] is None or got[1] == self.link.peer):
-            command = awaited_command(got[0], self.dialect, self.policy, self.k * self.period_us)
-            if command is not None:
-                self._last_accepted_us = command.time_usec
+        awaited = self._awaited
+        if awaited is not None and (got[1] is None or got[1] == self.link.peer):
+            t_us = self.k * self.period_us
+            if awaited.take(got[0], t_us):
+                self._last_accepted_us = t_us
                 self.counters.accepted += 1
-                return [command]
+                return [Command(t_us, tuple(awaited.controls.tolist()), False, COMMAND_MESSAGES[0])]
         return self._receive_from(got)
+
+    def lockstep_step(self) -> bool:
+        """Lockstep: read the datagram waiting on the link and answer the awaited command in
+        it (advance one control period, publish the next frame); returns whether it did.
+
+        The awaited command (:class:`~sitl_plant.protocol.AwaitedCommand`, compiled) goes
+        straight to the model's command buffer, without a :class:`Command`; anything else
+        takes :meth:`receive_waiting`'s general way, and a command found there is
+        answered by :meth:`lockstep_answer`. The housekeeping runs between the receive and
+        the answer, and no command is applied once the run is :meth:`done`, as in
+        :meth:`receive_waiting`, :meth:`housekeeping`, :meth:`lockstep_answer` in turn.
+        """
+        got = self.link.recv()
+        awaited = self._awaited
+        if got is not None and awaited is not None and (got[1] is None or got[1] == self.link.peer):
+            t_us = self.k * self.period_us
+            if awaited.take(got[0], t_us):
+                self._last_accepted_us = t_us
+                self.counters.accepted += 1
+                self.housekeeping()
+                if self.done():
+                    return False
+                if self.impairment is not None:
+                    controls = tuple(awaited.controls.tolist())
+                    self.lockstep_answer(Command(t_us, controls, False, COMMAND_MESSAGES[0]))
+                    return True
+                self._advance(self.plant.command)  # the take wrote the physical command there
+                self.k += 1
+                self.publish_frame()
+                self.housekeeping(force_status=True)
+                return True
+        commands = self._receive_from(got) if got is not None else []
+        self.housekeeping()
+        if commands and not self.done():
+            self.lockstep_answer(commands[-1])
+            return True
+        return False
 
     def _receive_from(self, got: tuple[bytes, Any] | None) -> list[Command]:
         """:meth:`receive_waiting`'s general way, from the datagram ``got`` already read."""
@@ -721,8 +781,8 @@ class PlantServer:
 
     def done(self) -> bool:
         """Whether the run is over: stopped, or the plant time reached ``duration_s``."""
-        d = self.sc.duration_s
-        return self.stop.is_set() or (d is not None and self.t_us >= round(d * 1e6))
+        end = self._end_us
+        return self.stop.is_set() or (end is not None and self.k * self.period_us >= end)
 
     def wait_for_companion(self) -> bool:
         """Block until the companion's first packet arrives; False if stopped first."""
@@ -786,7 +846,7 @@ class PlantServer:
         if self.signing is not None:
             self.signing.close()  # after the last send: persists the own timestamp
 
-    def _advance(self, u_phys: Sequence[float]) -> None:
+    def _advance(self, u_phys: Sequence[float] | np.ndarray) -> None:
         """One control period holding ``u_phys`` for every physics step (one plant call)."""
         sat = self.plant.advance(u_phys, self.substeps)
         self.saturated = self.saturated or sat
@@ -804,12 +864,16 @@ class PlantServer:
         self.lockstep_begin()
         while not self.done():
             wait = self._last_published + self.sc.resend_s - self.clock()
-            commands = self.poll(min(0.1, max(0.0, wait)))
-            self.housekeeping()
-            if commands:
-                self.lockstep_answer(commands[-1])
+            try:
+                ready, _, _ = select.select(self._rx_fds, [], [], min(0.1, max(0.0, wait)))
+            except InterruptedError:  # pragma: no cover - PEP 475 retries select
+                ready = []
+            if ready:
+                if self.lockstep_step():
+                    continue
             else:
-                self.lockstep_resend_if_due()
+                self.housekeeping()
+            self.lockstep_resend_if_due()
 
     def lockstep_resend_if_due(self) -> None:
         """Lockstep: publish the unanswered frame again once ``resend_s`` (wall s) has passed
