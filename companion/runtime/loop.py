@@ -47,6 +47,8 @@ from companion.runtime.config import LoopConfig
 from companion.runtime.failsafe import Failsafe, FailsafeCause, Transition
 from companion.runtime.link import LinkError, MavlinkLink, StateFrame
 from companion.runtime.px4_zenoh import Px4ZenohLink
+from companion.runtime.script_watch import REPORT_NAME as SCRIPT_REPORT_NAME
+from companion.runtime.script_watch import ScriptWatch
 from companion.runtime.summary import RunStatistics, summarize
 from companion.telemetry.bus import NullTelemetry
 from companion.trajectories.template import Trajectory
@@ -63,6 +65,10 @@ WAITING_REPORT_S = 5.0
 #: stamps (an autopilot's are whole milliseconds: a quarter period at 250 Hz) makes no
 #: skipped period, and a lost frame's gap (two periods) makes one.
 CATCH_UP_SLACK = 0.25
+
+#: On the ArduPilot Lua route: how often (s) the script's liveness is checked when the vehicle
+#: says nothing (:class:`~companion.runtime.script_watch.ScriptWatch`).
+SCRIPT_CHECK_S = 0.25
 
 #: The failsafe transitions a run keeps for its result (the oldest are dropped beyond this).
 MAX_EVENTS = 10_000
@@ -200,6 +206,9 @@ class Loop:
         self.label = label
         self.summary_sink = summary_sink
         self.failsafe = Failsafe(cfg.failsafe, law.profile)
+        #: on the ArduPilot Lua route: whether the script that applies the commands still runs
+        self.script_watch = ScriptWatch() if link.cfg.output == "ardupilot_lua" else None
+        self._script_checked_at = -np.inf
         p, m = len(law.channels), len(law.actuator_names)
         limits = np.column_stack([law.lower, law.upper])
         self.stats = RunStatistics(law.channels, limits, trajectory.steps, settle_s=cfg.settle_s)
@@ -639,6 +648,27 @@ class Loop:
                 detail=f"severity {severity}: {text}",
                 count=self.link.counters.vehicle_texts,
             )
+        if self.script_watch is not None:
+            self._watch_script(t, texts)
+
+    def _watch_script(self, t: float, texts: list[tuple[int, str]]) -> None:
+        """The ArduPilot script's liveness (:class:`ScriptWatch`), checked when the vehicle
+        said something and every :data:`SCRIPT_CHECK_S` otherwise; each change logged, sent
+        to the vehicle (STATUSTEXT) and published (``events``)."""
+        watch = self.script_watch
+        assert watch is not None
+        now = self.clock()
+        if not texts and now - self._script_checked_at < SCRIPT_CHECK_S:
+            return
+        self._script_checked_at = now
+        reports = getattr(self.link, "named_values", {}).get(SCRIPT_REPORT_NAME)
+        for notice in watch.check(now, reports[-1][0] if reports else None, texts):
+            back = notice.kind == "script_back"
+            _log.log(logging.INFO if back else logging.WARNING, "%s", notice.detail)
+            self.link.statustext(f"FFB {notice.detail}", severity=6 if back else 4)
+            self.tel.publish(
+                "events", t, kind=notice.kind, detail=notice.detail, count=watch.losses
+            )
 
     def _no_state(self, now: float) -> None:
         """No fresh frame this poll: timeout check and the failsafe output at the loop rate."""
@@ -916,6 +946,8 @@ class Loop:
         summary["failsafe_exits"] = self.failsafe.exits
         summary["plant_restarts"] = self.plant_restarts
         summary["engagements"] = self.engagements
+        if self.script_watch is not None:
+            summary["script_losses"] = self.script_watch.losses
         summary["ended"] = ended
         summary["reason"] = reason
         return summary

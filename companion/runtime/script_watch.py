@@ -1,0 +1,124 @@
+"""Whether the ArduPilot Lua script that applies the companion's commands still runs.
+
+On the ``ardupilot_lua`` output the companion's commands reach ArduPilot's outputs only
+through the exported script (``ffb export ardupilot-lua``). The script sends its counters
+every second (NAMED_VALUE_FLOAT ``ffb_upd`` and others, ``REPORT_MS`` in its config block).
+When the script stops (a Lua error ends it and ArduPilot says ``Lua: ...`` in a
+STATUSTEXT; scripting disabled; the script removed), ArduPilot takes the outputs back once
+the script's output timeout has run out: that is the vehicle's failsafe, on ArduPilot's
+side, and nothing the companion sends changes it. The companion must not fly on as if it
+still drove the vehicle without saying so.
+
+:class:`ScriptWatch` turns what the link heard into notices for the loop (which logs them,
+sends them to the vehicle as STATUSTEXT, publishes them as telemetry events and counts the
+losses in the run summary):
+
+* ``script_error``: a STATUSTEXT from ArduPilot's scripting (``Lua:``) that names the
+  script: the script has stopped now;
+* ``script_silent``: no report for :data:`SILENT_AFTER_S` after one was heard;
+* ``script_not_heard``: no report at all within :data:`SILENT_AFTER_S` of the first check
+  (the script not running: ``SCR_ENABLE``, the file in ``APM/scripts``, its heap);
+* ``script_back``: a report again after a loss (a restarted script or ArduPilot).
+
+Pure: the caller gives the times (s, any one monotonic clock) and the texts.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+#: The script's counter whose reports say it runs (one a second).
+REPORT_NAME = "ffb_upd"
+#: Seconds without a report after which the script counts as stopped: three and a half of
+#: its one-second reports, so that one or two lost on the link do not count.
+SILENT_AFTER_S = 3.5
+#: What names the script in ArduPilot's scripting messages (its file name's stem).
+SCRIPT_STEM = "ffb_actuators"
+
+
+@dataclass(frozen=True)
+class ScriptNotice:
+    """A change in what the companion knows of the script: ``kind`` (module docstring) and a
+    sentence for the operator."""
+
+    kind: str
+    detail: str
+
+
+class ScriptWatch:
+    """The script's liveness from its reports and ArduPilot's scripting messages.
+
+    Args:
+        silent_after_s: seconds without a report that make the script count as stopped.
+        script_stem: the script's file name stem, as ArduPilot's ``Lua:`` messages name it.
+    """
+
+    def __init__(
+        self, silent_after_s: float = SILENT_AFTER_S, script_stem: str = SCRIPT_STEM
+    ) -> None:
+        if not silent_after_s > 0:
+            raise ValueError(f"silent_after_s must be positive, got {silent_after_s}")
+        self.silent_after_s = float(silent_after_s)
+        self.script_stem = script_stem
+        #: times the script was found stopped (errors and silences)
+        self.losses = 0
+        #: the script counts as stopped now
+        self.lost = False
+        self._started_at: float | None = None
+        self._lost_at = 0.0
+        self._not_heard_said = False
+
+    def check(
+        self, now: float, last_report_at: float | None, texts: Iterable[tuple[int, str]] = ()
+    ) -> list[ScriptNotice]:
+        """The notices at ``now`` (s), given when the script's last report was received
+        (``None``: never) and the vehicle's STATUSTEXTs ``(severity, text)`` since the last
+        check."""
+        notices: list[ScriptNotice] = []
+        if self._started_at is None:
+            self._started_at = now
+        for _, text in texts:
+            if text.startswith("Lua:") and self.script_stem in text and not self.lost:
+                self._lose(now)
+                notices.append(
+                    ScriptNotice(
+                        "script_error",
+                        f"ArduPilot script stopped ({text}): commands no longer reach the "
+                        "outputs; ArduPilot has them after the script's output timeout",
+                    )
+                )
+        if self.lost:
+            if last_report_at is not None and last_report_at > self._lost_at:
+                self.lost = False
+                notices.append(
+                    ScriptNotice("script_back", "ArduPilot script reporting again: outputs driven")
+                )
+            return notices
+        if last_report_at is None:
+            if not self._not_heard_said and now - self._started_at > self.silent_after_s:
+                self._not_heard_said = True
+                notices.append(
+                    ScriptNotice(
+                        "script_not_heard",
+                        f"no report from the ArduPilot script in {self.silent_after_s:g} s: "
+                        "is it running (SCR_ENABLE, the file in APM/scripts, its heap)? "
+                        "Commands reach the outputs only through it",
+                    )
+                )
+        elif now - last_report_at > self.silent_after_s:
+            self._lose(now)
+            notices.append(
+                ScriptNotice(
+                    "script_silent",
+                    f"ArduPilot script silent for {now - last_report_at:.1f} s: commands no "
+                    "longer reach the outputs; ArduPilot has them after the script's output "
+                    "timeout",
+                )
+            )
+        return notices
+
+    def _lose(self, now: float) -> None:
+        self.lost = True
+        self.losses += 1
+        self._lost_at = now
