@@ -230,20 +230,20 @@ class FrameReader:
 
 
 @numba.njit(cache=True)
-def crc_mcrf4xx(buf: np.ndarray, start: int, end: int, crc: int) -> int:
-    """CRC-16/MCRF4XX (MAVLink's X.25 accumulation) of ``buf[start:end]`` from ``crc``."""
-    for i in range(start, end):
-        tmp = (int(buf[i]) ^ (crc & 0xFF)) & 0xFF  # an int: no uint8 wrap-around interpreted
-        tmp = (tmp ^ (tmp << 4)) & 0xFF
-        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
-    return crc
+def crc_byte(b: int, crc: int) -> int:
+    """CRC-16/MCRF4XX (MAVLink's X.25 accumulation) of one more byte ``b`` after ``crc``
+    (a message's CRC extra is the last byte of its frame's CRC)."""
+    tmp = (int(b) ^ (crc & 0xFF)) & 0xFF  # an int: no uint8 wrap-around interpreted
+    tmp = (tmp ^ (tmp << 4)) & 0xFF
+    return ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
 
 
 @numba.njit(cache=True)
-def _crc_byte(b: int, crc: int) -> int:
-    tmp = (int(b) ^ (crc & 0xFF)) & 0xFF
-    tmp = (tmp ^ (tmp << 4)) & 0xFF
-    return ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+def crc_mcrf4xx(buf: np.ndarray | bytes, start: int, end: int, crc: int) -> int:
+    """CRC-16/MCRF4XX (MAVLink's X.25 accumulation) of ``buf[start:end]`` from ``crc``."""
+    for i in range(start, end):
+        crc = crc_byte(buf[i], crc)
+    return crc
 
 
 @numba.njit(cache=True)
@@ -328,7 +328,7 @@ def encode_frames(out: np.ndarray, source: np.ndarray, plan: np.ndarray, seq: in
         out[pos + 8] = (msg_id >> 8) & 0xFF
         out[pos + 9] = (msg_id >> 16) & 0xFF
         end = pos + HEADER_LEN + plen
-        crc = _crc_byte(crc_extra, crc_mcrf4xx(out, pos + 1, end, 0xFFFF))
+        crc = crc_byte(crc_extra, crc_mcrf4xx(out, pos + 1, end, 0xFFFF))
         out[end] = crc & 0xFF
         out[end + 1] = crc >> 8
         pos = end + CRC_LEN
@@ -352,10 +352,7 @@ def decode_frame(data: bytes, plan: np.ndarray, work: np.ndarray, out: np.ndarra
         return NOT_THE_FRAME
     if np.int64(data[7]) | np.int64(data[8]) << 8 | np.int64(data[9]) << 16 != msg_id:
         return NOT_THE_FRAME
-    crc = 0xFFFF
-    for i in range(1, HEADER_LEN + plen):
-        crc = _crc_byte(data[i], crc)
-    crc = _crc_byte(crc_extra, crc)
+    crc = crc_byte(crc_extra, crc_mcrf4xx(data, 1, int(HEADER_LEN + plen), 0xFFFF))
     if crc != (np.int64(data[n - 2]) | np.int64(data[n - 1]) << 8):
         return NOT_THE_FRAME
     values[count], values[count + 1], values[count + 2] = data[4], data[5], data[6]
@@ -404,6 +401,7 @@ __all__ = [
     "READ",
     "FrameEncoder",
     "FrameReader",
+    "crc_byte",
     "crc_mcrf4xx",
     "decode_frame",
     "encode_frames",

@@ -382,7 +382,7 @@ class MavlinkLink:
             if cls.unpacker.size == wire_kernel.HIL_PAYLOAD_LEN:
                 self._pack_hil = wire_kernel.pack_actuator_controls
                 self._hil_buf = np.zeros(wire_kernel.HIL_FRAME_SIZE, dtype=np.uint8)
-                self._hil_args = (codec.msg_id, np.array([cls.crc_extra], dtype=np.int64))
+                self._hil_args = (codec.msg_id, int(cls.crc_extra))
                 self._f32 = wire_kernel.scratch_float32()
         self._warm_up()
 

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from mavlink_defs.framing import HEADER_LEN, MAGIC_V2, crc_mcrf4xx
+from mavlink_defs.framing import HEADER_LEN, MAGIC_V2, crc_byte, crc_mcrf4xx
 
 #: The state frame's messages: ATTITUDE, LOCAL_POSITION_NED, FFB_ACTUATOR_STATE (ids, payload
 #: lengths in bytes, CRC extras are the dialect's: :func:`frame_plan`).
@@ -59,7 +59,7 @@ def _f32(data, i, bits, value):  # pragma: no cover - compiled
 @numba.njit(cache=True)
 def _frame_ok(data, at, msg_id, length, extra):  # pragma: no cover - compiled
     """Whether ``data[at:]`` starts with a whole unsigned frame of ``msg_id`` and ``length``
-    payload bytes with a correct CRC (``extra``: the message's CRC extra, an array of one)."""
+    payload bytes with a correct CRC (``extra``: the message's CRC extra)."""
     if (
         data[at] != MAGIC_V2
         or data[at + 1] != length
@@ -69,7 +69,7 @@ def _frame_ok(data, at, msg_id, length, extra):  # pragma: no cover - compiled
     ):
         return False
     end = at + HEADER_LEN + length
-    crc = crc_mcrf4xx(extra, 0, 1, crc_mcrf4xx(data, at + 1, end, 0xFFFF))
+    crc = crc_byte(extra, crc_mcrf4xx(data, at + 1, end, 0xFFFF))
     return crc == (np.int64(data[end]) | (np.int64(data[end + 1]) << 8))
 
 
@@ -95,7 +95,7 @@ def parse_state_frame(data, plan, vehicle, bits, value, x):  # pragma: no cover 
         return NOT_THE_LAYOUT, 0
     at = 0
     for k in range(3):
-        if not _frame_ok(data, at, plan[k], plan[3 + k], plan[6 + k : 7 + k]):
+        if not _frame_ok(data, at, plan[k], plan[3 + k], plan[6 + k]):
             return NOT_THE_LAYOUT, 0
         at += HEADER_LEN + plan[3 + k] + 2
     at = 0
@@ -135,8 +135,8 @@ def pack_actuator_controls(buf, seq, system, component, msg_id, extra, time_usec
     mode :data:`SAFETY_ARMED`; sequence ``seq`` from ``system``/``component``.
 
     The bytes of pymavlink's ``hil_actuator_controls_send`` on an unsigned MAVLink 2 link
-    (each control rounded to float32 to nearest; ``extra`` the message's CRC extra, an
-    array of one). Returns the frame's length, or 0 (nothing
+    (each control rounded to float32 to nearest; ``extra`` the message's CRC extra).
+    Returns the frame's length, or 0 (nothing
     to use) when a control is too large for a float32 or there are more than 16.
     """
     n = controls.shape[0]
@@ -166,7 +166,7 @@ def pack_actuator_controls(buf, seq, system, component, msg_id, extra, time_usec
             buf[at + i] = (b >> (8 * i)) & 0xFF
     end = HEADER_LEN + HIL_PAYLOAD_LEN
     buf[end - 1] = SAFETY_ARMED
-    crc = crc_mcrf4xx(extra, 0, 1, crc_mcrf4xx(buf, 1, end, 0xFFFF))
+    crc = crc_byte(extra, crc_mcrf4xx(buf, 1, end, 0xFFFF))
     buf[end] = crc & 0xFF
     buf[end + 1] = crc >> 8
     return HIL_FRAME_SIZE
