@@ -182,11 +182,16 @@ class FfFbCore:
             c.A, c.B, self._L_kernel, nm.A, nm.B, nm.C, nm.D, nm.x,
         )  # fmt: skip
 
+    def scratch_kernel_state(self) -> tuple:
+        """A copy of :attr:`kernel_state` (its arrays copied): a warm-up step on it leaves
+        the core as it was."""
+        return tuple(a.copy() if isinstance(a, np.ndarray) else a for a in self.kernel_state)
+
     def _warm_up(self) -> None:
         """Run the compiled updates once on scratch states: numba compiles them (or loads
         them from its cache) now, when the law is built, not in the first control step."""
         c, k, p = self.controller, self._kernel, self.p
-        scratch = tuple(a.copy() if isinstance(a, np.ndarray) else a for a in self.kernel_state)
+        scratch = self.scratch_kernel_state()
         u = np.zeros(c.C.shape[0])
         k.core_output(scratch, np.zeros(p), np.zeros(p), 0, u)
         k.controller_advance(c.A, c.B, scratch[2], scratch[4], self._L_kernel, u, u)

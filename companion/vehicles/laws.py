@@ -25,12 +25,6 @@ if TYPE_CHECKING:
     from companion.vehicles.profile import VehicleProfile
 
 
-def _scratch(state: tuple) -> tuple:
-    """A copy of a core's :attr:`~companion.runtime.controller.FfFbCore.kernel_state` (its
-    arrays copied): a warm-up step on it leaves the core as it was."""
-    return tuple(a.copy() if isinstance(a, np.ndarray) else a for a in state)
-
-
 class QuadrotorLaw:
     """Hinged quadrotor trainer: the linear design drives the voltages (``+-voltage_max``)."""
 
@@ -55,7 +49,7 @@ class QuadrotorLaw:
             np.zeros(3),
             0.0,
             np.zeros(p),
-            _scratch(core.kernel_state),
+            core.scratch_kernel_state(),
             0,
             self.lower,
             self.upper,
@@ -159,7 +153,7 @@ class TriRotorLaw:
         z3 = np.zeros(3)
         self._step(
             z3, z3, z3, z3, self.xa_estimate.copy(), 0.0, np.zeros(6),
-            _scratch(self.core.kernel_state), 0, self._fl, np.empty(18), np.zeros((9, 6)),
+            self.core.scratch_kernel_state(), 0, self._fl, np.empty(18), np.zeros((9, 6)),
             np.empty((3, 6)), np.empty((6, 6)), np.empty(6, dtype=bool),
         )  # fmt: skip
 
