@@ -1,8 +1,8 @@
-"""Compiled (numba) byte work of the lockstep link's two fixed datagrams.
+"""Compiled (numba) byte work of the sitl link's two datagrams, in lockstep and real time.
 
 Every control step on the sitl profile reads one state-frame datagram (ATTITUDE,
-LOCAL_POSITION_NED, FFB_ACTUATOR_STATE: unsigned MAVLink 2, no payload truncated)
-and writes one HIL_ACTUATOR_CONTROLS. Both have one fixed layout, so they are plain
+LOCAL_POSITION_NED, FFB_ACTUATOR_STATE: unsigned MAVLink 2, payloads whole or with
+their trailing zeros dropped) and writes one HIL_ACTUATOR_CONTROLS. Both are plain
 byte work: the frames' headers checked, the CRC-16/MCRF4XX (MAVLink's X.25 CRC, seeded
 0xFFFF, with each message's CRC extra byte) computed, little-endian fields read and
 written. :func:`parse_state_frame` and :func:`pack_actuator_controls` do it in one
@@ -57,6 +57,26 @@ def _f32(data, i, bits, value):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
+def _payload_u32(data, start, length, j):  # pragma: no cover - compiled
+    """The little-endian uint32 at byte ``j`` of the payload at ``data[start:start + length]``,
+    whose bytes past ``length`` are zero (MAVLink 2 drops a payload's trailing zeros)."""
+    if j + 4 <= length:
+        return _u32(data, start + j)
+    v = np.int64(0)
+    for i in range(4):
+        if j + i < length:
+            v |= np.int64(data[start + j + i]) << (8 * i)
+    return v
+
+
+@numba.njit(cache=True)
+def _payload_f32(data, start, length, j, bits, value):  # pragma: no cover - compiled
+    """The float32 at byte ``j`` of a payload (as :func:`_payload_u32`) as a float64."""
+    bits[0] = np.uint32(_payload_u32(data, start, length, j))
+    return np.float64(value[0])
+
+
+@numba.njit(cache=True)
 def _frame_ok(data, at, msg_id, length, extra):  # pragma: no cover - compiled
     """Whether ``data[at:]`` starts with a whole unsigned frame of ``msg_id`` and ``length``
     payload bytes with a correct CRC (``extra``: the message's CRC extra)."""
@@ -86,45 +106,61 @@ def parse_state_frame(data, plan, vehicle, bits, value, x):  # pragma: no cover 
     of the NED/FRD fields (:func:`mavlink_defs.frames.flip_axes`), then the actuator values
     (FFB_ACTUATOR_STATE's ``values``, all 8).
 
+    A payload MAVLink 2 truncated (its trailing zero bytes dropped, at least one byte
+    left: a zero ``flags``, a zero ``yawspeed`` or ``vz``) is read with those bytes zero,
+    as pymavlink reads it.
+
     Returns ``(count, time_usec)``: the actuator count clamped to 0..8 and the frame's
     time (us); or count :data:`NOT_THE_LAYOUT` (not exactly these three whole frames with
     correct CRCs), :data:`NOT_THE_VEHICLE` (a frame from another sender) or
     :data:`INCONSISTENT` (the three time stamps differ).
     """
-    if data.shape[0] != STATE_FRAME_SIZE:
+    size = data.shape[0]
+    if size < 3 * (HEADER_LEN + 3) or size > STATE_FRAME_SIZE:
         return NOT_THE_LAYOUT, 0
+    starts = np.empty(3, np.int64)
+    lengths = np.empty(3, np.int64)
     at = 0
     for k in range(3):
-        if not _frame_ok(data, at, plan[k], plan[3 + k], plan[6 + k]):
+        if at + HEADER_LEN + 3 > size:
             return NOT_THE_LAYOUT, 0
-        at += HEADER_LEN + plan[3 + k] + 2
-    at = 0
+        length = int(data[at + 1])
+        if length < 1 or length > plan[3 + k] or at + HEADER_LEN + length + 2 > size:
+            return NOT_THE_LAYOUT, 0
+        if not _frame_ok(data, at, plan[k], length, plan[6 + k]):
+            return NOT_THE_LAYOUT, 0
+        starts[k] = at + HEADER_LEN
+        lengths[k] = length
+        at += HEADER_LEN + length + 2
+    if at != size:
+        return NOT_THE_LAYOUT, 0
     for k in range(3):
-        system, component = np.int64(data[at + 5]), np.int64(data[at + 6])
+        head = starts[k] - HEADER_LEN
+        system, component = np.int64(data[head + 5]), np.int64(data[head + 6])
         if (
             system != vehicle[0]
             or component == vehicle[2]
             or (vehicle[1] != 0 and component != vehicle[1])
         ):
             return NOT_THE_VEHICLE, 0
-        at += HEADER_LEN + plan[3 + k] + 2
-    a = HEADER_LEN
-    p = a + 28 + 2 + HEADER_LEN
-    s = p + 28 + 2 + HEADER_LEN
-    if data[s + 7] & 0x80:
+    a, a_len = starts[0], lengths[0]
+    p, p_len = starts[1], lengths[1]
+    s, s_len = starts[2], lengths[2]
+    high = _payload_u32(data, s, s_len, 4)
+    if high & 0x80000000:
         return NOT_THE_LAYOUT, 0  # beyond int64 us (never a plant's): the general path
-    t_us = _u32(data, s) | (_u32(data, s + 4) << 32)
+    t_us = _payload_u32(data, s, s_len, 0) | (high << 32)
     t_ms = t_us // 1000
-    if _u32(data, a) != t_ms or _u32(data, p) != t_ms:
+    if _payload_u32(data, a, a_len, 0) != t_ms or _payload_u32(data, p, p_len, 0) != t_ms:
         return INCONSISTENT, t_us
     for j in range(6):
-        att = _f32(data, a + 4 + 4 * j, bits, value)
-        pos = _f32(data, p + 4 + 4 * j, bits, value)
+        att = _payload_f32(data, a, a_len, 4 + 4 * j, bits, value)
+        pos = _payload_f32(data, p, p_len, 4 + 4 * j, bits, value)
         x[j] = att if j % 3 == 0 else -att
         x[6 + j] = pos if j % 3 == 0 else -pos
     for j in range(8):
-        x[12 + j] = _f32(data, s + 8 + 4 * j, bits, value)
-    count = np.int64(data[s + 8 + 32 + 1])
+        x[12 + j] = _payload_f32(data, s, s_len, 8 + 4 * j, bits, value)
+    count = _payload_u32(data, s, s_len, 8 + 32 + 1) & 0xFF
     return min(count, 8), t_us
 
 

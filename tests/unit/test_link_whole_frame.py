@@ -71,8 +71,8 @@ def _cases() -> list[bytes]:
         bytes(bad_crc),
         _datagram([*_messages(32000), D.MAVLink_heartbeat_message(2, 0, 0, 0, 4, 3)]),
         _datagram(_messages(36000)),  # taken whole again
-        _datagram(_messages(40000, yawspeed=0.0)),  # truncated ATTITUDE: taken, not fixed layout
-        _datagram(_messages(44000, flags=0)),  # truncated FFB_ACTUATOR_STATE: the same
+        _datagram(_messages(40000, yawspeed=0.0)),  # truncated ATTITUDE: taken
+        _datagram(_messages(44000, flags=0)),  # truncated FFB_ACTUATOR_STATE: taken
         _datagram(_messages(48000, yawspeed=0.0), compid=191),  # truncated, our own echo
         _datagram(_messages(52000, att_ms=51, flags=0)),  # truncated, inconsistent stamps
         _mixed(_messages(56000), [(1, 1), (1, 2), (1, 1)]),  # one from another component
@@ -159,9 +159,10 @@ def test_whole_frame_path_is_taken_for_plain_frames(monkeypatch: pytest.MonkeyPa
         False,  # another system
         False,  # and our own echo
     ]
-    # the fixed layout reads every whole frame without a truncated payload (foreign, echo and
-    # inconsistent ones too, then refuses them); truncated ones go through FastDecoder
-    assert fixed == [0, 1, 2, 3, 4, 5, 10, 15, 16, 17]
+    # the compiled parse reads every datagram of exactly three whole frames, truncated
+    # payloads too (foreign, echo and inconsistent ones as well, then refuses them); the
+    # others (a message missing or extra, a bad CRC) go through FastDecoder
+    assert fixed == [0, 1, 2, 3, 4, 5, 10, 11, 12, 13, 14, 15, 16, 17]
 
 
 def test_random_frames_parse_as_pymavlink_decodes_them() -> None:
@@ -174,6 +175,8 @@ def test_random_frames_parse_as_pymavlink_decodes_them() -> None:
     for k in range(40):
         v = (rng.standard_normal(20) * 10.0 ** rng.integers(-30, 30, 20)).astype(np.float32)
         v[k % 20] = special[k % len(special)]
+        if k % 3 == 0:  # trailing zeros: MAVLink 2 truncates the payloads
+            v[5], v[11], v[18:20] = 0.0, 0.0, 0.0
         f = [float(a) for a in v]
         t_us = int(rng.integers(0, 2**40))
         ms = (t_us // 1000) & 0xFFFFFFFF
@@ -181,12 +184,17 @@ def test_random_frames_parse_as_pymavlink_decodes_them() -> None:
             D.MAVLink_attitude_message(ms, *f[0:6]),
             D.MAVLink_local_position_ned_message(ms, *f[6:12]),
             D.MAVLink_ffb_actuator_state_message(
-                t_us, f[12:20], 1, int(rng.integers(0, 12)), int(rng.integers(1, 256))
+                t_us,
+                f[12:20],
+                1,
+                int(rng.integers(0, 12)),
+                0 if k % 3 == 0 else int(rng.integers(1, 256)),
             ),
         ]
         datagrams.append(_datagram(msgs))
     fast, fast_link = _run(True, datagrams)
     slow, slow_link = _run(False, datagrams)
+    assert sum(len(d) < wire_kernel.STATE_FRAME_SIZE for d in datagrams) >= 13  # truncated
     assert len(fast) == len(slow) > 30
     assert [_numbers(f) for f in fast] == [_numbers(f) for f in slow]
     assert dataclasses.asdict(fast_link.counters) == dataclasses.asdict(slow_link.counters)
