@@ -203,8 +203,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--frame-datagram",
-        action="store_true",
-        help="send each state frame's three messages in one UDP datagram (faster lockstep)",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="send each state frame's three messages in one UDP datagram (default; "
+        "--no-frame-datagram: one datagram per message; an emulated --autopilot always "
+        "sends one per message)",
     )
     p.add_argument(
         "--signing-key-file",

@@ -105,8 +105,11 @@ class ServerConfig:
         max_lag_s: real time: when the loop falls this far behind the clock, it
             re-anchors the schedule instead of racing to catch up.
         frame_datagram: send the three messages of a state frame in one UDP
-            datagram (one write) instead of one datagram each. Same bytes, same
-            order; pymavlink's ``recv_msg`` returns them one by one either way.
+            datagram (one write: the default) instead of one datagram each. Same
+            bytes, same order; pymavlink's ``recv_msg`` returns them one by one either
+            way. One datagram wakes the companion once per frame and is read by its
+            compiled parse. An emulated firmware (``autopilot``) sends one datagram
+            per message, as its streams come.
         signing: MAVLink 2 signing (key file, mode); ``None`` = unsigned link.
         autopilot: emulate that firmware's MAVLink surface (one of
             :data:`sitl_plant.autopilots.AUTOPILOT_NAMES`); ``None`` = the plain plant.
@@ -132,7 +135,7 @@ class ServerConfig:
     plant_component: int = 1
     statustext_per_s: float = 5.0
     max_lag_s: float = 0.25
-    frame_datagram: bool = False
+    frame_datagram: bool = True
     signing: SigningConfig | None = None
     autopilot: str | None = None
     pilot_arm_s: float | None = None
@@ -487,7 +490,7 @@ class PlantServer:
                             self.link.send_to(m, gcs)
                 due = self.autopilot.due_streams(self.t_us, self.sc.lockstep)
                 msgs = [m for m in msgs if m.get_type() in due]
-            if self.sc.frame_datagram:
+            if self.sc.frame_datagram and self.autopilot is None:
                 self.link.send_together(msgs)
             else:
                 for msg in msgs:

@@ -133,7 +133,7 @@ def plant_model_options(args: argparse.Namespace) -> tuple[list[str], tuple[floa
             _numbers(part, None, "--uncertainty (a,b or NUM/DEN)")
         if "/" not in unc and len(unc.split(",")) != 2:
             raise ValueError(f"--uncertainty a,b needs two numbers, got {args.uncertainty!r}")
-    extra = ["--frame-datagram"] if args.lockstep else []  # same bytes, one datagram per frame
+    extra: list[str] = []
     if args.disturbance != "none":
         extra += ["--disturbance-scale", repr(args.disturbance_scale)]
         extra += ["--disturbance-hold", repr(args.disturbance_hold)]
