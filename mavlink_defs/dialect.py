@@ -11,10 +11,12 @@ from __future__ import annotations
 import hashlib
 import importlib.util
 import io
+import ipaddress
 import logging
 import marshal
 import os
 import shutil
+import socket
 import sys
 import tempfile
 import threading
@@ -155,10 +157,33 @@ def connect(connection: str, source_system: int, source_component: int, **kwargs
         mavutil.set_dialect(DIALECT_NAME)
         return memory.MemoryConnection(connection, source_system, source_component)
 
-    return mavutil.mavlink_connection(
+    conn = mavutil.mavlink_connection(
         connection,
         source_system=source_system,
         source_component=source_component,
         dialect=DIALECT_NAME,
         **kwargs,
     )
+    _bind_loopback_udpout(conn)
+    return conn
+
+
+def _bind_loopback_udpout(conn: Any) -> None:
+    """A ``udpout`` connection to a loopback address gets its local end on 127.0.0.1.
+
+    pymavlink leaves a ``udpout`` socket unbound, so its first send binds it to every
+    interface (``0.0.0.0``, an ephemeral port), where anything that reaches the machine
+    could write to it. The answers to a loopback peer come from loopback: bound to
+    127.0.0.1 (an ephemeral port) the socket hears those only.
+    """
+    from pymavlink import mavutil
+
+    if not isinstance(conn, mavutil.mavudp) or conn.udp_server or conn.broadcast:
+        return
+    host = conn.destination_addr[0]
+    try:
+        loopback = ipaddress.ip_address(socket.gethostbyname(host)).is_loopback
+    except (OSError, ValueError):
+        return
+    if loopback and conn.port.getsockname()[1] == 0:
+        conn.port.bind(("127.0.0.1", 0))
