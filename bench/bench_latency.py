@@ -6,15 +6,20 @@ The companion runs as a user types it: ``ffb companion --mavlink udpout:127.0.0.
 in a child process (default threads, no pinning, the normal scheduler, telemetry on,
 publishing to a Zenoh hub of its own on a free loopback port). This process plays
 the plant: the bundled plant's real-time server (:class:`sitl_plant.server.PlantServer`,
-the loop ``ffb-sitl`` runs, physics included) on ``udpin:127.0.0.1:PORT``, with two
-stamps added from outside its code: the monotonic time just before the write of the
-last datagram of each state frame, and the time the plant's receive of the datagrams
-waiting on its socket began, for each actuator command among them (matched to its
-frame by the ``time_usec`` it echoes). The first ``--warm-up`` seconds of every run
-are left out.
+the loop ``ffb-sitl`` runs, physics included) on ``udpin:127.0.0.1:PORT``, with stamps
+added from outside its code: the time just before the write of the last datagram of
+each state frame (on loopback the write puts it in the companion's socket), and for each
+actuator command (matched to its frame by the ``time_usec`` it echoes) the kernel's
+arrival time of its datagram in the plant's socket (``SO_TIMESTAMPNS``). Their
+difference is the companion's latency, state received -> command sent: its wake-up,
+its step, its send. The time the plant's own read of the command began is printed
+beside it (``read``: it adds the plant's wake-up and schedule, which are not the
+companion's). The first ``--warm-up`` seconds of every run are left out.
 
 Conditions, taking turns with the sides: ``idle`` (nothing else on the companion's
-port), ``quiet`` (idle with ``--no-telemetry``: what telemetry costs the loop),
+port; the plant sends each state frame in one datagram, its default), ``split`` (idle,
+the plant sending each of the frame's three messages in a datagram of its own,
+``--no-frame-datagram``: the plant's default before), ``quiet`` (idle with ``--no-telemetry``: what telemetry costs the loop),
 ``flood`` (``bench/bench_flood.py`` at its default rate, 7500 datagrams/s of
 foreign and junk MAVLink, in a process of its own aimed at the companion's port for
 the whole run) and ``floor`` (no companion: a minimal Python responder answers each
@@ -39,6 +44,7 @@ import os
 import signal
 import socket
 import statistics
+import struct
 import subprocess
 import sys
 import tempfile
@@ -73,11 +79,16 @@ def free_port(kind: int = socket.SOCK_DGRAM) -> int:
 
 @dataclass
 class RunFigures:
-    """One run: latencies (us) of the frames answered after the warm-up, and the context."""
+    """One run: latencies (us) of the frames answered after the warm-up, and the context.
+
+    ``latency_us``: state frame written -> its command in the plant's socket (the kernel's
+    arrival stamp); ``read_us``: -> the plant's read of it began (adds the plant's own
+    wake-up and schedule)."""
 
     side: str
     condition: str
     latency_us: np.ndarray
+    read_us: np.ndarray
     frames: int
     answered: int
     reference_ms: float
@@ -86,27 +97,62 @@ class RunFigures:
     companion: dict[str, Any] = field(default_factory=dict)
 
 
-class StampedPlant:
-    """The plant's real-time server with the two outside stamps (see the module docstring)."""
+#: Linux's SO_TIMESTAMPNS / SCM_TIMESTAMPNS (the ``socket`` module does not name them)
+SO_TIMESTAMPNS = 35
 
-    def __init__(self, vehicle: str, port: int, rate_hz: int, duration_s: float) -> None:
+
+class KernelStampedSocket:
+    """The plant's UDP socket, read with ``recvmsg`` so that each datagram comes with the
+    kernel's arrival time (``SO_TIMESTAMPNS``, CLOCK_REALTIME ns) in :attr:`last_ns`; any
+    other attribute is the socket's own."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        self._sock = sock
+        self.last_ns = 0
+
+    def recvfrom(self, bufsize: int) -> tuple[bytes, Any]:
+        data, ancdata, _flags, addr = self._sock.recvmsg(bufsize, 64)
+        for level, kind, raw in ancdata:
+            if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(raw) >= 16:
+                sec, nsec = struct.unpack_from("qq", raw)
+                self.last_ns = sec * 1_000_000_000 + nsec
+        return data, addr
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._sock, name)
+
+
+class StampedPlant:
+    """The plant's real-time server with the outside stamps (see the module docstring)."""
+
+    def __init__(
+        self, vehicle: str, port: int, rate_hz: int, duration_s: float, frame_datagram: bool
+    ) -> None:
         self.server = PlantServer(
             PlantConfig(vehicle=vehicle),
             ServerConfig(
                 connection=f"udpin:127.0.0.1:{port}",
                 control_rate_hz=rate_hz,
                 duration_s=duration_s,
+                frame_datagram=frame_datagram,
             ),
             on_frame=self._on_frame,
         )
         self.sent_ns: dict[int, int] = {}  # frame time_usec -> its last datagram's write
         self.answered_ns: dict[int, int] = {}  # time_usec -> first command for it received
+        self.sent_wall_ns: dict[int, int] = {}  # the write again, CLOCK_REALTIME ns
+        self.arrived_ns: dict[int, int] = {}  # the command's arrival in the kernel, REALTIME
         self.on_first_frame: Any = None
-        self._last_write = 0
+        self._last_write = self._last_write_wall = 0
+        peers = self.server.link._peers  # udpin: the plant reads its socket through it
+        stamped_sock = KernelStampedSocket(peers.sock)
+        peers.sock = stamped_sock
         conn = self.server.link.conn  # every datagram of the plant is written by it
         write = conn.write
 
         def stamped_write(buf: bytes) -> None:
+            self._last_write_wall = time.time_ns()
             self._last_write = time.perf_counter_ns()
             write(buf)
 
@@ -118,23 +164,26 @@ class StampedPlant:
             commands = receive()
             for c in commands:
                 self.answered_ns.setdefault(c.time_usec, t)
+                self.arrived_ns.setdefault(c.time_usec, stamped_sock.last_ns)
             return commands
 
         self.server.receive_waiting = stamped_receive  # type: ignore[method-assign]
 
     def _on_frame(self, time_usec: int, _y: Any, _act: Any) -> None:
         self.sent_ns[time_usec] = self._last_write
+        self.sent_wall_ns[time_usec] = self._last_write_wall
         if self.on_first_frame is not None:
             hook, self.on_first_frame = self.on_first_frame, None
             hook()
 
-    def latencies_us(self, after_us: int) -> tuple[np.ndarray, int, int]:
-        """(latencies us, frames, answered) of the frames stamped after ``after_us``."""
+    def latencies_us(self, after_us: int) -> tuple[np.ndarray, np.ndarray, int, int]:
+        """(latencies to the plant's read us, to the command's arrival in the plant's socket
+        us, frames, answered) of the frames stamped after ``after_us``."""
         frames = [t for t in self.sent_ns if t >= after_us]
-        lat = [
-            (self.answered_ns[t] - self.sent_ns[t]) / 1e3 for t in frames if t in self.answered_ns
-        ]
-        return np.asarray(lat), len(frames), len(lat)
+        answered = [t for t in frames if t in self.answered_ns]
+        read = [(self.answered_ns[t] - self.sent_ns[t]) / 1e3 for t in answered]
+        arrived = [(self.arrived_ns[t] - self.sent_wall_ns[t]) / 1e3 for t in answered]
+        return np.asarray(read), np.asarray(arrived), len(frames), len(answered)
 
 
 def _stop_group(proc: subprocess.Popen, grace_s: float = 10.0) -> None:
@@ -159,7 +208,7 @@ def one_run(
     """One companion run of ``tree`` against the stamped plant; ``condition`` idle or flood."""
     port = free_port()
     total_s = args.warm_up + args.seconds
-    plant = StampedPlant(args.vehicle, port, args.rate_hz, total_s)
+    plant = StampedPlant(args.vehicle, port, args.rate_hz, total_s, condition != "split")
     summary_path = tmp / f"summary-{side}-{condition}.json"
     env = dict(os.environ, PYTHONPATH=str(tree))
     cmd = [
@@ -238,12 +287,14 @@ def one_run(
         log.close()
         if flood_proc is not None:
             _stop_group(flood_proc)
-    lat, frames, answered = plant.latencies_us(int(args.warm_up * 1e6))
+    read, lat, frames, answered = plant.latencies_us(int(args.warm_up * 1e6))
     flood = {}
     if flood_out.exists() and flood_out.stat().st_size:
         flood = json.loads(flood_out.read_text().strip().splitlines()[-1])
     companion_summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
-    return RunFigures(side, condition, lat, frames, answered, ref, load, flood, companion_summary)
+    return RunFigures(
+        side, condition, lat, read, frames, answered, ref, load, flood, companion_summary
+    )
 
 
 def echo_responder(port: int, vehicle: str, seconds: float) -> None:
@@ -322,10 +373,10 @@ def receive_cost(passes: int = 3) -> None:
 
 
 def _export(ref: str, into: Path) -> Path:
-    from bench_design import _export as export
+    from revisions import export_revision
 
     into.mkdir()
-    return export(ref, into)
+    return export_revision(ref, into)
 
 
 def _line(r: RunFigures) -> str:
@@ -334,9 +385,11 @@ def _line(r: RunFigures) -> str:
         return f"   {r.side:<7}{r.condition:<7} no command answered ({r.frames} frames)"
     loop = r.companion.get("loop", {})
     flood = f", flood {r.flood.get('achieved_rate_hz', 0):.0f}/s" if r.flood else ""
+    read = r.read_us
     return (
         f"   {r.side:<7}{r.condition:<7}{np.percentile(lat, 50):8.0f}{np.percentile(lat, 99):8.0f}"
-        f"{lat.max():9.0f}{r.answered:>9d}/{r.frames:<6d}"
+        f"{lat.max():9.0f}{np.percentile(read, 50):8.0f}{np.percentile(read, 99):8.0f}"
+        f"{r.answered:>9d}/{r.frames:<6d}"
         f"{loop.get('p99_step_us', float('nan')):9.0f}{loop.get('deadline_misses', -1):8d}"
         f"{r.reference_ms:8.1f}{r.load:7.1f}{flood}"
     )
@@ -357,8 +410,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--conditions",
         default="idle,flood",
-        help="comma-separated, of idle, flood, quiet (idle with --no-telemetry) and floor "
-        "(a minimal responder instead of the companion)",
+        help="comma-separated, of idle, split (idle, the plant sending each message in a "
+        "datagram of its own), flood, quiet (idle with --no-telemetry) and floor (a minimal "
+        "responder instead of the companion)",
     )
     ap.add_argument("--echo-to", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument(
@@ -374,8 +428,10 @@ def main(argv: list[str] | None = None) -> int:
         echo_responder(args.echo_to, args.vehicle, args.seconds)
         return 0
     conditions = tuple(c.strip() for c in args.conditions.split(","))
-    if not conditions or set(conditions) - {"idle", "flood", "quiet", "floor"}:
-        ap.error(f"--conditions {args.conditions!r}: expected some of idle, flood, quiet, floor")
+    if not conditions or set(conditions) - {"idle", "split", "flood", "quiet", "floor"}:
+        ap.error(
+            f"--conditions {args.conditions!r}: expected some of idle, split, flood, quiet, floor"
+        )
     print(
         f"state frame sent -> actuator command received, {args.vehicle} at {args.rate_hz} Hz, "
         f"{args.seconds:g} s per run after {args.warm_up:g} s warm-up; companion as typed "
@@ -404,7 +460,7 @@ def main(argv: list[str] | None = None) -> int:
                     print(_line(runs[-1]), flush=True)
     print(
         f"\n   {'side':<7}{'cond.':<7}{'p50 us':>8}{'p99 us':>8}{'max us':>9}"
-        f"{'answered/frames':>16}{'step p99':>9}{'misses':>8}{'ref ms':>8}{'load':>7}"
+        f"{'read p50':>8}{'p99':>8}{'answered/frames':>16}{'step p99':>9}{'misses':>8}{'ref ms':>8}{'load':>7}"
     )
     for r in runs:
         print(_line(r))
