@@ -38,9 +38,11 @@ class LuaConfig:
             (``pwm_min > pwm_max`` reverses the output).
         release_pwm: PWM (us) the script writes once when it stops driving the outputs
             (companion silent, the companion's release, vehicle disarmed), per channel;
-            0: none, the channel goes back to its ArduPilot function (motors). For
-            channels no ArduPilot function drives (servos, reversible rotors), which
-            hold the last PWM written.
+            0: none, the channel goes back to its ArduPilot motor function when the
+            timeout runs out (one-way motors). For two-sided outputs (servos, reversible
+            rotors), whose ``SERVOn_FUNCTION`` is ``Trim`` with this PWM as
+            ``SERVOn_TRIM`` (:mod:`companion.ardupilot.parameters`): written at once here,
+            and ArduPilot's own value when the script itself has stopped.
         timeout_ms: each output write holds this long; a silent companion releases
             the outputs after it (ms).
         period_ms: the script's update period (ms).
@@ -127,9 +129,11 @@ def render_script(cfg: LuaConfig) -> str:
 
 
 def release_pwm(output: Output) -> int:
-    """The PWM a released output is left at: 0 (none: back to ArduPilot) for a motor,
-    the PWM of the range's centre for any output whose range is two-sided (servos,
-    reversible rotors: ArduPilot's minimum PWM would be full deflection or full reverse)."""
+    """The PWM a released output is left at: 0 (none: back to ArduPilot's motor library)
+    for a one-way motor, the PWM of the range's centre for any output whose range is
+    two-sided (servos, reversible rotors at 0 V: ArduPilot's minimum PWM would be full
+    deflection or full reverse); also that output's ``SERVOn_TRIM``, where ArduPilot
+    keeps it once the script has stopped."""
     if output.px4_group == "motor" and output.norm_min >= 0.0:
         return 0
     return round(output.pwm(0.5 * (output.norm_min + output.norm_max)))

@@ -21,9 +21,16 @@
 -- controls are all NaN is the companion's release: the script stops writing at
 -- once. With REQUIRE_ARMED nothing is written while the vehicle is disarmed.
 -- When it stops writing (companion silent, released, vehicle disarmed) it writes
--- RELEASE_PWM once to the channels that have one (servos and reversible rotors,
--- whose SERVOn_FUNCTION is ScriptN and which hold the last PWM written); the
--- others (motors) go back to ArduPilot's motor library when the timeout runs out.
+-- RELEASE_PWM once to the channels that have one (servos and reversible rotors:
+-- the centre of the range, 0 V for a rotor); the others (one-way motors) go back to
+-- ArduPilot's motor library when the timeout runs out. If the script itself stops
+-- (a Lua error, heap exhaustion, MAV_CMD_SCRIPTING stop) nothing of it runs: then
+-- ArduPilot alone takes every output back when the last write's timeout has run
+-- out, the motors to its motor library and the two-sided outputs, whose
+-- SERVOn_FUNCTION is Trim (135) with RELEASE_PWM as SERVOn_TRIM (ffb_actuators.parm),
+-- to that trim, which ArduPilot writes once a second: at most TIMEOUT_MS and a
+-- second after the last write (measured on ArduCopter 4.6.3 SITL: 0.68-0.77 s after
+-- the stop, armed and disarmed).
 --
 -- Every REPORT_MS it sends its counters as NAMED_VALUE_FLOAT: ffb_acc
 -- (accepted), ffb_rej (rejected), ffb_upd (updates run), ffb_full (updates that

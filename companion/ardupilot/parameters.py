@@ -4,22 +4,33 @@ What each one is for, as measured on ArduCopter 4.6.3 SITL (``tests/firmware``):
 
 * ``SCR_ENABLE 1`` starts Lua scripting (read at boot: set it, then reboot);
   ``SCR_HEAP_SIZE`` gives the scripts their memory.
-* ``SERVOn_FUNCTION`` of each used channel decides what happens when the script
-  stops writing. ``set_output_pwm_chan_timeout`` wins over a motor function
-  (``Motor1``.. = 33..) armed and disarmed, and when its timeout runs out the
-  motor library has the output again (its minimum PWM disarmed, ArduPilot's own
-  mixer armed). Over ``RCPassThru`` (1) and ``RCINn`` (51..) it does not win at
-  all. The other functions tried (aileron, elevator, MotorTilt, ``Script1``..)
-  take the script's PWM and then *hold the last value* after the timeout; a
-  channel at 0 ("disabled") is taken by the frame's motor library at boot when
-  the frame misses a motor. So one-way motors get ArduPilot's motor functions in
-  its frame's motor order, and every output whose normalised range is two-sided
-  (servos, the trainer's reversible rotors, for which ArduPilot's minimum PWM
-  would be full deflection or full reverse) gets a ``ScriptN`` function (94..)
-  and the script writes it its centre PWM when it stops driving
-  (:func:`companion.ardupilot.release_pwm`). Frame motors that no used channel
-  carries go on the first spare channels (ArduCopter refuses to arm without
-  them; connect nothing there).
+* ``SERVOn_FUNCTION`` of each used channel decides what the output does when the
+  script stops writing (the companion silent, and also the script itself stopped: a
+  Lua error, heap exhaustion, ``MAV_CMD_SCRIPTING`` stop). ``set_output_pwm_chan_timeout``
+  wins over a motor function (``Motor1``.. = 33..) armed and disarmed, and when its
+  timeout runs out the motor library has the output again (its minimum PWM disarmed,
+  ArduPilot's mixer armed). It wins over ``Trim`` (135) too, and when the timeout has
+  run out ArduPilot drives the output to its ``SERVOn_TRIM`` again by itself, armed and
+  disarmed (its servo code, not its mixer: mode, throttle and RC input do not enter):
+  measured on the trainer's rotors
+  0.68-0.77 s after the stop, at most the timeout (0.1 s) and a second after the
+  script's last write (ArduPilot writes its Trim outputs once a second). Over
+  ``RCPassThru`` (1) and ``RCINn`` (51..) it does not win at all. The other functions
+  tried (aileron, elevator, MotorTilt, ``Script1``..) take the script's PWM and then
+  *hold the last value* after the timeout (``Script1``.. also for good once the script
+  had stopped, armed and disarmed: nothing else writes them); a channel
+  at 0 ("disabled") is taken by the frame's motor library at boot when the frame misses
+  a motor. So one-way motors get ArduPilot's motor functions in its frame's motor
+  order, and every output whose normalised range is two-sided (servos, the trainer's
+  reversible rotors, for which ArduPilot's minimum PWM would be full deflection or
+  full reverse) gets ``Trim`` with ``SERVOn_TRIM`` at the range's centre
+  (:func:`companion.ardupilot.release_pwm`; 0 V for a reversible rotor), which the
+  script also writes at once when it stops driving itself. (The trainer's rotors as
+  Quad X motors with ``MOT_PWM_MIN`` 1500 and ``MOT_SPIN_ARM`` 0 went to 1500 us within
+  0.1 s, but only while ArduCopter's own throttle is zero: its mixer, a pilot's throttle
+  or a failsafe mode would drive them forward.) Frame motors that no used channel
+  carries go on the first spare channels (ArduCopter refuses to arm without them;
+  connect nothing there).
 * ``FRAME_CLASS``/``FRAME_TYPE``: the ArduCopter frame whose motor functions those
   are (Tri for the tri-rotor: motors 1, 2, 4; Quad X for the quadrotor).
 * ``DISARM_DELAY 0``: ArduCopter disarms a landed vehicle after 10 s at zero
@@ -44,8 +55,10 @@ from vehicle_defs.outputs import CHANNEL_MAX
 
 #: ArduPilot's SERVOn_FUNCTION of Motor1 (Motor n is 32 + n).
 MOTOR1_FUNCTION = 33
-#: ArduPilot's SERVOn_FUNCTION of Script1 (Script n is 93 + n): no ArduPilot function writes it.
-SCRIPT1_FUNCTION = 94
+#: ArduPilot's SERVOn_FUNCTION "Trim": ArduPilot keeps the output at its SERVOn_TRIM.
+TRIM_FUNCTION = 135
+#: SERVOn_TRIM range ArduPilot accepts, us.
+TRIM_RANGE_US = (800, 2200)
 #: FRAME_CLASS, FRAME_TYPE and ArduPilot's motor numbers (in order) of each family's motors.
 FRAMES: dict[str, tuple[int, int, tuple[int, ...]]] = {
     "trirotor": (7, 0, (1, 2, 4)),  # Tri: motors 1, 2 and 4 (its yaw servo is Motor7)
@@ -76,16 +89,26 @@ def route_parameters(vehicle: VehicleFile, cfg: LuaConfig, serial_port: int = 2)
         Parameter("FRAME_TYPE", frame_type, "the frame's layout"),
     ]
     motors = list(motor_numbers)
-    scripts = 0
     for output, channel, release in zip(vehicle.outputs, cfg.channels, cfg.release_pwm):
         if release == 0 and motors:
             n = motors.pop(0)
-            function, why = MOTOR1_FUNCTION + n - 1, f"Motor{n}, ArduPilot's when the script stops"
-        else:
-            scripts += 1
-            function = SCRIPT1_FUNCTION + scripts - 1
-            why = f"Script{scripts}, the script's alone; left at {release} us when it stops"
-        params.append(Parameter(f"SERVO{channel}_FUNCTION", function, f"{output.actuator}: {why}"))
+            why = f"{output.actuator}: Motor{n}, ArduPilot's when the script stops"
+            params.append(Parameter(f"SERVO{channel}_FUNCTION", MOTOR1_FUNCTION + n - 1, why))
+            continue
+        if not TRIM_RANGE_US[0] <= release <= TRIM_RANGE_US[1]:
+            raise ValueError(
+                f"{output.actuator}: the centre of its PWM range ({release} us) is outside "
+                f"ArduPilot's SERVO{channel}_TRIM range {TRIM_RANGE_US[0]}..{TRIM_RANGE_US[1]} us"
+            )
+        why = f"{output.actuator}: Trim, ArduPilot's at SERVO{channel}_TRIM when the script stops"
+        params.append(Parameter(f"SERVO{channel}_FUNCTION", TRIM_FUNCTION, why))
+        params.append(
+            Parameter(
+                f"SERVO{channel}_TRIM",
+                release,
+                f"{output.actuator}: the centre of its range, us (0 V for a reversible rotor)",
+            )
+        )
     spare = (c for c in range(1, CHANNEL_MAX + 1) if c not in cfg.channels)
     for n in motors:
         params.append(

@@ -423,9 +423,12 @@ def test_export_takes_the_map_from_the_vehicle_file_and_writes_the_parm_beside(t
         "SERVO5_FUNCTION": 33,  # ArduPilot's Tri motors are 1, 2 and 4
         "SERVO6_FUNCTION": 34,
         "SERVO7_FUNCTION": 36,
-        "SERVO1_FUNCTION": 94,  # Script1..3: ArduPilot never writes them
-        "SERVO2_FUNCTION": 95,
-        "SERVO3_FUNCTION": 96,
+        "SERVO1_FUNCTION": 135,  # Trim: ArduPilot's own centre once the script stops
+        "SERVO2_FUNCTION": 135,
+        "SERVO3_FUNCTION": 135,
+        "SERVO1_TRIM": 1500,  # (1000 + 2000) / 2
+        "SERVO2_TRIM": 1500,  # (2000 + 1000) / 2, reversed
+        "SERVO3_TRIM": 1500,  # (1200 + 1800) / 2
         "DISARM_DELAY": 0,
         "ARMING_CHECK": 1,
         "SYSID_THISMAV": 1,
@@ -460,11 +463,52 @@ def test_export_overrides_warn_and_the_parm_follows_the_overridden_channels(tmp_
     assert "differs from bundled:quadrotor" in capsys.readouterr().err
     assert "local PWM_MIN = {1100, 1100, 1100, 1100}" in script.read_text()
     parm = parse_parm((tmp_path / "x.parm").read_text())
-    # the trainer's rotors are reversible: Script1..4, centred when the script stops;
-    # ArduPilot's Quad motors on the first spare channels (it does not arm without them)
-    assert [parm[f"SERVO{c}_FUNCTION"] for c in (5, 6, 7, 8)] == [94, 95, 96, 97]
+    # the trainer's rotors are reversible: Trim at the overridden range's centre, where
+    # ArduPilot keeps them once the script stops; ArduPilot's Quad motors on the first
+    # spare channels (it does not arm without them)
+    assert [parm[f"SERVO{c}_FUNCTION"] for c in (5, 6, 7, 8)] == [135] * 4
+    assert [parm[f"SERVO{c}_TRIM"] for c in (5, 6, 7, 8)] == [1550] * 4  # (1100 + 2000) / 2
     assert [parm[f"SERVO{c}_FUNCTION"] for c in (1, 2, 3, 4)] == [33, 34, 35, 36]
-    assert "local RELEASE_PWM = {1550, 1550, 1550, 1550}" in script.read_text()  # (1100+2000)/2
+    assert not any(f"SERVO{c}_TRIM" in parm for c in (1, 2, 3, 4))
+    assert "local RELEASE_PWM = {1550, 1550, 1550, 1550}" in script.read_text()
+
+
+def test_the_bundled_trainer_s_rotors_are_trim_outputs_at_1500_us_and_its_motors_spare(tmp_path):
+    from companion.ardupilot.parameters import parse_parm
+    from companion.cli import main
+
+    out = tmp_path / "out"
+    assert main(["export", "ardupilot-lua", "--vehicle", "quadrotor", "--out", f"{out}/"]) == 0
+    parm = parse_parm((out / "ffb_actuators.parm").read_text())
+    assert {k: v for k, v in parm.items() if k.startswith("SERVO")} == {
+        "SERVO1_FUNCTION": 135,
+        "SERVO2_FUNCTION": 135,
+        "SERVO3_FUNCTION": 135,
+        "SERVO4_FUNCTION": 135,
+        "SERVO1_TRIM": 1500,  # 0 V: the centre of 1000..2000
+        "SERVO2_TRIM": 1500,
+        "SERVO3_TRIM": 1500,
+        "SERVO4_TRIM": 1500,
+        "SERVO5_FUNCTION": 33,  # Quad X's Motor1..4, connected to nothing
+        "SERVO6_FUNCTION": 34,
+        "SERVO7_FUNCTION": 35,
+        "SERVO8_FUNCTION": 36,
+    }
+    assert "local RELEASE_PWM = {1500, 1500, 1500, 1500}" in (out / "ffb_actuators.lua").read_text()
+    text = (out / "ffb_actuators.parm").read_text()
+    assert "# rotor1: Trim, ArduPilot's at SERVO1_TRIM when the script stops\n" in text
+
+
+def test_export_refuses_a_two_sided_output_whose_centre_arducopter_cannot_trim_to(tmp_path, capsys):
+    from companion.cli import main
+
+    script = tmp_path / "x.lua"
+    args = ["export", "ardupilot-lua", "--vehicle", "quadrotor", "--out", str(script)]
+    # centre (2400 + 2500) / 2 = 2450 us, above SERVOn_TRIM's 800..2200
+    assert main([*args, "--pwm-min", "2400", "--pwm-max", "2500"]) == 2
+    err = capsys.readouterr().err
+    assert "rotor1: the centre of its PWM range (2450 us) is outside ArduPilot's SERVO1_TRIM" in err
+    assert not script.exists()
 
 
 def test_export_names_a_bad_vehicle(tmp_path, capsys):
