@@ -29,7 +29,7 @@
 -- out, the motors to its motor library and the two-sided outputs, whose
 -- SERVOn_FUNCTION is Trim (135) with RELEASE_PWM as SERVOn_TRIM (ffb_actuators.parm),
 -- to that trim, which ArduPilot writes once a second: at most TIMEOUT_MS and a
--- second after the last write (measured on ArduCopter 4.6.3 SITL: 0.68-0.77 s after
+-- second after the last write (measured on ArduCopter 4.6.3 SITL: 0.68-0.93 s after
 -- the stop, armed and disarmed).
 --
 -- Every REPORT_MS it sends its counters as NAMED_VALUE_FLOAT: ffb_acc

@@ -12,8 +12,8 @@ What each one is for, as measured on ArduCopter 4.6.3 SITL (``tests/firmware``):
   ArduPilot's mixer armed). It wins over ``Trim`` (135) too, and when the timeout has
   run out ArduPilot drives the output to its ``SERVOn_TRIM`` again by itself, armed and
   disarmed (its servo code, not its mixer: mode, throttle and RC input do not enter):
-  measured on the trainer's rotors
-  0.68-0.77 s after the stop, at most the timeout (0.1 s) and a second after the
+  measured on the trainer's rotors and the tri-rotor's servos
+  0.68-0.93 s after the stop, at most the timeout (0.1 s) and a second after the
   script's last write (ArduPilot writes its Trim outputs once a second). Over
   ``RCPassThru`` (1) and ``RCINn`` (51..) it does not win at all. The other functions
   tried (aileron, elevator, MotorTilt, ``Script1``..) take the script's PWM and then
