@@ -424,6 +424,8 @@ class Loop:
             return None, fs.enter(at, reason, FailsafeCause.INVALID_STATE)
         fs.mark_fresh(at)
         reset = fs.active and not self._resumable(frame)
+        if self.script_watch is not None and self.script_watch.take_restart():
+            reset = True  # the Lua script is back: its outputs went nowhere while it was lost
         if reset:
             self.law.reset(frame)  # restart from this state; the reference resumes through N
         try:
@@ -469,8 +471,12 @@ class Loop:
         return _Output(cmd, self.law.normalise(cmd), np.zeros(len(cmd), dtype=bool))
 
     def _send(self, out: _Output, frame: StateFrame) -> None:
-        """Send the command as the answer to ``frame`` (its ``time_usec`` echoed)."""
-        self.link.send_actuators(out.normalised, frame.time_usec)
+        """Send the command as the answer to ``frame`` (its ``time_usec`` echoed); the release
+        instead while the ArduPilot Lua script is lost (:meth:`ScriptWatch.withhold`)."""
+        if self.script_watch is not None and self.script_watch.withhold():
+            self.link.release_outputs(frame.time_usec)
+        else:
+            self.link.send_actuators(out.normalised, frame.time_usec)
         self._last_cmd_norm = out.normalised
         self._last_us = frame.time_usec
         self.steps += 1
@@ -948,6 +954,7 @@ class Loop:
         summary["engagements"] = self.engagements
         if self.script_watch is not None:
             summary["script_losses"] = self.script_watch.losses
+            summary["script_withheld_steps"] = self.script_watch.withheld
         summary["ended"] = ended
         summary["reason"] = reason
         return summary

@@ -6,8 +6,17 @@ every second (NAMED_VALUE_FLOAT ``ffb_upd`` and others, ``REPORT_MS`` in its con
 When the script stops (a Lua error ends it and ArduPilot says ``Lua: ...`` in a
 STATUSTEXT; scripting disabled; the script removed), ArduPilot takes the outputs back once
 the script's output timeout has run out: that is the vehicle's failsafe, on ArduPilot's
-side, and nothing the companion sends changes it. The companion must not fly on as if it
-still drove the vehicle without saying so.
+side (the outputs back at their ArduPilot functions: the motor library, or the centre of a
+two-sided output's range), and nothing the companion sends changes it. The companion must
+not fly on as if it still drove the vehicle without saying so.
+
+While the script counts as lost the companion is in a failsafe of its own
+(:meth:`ScriptWatch.withhold`): it sends the release (all controls NaN) at the loop rate
+instead of its commands, so that a script that starts again (restarted scripting, a
+rebooted ArduPilot) takes up no command of a controller whose outputs went nowhere; when
+the script reports again the controller restarts from the state
+(:meth:`ScriptWatch.take_restart`) and its commands go out again. The summary counts the
+losses (``script_losses``) and the steps sent as the release (``script_withheld_steps``).
 
 :class:`ScriptWatch` turns what the link heard into notices for the loop (which logs them,
 sends them to the vehicle as STATUSTEXT, publishes them as telemetry events and counts the
@@ -35,6 +44,8 @@ REPORT_NAME = "ffb_upd"
 SILENT_AFTER_S = 3.5
 #: What names the script in ArduPilot's scripting messages (its file name's stem).
 SCRIPT_STEM = "ffb_actuators"
+#: What the companion does while the script is lost (said with the loss).
+WITHHELD = "The companion sends the release, not its commands, until the script reports again"
 
 
 @dataclass(frozen=True)
@@ -65,9 +76,12 @@ class ScriptWatch:
         self.losses = 0
         #: the script counts as stopped now
         self.lost = False
+        #: control steps whose command was withheld (the release sent) while lost
+        self.withheld = 0
         self._started_at: float | None = None
         self._lost_at = 0.0
         self._not_heard_said = False
+        self._restart_due = False
 
     def check(
         self, now: float, last_report_at: float | None, texts: Iterable[tuple[int, str]] = ()
@@ -85,14 +99,19 @@ class ScriptWatch:
                     ScriptNotice(
                         "script_error",
                         f"ArduPilot script stopped ({text}): commands no longer reach the "
-                        "outputs; ArduPilot has them after the script's output timeout",
+                        f"outputs; ArduPilot has them after the script's output timeout. {WITHHELD}",
                     )
                 )
         if self.lost:
             if last_report_at is not None and last_report_at > self._lost_at:
                 self.lost = False
+                self._restart_due = True
                 notices.append(
-                    ScriptNotice("script_back", "ArduPilot script reporting again: outputs driven")
+                    ScriptNotice(
+                        "script_back",
+                        "ArduPilot script reporting again: the controller restarts from the "
+                        "state and drives the outputs",
+                    )
                 )
             return notices
         if last_report_at is None:
@@ -113,10 +132,23 @@ class ScriptWatch:
                     "script_silent",
                     f"ArduPilot script silent for {now - last_report_at:.1f} s: commands no "
                     "longer reach the outputs; ArduPilot has them after the script's output "
-                    "timeout",
+                    f"timeout. {WITHHELD}",
                 )
             )
         return notices
+
+    def withhold(self) -> bool:
+        """Whether this control step's command is withheld (the release sent instead):
+        while the script counts as lost. Counts the withheld steps."""
+        if self.lost:
+            self.withheld += 1
+        return self.lost
+
+    def take_restart(self) -> bool:
+        """True once after the script came back: the controller is to restart from the state
+        (its commands went nowhere while the script was lost)."""
+        due, self._restart_due = self._restart_due, False
+        return due
 
     def _lose(self, now: float) -> None:
         self.lost = True

@@ -45,7 +45,7 @@ SILENT = "ArduPilot script silent"
 BACK = "ArduPilot script reporting again"
 #: The bound on the rotors' return to 1500 us after the stop, s of ArduCopter's clock: the
 #: script's 0.1 s output timeout, then ArduPilot writes its Trim outputs again within a second
-#: (measured 0.58-0.76 s), and margin.
+#: (measured 0.68-0.79 s here), and margin.
 CENTRED_WITHIN_S = 1.5
 
 
@@ -132,4 +132,9 @@ def test_a_stopped_script_is_reported_and_arducopter_centres_the_rotors_by_itsel
             stop_companion(companion)
     result = json.loads(summary.read_text())
     assert result["script_losses"] == 1, result
+    # from the loss to the restarted script's first report the companion sent the release
+    # instead of its commands: at least the second armed after it said so (it steps at
+    # 250 Hz while armed; half of them counted here, for a loaded machine's misses)
+    assert result["script_withheld_steps"] >= 0.5 * 250, result
+    print(f"steps sent as the release while the script was lost: {result['script_withheld_steps']}")
     assert log.read_text().count(SILENT) == 1

@@ -71,10 +71,19 @@ def test_a_non_positive_silence_is_refused():
 
 class LuaRouteLink(ScriptedLink):
     """A scripted ArduPilot link on the Lua route: the script reports every second until
-    ``script_dies_s`` (vehicle time), then ArduPilot says the script stopped."""
+    ``dies_s`` (vehicle time), then ArduPilot says the script stopped; from ``back_s`` on
+    (if given) it reports again. The releases sent are kept in :attr:`released`."""
 
-    def __init__(self, script: list[tuple[int, bool]], now: list[float], dies_s: float) -> None:
+    def __init__(
+        self,
+        script: list[tuple[int, bool]],
+        now: list[float],
+        dies_s: float,
+        back_s: float | None = None,
+    ) -> None:
         super().__init__(script)
+        self.back_s = back_s
+        self.released: list[int] = []
         self.cfg = LinkConfig(
             connection="udpout:127.0.0.1:9", profile="autopilot", output="ardupilot_lua"
         )
@@ -88,7 +97,8 @@ class LuaRouteLink(ScriptedLink):
         frames = super().poll(timeout, clock)
         t = frames[0].time_usec / 1e6
         self.now[0] = t
-        if t < self.dies_s and t % 1.0 < 1e-9:
+        reporting = t < self.dies_s or (self.back_s is not None and t >= self.back_s)
+        if reporting and t % 1.0 < 1e-9:
             self.named_values["ffb_upd"] = [(t, 250.0)]
         if abs(t - self.dies_s) < 1e-9:
             self.texts.append((3, LUA_ERROR))
@@ -101,10 +111,12 @@ class LuaRouteLink(ScriptedLink):
     def statustext(self, text: str, severity: int = 4) -> None:
         self.said.append(text)
 
+    def release_outputs(self, time_usec: int) -> None:
+        self.released.append(time_usec)
 
-def test_the_loop_says_when_the_script_stops_and_counts_it_in_the_summary():
-    now = [0.0]
-    link = LuaRouteLink([(k * 4000, True) for k in range(1000)], now, dies_s=2.0)  # 4 s
+
+def _lua_loop(link: LuaRouteLink, now: list[float]) -> Loop:
+    """The trainer's Ff/Fb loop in lockstep on ``link``, its clock the link's vehicle time."""
     cfg = LoopConfig(
         vehicle="quadrotor",
         duration_s=None,
@@ -112,8 +124,13 @@ def test_the_loop_says_when_the_script_stops_and_counts_it_in_the_summary():
         failsafe=FailsafeConfig(state_timeout_s=0.1),
     )
     law, _ = build_law("quadrotor", "ffb", cfg.dt)
-    loop = Loop(cfg, link, law, Ramp(), clock=lambda: now[0])
-    res = loop.run()
+    return Loop(cfg, link, law, Ramp(), clock=lambda: now[0])
+
+
+def test_the_loop_says_when_the_script_stops_and_counts_it_in_the_summary():
+    now = [0.0]
+    link = LuaRouteLink([(k * 4000, True) for k in range(1000)], now, dies_s=2.0)  # 4 s
+    res = _lua_loop(link, now).run()
     stopped = [t for t in link.said if "ArduPilot script stopped" in t]
     assert len(stopped) == 1 and LUA_ERROR in stopped[0]
     assert res.summary["script_losses"] == 1
@@ -127,3 +144,43 @@ def test_other_routes_have_no_script_watch():
     loop = Loop(cfg, link, law, Ramp())
     assert loop.script_watch is None
     assert "script_losses" not in loop.run().summary
+
+
+def test_while_the_script_is_lost_the_loop_sends_the_release_and_restarts_the_law_after():
+    """The script dies at 2 s (a Lua error) and reports again from 5 s: every step from the
+    error to the report after 5 s sends the release, none a command; the first command
+    after it comes from a law restarted from the state (once), and the summary counts the
+    withheld steps."""
+    now = [0.0]
+    link = LuaRouteLink([(k * 4000, True) for k in range(1500)], now, dies_s=2.0, back_s=5.0)
+    loop = _lua_loop(link, now)
+    resets: list[int] = []
+    reset = loop.law.reset
+
+    def counted_reset(frame):
+        resets.append(frame.time_usec)
+        return reset(frame)
+
+    loop.law.reset = counted_reset
+    res = loop.run()
+    # the loop's own stop (a safe output and the release) answers the last step again
+    assert link.released[-1] == link.sent[-1][0] == link.sent[-2][0] == 1499 * 4000
+    commanded = [t for t, _ in link.sent[:-1]]
+    released = link.released[:-1]
+    assert released, "no release sent while the script was lost"
+    # from the step after the error (the loop reads the vehicle's messages after each step:
+    # the error came with the 2.000 s frame) to the check that saw the 5 s report (checked
+    # with each message and every 0.25 s): releases only, one per step
+    assert released[0] == 2_004_000
+    assert 5_000_000 <= released[-1] <= 5_000_000 + 250_000
+    assert released == list(range(released[0], released[-1] + 1, 4000))
+    assert not [t for t in commanded if released[0] <= t <= released[-1]]
+    assert commanded[commanded.index(released[0] - 4000) + 1] == released[-1] + 4000
+    assert len(commanded) + len(released) == 1500  # every step answered once
+    # the law started from the first state, and restarted from the state once after
+    assert resets == [0, released[-1] + 4000]
+    assert res.summary["script_losses"] == 1
+    assert res.summary["script_withheld_steps"] == len(released)
+    said = [t for t in link.said if "ArduPilot script" in t]
+    assert "sends the release, not its commands" in said[0]
+    assert "the controller restarts from the state" in said[1]
