@@ -25,8 +25,9 @@ the recorder keeps up with 20,000 messages/s.
    step, as the control loop does now), the thread polling every 1 ms
    (``wake_on_publish=False``), the subscriber's callback on Zenoh's own thread,
    Zenoh's express flag and real-time priority, its low-latency transport, the
-   unix socket transport, and the floors: a bare TCP and a bare unix stream
-   socket pair between the same two processes, written from the loop thread. The
+   unix socket transport, and the floors: Zenoh's own put() from the loop thread
+   (no bus: encode and put at each publish()), and a bare TCP and a bare unix
+   stream socket pair between the same two processes, written from the loop thread. The
    cases take turns, with the machine's speed (bench_lockstep's reference
    workload) and load average beside each. Target: p99 < 300 us, nothing
    dropped, publish() p99 < 20 us.
@@ -285,7 +286,9 @@ class LatencyCase:
     ``bus``: :class:`TelemetryConfig` fields; ``indirect``: the subscriber's callback
     on a thread of its own (zenoh-python's default) rather than on Zenoh's; ``flush``:
     every step ends with ``bus.flush()``, as the control loop's does (without it, the
-    first publish() of each step wakes the publisher thread, as before flush()).
+    first publish() of each step wakes the publisher thread, as before flush());
+    ``loop_thread_put``: no bus, each publish() encodes and puts on the loop thread
+    (:class:`_LoopThreadZenohBus`: Zenoh's own floor, without the publisher thread).
     """
 
     label: str
@@ -294,6 +297,7 @@ class LatencyCase:
     bus: tuple[tuple[str, Any], ...] = ()
     indirect: bool = True
     flush: bool = True
+    loop_thread_put: bool = False
 
 
 #: Zenoh transports: endpoint kind and extra session configuration (both sides).
@@ -332,6 +336,13 @@ LATENCY_CASES = (
     LatencyCase("unix socket transport", "unix", "unix"),
     LatencyCase(
         "unix, express, Zenoh's thread", "unix-x", "unix", (("express", True),), indirect=False
+    ),
+    LatencyCase(
+        "floor: Zenoh put(), loop thread",
+        "zenoh-put",
+        "tcp",
+        flush=False,
+        loop_thread_put=True,
     ),
     LatencyCase("floor: bare TCP socket pair", "bare-tcp", "bare-tcp"),
     LatencyCase("floor: bare unix socket pair", "bare-unix", "bare-unix"),
@@ -453,6 +464,38 @@ class _BareSocketBus:
         self.sent += 1
 
 
+class _LoopThreadZenohBus:
+    """A bus stand-in for :func:`paced_loop`: each publish() encodes the payload and puts
+    it on the topic's Zenoh publisher (the bus's key, encoding and QoS defaults) from the
+    loop thread itself: Zenoh's latency without the bus's queue and publisher thread."""
+
+    def __init__(self, session: Any, vehicle_id: str) -> None:
+        import zenoh
+
+        self.encode = schema.payload_encoder()
+        self.publishers = {
+            name: session.declare_publisher(
+                schema.key(vehicle_id, name),
+                encoding=zenoh.Encoding(schema.ENCODING),
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                reliability=zenoh.Reliability.RELIABLE,
+            )
+            for name in schema.TOPICS
+        }
+        self.seq = dict.fromkeys(schema.TOPICS, 0)
+        self.sent, self.dropped = 0, 0
+
+    def publish(self, topic: str, plant_time_s: float, /, **fields: Any) -> None:
+        seq = self.seq[topic]
+        self.seq[topic] = seq + 1
+        self.publishers[topic].put(self.encode(seq, plant_time_s, time.time(), fields))
+        self.sent += 1
+
+    def close(self) -> None:
+        for pub in self.publishers.values():
+            pub.undeclare()
+
+
 def _accept_bare(kind: str, tmp: str) -> tuple[str, socket.socket]:
     """A listening bare socket of ``kind`` on loopback; (address for the child, socket)."""
     if kind == "bare-tcp":
@@ -516,6 +559,8 @@ def bench_latency(seconds: float, rounds: int, rate_hz: float = 250.0) -> None:
                         bus: Any = bare_buses.setdefault(
                             case.name, _BareSocketBus(bare[case.transport], index)
                         )
+                    elif case.loop_thread_put:
+                        bus = _LoopThreadZenohBus(sessions[case.transport], f"lat-{case.name}")
                     else:
                         cfg = TelemetryConfig(**dict(case.bus))
                         bus = TelemetryBus(
@@ -535,6 +580,9 @@ def bench_latency(seconds: float, rounds: int, rate_hz: float = 250.0) -> None:
                         st = bus.stats()
                         sent[case.name] += st.sent
                         dropped[case.name] += st.dropped
+                    elif isinstance(bus, _LoopThreadZenohBus):
+                        bus.close()
+                        sent[case.name] += bus.sent
                     else:
                         sent[case.name] = bus.sent
                     time.sleep(0.2)
