@@ -130,7 +130,7 @@ def bench_lockstep(
             "--uncertainty",
             "paper",
         ]
-        + (["--frame-datagram"] if frame_datagram else []),
+        + (["--frame-datagram"] if frame_datagram else ["--no-frame-datagram"]),
     )
     wall = frames[-1][0] - frames[0][0]
     sim = (frames[-1][1] - frames[0][1]) / 1e6
