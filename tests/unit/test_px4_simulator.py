@@ -87,9 +87,13 @@ class FakePx4:
         first = self.next_sensor()
         assert first is not None and first.time_usec == 4000
         self.answer(first.time_usec, [0.0] * 6)
+        # the plant's answer: the next HIL_SENSOR, however long a loaded machine takes to
+        # send it (with a short wait, ``first`` would be returned again and what came with
+        # it counted as seen); then whatever else it has sent already
+        last = self.next_sensor()
+        assert last is not None and last.time_usec > first.time_usec
         while self._read(0.1):
             pass
-        last = first
         while (m := self.next_sensor(0.0)) is not None:
             last = m
         self.current = last
