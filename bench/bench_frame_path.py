@@ -218,7 +218,16 @@ ITEMS = (
     ),
     ("companion receive (poll)", "companion.runtime.link", "MavlinkLink.poll"),
     ("  state frame parse", "companion.runtime.link", "MavlinkLink._whole_frame"),
-    ("law step", "companion.vehicles.laws", "{law}.step"),
+    (
+        "companion lockstep receive, parse, check",
+        "companion.runtime.link|companion.runtime.link",
+        "MavlinkLink.lockstep_frame|MavlinkLink.poll",
+    ),
+    (
+        "law step",
+        "companion.vehicles.laws|companion.vehicles.laws",
+        "{law}._step_on|{law}.step",
+    ),
     ("nominal response", "companion.runtime.controller", "FfFbCore.nominal"),
     ("failsafe validate", "companion.runtime.failsafe", "Failsafe.validate"),
     ("reference", "companion.trajectories.{traj_module}", "{traj}.reference"),
@@ -232,7 +241,10 @@ FRAME_IDS = (30, 32, 47000, 93)
 
 class _WireDigest:
     """What each side of a memory pipe sends per frame: a digest of every state frame's and
-    command's (message id, sender, payload), without sequence numbers and CRCs."""
+    command's (message id, sender, payload), without sequence numbers and CRCs.
+
+    In flight each datagram is only kept (its side and bytes, one list append inside the
+    timed flight); they are digested when the flight is over (:meth:`close`)."""
 
     def __init__(self) -> None:
         from mavlink_defs import memory
@@ -240,10 +252,12 @@ class _WireDigest:
         self.hashes = {"in": hashlib.sha256(), "out": hashlib.sha256()}
         self.counts = {"in": 0, "out": 0}
         self._write = write = memory.MemoryConnection.write
-        digest = self
+        sent: list[tuple[str, bytes]] = []
+        self._sent = sent
+        keep = sent.append
 
         def recording_write(conn, buf):
-            digest.add(conn._side, bytes(buf))
+            keep((conn._side, bytes(buf)))
             return write(conn, buf)
 
         memory.MemoryConnection.write = recording_write  # type: ignore[method-assign]
@@ -261,6 +275,9 @@ class _WireDigest:
 
     def close(self) -> dict[str, str]:
         self._memory.MemoryConnection.write = self._write  # type: ignore[method-assign]
+        for side, data in self._sent:
+            self.add(side, data)
+        self._sent.clear()
         return {
             f"{side} ({self.counts[side]} messages)": h.hexdigest()[:16]
             for side, h in self.hashes.items()

@@ -162,15 +162,10 @@ class Failsafe:
         """Why ``frame`` (a :class:`~companion.runtime.link.StateFrame`) is not usable, or
         ``None`` (:func:`state_problem`, one compiled call)."""
         c = self.cfg
-        if self._limits_of is not c:
-            self._limits_of = c
-            self._limits = np.array(
-                [c.max_tilt_rad, c.max_rate_rad_s, c.max_speed_m_s, c.max_distance_m], dtype=float
-            )
         act = frame.actuators
         problem = self._state_problem(
             frame.attitude, frame.rates, frame.position, frame.velocity,
-            act if act is not None else _NO_ACTUATORS, self._limits,
+            act if act is not None else _NO_ACTUATORS, self.limits(),
         )  # fmt: skip
         if problem == USABLE:
             return None
@@ -183,6 +178,17 @@ class Failsafe:
         if problem == SPEED:
             return f"speed beyond {c.max_speed_m_s} m/s"
         return f"position beyond {c.max_distance_m} m"
+
+    def limits(self) -> np.ndarray:
+        """The envelope :func:`state_problem` judges a state against: tilt (rad), body rate
+        (rad/s), speed (m/s), distance (m) of the configuration in force."""
+        c = self.cfg
+        if self._limits_of is not c:
+            self._limits_of = c
+            self._limits = np.array(
+                [c.max_tilt_rad, c.max_rate_rad_s, c.max_speed_m_s, c.max_distance_m], dtype=float
+            )
+        return self._limits
 
     def enter(
         self,
@@ -218,11 +224,14 @@ class Failsafe:
         """A valid state arrived at ``now`` (s): restarts the timeout."""
         self._last_valid = now
 
+    def timed_out(self, now: float) -> bool:
+        """Whether :meth:`tick` at ``now`` (s) would enter the failsafe (nothing changes)."""
+        last = self._last_valid
+        return last is not None and not self.active and now - last > self.cfg.state_timeout_s
+
     def tick(self, now: float) -> Transition | None:
         """Check the state timeout at ``now`` (s); the clock starts at the first valid state."""
-        if self._last_valid is None or self.active:
-            return None
-        if now - self._last_valid > self.cfg.state_timeout_s:
+        if self.timed_out(now):
             return self.enter(
                 now,
                 f"no state for {1e3 * self.cfg.state_timeout_s:.0f} ms",

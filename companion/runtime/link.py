@@ -45,7 +45,7 @@ from pymavlink import mavutil
 from companion.runtime.autopilot_session import AutopilotSession
 from companion.runtime.commands_ack import LinkEvent
 from companion.runtime.config import LinkConfig
-from mavlink_defs import connect
+from mavlink_defs import connect, memory
 from mavlink_defs.fastdecode import FastDecoder
 from mavlink_defs.fastencode import MessageCodec, pack_v2
 from mavlink_defs.frames import flip_xyz
@@ -298,6 +298,8 @@ class MavlinkLink:
         # ... and a whole one in its fixed layout parsed by one compiled call, with its arguments
         self._parse_frame: Any = None
         self._parse_args: tuple = ()
+        # ... and, on a memory pipe, parsed and judged in one call for the loop's lockstep way
+        self._check_frame: Any = None
         self._not_the_layout = -1
         self._hil_codec: MessageCodec | None = None  # unsigned: commands packed directly
         self._pack_hil: Any = None  # ... by one compiled call (HIL_ACTUATOR_CONTROLS as in the
@@ -376,6 +378,10 @@ class MavlinkLink:
                     np.array(vehicle, dtype=np.int64),
                     *wire_kernel.scratch_float32(),
                 )
+                if isinstance(conn, memory.MemoryConnection):
+                    from companion.runtime import frame_kernel
+
+                    self._check_frame = frame_kernel.check_state_frame
         if mav.send_callback is None and float(dialect.WIRE_PROTOCOL_VERSION) == 2.0:
             self._hil_codec = codec = MessageCodec.of(dialect, "HIL_ACTUATOR_CONTROLS")
             cls = dialect.MAVLink_hil_actuator_controls_message
@@ -391,6 +397,9 @@ class MavlinkLink:
         loads them from its cache, now: not on the first frame or the first answer)."""
         if self._parse_frame is not None:  # a datagram of another length: refused at once
             self._parse_frame(np.frombuffer(bytes(1), np.uint8), *self._parse_args, np.empty(20))
+        if self._check_frame is not None:
+            empty = np.frombuffer(bytes(1), np.uint8)
+            self._check_frame(empty, *self._parse_args, np.empty(20), np.zeros(4))
         if self._pack_hil is not None:
             scratch = np.zeros_like(self._hil_buf)
             self._pack_hil(scratch, 0, 1, 191, *self._hil_args, 0, np.zeros(6), *self._f32)
@@ -681,9 +690,8 @@ class MavlinkLink:
             if n >= 0:
                 if self.udp_peers is not None and self._from_second_vehicle():
                     return None
-                self._frame_accepted()
-                self._att = self._pos = _FrameFields(t_us // 1000, x)
-                return StateFrame(t_us, x[0:3], x[3:6], x[6:9], x[9:12], x[12 : 12 + n], clock())
+                self._compiled_frame_accepted(t_us, x)
+                return self.frame_of(x, n, t_us, clock())
             if n != self._not_the_layout:
                 return None  # another sender, or inconsistent: counted on the usual way
         got = fast.fields(data)
@@ -705,6 +713,53 @@ class MavlinkLink:
         self._att = _AttitudeFields._make(att)
         self._pos = _PositionFields._make(pos)
         return state_from_mavlink(self._att, self._pos, _ActuatorFields(*act), clock())
+
+    def _compiled_frame_accepted(self, t_us: int, x: np.ndarray) -> None:
+        """:meth:`_frame_accepted` of a frame the compiled parser read into ``x``."""
+        self._frame_accepted()
+        self._att = self._pos = _FrameFields(t_us // 1000, x)
+
+    @staticmethod
+    def frame_of(x: np.ndarray, count: int, time_usec: int, rx_time: float) -> StateFrame:
+        """The :class:`StateFrame` of a state the compiled parser read into ``x`` (its
+        vectors are views of ``x``; ``count`` actuator states; ``rx_time`` monotonic s)."""
+        return StateFrame(
+            time_usec, x[0:3], x[3:6], x[6:9], x[9:12], x[12 : 12 + count], rx_time
+        )  # fmt: skip
+
+    def lockstep_frame(
+        self, limits: np.ndarray, clock=time.monotonic
+    ) -> tuple[np.ndarray, int, int, int, float] | None:
+        """The loop's lockstep way on a memory pipe: the one datagram waiting, when it is a
+        whole state frame from the vehicle in the fixed layout, read and judged in one
+        compiled call (:func:`companion.runtime.frame_kernel.check_state_frame`, the
+        failsafe's ``limits``).
+
+        Returns ``(x, count, time_usec, problem, rx_time)`` for such a frame, which is then
+        taken as :meth:`poll` takes it (counters, link state; :meth:`frame_of` makes its
+        :class:`StateFrame`). Returns ``None``, with nothing read or changed, when it
+        cannot: no compiled parser on this link, other input waiting or buffered, or a
+        datagram that is anything else (left in the inbox for :meth:`poll`, which
+        judges and counts it as usual).
+        """
+        check, conn = self._check_frame, self._conn
+        if check is None or conn is None:
+            return None
+        inbox = conn.inbox
+        if len(inbox) != 1 or self._fast_queue or conn.first_byte or conn.mav.buf_len():
+            return None
+        data = inbox.popleft()
+        rx_time = clock()
+        x = np.empty(20)
+        n, t_us, problem = check(np.frombuffer(data, np.uint8), *self._parse_args, x, limits)
+        if n < 0:
+            inbox.appendleft(data)
+            return None
+        mav = conn.mav
+        mav.total_bytes_received += len(data)
+        mav.total_packets_received += 3
+        self._compiled_frame_accepted(t_us, x)
+        return x, n, t_us, problem, rx_time
 
     def _frame_accepted(self) -> None:
         """The counters and link state of a whole state frame taken from the vehicle."""

@@ -37,6 +37,7 @@ import math
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple, Protocol
 
@@ -44,7 +45,7 @@ import numpy as np
 
 from companion.runlog import RunLog, RunLogBuilder, Sample
 from companion.runtime.config import LoopConfig
-from companion.runtime.failsafe import Failsafe, FailsafeCause, Transition
+from companion.runtime.failsafe import USABLE, Failsafe, FailsafeCause, Transition
 from companion.runtime.link import LinkError, MavlinkLink, StateFrame
 from companion.runtime.px4_zenoh import Px4ZenohLink
 from companion.runtime.script_watch import REPORT_NAME as SCRIPT_REPORT_NAME
@@ -243,6 +244,10 @@ class Loop:
         self._waiting_said_at = -np.inf
         #: a step back of plant time beyond this (us) is a restarted plant (:meth:`_plant_restart`)
         self._restart_back_us = 1e6 * max(RESTART_BACKSTEP_S, cfg.dt)
+        #: the law's step on a parsed state vector (the lockstep way), if it has one
+        self._step_state: Callable[..., tuple[np.ndarray, ...]] | None = getattr(
+            law, "step_state", None
+        )
         gc.collect()
         gc.freeze()
 
@@ -379,15 +384,18 @@ class Loop:
         self._forward_vehicle_reports(t)
 
     # -- one frame --------------------------------------------------------------------------
-    def _process(self, frame: StateFrame) -> None:
-        """One control step on a fresh ``frame``: each concern is one call, in this order."""
+    def _process(self, frame: StateFrame, refused: ControlLawError | None = None) -> None:
+        """One control step on a fresh ``frame``: each concern is one call, in this order.
+
+        ``refused``: the law's refusal of this frame, when its step was run already (the
+        lockstep way, :meth:`_lockstep_frame`): taken as the step's answer."""
         clock = self.clock
         start = clock()
         t = self._plant_time(frame)
         t_traj = t - self._trajectory_t0
         r_fed = self.traj.reference(t_traj)
         r = self._desired(t_traj) if self._desired is not None else r_fed
-        res, transition = self._control(frame, r_fed, start, t_traj)
+        res, transition = self._control(frame, r_fed, start, t_traj, refused)
         out = (
             _Output(res.command, res.normalised, res.saturated)
             if res is not None
@@ -404,11 +412,17 @@ class Loop:
         self._publish(t, frame, r, res, out, timing, r_fed)
 
     def _control(
-        self, frame: StateFrame, r: np.ndarray, now: float, t_traj: float
+        self,
+        frame: StateFrame,
+        r: np.ndarray,
+        now: float,
+        t_traj: float,
+        refused: ControlLawError | None = None,
     ) -> tuple[StepResult | None, Transition | None]:
         """Validate ``frame``, step the law on it, move the failsafe.
 
         ``r`` is the reference at ``t_traj`` (s, trajectory time), the frame's time.
+        ``refused``: the law's refusal of this frame, its step run already.
         Returns the law's result (``None``: the safe output is due) and the
         failsafe transition, if any.
         """
@@ -429,6 +443,8 @@ class Loop:
         try:
             if not reset:
                 self._catch_up(frame, t_traj)
+            if refused is not None:
+                raise refused
             res = self.law.step(r, frame)
         except ControlLawError as exc:
             reason = f"control law refused: {exc}"
@@ -821,6 +837,7 @@ class Loop:
         make_room = (
             getattr(self.tel, "make_room", None) if cfg.lockstep and self._telemetry_on else None
         )
+        lockstep_way = self._lockstep_way()
         try:
             while not self.stop_event.is_set():
                 if pending:
@@ -833,7 +850,15 @@ class Loop:
                             "telemetry: the publisher thread does not keep up; its queue drops "
                             "messages from now on (counted)"
                         )
-                    frames = self.link.poll(cfg.dt, self.clock)
+                    taken = self._lockstep_frame() if lockstep_way else None
+                    if taken is None:
+                        frames = self.link.poll(cfg.dt, self.clock)
+                    elif not taken:  # taken and flown the lockstep way
+                        if self.summary_sink is not None:
+                            self._offer_summary()
+                        continue
+                    else:
+                        frames = taken
                 now = self.clock()
                 self.link.heartbeat_if_due(now)
                 if frames:
@@ -901,6 +926,96 @@ class Loop:
         if ended[0] == "signal":
             return "signal", self._stop_reason()
         return ended
+
+    def _lockstep_way(self) -> bool:
+        """Whether this run's frames may take the lockstep way (:meth:`_lockstep_frame`): a
+        lockstep run on the sitl profile with HIL commands (the in-memory link decides per
+        datagram), a law with :meth:`step_state`."""
+        link = self.link
+        return (
+            self.cfg.lockstep
+            and isinstance(link, MavlinkLink)
+            and link.session is None
+            and link.cfg.output == "hil"
+            and self.script_watch is None
+            and self._step_state is not None
+        )
+
+    def _lockstep_frame(self) -> list[StateFrame] | None:
+        """The plain lockstep frame in fewer calls, or hand it to the general way.
+
+        :meth:`MavlinkLink.lockstep_frame` reads the one datagram waiting and judges its
+        state in one compiled call. A frame that is fresh, usable, within the run, in
+        nominal operation, not after a gap (no timeout, no period to catch up) and not
+        awaiting an engagement is then flown here: the same calls as :meth:`_process`
+        makes for it, in the same order, on the frame's parsed vector (the law's
+        :meth:`step_state`, no frame, result or output objects unless telemetry is on),
+        so the same command goes out and the same figures are counted.
+
+        Returns ``[]`` when the frame was flown here, ``[frame]`` (the datagram taken as
+        :meth:`MavlinkLink.poll` takes it) for anything else, which the general way then
+        handles as if the poll had returned it, and ``None`` when no datagram was taken.
+        """
+        link = self.link
+        assert isinstance(link, MavlinkLink)
+        fs, clock, step_state = self.failsafe, self.clock, self._step_state
+        assert step_state is not None
+        got = link.lockstep_frame(fs.limits(), clock)
+        if got is None:
+            return None
+        x, n, t_us, problem, rx_time = got
+        t0_us, last_ctrl_us, dt = self._t0_us, self._last_ctrl_us, self.cfg.dt
+        duration_s = self.cfg.duration_s
+        t = (t_us - t0_us) / 1e6 if t0_us is not None else math.nan
+        if (
+            problem != USABLE
+            or t_us <= self._last_us
+            or t != t  # before the first frame (not reached: that one is the general way's)
+            or (duration_s is not None and t > duration_s + 1e-9)
+            or self._awaiting_engagement
+            or fs.active
+            or fs.timed_out(t)
+            or last_ctrl_us is None
+            or math.floor((t_us - last_ctrl_us) / (1e6 * dt) + CATCH_UP_SLACK) > 1
+        ):
+            return [link.frame_of(x, n, t_us, rx_time)]
+        now = clock()
+        link.heartbeat_if_due(now)
+        self._last_frame_wall = now
+        t_traj = t - self._trajectory_t0
+        r_fed = self.traj.reference(t_traj)
+        r = self._desired(t_traj) if self._desired is not None else r_fed
+        fs.mark_fresh(t)
+        try:
+            cmd, normalised, sat, y, virtual, nominal = step_state(r_fed, x, n)
+        except ControlLawError as exc:
+            self._process(link.frame_of(x, n, t_us, rx_time), refused=exc)
+            return []
+        self._last_ctrl_us = t_us
+        fs.leave(t)  # nominal: the state's time noted, no transition
+        computed = clock()
+        link.send_actuators(normalised, t_us)
+        self._last_cmd_norm = normalised
+        self._last_us = t_us
+        self.steps += 1
+        sent = clock()
+        period_us = (
+            (now - self._last_step_start) * 1e6 if self._last_step_start is not None else 0.0
+        )
+        self._last_step_start = now
+        step_us, latency_us = (computed - now) * 1e6, (sent - rx_time) * 1e6
+        self._count_saturation(sat)
+        actuators = x[12 : 12 + n] if n == len(self._no_actuator_state) else self._no_actuator_state
+        sample = Sample(t, r, y, nominal, cmd, sat, actuators, False, step_us, latency_us)
+        self.stats.add(sample, self.series)
+        if self._telemetry_on:  # the objects its topics are built from
+            self._publish(
+                t, link.frame_of(x, n, t_us, rx_time), r,
+                StepResult(cmd, normalised, sat, y, virtual, nominal),
+                _Output(cmd, normalised, sat), _Timing(step_us, latency_us, period_us), r_fed,
+            )  # fmt: skip
+        # telemetry off: no vehicle report to forward (none came: the general way reads them)
+        return []
 
     def _offer_summary(self) -> None:
         """The summary so far to :attr:`summary_sink`, when it is due (after the step's send)."""

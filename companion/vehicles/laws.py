@@ -70,7 +70,16 @@ class QuadrotorLaw:
     def step(self, r: np.ndarray, frame) -> StepResult:
         """One control step on a valid frame (one compiled call,
         :func:`companion.vehicles.law_kernels.quadrotor_step`)."""
-        att = frame.attitude
+        return StepResult(*self._step_on(r, frame.attitude))
+
+    def step_state(self, r: np.ndarray, x: np.ndarray, n: int) -> tuple[np.ndarray, ...]:
+        """:meth:`step` on a state vector instead of a frame: ``x`` as
+        :func:`companion.runtime.wire_kernel.parse_state_frame` writes it (attitude rad,
+        rates, position, velocity, then ``n`` actuator states). Returns the
+        :class:`StepResult`'s arrays in its constructor's order (no objects built)."""
+        return self._step_on(r, x[0:3])
+
+    def _step_on(self, r: np.ndarray, att: np.ndarray) -> tuple[np.ndarray, ...]:
         r_psi = float(r[2])
         yaw = r_psi + math.remainder(float(att[2]) - r_psi, 2 * math.pi)
         core = self.core
@@ -83,7 +92,7 @@ class QuadrotorLaw:
         core.advance_step()
         y, nominal = outputs
         u, cmd, normalised = actuators
-        return StepResult(cmd, normalised, sat, y, u, nominal)
+        return cmd, normalised, sat, y, u, nominal
 
     def normalise(self, command: np.ndarray) -> np.ndarray:
         """Volts -> [-1, 1]."""
@@ -163,12 +172,13 @@ class TriRotorLaw:
 
     def _actuator_states(self, frame) -> np.ndarray:
         """The actuator states the law uses this step (measured, or the estimate)."""
-        if (
-            self.actuator_source == "measured"
-            and frame.actuators is not None
-            and len(frame.actuators) >= 6
-        ):
-            return np.ascontiguousarray(frame.actuators[:6], dtype=float)
+        return self._actuators_used(frame.actuators)
+
+    def _actuators_used(self, measured: np.ndarray | None) -> np.ndarray:
+        """The actuator states the law uses this step: ``measured`` (the frame's), or the
+        estimate when they are not used or fewer than six."""
+        if self.actuator_source == "measured" and measured is not None and len(measured) >= 6:
+            return np.ascontiguousarray(measured[:6], dtype=float)
         self.used_estimate_steps += 1
         return self.xa_estimate
 
@@ -204,15 +214,30 @@ class TriRotorLaw:
             FeedbackLinearisationError: the law refused (the loop enters failsafe);
                 the controller state is not advanced.
         """
-        att = frame.attitude
+        return StepResult(
+            *self._step_on(
+                r, frame.attitude, frame.rates, frame.position, frame.velocity,
+                self._actuator_states(frame),
+            )
+        )  # fmt: skip
+
+    def step_state(self, r: np.ndarray, x: np.ndarray, n: int) -> tuple[np.ndarray, ...]:
+        """:meth:`step` on a state vector instead of a frame: ``x`` as
+        :func:`companion.runtime.wire_kernel.parse_state_frame` writes it (attitude rad,
+        rates rad/s, position m, velocity m/s in the paper's frames, then ``n`` actuator
+        states). Returns the :class:`StepResult`'s arrays in its constructor's order (no
+        objects built); raises as :meth:`step`."""
+        xa = self._actuators_used(x[12 : 12 + n])
+        return self._step_on(r, x[0:3], x[3:6], x[6:9], x[9:12], xa)
+
+    def _step_on(self, r, att, rates, position, velocity, xa) -> tuple[np.ndarray, ...]:
         r_psi = float(r[2])
         yaw = r_psi + math.remainder(float(att[2]) - r_psi, 2 * math.pi)
         core = self.core
         res, sat = np.empty((6, 6)), np.empty(6, dtype=bool)
         status = self._step(
-            att, frame.rates, frame.position, frame.velocity, self._actuator_states(frame),
-            yaw, r, core.kernel_state, core.step_count, self._fl, self._x, self._work,
-            self._out, res, sat,
+            att, rates, position, velocity, xa, yaw, r, core.kernel_state, core.step_count,
+            self._fl, self._x, self._work, self._out, res, sat,
         )  # fmt: skip
         core.advance_step()
         if status != self._ok:
@@ -220,7 +245,7 @@ class TriRotorLaw:
                 tr.refusal_message(status, self._x, self._work[7], self.fl)
             )
         cmd, normalised, y, nu, nominal, self.xa_estimate = res
-        return StepResult(cmd, normalised, sat, y, nu, nominal)
+        return cmd, normalised, sat, y, nu, nominal
 
     def normalise(self, command: np.ndarray) -> np.ndarray:
         """Motor speed / its limit in [0, 1]; servo angle / its limit in [-1, 1]."""

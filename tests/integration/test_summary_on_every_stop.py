@@ -161,15 +161,22 @@ def test_a_refused_route_stops_before_anything_is_sent(tmp_path, capsys):
 
 
 def _fail_on_step_50(monkeypatch) -> None:
-    """A control step that raises on the 50th frame (a fault injected into the loop)."""
-    process = Loop._process
+    """A control step that raises on the 50th frame (a fault injected into the loop), on
+    the general way and on the lockstep way (an in-process plant's frames)."""
+    process, lockstep_frame = Loop._process, Loop._lockstep_frame
 
-    def failing(self, frame):
+    def failing(self, frame, refused=None):
         if self.steps == 50:
             raise RuntimeError("injected fault in the control step")
-        process(self, frame)
+        process(self, frame, refused)
+
+    def failing_lockstep(self):
+        if self.steps == 50:
+            raise RuntimeError("injected fault in the control step")
+        return lockstep_frame(self)
 
     monkeypatch.setattr(Loop, "_process", failing)
+    monkeypatch.setattr(Loop, "_lockstep_frame", failing_lockstep)
 
 
 def test_an_exception_in_the_loop_ends_the_run_with_its_summary(tmp_path, capsys, monkeypatch):
