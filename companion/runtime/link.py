@@ -978,10 +978,44 @@ class MavlinkLink:
             data = pack_v2(
                 codec, codec.payload.pack(*values), mav.seq, mav.srcSystem, mav.srcComponent
             )
+        self._write_packed(data)
+
+    def _write_packed(self, data: bytes) -> None:
+        """A datagram packed here onto the wire, with pymavlink's ``MAVLink.send`` bookkeeping."""
+        mav = self._mav
         mav.file.write(data)
         mav.seq = (mav.seq + 1) % 256
         mav.total_packets_sent += 1
         mav.total_bytes_sent += len(data)
+
+    @property
+    def packs_commands(self) -> bool:
+        """Whether :meth:`command_arguments` is available (an unsigned MAVLink 2 link)."""
+        return self._pack_hil is not None
+
+    def command_arguments(self, time_usec: int) -> tuple:
+        """The arguments of :func:`companion.runtime.wire_kernel.pack_actuator_controls`
+        for the HIL_ACTUATOR_CONTROLS answering frame ``time_usec`` (us), the controls left
+        out (they follow ``time_usec`` in its order): for a caller that packs the command
+        in a compiled call of its own and then sends it with :meth:`send_packed`."""
+        mav = self._mav
+        bits, value = self._f32
+        return (
+            self._hil_buf, mav.seq, mav.srcSystem, mav.srcComponent, *self._hil_args,
+            time_usec, bits, value,
+        )  # fmt: skip
+
+    def send_packed(self, nbytes: int) -> None:
+        """Send the command packed into :meth:`command_arguments`' buffer (``nbytes`` long):
+        as :meth:`send_actuators` sends it (the same gate, counters and send errors)."""
+        if not self.may_send_actuators:
+            self.counters.tx_gated += 1
+            return
+        try:
+            self._write_packed(self._hil_buf[:nbytes].tobytes())
+            self.counters.tx_messages += 1
+        except OSError as exc:
+            _log.debug("send failed: %s", exc)
 
     def release_outputs(self, time_usec: int) -> None:
         """``ardupilot_lua``: tell the script to stop driving the outputs now (all controls NaN).

@@ -244,10 +244,11 @@ class Loop:
         self._waiting_said_at = -np.inf
         #: a step back of plant time beyond this (us) is a restarted plant (:meth:`_plant_restart`)
         self._restart_back_us = 1e6 * max(RESTART_BACKSTEP_S, cfg.dt)
-        #: the law's step on a parsed state vector (the lockstep way), if it has one
-        self._step_state: Callable[..., tuple[np.ndarray, ...]] | None = getattr(
-            law, "step_state", None
-        )
+        #: the lockstep way's compiled answer for this law's family, and its "not counted"
+        #: (set by :meth:`_lockstep_way`)
+        self._answer: Callable[..., tuple[int, int, int]] | None = None
+        self._not_counted = -1
+        self._no_rows = np.zeros((0, 1))  # the recording's rows when not recording
         gc.collect()
         gc.freeze()
 
@@ -929,17 +930,25 @@ class Loop:
 
     def _lockstep_way(self) -> bool:
         """Whether this run's frames may take the lockstep way (:meth:`_lockstep_frame`): a
-        lockstep run on the sitl profile with HIL commands (the in-memory link decides per
-        datagram), a law with :meth:`step_state`."""
+        lockstep run on the sitl profile with HIL commands packed by the link (the
+        in-memory link decides per datagram), a law with a compiled answer
+        (:data:`companion.runtime.frame_kernel.ANSWERS` of its ``step_family``)."""
         link = self.link
-        return (
+        if not (
             self.cfg.lockstep
             and isinstance(link, MavlinkLink)
             and link.session is None
             and link.cfg.output == "hil"
+            and link.packs_commands
             and self.script_watch is None
-            and self._step_state is not None
-        )
+            and callable(getattr(self.law, "step_arguments", None))
+        ):
+            return False
+        from companion.runtime import frame_kernel  # numba: only this way needs it
+
+        self._answer = frame_kernel.ANSWERS.get(getattr(self.law, "step_family", ""))
+        self._not_counted = frame_kernel.NOT_COUNTED
+        return self._answer is not None
 
     def _lockstep_frame(self) -> list[StateFrame] | None:
         """The plain lockstep frame in fewer calls, or hand it to the general way.
@@ -956,10 +965,9 @@ class Loop:
         :meth:`MavlinkLink.poll` takes it) for anything else, which the general way then
         handles as if the poll had returned it, and ``None`` when no datagram was taken.
         """
-        link = self.link
-        assert isinstance(link, MavlinkLink)
-        fs, clock, step_state = self.failsafe, self.clock, self._step_state
-        assert step_state is not None
+        link, law, answer = self.link, self.law, self._answer
+        assert isinstance(link, MavlinkLink) and answer is not None
+        fs, clock = self.failsafe, self.clock
         got = link.lockstep_frame(fs.limits(), clock)
         if got is None:
             return None
@@ -986,15 +994,25 @@ class Loop:
         r_fed = self.traj.reference(t_traj)
         r = self._desired(t_traj) if self._desired is not None else r_fed
         fs.mark_fresh(t)
+        actuators = x[12 : 12 + n] if n == len(self._no_actuator_state) else self._no_actuator_state
+        series, stats = self.series, self.stats
+        rows, row = series.next_row() if series is not None else (self._no_rows, -1)
+        step_args = law.step_arguments(r_fed, x, n)  # type: ignore[attr-defined]
+        status, nbytes, counted = answer(
+            *step_args, *link.command_arguments(t_us), t, r, actuators, rows, row, *stats.figures()
+        )
         try:
-            cmd, normalised, sat, y, virtual, nominal = step_state(r_fed, x, n)
+            cmd, normalised, sat, y, virtual, nominal = law.stepped(status, step_args)  # type: ignore[attr-defined]
         except ControlLawError as exc:
             self._process(link.frame_of(x, n, t_us, rx_time), refused=exc)
             return []
         self._last_ctrl_us = t_us
         fs.leave(t)  # nominal: the state's time noted, no transition
         computed = clock()
-        link.send_actuators(normalised, t_us)
+        if nbytes:
+            link.send_packed(nbytes)
+        else:  # a command the compiled packer leaves to the general way
+            link.send_actuators(normalised, t_us)
         self._last_cmd_norm = normalised
         self._last_us = t_us
         self.steps += 1
@@ -1005,9 +1023,11 @@ class Loop:
         self._last_step_start = now
         step_us, latency_us = (computed - now) * 1e6, (sent - rx_time) * 1e6
         self._count_saturation(sat)
-        actuators = x[12 : 12 + n] if n == len(self._no_actuator_state) else self._no_actuator_state
-        sample = Sample(t, r, y, nominal, cmd, sat, actuators, False, step_us, latency_us)
-        self.stats.add(sample, self.series)
+        if counted == self._not_counted:
+            sample = Sample(t, r, y, nominal, cmd, sat, actuators, False, step_us, latency_us)
+            stats.add(sample, series)
+        else:
+            stats.add_counted(counted, t, y, step_us, latency_us, series)
         if self._telemetry_on:  # the objects its topics are built from
             self._publish(
                 t, link.frame_of(x, n, t_us, rx_time), r,

@@ -125,19 +125,65 @@ class RunStatistics:
                 f"actuators: r {len(s.r)}, y {len(s.y)}, y_nominal {len(s.y_nominal)}, "
                 f"command {len(s.command)}"
             )
-        self.last_t = t
-        self.step_us.add(s.step_us)
-        self.latency_us.add(s.latency_us)
-        if not (s.failsafe or t <= self._quiet_until):
-            y = s.y.tolist()
-            for ov in self._overshoot:
-                if t > ov.quiet_until:
-                    ov.add(t, y[ov.channel])
-            self._quiet_until = min(ov.quiet_until for ov in self._overshoot)
+        self._counted(t, s.y, s.failsafe, s.step_us, s.latency_us)
         if record is not None:
             if row_refused:
                 raise record.refusal(s)
             record.n += 1
+
+    def figures(self) -> tuple:
+        """The running figures, as the summary kernels take them after a sample's vectors:
+        ``(settle_s, counts, peak, sq_total, sq_comp, max_error, model_match, scratch)``
+        (:func:`companion.runtime.summary_kernel.accumulate`). A caller that counts a
+        sample with them in its own compiled call finishes it with :meth:`add_counted`."""
+        return (
+            self._settled_from, self._counts, self._peak, self._sq_total, self._sq_comp,
+            self._max_error, self._model_match, self._scratch,
+        )  # fmt: skip
+
+    def add_counted(
+        self,
+        answer: int,
+        t: float,
+        y: np.ndarray,
+        step_us: float,
+        latency_us: float,
+        record: RunLogBuilder | None = None,
+    ) -> None:
+        """Finish a step outside failsafe that a compiled call counted with :meth:`figures`
+        (and wrote into ``record``'s next row, its timing columns left for this method):
+        ``answer`` is that call's (:data:`~companion.runtime.summary_kernel.RECORDED`, ...),
+        the rest as :meth:`add`'s sample (``t`` s, output ``y``, timing in us).
+
+        Raises:
+            ValueError: as :meth:`add` for the same sample.
+        """
+        kernel = self._kernel
+        if answer == kernel.FIGURES_REFUSED:
+            raise ValueError(f"sample does not fit {len(self.channels)} channels: y {len(y)}")
+        self._counted(t, y, False, step_us, latency_us)
+        if record is not None:
+            if answer == kernel.ROW_REFUSED:
+                raise ValueError(f"sample does not fit a row of p={record.p}, m={record.m}")
+            rows, n = record.next_row()
+            rows[n, -2] = step_us  # the last two columns (companion.runlog_kernel.write_sample)
+            rows[n, -1] = latency_us
+            record.n += 1
+
+    def _counted(
+        self, t: float, y: np.ndarray, failsafe: bool, step_us: float, latency_us: float
+    ) -> None:
+        """What a counted sample changes beyond the compiled figures: its time, the timing
+        histograms, the overshoot windows."""
+        self.last_t = t
+        self.step_us.add(step_us)
+        self.latency_us.add(latency_us)
+        if not (failsafe or t <= self._quiet_until):
+            yl = y.tolist()
+            for ov in self._overshoot:
+                if t > ov.quiet_until:
+                    ov.add(t, yl[ov.channel])
+            self._quiet_until = min(ov.quiet_until for ov in self._overshoot)
 
     def engage(self, t0: float) -> None:
         """A new engagement (a restarted vehicle flown from its trajectory's start) at run

@@ -25,7 +25,29 @@ if TYPE_CHECKING:
     from companion.vehicles.profile import VehicleProfile
 
 
-class QuadrotorLaw:
+class _StateStep:
+    """:meth:`step_state`, the step on a parsed state vector, for a law with a compiled step
+    ``_step``, its :meth:`step_arguments` and :meth:`stepped`."""
+
+    _step: Any
+
+    def step_arguments(self, r: np.ndarray, x: np.ndarray, n: int) -> tuple:  # pragma: no cover
+        raise NotImplementedError
+
+    def stepped(self, status: Any, args: tuple) -> tuple[np.ndarray, ...]:  # pragma: no cover
+        raise NotImplementedError
+
+    def step_state(self, r: np.ndarray, x: np.ndarray, n: int) -> tuple[np.ndarray, ...]:
+        """:meth:`step` on a state vector instead of a frame: ``x`` as
+        :func:`companion.runtime.wire_kernel.parse_state_frame` writes it (attitude rad,
+        body rates rad/s, position m, velocity m/s in the paper's frames, then ``n``
+        actuator states). Returns the :class:`StepResult`'s arrays in its constructor's
+        order (no objects built); raises as the law's ``step``."""
+        args = self.step_arguments(r, x, n)
+        return self.stepped(self._step(*args), args)
+
+
+class QuadrotorLaw(_StateStep):
     """Hinged quadrotor trainer: the linear design drives the voltages (``+-voltage_max``)."""
 
     def __init__(self, core: Any, profile: VehicleProfile) -> None:
@@ -67,31 +89,36 @@ class QuadrotorLaw:
         """Restart the controller at the frame's output."""
         self.core.reset(self.measured_output(frame))
 
+    #: The compiled step (:mod:`companion.vehicles.law_kernels`) :meth:`step_arguments` are for.
+    step_family = "quadrotor"
+
     def step(self, r: np.ndarray, frame) -> StepResult:
         """One control step on a valid frame (one compiled call,
         :func:`companion.vehicles.law_kernels.quadrotor_step`)."""
-        return StepResult(*self._step_on(r, frame.attitude))
+        args = self._arguments(r, frame.attitude)
+        return StepResult(*self.stepped(self._step(*args), args))
 
-    def step_state(self, r: np.ndarray, x: np.ndarray, n: int) -> tuple[np.ndarray, ...]:
-        """:meth:`step` on a state vector instead of a frame: ``x`` as
-        :func:`companion.runtime.wire_kernel.parse_state_frame` writes it (attitude rad,
-        rates, position, velocity, then ``n`` actuator states). Returns the
-        :class:`StepResult`'s arrays in its constructor's order (no objects built)."""
-        return self._step_on(r, x[0:3])
+    def step_arguments(self, r: np.ndarray, x: np.ndarray, n: int) -> tuple:
+        """The arguments of this step's compiled call
+        (:func:`companion.vehicles.law_kernels.quadrotor_step`, in its order, with new
+        result arrays) on the state vector ``x`` of :meth:`step_state`; whoever makes the
+        call hands its answer to :meth:`stepped`."""
+        return self._arguments(r, x[0:3])
 
-    def _step_on(self, r: np.ndarray, att: np.ndarray) -> tuple[np.ndarray, ...]:
+    def _arguments(self, r: np.ndarray, att: np.ndarray) -> tuple:
         r_psi = float(r[2])
         yaw = r_psi + math.remainder(float(att[2]) - r_psi, 2 * math.pi)
-        core = self.core
-        outputs, actuators = np.empty((2, 3)), np.empty((3, len(self._scale)))
-        sat = np.empty(len(self._scale), dtype=bool)
-        self._step(
+        core, m = self.core, len(self._scale)
+        return (
             att, yaw, r, core.kernel_state, core.step_count, self.lower, self.upper,
-            self._scale, outputs, actuators, sat,
+            self._scale, np.empty((2, 3)), np.empty((3, m)), np.empty(m, dtype=bool),
         )  # fmt: skip
-        core.advance_step()
-        y, nominal = outputs
-        u, cmd, normalised = actuators
+
+    def stepped(self, status: Any, args: tuple) -> tuple[np.ndarray, ...]:
+        """After the compiled step on ``args`` (:meth:`step_arguments`): the step counted,
+        and its results in :class:`StepResult`'s order (``status``: the call's answer)."""
+        self.core.advance_step()
+        (y, nominal), (u, cmd, normalised), sat = args[8], args[9], args[10]
         return cmd, normalised, sat, y, u, nominal
 
     def normalise(self, command: np.ndarray) -> np.ndarray:
@@ -99,13 +126,16 @@ class QuadrotorLaw:
         return self.profile.normalise(command)
 
 
-class TriRotorLaw:
+class TriRotorLaw(_StateStep):
     """Tri-rotor: discrete Ff/Fb on ``I6/s^3`` gives ``nu``; feedback linearisation gives setpoints.
 
     ``actuator_source``: ``measured`` uses ``FFB_ACTUATOR_STATE`` when the frame
     has it (else the estimate); ``estimate`` always uses the companion's own
     actuator-model estimate driven by its clamped commands.
     """
+
+    #: The compiled step (:mod:`companion.vehicles.law_kernels`) :meth:`step_arguments` are for.
+    step_family = "trirotor"
 
     def __init__(
         self,
@@ -214,36 +244,42 @@ class TriRotorLaw:
             FeedbackLinearisationError: the law refused (the loop enters failsafe);
                 the controller state is not advanced.
         """
-        return StepResult(
-            *self._step_on(
-                r, frame.attitude, frame.rates, frame.position, frame.velocity,
-                self._actuator_states(frame),
-            )
+        args = self._arguments(
+            r, frame.attitude, frame.rates, frame.position, frame.velocity,
+            self._actuator_states(frame),
         )  # fmt: skip
+        return StepResult(*self.stepped(self._step(*args), args))
 
-    def step_state(self, r: np.ndarray, x: np.ndarray, n: int) -> tuple[np.ndarray, ...]:
-        """:meth:`step` on a state vector instead of a frame: ``x`` as
-        :func:`companion.runtime.wire_kernel.parse_state_frame` writes it (attitude rad,
-        rates rad/s, position m, velocity m/s in the paper's frames, then ``n`` actuator
-        states). Returns the :class:`StepResult`'s arrays in its constructor's order (no
-        objects built); raises as :meth:`step`."""
+    def step_arguments(self, r: np.ndarray, x: np.ndarray, n: int) -> tuple:
+        """The arguments of this step's compiled call
+        (:func:`companion.vehicles.law_kernels.trirotor_step`, in its order, with new
+        result arrays) on the state vector ``x`` of :meth:`step_state`; whoever makes the
+        call hands its answer to :meth:`stepped`."""
         xa = self._actuators_used(x[12 : 12 + n])
-        return self._step_on(r, x[0:3], x[3:6], x[6:9], x[9:12], xa)
+        return self._arguments(r, x[0:3], x[3:6], x[6:9], x[9:12], xa)
 
-    def _step_on(self, r, att, rates, position, velocity, xa) -> tuple[np.ndarray, ...]:
+    def _arguments(self, r, att, rates, position, velocity, xa) -> tuple:
         r_psi = float(r[2])
         yaw = r_psi + math.remainder(float(att[2]) - r_psi, 2 * math.pi)
         core = self.core
-        res, sat = np.empty((6, 6)), np.empty(6, dtype=bool)
-        status = self._step(
+        return (
             att, rates, position, velocity, xa, yaw, r, core.kernel_state, core.step_count,
-            self._fl, self._x, self._work, self._out, res, sat,
+            self._fl, self._x, self._work, self._out, np.empty((6, 6)), np.empty(6, dtype=bool),
         )  # fmt: skip
-        core.advance_step()
+
+    def stepped(self, status: int, args: tuple) -> tuple[np.ndarray, ...]:
+        """After the compiled step on ``args`` (:meth:`step_arguments`) answered ``status``:
+        the step counted, and its results in :class:`StepResult`'s order.
+
+        Raises:
+            FeedbackLinearisationError: the law refused (``status`` not OK).
+        """
+        self.core.advance_step()
         if status != self._ok:
             raise tr.FeedbackLinearisationError(
                 tr.refusal_message(status, self._x, self._work[7], self.fl)
             )
+        res, sat = args[13], args[14]
         cmd, normalised, y, nu, nominal, self.xa_estimate = res
         return cmd, normalised, sat, y, nu, nominal
 

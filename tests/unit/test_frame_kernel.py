@@ -87,8 +87,7 @@ def test_check_is_the_parse_then_the_failsafe_check(case: str, interpreted: bool
     assert (verdict is None) == (problem == failsafe.USABLE)
 
 
-@pytest.fixture
-def pipe():
+def _open_pipe() -> tuple[MavlinkLink, memory.MemoryConnection]:
     """A link on a memory pipe and the plant's end (the link's first HEARTBEAT read)."""
     name = memory.new_pipe_name()
     plant_end = connect(f"memin:{name}", 1, 1)
@@ -96,6 +95,13 @@ def pipe():
     link.open()
     while plant_end.recv():
         pass
+    return link, plant_end
+
+
+@pytest.fixture
+def pipe():
+    """:func:`_open_pipe`, closed after the test."""
+    link, plant_end = _open_pipe()
     yield link, plant_end
     link.close()
     plant_end.close()
@@ -156,3 +162,86 @@ def test_lockstep_take_waits_for_a_single_datagram(pipe) -> None:
     assert link.lockstep_frame(LIMITS) is None  # two: the poll takes them in order
     assert len(link._conn.inbox) == 2
     assert [f.time_usec for f in link.poll(0.0)] == [8000, 12000]
+
+
+def _hover_vector(vehicle: str, k: int) -> tuple[np.ndarray, int]:
+    """A state vector as the parser writes it, slightly off hover and moving with ``k``."""
+    x = np.zeros(20)
+    x[0:3] = [0.01 * math.sin(k), -0.02, 0.03 + 0.001 * k]
+    x[3:6] = [0.1, -0.1, 0.05]
+    x[6:9] = [0.002 * k, -0.001 * k, 1.0]
+    x[9:12] = [0.01, 0.02, -0.03]
+    if vehicle == "trirotor":
+        x[12:18] = [400.0 + k, 400.0, 399.0, 0.01, -0.01, 0.0]
+        return x, 6
+    x[12:16] = [0.5, 0.4, 0.3, 0.2]
+    return x, 4
+
+
+@pytest.mark.parametrize("vehicle", ["trirotor", "quadrotor"])
+@pytest.mark.parametrize("record", [False, True])
+@pytest.mark.parametrize("interpreted", [False, True])
+def test_answer_is_the_law_step_the_pack_and_the_figures(
+    vehicle: str, record: bool, interpreted: bool
+) -> None:
+    """Two identical laws, links and statistics fly 40 states: one by the law's step, the
+    link's send and the statistics' ``add`` (the general way's calls), the other by the
+    family's one answer call and ``add_counted``. Every result, datagram and figure must be
+    the same, bit for bit (the answer compiled, and interpreted through ``.py_func``)."""
+    from companion.runlog import RunLogBuilder, Sample
+    from companion.runtime.controller import build_law
+    from companion.runtime.summary import RunStatistics
+
+    answer = frame_kernel.ANSWERS[vehicle]
+    if interpreted:
+        answer = getattr(answer, "py_func", answer)
+    sides = []
+    for _ in range(2):
+        law, _ = build_law(vehicle, "ffb", 1 / 250)
+        limits = np.column_stack([law.lower, law.upper])
+        stats = RunStatistics(law.channels, limits, lambda horizon: [])
+        series = RunLogBuilder(len(law.channels), len(law.actuator_names)) if record else None
+        sides.append((law, stats, series, *_open_pipe()))
+    p = len(sides[0][0].channels)
+    try:
+        for k in range(40):
+            x, n = _hover_vector(vehicle, k)
+            t = 0.004 * k
+            r = np.linspace(0.0, 0.1, p) * math.sin(0.3 * k)
+            r_counted = r + 0.001
+            t_us = 4000 * k
+            results = []
+            for side, (law, stats, series, link, plant_end) in enumerate(sides):
+                act = x[12 : 12 + n]
+                if side == 0:
+                    out = law.step_state(r, x.copy(), n)
+                    link.send_actuators(out[1], t_us)
+                    stats.add(Sample(t, r_counted, out[3], out[5], out[0], out[2], act, False, 3.0, 5.0), series)  # fmt: skip
+                else:
+                    rows, row = series.next_row() if series is not None else (np.zeros((0, 1)), -1)
+                    args = law.step_arguments(r, x.copy(), n)
+                    status, nbytes, counted = answer(
+                        *args, *link.command_arguments(t_us), t, r_counted, act, rows, row,
+                        *stats.figures(),
+                    )  # fmt: skip
+                    out = law.stepped(status, args)
+                    assert nbytes > 0 and counted == 0  # packed, counted and recorded
+                    link.send_packed(nbytes)
+                    stats.add_counted(counted, t, out[3], 3.0, 5.0, series)
+                results.append((out, plant_end.recv()))
+            (a, sent_a), (b, sent_b) = results
+            assert sent_a == sent_b and len(sent_a) == wire_kernel.HIL_FRAME_SIZE
+            for u, v in zip(a, b):
+                assert np.array_equal(u, v)
+        (_, sa, ra, la, _), (_, sb, rb, lb, _) = sides
+        for u, v in zip(sa.figures(), sb.figures()):
+            assert np.array_equal(u, v)
+        assert sa.step_us.count == sb.step_us.count == 40 and sa.last_t == sb.last_t
+        assert la.counters == lb.counters and la._mav.seq == lb._mav.seq
+        if record:
+            assert ra is not None and rb is not None and ra.n == rb.n == 40
+            assert np.array_equal(ra.next_row()[0][:40], rb.next_row()[0][:40])
+    finally:
+        for _, _, _, link, plant_end in sides:
+            link.close()
+            plant_end.close()
