@@ -30,6 +30,7 @@ import sys
 from typing import Any
 
 import numba
+import numpy as np
 
 from companion.runtime import failsafe as _failsafe
 from companion.runtime.summary_kernel import (
@@ -38,7 +39,12 @@ from companion.runtime.summary_kernel import (
     accumulate,
     accumulate_and_record,
 )
-from companion.runtime.wire_kernel import pack_actuator_controls, parse_state_frame
+from companion.runtime.wire_kernel import (
+    HIL_FRAME_SIZE,
+    pack_actuator_controls,
+    parse_state_frame,
+    scratch_float32,
+)
 from companion.vehicles.compiled import compiled
 from companion.vehicles.law_kernels import (
     CMD,
@@ -160,3 +166,16 @@ def quadrotor_answer(
 
 #: The answer kernel of each law family (the laws' ``step_family``).
 ANSWERS: dict[str, Any] = {"trirotor": trirotor_answer, "quadrotor": quadrotor_answer}
+
+
+def warm_up(family: str, step_arguments: tuple, p: int, m: int) -> None:
+    """Run ``family``'s answer once on scratch arguments (``step_arguments``: the law's
+    scratch ones; ``p`` outputs, ``m`` actuators): numba compiles it, or loads it from its
+    cache, now, not in the first frame of a flight."""
+    bits, value = scratch_float32()
+    zp, zm = np.zeros(p), np.zeros(m)
+    ANSWERS[family](
+        *step_arguments, np.zeros(HIL_FRAME_SIZE, dtype=np.uint8), 0, 1, 191, 93, 0, 0, bits,
+        value, 0.0, zp, zm, np.zeros((0, 1)), -1, 0.0, np.zeros(3, dtype=np.int64), zm.copy(),
+        zp.copy(), zp.copy(), zp.copy(), zp.copy(), zp.copy(),
+    )  # fmt: skip

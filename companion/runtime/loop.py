@@ -244,6 +244,7 @@ class Loop:
         self._waiting_said_at = -np.inf
         #: a step back of plant time beyond this (us) is a restarted plant (:meth:`_plant_restart`)
         self._restart_back_us = 1e6 * max(RESTART_BACKSTEP_S, cfg.dt)
+        self._warm_lockstep_way()
         #: the lockstep way's compiled answer for this law's family, and its "not counted"
         #: (set by :meth:`_lockstep_way`)
         self._answer: Callable[..., tuple[int, int, int]] | None = None
@@ -949,6 +950,18 @@ class Loop:
         self._answer = frame_kernel.ANSWERS.get(getattr(self.law, "step_family", ""))
         self._not_counted = frame_kernel.NOT_COUNTED
         return self._answer is not None
+
+    def _warm_lockstep_way(self) -> None:
+        """A lockstep run that may take the lockstep way: its compiled answer loaded (or
+        compiled) now, as the law's and the link's kernels are when they are built."""
+        law, family = self.law, getattr(self.law, "step_family", "")
+        scratch = getattr(law, "scratch_step_arguments", None)
+        if not (self.cfg.lockstep and isinstance(self.link, MavlinkLink) and scratch):
+            return
+        from companion.runtime import frame_kernel  # numba: only this way needs it
+
+        if family in frame_kernel.ANSWERS:
+            frame_kernel.warm_up(family, scratch(), len(law.channels), len(law.actuator_names))
 
     def _lockstep_frame(self) -> list[StateFrame] | None:
         """The plain lockstep frame in fewer calls, or hand it to the general way.

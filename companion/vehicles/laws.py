@@ -37,6 +37,9 @@ class _StateStep:
     def stepped(self, status: Any, args: tuple) -> tuple[np.ndarray, ...]:  # pragma: no cover
         raise NotImplementedError
 
+    def scratch_step_arguments(self) -> tuple:  # pragma: no cover
+        raise NotImplementedError
+
     def step_state(self, r: np.ndarray, x: np.ndarray, n: int) -> tuple[np.ndarray, ...]:
         """:meth:`step` on a state vector instead of a frame: ``x`` as
         :func:`companion.runtime.wire_kernel.parse_state_frame` writes it (attitude rad,
@@ -66,20 +69,16 @@ class QuadrotorLaw(_StateStep):
         from companion.vehicles import law_kernels
 
         self._step = law_kernels.quadrotor_step
-        p, m = core.p, core.controller.noutputs
-        self._step(
-            np.zeros(3),
-            0.0,
-            np.zeros(p),
-            core.scratch_kernel_state(),
-            0,
-            self.lower,
-            self.upper,
-            self._scale,
-            np.empty((2, p)),
-            np.empty((3, m)),
-            np.empty(m, dtype=bool),
-        )  # fmt: skip  (numba compiles it, or loads it from its cache, now)
+        self._step(*self.scratch_step_arguments())  # numba compiles it, or loads it, now
+
+    def scratch_step_arguments(self) -> tuple:
+        """Arguments of the compiled step (:meth:`step_arguments`' kinds) on scratch copies of
+        everything it writes, at rest: a call on them changes nothing of the law."""
+        p, m = self.core.p, len(self._scale)
+        return (
+            np.zeros(3), 0.0, np.zeros(p), self.core.scratch_kernel_state(), 0, self.lower,
+            self.upper, self._scale, np.empty((2, p)), np.empty((3, m)), np.empty(m, dtype=bool),
+        )  # fmt: skip
 
     def measured_output(self, frame) -> np.ndarray:
         """``y = (roll, pitch, yaw)``, rad."""
@@ -189,8 +188,13 @@ class TriRotorLaw(_StateStep):
     def _warm_up(self) -> None:
         """Run the compiled step once at hover on scratch states (numba compiles it, or
         loads it from its cache, now: not in the first control step)."""
+        self._step(*self.scratch_step_arguments())
+
+    def scratch_step_arguments(self) -> tuple:
+        """Arguments of the compiled step (:meth:`step_arguments`' kinds) on scratch copies of
+        everything it writes, at hover: a call on them changes nothing of the law."""
         z3 = np.zeros(3)
-        self._step(
+        return (
             z3, z3, z3, z3, self.xa_estimate.copy(), 0.0, np.zeros(6),
             self.core.scratch_kernel_state(), 0, self._fl, np.empty(18), np.zeros((9, 6)),
             np.empty((3, 6)), np.empty((6, 6)), np.empty(6, dtype=bool),

@@ -174,7 +174,10 @@ def test_lockstep_way_flies_the_general_flight(vehicle: str, monkeypatch) -> Non
     assert _sent(fast_plant.received) == _sent(general_plant.received)
     assert [(e.kind, e.reason) for e in a.events] == [(e.kind, e.reason) for e in b.events]
     assert _figures(a) == _figures(b)
-    assert a.counters == b.counters
+    # tx_messages counts the wall-clock HEARTBEATs too (compared above without them)
+    assert {k: v for k, v in a.counters.items() if k != "tx_messages"} == {
+        k: v for k, v in b.counters.items() if k != "tx_messages"
+    }
     for name in ("t", "reference", "output", "nominal", "actuators"):
         assert np.array_equal(getattr(a.log, name), getattr(b.log, name), equal_nan=True), name
     for name in ("saturated", "actuator_state", "failsafe"):
@@ -194,3 +197,8 @@ def test_lockstep_way_flies_the_general_flight(vehicle: str, monkeypatch) -> Non
     assert t_nan not in fast["taken"]  # the non-finite state
     assert (t_nan + PERIOD_US) not in fast["taken"]  # the frame after it leaves the failsafe
     assert len(a.log.t) == len(script) - 3  # bad CRC, the duplicate, the foreign one: no step
+    # the loop's warm-up compiled (or loaded) the one specialisation the flight used
+    from companion.runtime import frame_kernel
+
+    answer = frame_kernel.ANSWERS[vehicle]
+    assert len(getattr(answer, "signatures", [()])) == 1
