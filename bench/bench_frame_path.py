@@ -24,11 +24,14 @@ uncertainty, 250 Hz control, 1 kHz physics, telemetry off): the CPU of
 reference workload (``bench/machine_speed.py``, ms) of each run, then one more
 flight with each item of the frame path timed (``time.thread_time`` around the
 calls; the timers add their own cost, which the flight's total shows) to say where
-the frame's time goes. Each
+the frame's time goes (a tree with the loop's lockstep way, ``Loop._lockstep_frame``,
+flies its plain frames there: the general way's items then show only its other
+frames). Each
 flight also digests what each side sends per frame: the state frames' and the
 commands' message ids, sender ids and payloads (the sequence numbers and CRCs
 count the wall-clock HEARTBEATs in between, so they are left out), and the
-summary's figures. ``--before REF`` runs the same in new processes on git revision
+summary's figures; in the flight the datagrams are only kept, the digest is made
+after it. ``--before REF`` runs the same in new processes on git revision
 ``REF`` (exported with ``git archive``, its own numba cache) and on this tree in
 turn, and says whether the digests agree.
 
