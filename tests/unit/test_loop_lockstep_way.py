@@ -102,7 +102,25 @@ class _ScriptedPlant:
                 self.end.write(self.script.pop(0))
 
 
-def _fly(vehicle: str, lockstep_way: bool, monkeypatch) -> tuple[dict, _ScriptedPlant, list]:
+class _Recorder:
+    """A telemetry bus that keeps what is published (the ``loop`` topic not asked for: its
+    figures are the machine's timing)."""
+
+    enabled = True
+
+    def __init__(self) -> None:
+        self.messages: list[tuple] = []
+
+    def wants(self, topic: str, t: float) -> bool:
+        return topic != "loop"
+
+    def publish(self, topic: str, t: float, **fields) -> None:
+        self.messages.append((topic, t, fields))
+
+
+def _fly(
+    vehicle: str, lockstep_way: bool, monkeypatch, telemetry: _Recorder | None = None
+) -> tuple[dict, _ScriptedPlant, list]:
     name = memory.new_pipe_name()
     script = _script(vehicle)
     plant = _ScriptedPlant(name, script)
@@ -133,7 +151,7 @@ def _fly(vehicle: str, lockstep_way: bool, monkeypatch) -> tuple[dict, _Scripted
         monkeypatch.setattr(Loop, "_lockstep_way", lambda self: False)
     link.open()
     try:
-        loop = Loop(cfg, link, law, traj)
+        loop = Loop(cfg, link, law, traj, telemetry=telemetry)
         try:
             res = loop.run()
         except loop_module.LinkLost as exc:
@@ -202,3 +220,21 @@ def test_lockstep_way_flies_the_general_flight(vehicle: str, monkeypatch) -> Non
 
     answer = frame_kernel.ANSWERS[vehicle]
     assert len(getattr(answer, "signatures", [()])) == 1
+
+
+def test_lockstep_way_publishes_the_general_telemetry(monkeypatch) -> None:
+    """Telemetry on (``ffb demo`` as typed): every step's topics and the events are the
+    general way's (the events that are at most once per wall-clock second left out)."""
+    tel_fast, tel_general = _Recorder(), _Recorder()
+    fast, _, _ = _fly("trirotor", True, monkeypatch, tel_fast)
+    _fly("trirotor", False, monkeypatch, tel_general)
+    assert len(fast["taken"]) > 30
+
+    def kept(messages):
+        once_a_second = ("packet_rejected", "saturation")
+        return [m for m in messages if not (m[0] == "events" and m[2]["kind"] in once_a_second)]
+
+    a, b = kept(tel_fast.messages), kept(tel_general.messages)
+    assert len(a) == len(b) > 4 * len(fast["taken"])
+    assert repr(a) == repr(b)  # every number to the bit (NaN included: a non-finite state)
+    assert {m[0] for m in a} >= {"state", "reference", "error", "actuators", "events"}
