@@ -24,11 +24,14 @@ uncertainty, 250 Hz control, 1 kHz physics, telemetry off): the CPU of
 reference workload (``bench/machine_speed.py``, ms) of each run, then one more
 flight with each item of the frame path timed (``time.thread_time`` around the
 calls; the timers add their own cost, which the flight's total shows) to say where
-the frame's time goes. Each
+the frame's time goes (a tree with the loop's lockstep way, ``Loop._lockstep_frame``,
+flies its plain frames there: the general way's items then show only its other
+frames). Each
 flight also digests what each side sends per frame: the state frames' and the
 commands' message ids, sender ids and payloads (the sequence numbers and CRCs
 count the wall-clock HEARTBEATs in between, so they are left out), and the
-summary's figures. ``--before REF`` runs the same in new processes on git revision
+summary's figures; in the flight the datagrams are only kept, the digest is made
+after it. ``--before REF`` runs the same in new processes on git revision
 ``REF`` (exported with ``git archive``, its own numba cache) and on this tree in
 turn, and says whether the digests agree.
 
@@ -218,7 +221,17 @@ ITEMS = (
     ),
     ("companion receive (poll)", "companion.runtime.link", "MavlinkLink.poll"),
     ("  state frame parse", "companion.runtime.link", "MavlinkLink._whole_frame"),
-    ("law step", "companion.vehicles.laws", "{law}.step"),
+    (
+        "companion lockstep receive, parse, check",
+        "companion.runtime.link|companion.runtime.link",
+        "MavlinkLink.lockstep_frame|MavlinkLink.poll",
+    ),
+    (
+        "lockstep way, all of it (plant answer inside)",
+        "companion.runtime.loop|companion.runtime.loop",
+        "Loop._lockstep_frame|Loop._process",
+    ),
+    ("law step (general way)", "companion.vehicles.laws", "{law}.step"),
     ("nominal response", "companion.runtime.controller", "FfFbCore.nominal"),
     ("failsafe validate", "companion.runtime.failsafe", "Failsafe.validate"),
     ("reference", "companion.trajectories.{traj_module}", "{traj}.reference"),
@@ -232,7 +245,10 @@ FRAME_IDS = (30, 32, 47000, 93)
 
 class _WireDigest:
     """What each side of a memory pipe sends per frame: a digest of every state frame's and
-    command's (message id, sender, payload), without sequence numbers and CRCs."""
+    command's (message id, sender, payload), without sequence numbers and CRCs.
+
+    In flight each datagram is only kept (its side and bytes, one list append inside the
+    timed flight); they are digested when the flight is over (:meth:`close`)."""
 
     def __init__(self) -> None:
         from mavlink_defs import memory
@@ -240,10 +256,12 @@ class _WireDigest:
         self.hashes = {"in": hashlib.sha256(), "out": hashlib.sha256()}
         self.counts = {"in": 0, "out": 0}
         self._write = write = memory.MemoryConnection.write
-        digest = self
+        sent: list[tuple[str, bytes]] = []
+        self._sent = sent
+        keep = sent.append
 
         def recording_write(conn, buf):
-            digest.add(conn._side, bytes(buf))
+            keep((conn._side, bytes(buf)))
             return write(conn, buf)
 
         memory.MemoryConnection.write = recording_write  # type: ignore[method-assign]
@@ -261,6 +279,9 @@ class _WireDigest:
 
     def close(self) -> dict[str, str]:
         self._memory.MemoryConnection.write = self._write  # type: ignore[method-assign]
+        for side, data in self._sent:
+            self.add(side, data)
+        self._sent.clear()
         return {
             f"{side} ({self.counts[side]} messages)": h.hexdigest()[:16]
             for side, h in self.hashes.items()
