@@ -493,9 +493,10 @@ class Loop:
         instead while the ArduPilot Lua script is lost (:meth:`ScriptWatch.withhold`)."""
         if self.script_watch is not None and self.script_watch.withhold():
             self.link.release_outputs(frame.time_usec)
+            self._last_cmd_norm = None  # withheld: a re-sent frame gets no command either
         else:
             self.link.send_actuators(out.normalised, frame.time_usec)
-        self._last_cmd_norm = out.normalised
+            self._last_cmd_norm = out.normalised
         self._last_us = frame.time_usec
         self.steps += 1
 

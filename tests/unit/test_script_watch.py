@@ -184,3 +184,16 @@ def test_while_the_script_is_lost_the_loop_sends_the_release_and_restarts_the_la
     said = [t for t in link.said if "ArduPilot script" in t]
     assert "sends the release, not its commands" in said[0]
     assert "the controller restarts from the state" in said[1]
+
+
+def test_a_frame_sent_again_while_the_script_is_lost_gets_no_command():
+    """A frame the vehicle sends twice (as a restarted lockstep peer does) is answered again
+    with the last command; while the script is lost there is none to repeat."""
+    now = [0.0]
+    steps = [(k * 4000, True) for k in range(1000)]
+    steps.insert(751, (750 * 4000, True))  # the 3 s frame again, inside the loss
+    link = LuaRouteLink(steps, now, dies_s=2.0)
+    _lua_loop(link, now).run()
+    commanded = [t for t, _ in link.sent[:-1]]
+    assert link.released[0] == 2_004_000
+    assert not [t for t in commanded if t >= link.released[0]]
