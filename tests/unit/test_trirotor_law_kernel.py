@@ -80,7 +80,8 @@ def test_derivative_terms_are_the_models_third_derivative(seed):
 def test_interpreted_law_is_the_compiled_law():
     """The one source run two ways: plain Python (the module) and compiled agree."""
     for name in ("derivative_terms", "feedback_linearise", "actuate", "state_vector"):
-        assert getattr(tk, name).py_func.__code__ is getattr(plain, name).__code__
+        fn = getattr(tk, name)  # a dispatcher; with NUMBA_DISABLE_JIT=1 numba returns the twin
+        assert getattr(fn, "py_func", fn).__code__ is getattr(plain, name).__code__
     rng = np.random.default_rng(1)
     n_floored = 0
     for _ in range(100):
