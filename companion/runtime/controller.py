@@ -171,21 +171,31 @@ class FfFbCore:
         self._warm_up()
 
     def _pack(self) -> None:
-        """Build :attr:`kernel_state`: the matrices, states and work arrays of the controller
-        and the nominal model, in the order
-        :func:`companion.vehicles.controller_kernel.core_output` unpacks them (again after a
-        reset: the deviation origin is a new array then)."""
-        c, nm = self.controller, self.nominal_model
-        self.kernel_state = (
-            c.C, c.D, c.x, self.offset, self._e, self._rd, self._y_nom, self._y_fed,
-            self._history, self._delay_n, self._delay_f, self.delayed,
-            c.A, c.B, self._L_kernel, nm.A, nm.B, nm.C, nm.D, nm.x,
+        """Build :attr:`kernel_state`, the controller's and the nominal model's matrices, states
+        and work arrays packed in one float64 array with an index
+        (:func:`companion.vehicles.controller_kernel.pack_core`: a compiled call takes two
+        arrays, not twenty), again after a reset (the deviation origin is a new array then).
+        The states and work arrays are views of the packed values from then on (the
+        controller's and the nominal model's ``x`` too), so what the kernels write is what
+        this object reads."""
+        c, nm, k = self.controller, self.nominal_model, self._kernel
+        values, index = k.pack_core(
+            (
+                c.C, c.D, c.x, self.offset, self._e, self._y_nom, self._y_fed, self._history,
+                c.A, c.B, self._L_kernel, nm.A, nm.B, nm.C, nm.D, nm.x,
+            ),
+            self._delay_n, self._delay_f, self.delayed,
         )  # fmt: skip
+        self.kernel_state = (values, index)
+        parts = k.core_parts(self.kernel_state)  # views of values
+        c.x, self.offset, self._e, self._rd = parts[2], parts[3], parts[4], parts[5]
+        self._y_nom, self._y_fed, self._history, nm.x = parts[6], parts[7], parts[8], parts[19]
 
     def scratch_kernel_state(self) -> tuple:
-        """A copy of :attr:`kernel_state` (its arrays copied): a warm-up step on it leaves
+        """A copy of :attr:`kernel_state` (its values copied): a warm-up step on it leaves
         the core as it was."""
-        return tuple(a.copy() if isinstance(a, np.ndarray) else a for a in self.kernel_state)
+        values, index = self.kernel_state
+        return values.copy(), index
 
     def _warm_up(self) -> None:
         """Run the compiled updates once on scratch states: numba compiles them (or loads
@@ -194,7 +204,8 @@ class FfFbCore:
         scratch = self.scratch_kernel_state()
         u = np.zeros(c.C.shape[0])
         k.core_output(scratch, np.zeros(p), np.zeros(p), 0, u)
-        k.controller_advance(c.A, c.B, scratch[2], scratch[4], self._L_kernel, u, u)
+        parts = k.core_parts(scratch)
+        k.controller_advance(c.A, c.B, parts[2], parts[4], self._L_kernel, u, u)
         k.nominal_output(scratch, np.zeros(p))
 
     @property

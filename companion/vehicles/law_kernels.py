@@ -18,8 +18,14 @@ This module imports numba (``cache=True``: compiled once per install, in
 from __future__ import annotations
 
 import numba
+import numpy as np
 
-from companion.vehicles.controller_kernel import controller_advance, core_output, nominal_output
+from companion.vehicles.controller_kernel import (
+    controller_advance,
+    core_parts,
+    parts_nominal,
+    parts_output,
+)
 from companion.vehicles.trirotor import compiled_law
 
 _TRIROTOR = compiled_law()
@@ -33,16 +39,40 @@ OK = _TRIROTOR.OK
 CMD, NORMALISED, OUTPUT, VIRTUAL, NOMINAL, XA_NEXT = 0, 1, 2, 3, 4, 5
 
 
+#: Offsets in :func:`trirotor_step`'s ``fl`` (:func:`pack_linearisation`): the model
+#: constants (:func:`companion.vehicles.trirotor_kernel.model_constants`), the motor floor
+#: (rad/s), the tilt limit (rad), the conditioning limit, then six entries each of the
+#: actuator limits ``lower``, ``upper``, the actuator model's ``act_e``, ``act_gain``
+#: and the command's ``scale``.
+_NC = _TRIROTOR.N_CONSTANTS
+FL_FLOOR, FL_TILT, FL_COND, FL_LOWER = _NC, _NC + 1, _NC + 2, _NC + 3
+FL_UPPER, FL_ACT_E, FL_ACT_GAIN, FL_SCALE, FL_SIZE = (FL_LOWER + 6 * i for i in range(1, 6))
+
+
+def pack_linearisation(constants, motor_floor, max_tilt, max_cond, lower, upper, act_e, act_gain, scale):  # fmt: skip
+    """:func:`trirotor_step`'s ``fl``: the feedback linearisation's constants and limits in
+    one float64 vector (offsets ``FL_*``; a compiled call takes one array, not nine)."""
+    limits = (motor_floor, max_tilt, max_cond)
+    parts = (constants, limits, lower, upper, act_e, act_gain, scale)
+    fl = np.concatenate([np.asarray(v, dtype=np.float64).ravel() for v in parts])
+    if fl.shape != (FL_SIZE,):
+        raise ValueError(
+            f"the linearisation's constants and limits: {fl.size} values, not {FL_SIZE}"
+        )
+    return fl
+
+
 @numba.njit(cache=True)
 def trirotor_step(attitude, rates, position, velocity, xa, yaw, r, core, k, fl, x, ws, out, res, sat):  # fmt: skip
     """The tri-rotor law's step: ``res`` (6, 6) rows as :data:`CMD` ... :data:`XA_NEXT`.
 
     ``attitude``, ``rates``, ``position``, ``velocity`` the frame's (paper frames), ``xa``
     the actuator states the law uses, ``yaw`` (rad) the frame's yaw unwrapped to the
-    reference ``r``; ``core`` the core's :attr:`~companion.runtime.controller.FfFbCore.kernel_state`
-    and ``k`` its step count; ``fl`` ``(constants, motor_floor, max_tilt, max_cond, lower,
-    upper, act_e, act_gain, scale)``. Work arrays: ``x`` (18, the state, kept for a refusal's
-    message), ``ws`` (9, 6) and ``out`` (3, 6) of
+    reference ``r``; ``core`` the core's packed
+    :attr:`~companion.runtime.controller.FfFbCore.kernel_state` and ``k`` its step count;
+    ``fl`` the linearisation's constants and limits (:func:`pack_linearisation`). Work
+    arrays: ``x`` (18, the state, kept for a refusal's message), ``ws`` (9, 6) and ``out``
+    (3, 6) of
     :func:`~companion.vehicles.trirotor_kernel.actuate`; ``sat`` (6) written.
 
     Returns the law's status: on anything but :data:`OK` the controller state is not
@@ -54,17 +84,20 @@ def trirotor_step(attitude, rates, position, velocity, xa, yaw, r, core, k, fl, 
     for i in range(6):
         y[i] = x[6 + i]
     nu = res[VIRTUAL]
-    core_output(core, r, y, k, nu)
-    constants, motor_floor, max_tilt, max_cond, lower, upper, act_e, act_gain, scale = fl
+    parts = core_parts(core)
+    parts_output(parts, r, y, k, nu)
+    constants, lower, upper = fl[:FL_FLOOR], fl[FL_LOWER:FL_UPPER], fl[FL_UPPER:FL_ACT_E]
+    act_e, act_gain = fl[FL_ACT_E:FL_ACT_GAIN], fl[FL_ACT_GAIN:FL_SCALE]
+    motor_floor, max_tilt, max_cond, scale = fl[FL_FLOOR], fl[FL_TILT], fl[FL_COND], fl[FL_SCALE:]
     status, _ = _actuate(
         x, nu, constants, motor_floor, max_tilt, max_cond, lower, upper, act_e, act_gain,
         ws, out, sat,
     )  # fmt: skip
     if status != OK:
         return status
-    A, B, cx, e, L = core[12], core[13], core[2], core[4], core[14]
+    A, B, cx, e, L = parts[12], parts[13], parts[2], parts[4], parts[14]
     controller_advance(A, B, cx, e, L, nu, out[1])
-    nominal_output(core, res[NOMINAL])
+    parts_nominal(parts, res[NOMINAL])
     for i in range(6):
         res[CMD, i] = out[0, i]
         res[NORMALISED, i] = out[0, i] / scale[i]
@@ -86,7 +119,8 @@ def quadrotor_step(attitude, yaw, r, core, k, lower, upper, scale, outputs, actu
     y[1] = attitude[1]
     y[2] = yaw
     u = actuators[0]
-    core_output(core, r, y, k, u)
+    parts = core_parts(core)
+    parts_output(parts, r, y, k, u)
     cmd = actuators[1]
     for i in range(u.shape[0]):
         c = u[i]
@@ -97,6 +131,6 @@ def quadrotor_step(attitude, yaw, r, core, k, lower, upper, scale, outputs, actu
         cmd[i] = c
         sat[i] = c != u[i]
         actuators[2, i] = c / scale[i]
-    A, B, cx, e, L = core[12], core[13], core[2], core[4], core[14]
+    A, B, cx, e, L = parts[12], parts[13], parts[2], parts[4], parts[14]
     controller_advance(A, B, cx, e, L, u, cmd)
-    nominal_output(core, outputs[1])
+    parts_nominal(parts, outputs[1])

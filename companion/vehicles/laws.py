@@ -177,7 +177,7 @@ class TriRotorLaw(_StateStep):
 
         self._step = law_kernels.trirotor_step
         self._ok = law_kernels.OK
-        self._fl = (
+        self._fl = law_kernels.pack_linearisation(
             self._constants, float(fl.motor_floor), float(fl.max_tilt), float(fl.max_cond),
             self.lower, self.upper, self._act_e, self._act_gain, self._scale,
         )  # fmt: skip

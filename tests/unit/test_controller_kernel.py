@@ -19,6 +19,7 @@ import copy
 import math
 
 import numpy as np
+import pytest
 
 from companion.design.discretise import DiscreteStateSpace
 from companion.runtime.controller import FfFbCore, QuadrotorLaw, TriRotorLaw
@@ -232,3 +233,76 @@ def test_trainer_step_matches_the_numpy_core():
         _close(res.virtual, u)
         _close(res.command, cmd)
         _close(res.nominal, ref.nominal())
+
+
+def test_packed_core_holds_its_matrices_and_its_states_are_views_of_it():
+    """The core's kernel state is one float64 array and an index: the compiled step reads
+    the matrices the core was built with from it (compared with the arrays given), and the
+    states it writes are the core's own (views of the packed values), after a reset too."""
+    from companion.vehicles.controller_kernel import core_parts
+
+    rng = np.random.default_rng(21)
+    ctrl, nominal = _random_stable(rng, 7, 4, 6), _random_stable(rng, 5, 3, 3)
+    given = copy.deepcopy(ctrl), copy.deepcopy(nominal)
+    core = FfFbCore(ctrl, nominal, antiwindup_gain=0.7, loop_delay_steps=2.25)
+    for y0 in (None, rng.standard_normal(3)):
+        if y0 is not None:
+            core.reset(y0)
+        values, index = core.kernel_state
+        assert values.dtype == np.float64 and index.dtype == np.int64
+        (
+            C,
+            D,
+            x,
+            offset,
+            e,
+            rd,
+            y_nom,
+            y_fed,
+            history,
+            n,
+            f,
+            delayed,
+            A,
+            B,
+            L,
+            nA,
+            nB,
+            nC,
+            nD,
+            nx,
+        ) = core_parts(core.kernel_state)
+        for got, want in (
+            (A, given[0].A), (B, given[0].B), (C, given[0].C), (D, given[0].D),
+            (nA, given[1].A), (nB, given[1].B), (nC, given[1].C), (nD, given[1].D),
+        ):  # fmt: skip
+            np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(L, core.L)
+        assert (int(n), float(f), bool(delayed)) == (2, 0.25, True)
+        assert history.shape == (4, 3) and e.shape == (6,) and rd.shape == (3,)
+        np.testing.assert_array_equal(offset, np.zeros(3) if y0 is None else y0)
+        for mine, packed in (
+            (core.controller.x, x), (core.nominal_model.x, nx), (core.offset, offset),
+            (core._e, e), (core._rd, rd), (core._history, history), (core._y_nom, y_nom),
+            (core._y_fed, y_fed),
+        ):  # fmt: skip
+            assert np.shares_memory(mine, values) and np.shares_memory(packed, values)
+            assert mine.shape == packed.shape
+        u = core.compute(y0 if y0 is not None else np.ones(3), np.zeros(3))
+        core.commit(u, u)
+        assert core.controller.x.any() and np.array_equal(core.controller.x, x)
+
+
+def test_linearisation_constants_pack_in_their_offsets_or_are_refused():
+    from companion.vehicles import law_kernels as lk
+
+    k = np.arange(tr.compiled_law().N_CONSTANTS, dtype=float)
+    six = [np.full(6, 100.0 * (i + 1)) for i in range(5)]
+    fl = lk.pack_linearisation(k, 10.0, 0.5, 1e4, *six)
+    assert fl.shape == (lk.FL_SIZE,)
+    np.testing.assert_array_equal(fl[: k.size], k)
+    assert (fl[lk.FL_FLOOR], fl[lk.FL_TILT], fl[lk.FL_COND]) == (10.0, 0.5, 1e4)
+    for at, v in zip((lk.FL_LOWER, lk.FL_UPPER, lk.FL_ACT_E, lk.FL_ACT_GAIN, lk.FL_SCALE), six):
+        np.testing.assert_array_equal(fl[at : at + 6], v)
+    with pytest.raises(ValueError, match="not 77"):
+        lk.pack_linearisation(k, 10.0, 0.5, 1e4, *six[:4], np.ones(5))
