@@ -38,6 +38,8 @@ from companion.runtime.summary_kernel import (
     RECORDED,
     accumulate,
     accumulate_and_record,
+    figure_parts,
+    figures_size,
 )
 from companion.runtime.wire_kernel import (
     HIL_FRAME_SIZE,
@@ -86,9 +88,12 @@ NOT_COUNTED = -1
 
 
 @numba.njit(cache=True)
-def _count(t, r, y, y_nominal, command, saturated, actuator_state, rows, row, settle_s, counts, peak, sq_total, sq_comp, max_error, model_match, scratch):  # fmt: skip  # pragma: no cover - compiled
-    """The step (outside failsafe) into the figures, and into ``rows[row]`` when ``row >= 0``
-    (its timing columns 0 until they are known). Returns the recording kernel's answer."""
+def _count(t, r, y, y_nominal, command, saturated, actuator_state, rows, row, settle_s, counts, figures, m):  # fmt: skip  # pragma: no cover - compiled
+    """The step (outside failsafe) into the figures (``figures`` packed for ``m`` actuators,
+    :func:`~companion.runtime.summary_kernel.figure_parts`), and into ``rows[row]`` when
+    ``row >= 0`` (its timing columns 0 until they are known). Returns the recording
+    kernel's answer."""
+    peak, sq_total, sq_comp, max_error, model_match, scratch = figure_parts(figures, m)
     if row < 0:
         taken = accumulate(
             t, settle_s, False, r, y, y_nominal, command,
@@ -107,7 +112,7 @@ def trirotor_answer(
     attitude, rates, position, velocity, xa, yaw, r, core, k, fl, x, ws, out, res, sat,
     buf, seq, system, component, msg_id, extra, time_usec, bits, value,
     t, r_counted, actuator_state, rows, row,
-    settle_s, counts, peak, sq_total, sq_comp, max_error, model_match, scratch,
+    settle_s, counts, figures, m,
 ):  # fmt: skip  # pragma: no cover - compiled
     """The tri-rotor law's step, its command packed and the step counted, in one call.
 
@@ -116,8 +121,9 @@ def trirotor_answer(
     :func:`companion.runtime.wire_kernel.pack_actuator_controls` but the controls (the
     step's normalised command is packed); the plant time ``t`` (s), the reference
     ``r_counted`` the figures measure against, the reported ``actuator_state``, the
-    recording's ``rows`` and ``row`` (-1: not recording), then the running figures of
-    :func:`companion.runtime.summary_kernel.accumulate` from ``settle_s`` on.
+    recording's ``rows`` and ``row`` (-1: not recording), then the running figures
+    (:meth:`companion.runtime.summary.RunStatistics.figures`: ``settle_s``, ``counts``,
+    the packed ``figures`` and the actuators' count ``m``).
 
     Returns ``(status, nbytes, counted)``: the law's status; the command's length in
     ``buf`` (0: not packed); the recording kernel's answer, or :data:`NOT_COUNTED` when
@@ -135,7 +141,7 @@ def trirotor_answer(
         return status, 0, NOT_COUNTED
     counted = _count(
         t, r_counted, res[OUTPUT], res[NOMINAL], res[CMD], sat, actuator_state, rows, row,
-        settle_s, counts, peak, sq_total, sq_comp, max_error, model_match, scratch,
+        settle_s, counts, figures, m,
     )  # fmt: skip
     return status, nbytes, counted
 
@@ -145,7 +151,7 @@ def quadrotor_answer(
     attitude, yaw, r, core, k, lower, upper, scale, outputs, actuators, sat,
     buf, seq, system, component, msg_id, extra, time_usec, bits, value,
     t, r_counted, actuator_state, rows, row,
-    settle_s, counts, peak, sq_total, sq_comp, max_error, model_match, scratch,
+    settle_s, counts, figures, m,
 ):  # fmt: skip  # pragma: no cover - compiled
     """The trainer law's step (:func:`companion.vehicles.law_kernels.quadrotor_step`, the
     law's :meth:`~companion.vehicles.laws.QuadrotorLaw.step_arguments`), its command
@@ -159,7 +165,7 @@ def quadrotor_answer(
         return OK, 0, NOT_COUNTED
     counted = _count(
         t, r_counted, outputs[0], outputs[1], actuators[1], sat, actuator_state, rows, row,
-        settle_s, counts, peak, sq_total, sq_comp, max_error, model_match, scratch,
+        settle_s, counts, figures, m,
     )  # fmt: skip
     return OK, nbytes, counted
 
@@ -176,6 +182,6 @@ def warm_up(family: str, step_arguments: tuple, p: int, m: int) -> None:
     zp, zm = np.zeros(p), np.zeros(m)
     ANSWERS[family](
         *step_arguments, np.zeros(HIL_FRAME_SIZE, dtype=np.uint8), 0, 1, 191, 93, 0, 0, bits,
-        value, 0.0, zp, zm, np.zeros((0, 1)), -1, 0.0, np.zeros(3, dtype=np.int64), zm.copy(),
-        zp.copy(), zp.copy(), zp.copy(), zp.copy(), zp.copy(),
+        value, 0.0, zp, zm, np.zeros((0, 1)), -1, 0.0, np.zeros(3, dtype=np.int64),
+        np.zeros(figures_size(p, m)), m,
     )  # fmt: skip

@@ -60,11 +60,13 @@ class RunStatistics:
         self._accumulate = summary_kernel.accumulate
         self._accumulate_and_record = summary_kernel.accumulate_and_record
         self._counts = np.zeros(3, dtype=np.int64)  # steps, outside failsafe, ... and settled
-        self._peak = np.zeros(len(self.actuator_limits))
-        self._sq_total, self._sq_comp = np.zeros(p), np.zeros(p)  # Kahan sum of error^2
-        self._max_error = np.zeros(p)
-        self._model_match = np.zeros(p)
-        self._scratch = np.zeros(p)
+        m = len(self.actuator_limits)
+        # the figures in one array (a compiled call takes it whole, figures()), and its parts
+        self._figures = np.zeros(summary_kernel.figures_size(p, m))
+        self._figures_m = m
+        parts = summary_kernel.figure_parts(self._figures, m)
+        self._peak, self._sq_total, self._sq_comp = parts[:3]  # Kahan sum of error^2
+        self._max_error, self._model_match, self._scratch = parts[3:]
         self._overshoot = [StepOvershoot(steps, j) for j in range(p)]
         self._quiet_until = -math.inf  # no overshoot window needs a sample up to this time
         self.step_us = LogHistogram()
@@ -132,14 +134,12 @@ class RunStatistics:
             record.n += 1
 
     def figures(self) -> tuple:
-        """The running figures, as the summary kernels take them after a sample's vectors:
-        ``(settle_s, counts, peak, sq_total, sq_comp, max_error, model_match, scratch)``
-        (:func:`companion.runtime.summary_kernel.accumulate`). A caller that counts a
-        sample with them in its own compiled call finishes it with :meth:`add_counted`."""
-        return (
-            self._settled_from, self._counts, self._peak, self._sq_total, self._sq_comp,
-            self._max_error, self._model_match, self._scratch,
-        )  # fmt: skip
+        """The running figures packed: ``(settle_s, counts, figures, m)``, ``figures`` the one
+        float64 array whose parts (:func:`companion.runtime.summary_kernel.figure_parts` of
+        it and the ``m`` actuators) :func:`~companion.runtime.summary_kernel.accumulate`
+        takes after ``counts``. A caller that counts a sample with them in its own compiled
+        call finishes it with :meth:`add_counted`."""
+        return self._settled_from, self._counts, self._figures, self._figures_m
 
     def add_counted(
         self,

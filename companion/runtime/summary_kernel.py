@@ -38,6 +38,26 @@ _ACCUMULATE_SIGNATURE = types.boolean(
 )
 
 
+def figures_size(p, m):
+    """Length of the one float64 array :func:`figure_parts` reads: ``m`` actuators, ``p``
+    output channels."""
+    return m + 5 * p
+
+
+@numba.njit(cache=True)
+def figure_parts(figures, m):  # pragma: no cover - compiled
+    """The running figures kept in one float64 array (:func:`figures_size`) as the vectors
+    :func:`accumulate` takes after ``counts``, views of it: ``(peak, sq_total, sq_comp,
+    max_error, model_match, scratch)``, the first ``m`` long (actuators), the others
+    ``p`` (output channels)."""
+    p = (figures.shape[0] - m) // 5
+    return (
+        figures[:m], figures[m : m + p], figures[m + p : m + 2 * p],
+        figures[m + 2 * p : m + 3 * p], figures[m + 3 * p : m + 4 * p],
+        figures[m + 4 * p : m + 5 * p],
+    )  # fmt: skip
+
+
 @numba.njit(cache=True)
 def max_abs_into(acc, values):  # pragma: no cover - compiled
     """``acc = numpy.maximum(acc, numpy.abs(values))`` in place (NaN wins, as numpy's)."""
