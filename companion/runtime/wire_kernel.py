@@ -49,14 +49,6 @@ def _u32(data, i):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def _f32(data, i, bits, value):  # pragma: no cover - compiled
-    """The little-endian float32 at ``data[i]`` as a float64 (``bits`` a uint32 array of one
-    element, ``value`` a float32 view of the same memory)."""
-    bits[0] = np.uint32(_u32(data, i))
-    return np.float64(value[0])
-
-
-@numba.njit(cache=True)
 def _payload_u32(data, start, length, j):  # pragma: no cover - compiled
     """The little-endian uint32 at byte ``j`` of the payload at ``data[start:start + length]``,
     whose bytes past ``length`` are zero (MAVLink 2 drops a payload's trailing zeros)."""
@@ -71,7 +63,9 @@ def _payload_u32(data, start, length, j):  # pragma: no cover - compiled
 
 @numba.njit(cache=True)
 def _payload_f32(data, start, length, j, bits, value):  # pragma: no cover - compiled
-    """The float32 at byte ``j`` of a payload (as :func:`_payload_u32`) as a float64."""
+    """The little-endian float32 at byte ``j`` of a payload (as :func:`_payload_u32`) as a
+    float64 (``bits`` a uint32 array of one element, ``value`` a float32 view of the same
+    memory)."""
     bits[0] = np.uint32(_payload_u32(data, start, length, j))
     return np.float64(value[0])
 
