@@ -406,7 +406,7 @@ class Loop:
         computed = clock()
         self._send(out, frame)
         sent = clock()
-        timing = self._timing(frame, start, computed, sent)
+        timing = self._timing(frame.rx_time, start, computed, sent)
         self._count_saturation(out.saturated)
         if transition is not None:
             self._report_transition(transition, t)
@@ -472,13 +472,20 @@ class Loop:
         if self._last_ctrl_us is None:
             return
         dt = self.cfg.dt
-        periods = math.floor((frame.time_usec - self._last_ctrl_us) / (1e6 * dt) + CATCH_UP_SLACK)
+        periods = self._periods_since_last_step(frame.time_usec)
         if periods <= 1:
             return
         skipped = min(periods - 1, self._max_catch_up)
         for k in range(skipped, 0, -1):
             self.law.step(self.traj.reference(t_traj - k * dt), frame)
         self.catch_up_steps += skipped
+
+    def _periods_since_last_step(self, time_usec: int) -> int:
+        """Control periods from the last step's frame to frame ``time_usec`` (us), counted as
+        ``floor(gap / dt + CATCH_UP_SLACK)``; the last step must have been taken."""
+        assert self._last_ctrl_us is not None
+        gap_us = time_usec - self._last_ctrl_us
+        return math.floor(gap_us / (1e6 * self.cfg.dt) + CATCH_UP_SLACK)
 
     def _output(self, res: StepResult | None, now: float, frame: StateFrame) -> _Output:
         """The law's command, or the failsafe's safe output when there is no result (on
@@ -493,22 +500,28 @@ class Loop:
         instead while the ArduPilot Lua script is lost (:meth:`ScriptWatch.withhold`)."""
         if self.script_watch is not None and self.script_watch.withhold():
             self.link.release_outputs(frame.time_usec)
-            self._last_cmd_norm = None  # withheld: a re-sent frame gets no command either
+            self._answered(frame.time_usec, None)  # withheld: a re-sent frame gets none either
         else:
             self.link.send_actuators(out.normalised, frame.time_usec)
-            self._last_cmd_norm = out.normalised
-        self._last_us = frame.time_usec
+            self._answered(frame.time_usec, out.normalised)
+
+    def _answered(self, time_usec: int, normalised: np.ndarray | None) -> None:
+        """Frame ``time_usec`` answered (a step counted); ``normalised`` the command a re-sent
+        frame gets again (``None``: no command)."""
+        self._last_cmd_norm = normalised
+        self._last_us = time_usec
         self.steps += 1
 
-    def _timing(self, frame: StateFrame, start: float, computed: float, sent: float) -> _Timing:
-        """Step cost, latency and period (monotonic s in, us out); counts a real-time deadline miss."""
+    def _timing(self, rx_time: float, start: float, computed: float, sent: float) -> _Timing:
+        """Step cost, latency from the state's receive (``rx_time``) and period (monotonic s
+        in, us out); counts a real-time deadline miss."""
         period_us = (
             (start - self._last_step_start) * 1e6 if self._last_step_start is not None else 0.0
         )
         self._last_step_start = start
-        if not self.cfg.lockstep and sent - frame.rx_time > self.cfg.dt:
+        if not self.cfg.lockstep and sent - rx_time > self.cfg.dt:
             self.deadline_misses += 1
-        return _Timing((computed - start) * 1e6, (sent - frame.rx_time) * 1e6, period_us)
+        return _Timing((computed - start) * 1e6, (sent - rx_time) * 1e6, period_us)
 
     def _count_saturation(self, saturated: np.ndarray) -> None:
         """Saturated steps and episodes (unsaturated -> saturated transitions)."""
@@ -992,7 +1005,7 @@ class Loop:
         if got is None:
             return None
         x, n, t_us, problem, rx_time = got
-        t0_us, last_ctrl_us, dt = self._t0_us, self._last_ctrl_us, self.cfg.dt
+        t0_us = self._t0_us
         duration_s = self.cfg.duration_s
         t = (t_us - t0_us) / 1e6 if t0_us is not None else math.nan
         if (
@@ -1003,8 +1016,8 @@ class Loop:
             or self._awaiting_engagement
             or fs.active
             or fs.timed_out(t)
-            or last_ctrl_us is None
-            or math.floor((t_us - last_ctrl_us) / (1e6 * dt) + CATCH_UP_SLACK) > 1
+            or self._last_ctrl_us is None
+            or self._periods_since_last_step(t_us) > 1
         ):
             return [link.frame_of(x, n, t_us, rx_time)]
         now = clock()
@@ -1033,15 +1046,9 @@ class Loop:
             link.send_packed(nbytes)
         else:  # a command the compiled packer leaves to the general way
             link.send_actuators(normalised, t_us)
-        self._last_cmd_norm = normalised
-        self._last_us = t_us
-        self.steps += 1
-        sent = clock()
-        period_us = (
-            (now - self._last_step_start) * 1e6 if self._last_step_start is not None else 0.0
-        )
-        self._last_step_start = now
-        step_us, latency_us = (computed - now) * 1e6, (sent - rx_time) * 1e6
+        self._answered(t_us, normalised)
+        timing = self._timing(rx_time, now, computed, clock())
+        step_us, latency_us = timing.step_us, timing.latency_us
         self._count_saturation(sat)
         if counted == self._not_counted:
             sample = Sample(t, r, y, nominal, cmd, sat, actuators, False, step_us, latency_us)
@@ -1052,7 +1059,7 @@ class Loop:
             self._publish(
                 t, link.frame_of(x, n, t_us, rx_time), r,
                 StepResult(cmd, normalised, sat, y, virtual, nominal),
-                _Output(cmd, normalised, sat), _Timing(step_us, latency_us, period_us), r_fed,
+                _Output(cmd, normalised, sat), timing, r_fed,
             )  # fmt: skip
         # telemetry off: no vehicle report to forward (none came: the general way reads them)
         return []
