@@ -163,7 +163,6 @@ class TriRotorLaw(_StateStep):
         self.upper = profile.upper
         self.xa_estimate = self.params.hover_actuators()
         self.actuator_source = actuator_source
-        self._measured = actuator_source == "measured"
         self.used_estimate_steps = 0
         # the compiled law (numba, imported here: not on the design CLI's path) and its inputs
         self._kernel = tr.compiled_law()
@@ -260,10 +259,7 @@ class TriRotorLaw(_StateStep):
         (:func:`companion.vehicles.law_kernels.trirotor_step`, in its order, with new
         result arrays) on the state vector ``x`` of :meth:`step_state`; whoever makes the
         call hands its answer to :meth:`stepped`."""
-        if n >= 6 and self._measured:  # _actuators_used of x's actuator states, one slice
-            xa = x[12:18]
-        else:
-            xa = self._actuators_used(x[12 : 12 + n])
+        xa = self._actuators_used(x[12 : 12 + n])
         return self._arguments(r, x[0:3], x[3:6], x[6:9], x[9:12], xa)
 
     def _arguments(self, r, att, rates, position, velocity, xa) -> tuple:
