@@ -165,8 +165,10 @@ class Px4Flight:
     def start_companion(self, *extra: str) -> subprocess.Popen[bytes]:
         """The companion serving the router, PX4's bridge (re)started against it (with the
         reliable-publisher fix); returns once the companion resolved PX4's keys. A companion
-        this flight started before is stopped first."""
+        this flight started before is stopped first, and PX4 is out of the OFFBOARD mode that
+        companion left it in (:meth:`wait_out_of_offboard`)."""
         stop_group(self.companion, 10.0)
+        self.wait_out_of_offboard()
         self.mark = len(self.log())  # this companion's output starts here
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.summary_path.unlink(missing_ok=True)
@@ -231,6 +233,21 @@ class Px4Flight:
             for ht, base, custom in list(self.rig.heartbeats)
             if ht >= t
         ]
+
+    def wait_out_of_offboard(self, timeout: float = 10.0) -> None:
+        """When PX4's last HEARTBEAT said OFFBOARD: until a newer one says otherwise. A
+        companion that just ended leaves PX4 there until its hand-over to Hold is taken, or
+        for COM_OF_LOSS_T without the stream; a companion started before that finds PX4 armed
+        in OFFBOARD and flies at once."""
+        t0 = time.monotonic()
+        last = self.modes_after(0.0)[-1:]
+        if not last or last[0][2] != PX4_MAIN_OFFBOARD:
+            return
+        while time.monotonic() < t0 + timeout:
+            if any(m[2] != PX4_MAIN_OFFBOARD for m in self.modes_after(t0)):
+                return
+            time.sleep(0.05)
+        raise AssertionError(f"PX4 still in OFFBOARD {timeout:g} s on: {self.modes_after(t0)[-3:]}")
 
     def arm_and_offboard(self, timeout: float = 20.0) -> float:
         """Hold, arm, wait for the companion to stream (it logs PX4 armed), switch to OFFBOARD
