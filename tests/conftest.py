@@ -64,6 +64,21 @@ _LONG_LOCKSTEP_FILES = (
 )
 
 
+#: The niceness of each group's tests and of the processes they start, on a machine with
+#: fewer cores than workers: the real firmware first (its clock and timeouts are its own,
+#: and a firmware falling behind real time runs fast to catch up), then the wall-clock
+#: loops (some of which load the machine on purpose), then everything else (unit tests,
+#: lockstep closed loops: CPU-bound, no wall-clock bound), which takes what is left.
+GROUP_NICENESS = {
+    "firmware": -5,
+    "firmware-px4": -5,
+    "firmware-ardupilot": -5,
+    "wall-clock": 0,
+}
+#: The niceness of a test in no group of :data:`GROUP_NICENESS`.
+CPU_BOUND_NICE = 15
+
+
 def _workers() -> int:
     """The number of pytest-xdist workers of this run (1 without xdist or with ``-n 0``)."""
     return int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
@@ -72,24 +87,24 @@ def _workers() -> int:
 def xdist_group_of(path: Path, workers: int = 2) -> str | None:
     """The pytest-xdist group of the tests in ``path`` (None: none, any worker).
 
-    On two workers (the default, ``-n 2`` in pyproject.toml):
-
-    * ``firmware``: the real PX4 and ArduCopter tests, one after another (fixed ports,
-      real time).
-    * ``wall-clock``: the integration modules of ``_WALL_CLOCK_FILES``.
-    * ``lockstep``: every other integration module (lockstep closed loops: CPU-bound, no
-      wall-clock bound). The unit tests fill in beside the groups.
-
-    On three or more (``-n 3``: shorter, but more real-time tests at once; see
-    docs/testing.md):
+    On three or more workers (the default, ``-n 4`` in pyproject.toml; each group at its
+    niceness, :data:`GROUP_NICENESS`):
 
     * ``firmware-px4`` / ``firmware-ardupilot``: each stack one test after another, the two
       beside each other (they share no port: PX4 instances 0-2 on 14540-14542, 14550,
       18570-18572, 4560-4562, its Zenoh routers on 17447-17462; ArduCopter instances 1-3
       and 7 on 14651, 14752-14773, 9012-9072).
-    * ``wall-clock`` as above.
+    * ``wall-clock``: the integration modules of ``_WALL_CLOCK_FILES``.
     * ``lockstep:<module>``: each other integration module a group of its own (its module
       fixtures set up once); these and the unit tests fill in on any free worker.
+
+    On two (``-n 2``: where the niceness cannot be set, docs/testing.md):
+
+    * ``firmware``: the real PX4 and ArduCopter tests, one after another (fixed ports,
+      real time).
+    * ``wall-clock`` as above.
+    * ``lockstep``: every other integration module (lockstep closed loops: CPU-bound, no
+      wall-clock bound). The unit tests fill in beside the groups.
     """
     if _FIRMWARE in path.parents:
         if workers < 3:
@@ -133,6 +148,37 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(pytest.mark.xdist_group(group))
     if workers >= 3:
         items.sort(key=lambda item: _schedule_rank(item.path))
+
+
+def _can_set_niceness() -> bool:
+    """Whether this process may lower its niceness below the normal priority and raise it
+    again (root, or CAP_SYS_NICE); otherwise every test keeps the worker's priority."""
+    now = os.getpriority(os.PRIO_PROCESS, 0)
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, now - 1)
+        os.setpriority(os.PRIO_PROCESS, 0, now)
+    except PermissionError:
+        return False
+    return True
+
+
+_SETS_NICENESS: bool | None = None
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    """Before a test's fixtures: its group's niceness (:data:`GROUP_NICENESS`), on xdist
+    workers where the priority can be set both ways (the worker's thread; the processes a
+    test starts inherit it)."""
+    global _SETS_NICENESS
+    if not hasattr(item.config, "workerinput"):
+        return
+    if _SETS_NICENESS is None:
+        _SETS_NICENESS = _can_set_niceness()
+    if not _SETS_NICENESS:
+        return
+    group = xdist_group_of(item.path, _workers())
+    os.setpriority(os.PRIO_PROCESS, 0, GROUP_NICENESS.get(group or "", CPU_BOUND_NICE))
 
 
 def pytest_sessionstart(session: pytest.Session) -> None:
