@@ -250,7 +250,14 @@ class Loop:
         self._answer: Callable[..., tuple[int, int, int]] | None = None
         self._not_counted = -1
         self._no_rows = np.zeros((0, 1))  # the recording's rows when not recording
-        gc.collect()
+        # the objects made so far move out of the collector's sight for the run, so that its
+        # collections in flight do not walk them: a real-time loop collects first (no pause
+        # of a full collection mid-run, and nothing garbage kept); a lockstep one does not
+        # (the plant waits for it, so a pause costs nothing, while a full collection of a
+        # campaign worker's heap costs about 80 ms of CPU per run: 136,000 objects, as much
+        # as 3,000 frames); what was garbage then is collected after the run
+        if not cfg.lockstep:
+            gc.collect()
         gc.freeze()
 
     # -- helpers ----------------------------------------------------------------------------

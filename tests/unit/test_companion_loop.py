@@ -317,6 +317,31 @@ def test_messages_from_other_systems_are_rejected(plant_factory):
     assert res.summary["duration_s"] == 0.0 and res.summary["channels"]["roll"]["rms_error"] is None
 
 
+@pytest.mark.parametrize("lockstep", [True, False])
+def test_a_real_time_loop_collects_before_it_freezes_the_collector_a_lockstep_one_does_not(
+    monkeypatch, lockstep
+):
+    """A full collection before the run keeps a real-time loop free of its pause mid-run;
+    in lockstep nothing waits on the wall clock, so the loop only freezes (and the run
+    ends with the collector unfrozen either way)."""
+    import gc
+
+    import companion.runtime.loop as loop_module
+
+    collections: list[tuple] = []
+    monkeypatch.setattr(loop_module.gc, "collect", lambda *a: collections.append(a) or 0)
+    cfg = LoopConfig(vehicle="quadrotor", duration_s=1.0, lockstep=lockstep)
+    law, _ = build_law("quadrotor", "ffb", cfg.dt)
+    link = MavlinkLink(LinkConfig(connection="udpout:127.0.0.1:9"))
+    frozen_before = gc.get_freeze_count()
+    try:
+        Loop(cfg, link, law, SquareWaves())
+        assert gc.get_freeze_count() > frozen_before
+    finally:
+        gc.unfreeze()
+    assert len(collections) == (0 if lockstep else 1)
+
+
 @pytest.mark.slow
 def test_unreachable_link_is_a_clear_error():
     cfg = LoopConfig(vehicle="quadrotor", duration_s=1.0, first_state_timeout_s=0.3)
