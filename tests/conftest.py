@@ -165,6 +165,13 @@ def _can_set_niceness() -> bool:
 _SETS_NICENESS: bool | None = None
 
 
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
+    """The workers of ``-n auto`` (pyproject.toml): four where each group's niceness can be
+    set (:data:`GROUP_NICENESS`), two where it cannot (the real-time groups would share
+    the cores with the CPU-bound tests at the same priority)."""
+    return 4 if _can_set_niceness() else 2
+
+
 @pytest.hookimpl(tryfirst=True)
 def pytest_runtest_setup(item: pytest.Item) -> None:
     """Before a test's fixtures: its group's niceness (:data:`GROUP_NICENESS`), on xdist
