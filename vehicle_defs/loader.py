@@ -154,7 +154,7 @@ def trirotor_hover_trim(
     torque, ``3 kf omega^2 cos alpha = M g`` carries the weight (mass kg, g m/s^2, arm m,
     kf N/(rad/s)^2, kt N m/(rad/s)^2; ``l kf > 0``). The one trim of the companion's model and
     the plant's."""
-    alpha = math.atan(kt / (arm * kf))
+    alpha = math.atan2(kt, arm * kf)
     omega = math.sqrt(mass * g / (3.0 * kf * math.cos(alpha)))
     return omega, alpha
 
