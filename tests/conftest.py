@@ -1,5 +1,6 @@
 """Shared pytest configuration."""
 
+import functools
 import os
 from pathlib import Path
 
@@ -87,8 +88,8 @@ def _workers() -> int:
 def xdist_group_of(path: Path, workers: int = 2) -> str | None:
     """The pytest-xdist group of the tests in ``path`` (None: none, any worker).
 
-    On three or more workers (the default, ``-n 4`` in pyproject.toml; each group at its
-    niceness, :data:`GROUP_NICENESS`):
+    On three or more workers (``-n auto`` in pyproject.toml gives four where each group's
+    niceness, :data:`GROUP_NICENESS`, can be set):
 
     * ``firmware-px4`` / ``firmware-ardupilot``: each stack one test after another, the two
       beside each other (they share no port: PX4 instances 0-2 on 14540-14542, 14550,
@@ -98,7 +99,7 @@ def xdist_group_of(path: Path, workers: int = 2) -> str | None:
     * ``lockstep:<module>``: each other integration module a group of its own (its module
       fixtures set up once); these and the unit tests fill in on any free worker.
 
-    On two (``-n 2``: where the niceness cannot be set, docs/testing.md):
+    On two (what ``-n auto`` gives where the niceness cannot be set, docs/testing.md):
 
     * ``firmware``: the real PX4 and ArduCopter tests, one after another (fixed ports,
       real time).
@@ -150,6 +151,7 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         items.sort(key=lambda item: _schedule_rank(item.path))
 
 
+@functools.cache
 def _can_set_niceness() -> bool:
     """Whether this process may lower its niceness below the normal priority and raise it
     again (root, or CAP_SYS_NICE); otherwise every test keeps the worker's priority."""
@@ -160,9 +162,6 @@ def _can_set_niceness() -> bool:
     except PermissionError:
         return False
     return True
-
-
-_SETS_NICENESS: bool | None = None
 
 
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
@@ -177,12 +176,7 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
     """Before a test's fixtures: its group's niceness (:data:`GROUP_NICENESS`), on xdist
     workers where the priority can be set both ways (the worker's thread; the processes a
     test starts inherit it)."""
-    global _SETS_NICENESS
-    if not hasattr(item.config, "workerinput"):
-        return
-    if _SETS_NICENESS is None:
-        _SETS_NICENESS = _can_set_niceness()
-    if not _SETS_NICENESS:
+    if not hasattr(item.config, "workerinput") or not _can_set_niceness():
         return
     group = xdist_group_of(item.path, _workers())
     os.setpriority(os.PRIO_PROCESS, 0, GROUP_NICENESS.get(group or "", CPU_BOUND_NICE))

@@ -322,8 +322,7 @@ def test_a_real_time_loop_collects_before_it_freezes_the_collector_a_lockstep_on
     monkeypatch, lockstep
 ):
     """A full collection before the run keeps a real-time loop free of its pause mid-run;
-    in lockstep nothing waits on the wall clock, so the loop only freezes (and the run
-    ends with the collector unfrozen either way)."""
+    in lockstep nothing waits on the wall clock, so the loop only freezes the collector."""
     import gc
 
     import companion.runtime.loop as loop_module
