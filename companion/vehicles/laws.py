@@ -235,10 +235,18 @@ class TriRotorLaw(_StateStep):
         return x
 
     def reset(self, frame) -> None:
-        """Restart the controller at the frame's output."""
+        """Restart the controller at the frame's output, as a new law would start on it.
+
+        The actuator estimate restarts from the frame's measured actuator states, or
+        without them (an autopilot's frame) from the hover trim, where a new law's
+        estimate starts: not from the commands before the restart, which a rebooted
+        autopilot or a restarted plant never applied.
+        """
         self.core.reset(self.measured_output(frame))
         if frame.actuators is not None and len(frame.actuators) >= 6:
             self.xa_estimate = np.asarray(frame.actuators[:6], dtype=float).copy()
+        else:
+            self.xa_estimate = self.params.hover_actuators()
 
     def step(self, r: np.ndarray, frame) -> StepResult:
         """One control step on a valid frame (one compiled call,

@@ -128,3 +128,31 @@ def test_trirotor_normalisation_and_estimate_fallback():
     np.testing.assert_allclose(law.full_state(f)[:3], [0, -1.0, 0], atol=1e-12)
     with pytest.raises(ValueError, match="actuator source"):
         TriRotorLaw(core, DT, TRI, actuator_source="guess")
+
+
+def test_a_reset_trirotor_law_without_measured_actuators_answers_as_a_new_one():
+    """An autopilot's frames carry no actuator states: after a restart (a rebooted autopilot,
+    a restarted plant) the law's actuator estimate must not keep the commands of the
+    flight before it, which the restarted vehicle never applied."""
+    law = TriRotorLaw(_pi_core(0.0, p=6, m=6), DT, TRI)
+    fresh = TriRotorLaw(_pi_core(0.0, p=6, m=6), DT, TRI)
+
+    def frame(z: float, roll: float = 0.0) -> StateFrame:
+        return StateFrame(
+            0, np.array([roll, 0, 0]), np.zeros(3), np.array([0, 0, z]), np.zeros(3), None, 0.0
+        )
+
+    climb = np.array([0.1, -0.05, 0.0, 0.3, 0.2, 2.0])
+    for _ in range(50):  # a flight that drives the estimate away from the trim
+        law.step(climb, frame(1.0, roll=0.05))
+    assert not np.allclose(law.xa_estimate, tr.NOMINAL.hover_actuators(), rtol=1e-3)
+
+    ground = frame(0.0)
+    law.reset(ground)
+    fresh.reset(ground)
+    hold = np.array([0, 0, 0, 0, 0, 0.0])
+    for _ in range(3):
+        a, b = law.step(hold, ground), fresh.step(hold, ground)
+        np.testing.assert_array_equal(a.command, b.command)
+        np.testing.assert_array_equal(a.nominal, b.nominal)
+    np.testing.assert_array_equal(law.xa_estimate, fresh.xa_estimate)
