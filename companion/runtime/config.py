@@ -52,6 +52,9 @@ class LinkConfig:
         heartbeat_period_s: HEARTBEAT period, s.
         require_position: autopilot profile: emit frames only once a
             LOCAL_POSITION_NED has arrived (the tri-rotor needs position).
+        position_max_age_s: autopilot profile: an ATTITUDE is paired with the newest
+            LOCAL_POSITION_NED only when that is at most this much older (s, by the
+            vehicle's ``time_boot_ms``) and not newer (a newer one is from before a reboot).
         drain_after_frame_s: once a state frame is complete, how long (s) the link
             keeps reading queued input before handing the frame over (a newer
             frame behind it is returned too); bounds the delay other traffic adds.
@@ -71,6 +74,7 @@ class LinkConfig:
     output: str = "hil"
     heartbeat_period_s: float = 1.0
     require_position: bool = False
+    position_max_age_s: float = 0.2
     drain_after_frame_s: float = 0.0002
     signing: SigningConfig | None = None
     stream_rate_hz: float = 250.0
@@ -80,6 +84,11 @@ class LinkConfig:
     def __post_init__(self) -> None:
         if not (self.stream_rate_hz > 0 and math.isfinite(self.stream_rate_hz)):
             raise ValueError(f"stream rate must be positive, got {self.stream_rate_hz} Hz")
+        if not (self.position_max_age_s > 0 and math.isfinite(self.position_max_age_s)):
+            raise ValueError(
+                f"position_max_age_s must be a positive number of seconds, got "
+                f"{self.position_max_age_s}"
+            )
         if not 0 <= self.drain_after_frame_s <= 0.01:
             raise ValueError(
                 f"drain_after_frame_s must be in [0, 0.01] s, got {self.drain_after_frame_s}"

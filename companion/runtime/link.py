@@ -223,6 +223,9 @@ class LinkCounters:
         tx_messages: messages sent.
         frames: state frames completed.
         frames_inconsistent: frames whose messages carried different time stamps.
+        positions_unpaired: autopilot profile: LOCAL_POSITION_NED messages not paired with
+            a later ATTITUDE because they came from before the vehicle's clock went back
+            (a reboot) or were older than ``LinkConfig.position_max_age_s``.
         vehicle_texts: STATUSTEXT messages received from the vehicle.
         vehicle_texts_dropped: of those, dropped because more than
             :data:`VEHICLE_TEXT_QUEUE` arrived between two control steps.
@@ -239,6 +242,7 @@ class LinkCounters:
     tx_messages: int = 0
     frames: int = 0
     frames_inconsistent: int = 0
+    positions_unpaired: int = 0
     bad_data: int = 0
     tx_gated: int = 0
 
@@ -842,6 +846,7 @@ class MavlinkLink:
         if mtype == "ATTITUDE":
             self._att = msg
             if self.cfg.profile == "autopilot":
+                self._unpair_stale_position(int(msg.time_boot_ms))
                 if self.cfg.require_position and self._pos is None:
                     return None  # no position yet: not a usable tri-rotor state
                 return self._frame(None, clock)
@@ -871,6 +876,28 @@ class MavlinkLink:
             self._vehicle_texts.append((int(msg.severity), text.split("\0", 1)[0]))
             c.vehicle_texts += 1
         return None
+
+    def _unpair_stale_position(self, attitude_ms: int) -> None:
+        """Autopilot profile: forget the newest LOCAL_POSITION_NED when it cannot belong with
+        an ATTITUDE stamped ``attitude_ms`` (the vehicle's ``time_boot_ms``): stamped after it
+        (from before a reboot: the vehicle's clock went back, and a rebooted vehicle streams
+        its attitude before its position) or more than ``position_max_age_s`` before it (the
+        position stream stopped). A frame then waits for a position of its own
+        (``require_position``) or carries none, never an old vehicle's."""
+        pos = self._pos
+        if pos is None:
+            return
+        age_ms = attitude_ms - int(pos.time_boot_ms)
+        if 0 <= age_ms <= 1e3 * self.cfg.position_max_age_s:
+            return
+        self._pos = None
+        self.counters.positions_unpaired += 1
+        _log.warning(
+            "LOCAL_POSITION_NED at %d ms not paired with ATTITUDE at %d ms (%s): no position "
+            "until a new one comes",
+            int(pos.time_boot_ms), attitude_ms,
+            "the vehicle's clock went back" if age_ms < 0 else "too old",
+        )  # fmt: skip
 
     def _do_set_actuator_ack(self, result: int) -> None:
         """The actuator stream's own acks: a refusal means the route has no effect; say so once."""

@@ -1132,6 +1132,7 @@ class Loop:
             "rx_echo": c.rx_echo,
             "frames": c.frames,
             "frames_inconsistent": c.frames_inconsistent,
+            "positions_unpaired": c.positions_unpaired,
             **c.rejections(),
             "vehicle_texts": c.vehicle_texts,
             "vehicle_texts_dropped": c.vehicle_texts_dropped,

@@ -111,6 +111,74 @@ def test_a_rebooted_autopilot_gets_the_streams_again_and_the_loop_recovers():
     assert res.summary["failsafe_events"] >= 1  # the outage itself
 
 
+def test_a_rebooted_autopilot_re_engages_the_trirotor_as_at_its_first_start():
+    """The tri-rotor on the autopilot profile (no actuator states in its frames) across a
+    reboot of the emulated ArduPilot: the rebooted vehicle streams its attitude before its
+    position, and the companion must not pair that attitude with the position of the old
+    boot, nor keep the old flight's actuator estimate. In lockstep with no noise the
+    re-engaged flight then repeats the first start exactly (before: the controller restarted
+    on the old position, about 1 m away, and tilted the vehicle past 1 rad within 2 s)."""
+    port = free_udp_port()
+    cfg = LoopConfig(
+        vehicle="trirotor", duration_s=None, lockstep=True, record=True,
+        actuator_source="estimate", lost_link_abort_s=30.0, first_state_timeout_s=60.0,
+        failsafe=FailsafeConfig(state_timeout_s=0.3),
+    )  # fmt: skip
+    law, _ = build_law("trirotor", "ffb", cfg.dt, actuator_source="estimate")
+    link = MavlinkLink(autopilot_link(port, require_position=True))
+    link.open()
+    stop = threading.Event()
+    loop = Loop(cfg, link, law, make_trajectory("helix", "trirotor"), stop_event=stop)
+    args = (
+        "--lockstep", "--pilot-arm-s", "0", "--initial-position", ",".join(map(str, DEFAULT_START)),
+    )  # fmt: skip
+    first = emulated_autopilot(port, "ardupilot-4.6", *args, vehicle="trirotor")
+    first.__enter__()
+    holder: list = []
+    steps_each = 1000  # 4 s at 250 Hz: the helix is then about 1 m from its start
+
+    def reboot() -> None:
+        t_end = time.monotonic() + 90
+        while loop.steps < steps_each and time.monotonic() < t_end:
+            time.sleep(0.01)
+        first.__exit__(None, None, None)
+        time.sleep(1.0)  # an outage longer than the state timeout
+        second = emulated_autopilot(port, "ardupilot-4.6", *args, vehicle="trirotor")
+        holder.append(second)
+        second.__enter__()
+        while loop.plant_restarts < 1 and time.monotonic() < t_end:
+            time.sleep(0.01)
+        steps_then = loop.steps
+        while loop.steps < steps_then + steps_each and time.monotonic() < t_end:
+            time.sleep(0.01)
+        stop.set()
+
+    th = threading.Thread(target=reboot, daemon=True)
+    th.start()
+    try:
+        res = loop.run()
+    finally:
+        stop.set()
+        th.join(30)
+        for cm in holder:
+            cm.__exit__(None, None, None)
+        link.close()
+    log = res.log
+    assert loop.plant_restarts == 1 and res.summary["engagements"] == 2
+    k = int(np.flatnonzero(np.diff(log.t) > 0.25)[-1]) + 1  # the re-engagement's first step
+    n = min(len(log.t) - k, k)  # the steps of both engagements compared
+    assert n >= steps_each - 1, (k, len(log.t))
+    pos = [log.channels.index(c) for c in ("x", "y", "z")]
+    np.testing.assert_allclose(log.output[k][pos], DEFAULT_START, atol=1e-3)
+    tilt = float(np.max(np.abs(log.output[k:][:, [log.channels.index("roll"),
+                                                   log.channels.index("pitch")]])))  # fmt: skip
+    assert tilt < 0.05, f"tilt {tilt:.3f} rad after the reboot"
+    assert not np.any(log.extra["failsafe"][k:]), "in failsafe after the re-engagement"
+    replay = float(np.max(np.abs(log.output[k : k + n] - log.output[:n])))
+    assert replay < 1e-6, f"the re-engaged flight differs from the first by {replay:.2e}"
+    assert link.counters.positions_unpaired >= 1  # the old boot's position was not paired
+
+
 def test_a_disarmed_vehicle_gets_no_actuator_commands():
     port = free_udp_port()
     cfg = LoopConfig(vehicle="quadrotor", duration_s=5.0)
