@@ -13,8 +13,12 @@ quaternions: ``omega_FRD = 2 * angle-axis(conj(q_prev) * q) / dt`` with ``dt`` f
 the attitude at about 200 Hz). The first sample, a sample with ``dt`` outside
 ``(0, MAX_RATE_DT_S]`` or after a quaternion reset gives zero rates.
 
-Every VehicleAttitude sample closes a frame with the newest local position; the
-frame's ``time_usec`` is the attitude's ``timestamp_sample`` (PX4's clock, us).
+Every VehicleAttitude sample closes a frame with the newest local position, when that
+belongs with it: its ``timestamp_sample`` within :data:`POSITION_MAX_AGE_S` of the
+attitude's either way (a position further ahead is from before PX4 restarted, one
+further behind is from a position stream that stopped); any other is forgotten, and the
+frame waits for a new position (``require_position``) or carries none. The frame's
+``time_usec`` is the attitude's ``timestamp_sample`` (PX4's clock, us).
 """
 
 from __future__ import annotations
@@ -30,6 +34,9 @@ from mavlink_defs.frames import flip_xyz
 
 #: Longest gap (s) between two attitude samples over which rates are still differentiated.
 MAX_RATE_DT_S = 0.05
+#: Largest difference (s) between an attitude's and a local position's ``timestamp_sample``
+#: for the two to make one frame (the MAVLink link's ``LinkConfig.position_max_age_s``).
+POSITION_MAX_AGE_S = 0.2
 
 
 def euler_zyx(q: Sequence[float]) -> tuple[float, float, float]:
@@ -81,6 +88,8 @@ class Px4StateSource:
         self.frames = 0
         self.attitude_samples = 0
         self.position_samples = 0
+        #: local positions forgotten because they did not belong with the attitude after them
+        self.positions_unpaired = 0
 
     def reset(self) -> None:
         """Forget the previous samples (PX4 restarted)."""
@@ -93,6 +102,19 @@ class Px4StateSource:
         """A decoded VehicleLocalPosition."""
         self.position_samples += 1
         self._pos = values
+
+    def _paired_position(self, attitude_us: int) -> Mapping[str, Any] | None:
+        """The newest local position if it belongs with an attitude sampled at
+        ``attitude_us`` (PX4 us), else ``None`` (and it is forgotten)."""
+        pos = self._pos
+        if pos is None:
+            return None
+        sampled = pos.get("timestamp_sample")
+        if sampled is None or abs(attitude_us - int(sampled)) <= POSITION_MAX_AGE_S * 1e6:
+            return pos
+        self._pos = None
+        self.positions_unpaired += 1
+        return None
 
     def on_attitude(self, values: Mapping[str, Any], rx_time: float) -> StateFrame | None:
         """A decoded VehicleAttitude; the frame it closes, or ``None`` (no position yet)."""
@@ -109,7 +131,7 @@ class Px4StateSource:
         ):
             rates = body_rates(self._q_prev, q, (t_us - self._t_prev) / 1e6)
         self._q_prev, self._t_prev, self._reset_prev = q, t_us, resets
-        pos = self._pos
+        pos = self._paired_position(t_us)
         usable = pos is not None and bool(pos["xy_valid"]) and bool(pos["z_valid"])
         if self.require_position and not usable:
             return None

@@ -11,7 +11,12 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from companion.runtime.px4_zenoh import px4_controls
-from companion.runtime.px4_zenoh_state import Px4StateSource, body_rates, euler_zyx
+from companion.runtime.px4_zenoh_state import (
+    POSITION_MAX_AGE_S,
+    Px4StateSource,
+    body_rates,
+    euler_zyx,
+)
 from vehicle_defs import default_outputs
 from vehicle_defs.outputs import parse_outputs
 
@@ -135,3 +140,27 @@ def test_controls_of_a_remapped_vehicle():
     assert sum(math.isnan(v) for v in motors) == 9 and sum(math.isnan(v) for v in servos) == 5
     with pytest.raises(ValueError, match="5 setpoints for an output map of 6"):
         px4_controls(outs, np.zeros(5))
+
+
+def _attitude_at(t_us: int) -> dict:
+    return {"q": [1.0, 0.0, 0.0, 0.0], "timestamp_sample": t_us, "quat_reset_counter": 0}
+
+
+def test_a_position_from_before_a_px4_restart_or_a_stopped_stream_is_not_paired():
+    """A restarted PX4 may send its attitude before its position: the old position (sampled
+    seconds later on the old clock) must not make a frame with it; nor may a position
+    sampled longer than POSITION_MAX_AGE_S before the attitude."""
+    src = Px4StateSource(require_position=True)
+    src.on_local_position(_position(x=2.5, timestamp_sample=8_000_000))
+    assert src.on_attitude(_attitude_at(8_004_000), 0.0).position.tolist() == [2.5, -2.0, 3.0]
+    # restarted: the attitude's clock starts again, the position is the old boot's
+    assert src.on_attitude(_attitude_at(3_000_000), 0.1) is None
+    assert src.positions_unpaired == 1
+    src.on_local_position(_position(x=0.0, timestamp_sample=3_002_000))
+    f = src.on_attitude(_attitude_at(3_004_000), 0.2)
+    assert f is not None and f.position.tolist() == [0.0, -2.0, 3.0]
+    # the position stream stops: paired up to the limit, not after it
+    limit_us = int(POSITION_MAX_AGE_S * 1e6)
+    assert src.on_attitude(_attitude_at(3_002_000 + limit_us), 0.3) is not None
+    assert src.on_attitude(_attitude_at(3_002_001 + limit_us), 0.4) is None
+    assert src.positions_unpaired == 2
