@@ -173,12 +173,14 @@ def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_runtest_setup(item: pytest.Item) -> None:
-    """Before a test's fixtures: its group's niceness (:data:`GROUP_NICENESS`), on xdist
-    workers where the priority can be set both ways (the worker's thread; the processes a
-    test starts inherit it)."""
+    """Before a test's fixtures: its group's niceness (:data:`GROUP_NICENESS`; a unit test
+    marked ``wall_clock`` gets the wall-clock group's), on xdist workers where the priority
+    can be set both ways (the worker's thread; the processes a test starts inherit it)."""
     if not hasattr(item.config, "workerinput") or not _can_set_niceness():
         return
     group = xdist_group_of(item.path, _workers())
+    if group is None and item.get_closest_marker("wall_clock") is not None:
+        group = "wall-clock"  # a unit test that bounds wall-clock time
     os.setpriority(os.PRIO_PROCESS, 0, GROUP_NICENESS.get(group or "", CPU_BOUND_NICE))
 
 

@@ -264,13 +264,20 @@ def test_hil_gps_at_its_rate_and_state_quaternion_at_the_interval_px4_asked() ->
         px4 = FakePx4(run.server.address, hsq_interval_us=20000.0)
         m = px4.synced()
         t_first = m.time_usec
-        px4.seen.clear()
         n = 0
         while m.time_usec < t_first + 1_000_000:
             m = px4.step([0.0] * 6)
             n += 1
+        while px4._read(0.2):  # what the last steps sent after their HIL_SENSOR
+            pass
         px4.close()
-    kinds = [x.get_type() for x in px4.seen]
+    # counted by their plant-time stamps, not by when a loaded machine delivered them
+    window = [
+        x
+        for x in px4.seen + px4.pending
+        if t_first <= getattr(x, "time_usec", -1) < t_first + 1_000_000
+    ]
+    kinds = [x.get_type() for x in window]
     # 1 s of plant time: 250 steps, 10 GPS fixes, 50 ground-truth states (every 20 ms)
     assert n == 250
     assert kinds.count("HIL_GPS") == 10
@@ -331,6 +338,7 @@ def test_a_missing_answer_times_out_counted_and_the_step_runs_on() -> None:
     assert run.server.counters.answers_missed >= 1
 
 
+@pytest.mark.wall_clock
 def test_real_time_pacing_holds_plant_time_to_the_wall_clock() -> None:
     with Running(speed=1.0) as run:
         px4 = FakePx4(run.server.address)
