@@ -141,7 +141,6 @@ def fly(
     tmp = Path(tempfile.mkdtemp(prefix="bench_ardupilot_flight_"))
     physics = JsonPhysics(PlantConfig(vehicle=vehicle), SensorConfig(home=JSON_HOME))
     probe = TruthProbe(physics)
-    pacer = RealTimePacer(physics)  # wraps the probe's handle: off until the rig is ready
     extra = tmp / "extra.parm"
     extra.write_text("".join(f"{p.replace('=', ' ')}\n" for p in params))
     t0 = time.monotonic()
@@ -154,6 +153,7 @@ def fly(
         instance,
         need_position=vehicle == "trirotor",
         defaults=[extra],
+        physics_pace=physics_pace,
     ) as gcs:
         print(f"ArduCopter armed and ready after {time.monotonic() - t0:.1f} s")
         if gcs_streams:  # ArduCopter's estimate on the ground link too (serial1), against the truth
@@ -169,11 +169,9 @@ def fly(
         if settle_s:  # ArduCopter's estimate left to settle on GPS before the companion starts
             gcs.pump(settle_s)
         if physics_pace is not None:
-            if not gcs.param_set("SIM_SPEEDUP", physics_pace):
-                raise RuntimeError(f"ArduCopter did not take SIM_SPEEDUP {physics_pace:g}")
-            pacer.on = True
             gcs.pump(2.0)
-            print(f"paced by the physics: SIM_SPEEDUP {physics_pace:g}; {pacer.summary()}")
+            p = gcs.physics_server.pacer
+            print(f"paced by the physics at SIM_SPEEDUP {physics_pace:g}: 2 s held {p.held}")
         sniffer = LoopbackSniffer({companion_port, gcs_port}) if sniff else None
         cmd = [
             sys.executable, "-m", "companion.cli", "companion",
@@ -228,55 +226,11 @@ def fly(
         result.update(print_script_reports(gcs, flew_from))
     print(physics.counters)
     if physics_pace is not None:
-        print(f"paced by the physics: {pacer.summary()}")
+        p = gcs.physics_server.pacer
+        print(f"paced by the physics: {p.held} held, {p.late} late, {p.reanchored} re-anchored")
     print(f"load average (1, 5, 15 min) at the end: {os.getloadavg()}")
     result["load_end"] = os.getloadavg()[0]
     print("RESULT " + json.dumps(result))
-
-
-class RealTimePacer:
-    """Wraps ``physics.handle``: while :attr:`on`, each reply to a new step is held until the
-    wall time of that step (monotonic, anchored at the first paced step; re-anchored, not
-    caught up, after falling more than :attr:`behind_s` behind)."""
-
-    behind_s = 0.05
-
-    def __init__(self, physics: JsonPhysics) -> None:
-        self.physics = physics
-        self.on = False
-        self._anchor: float | None = None
-        self._steps = physics.counters.steps
-        self.held = 0
-        self.late = 0
-        self.reanchored = 0
-        handle = physics.handle
-
-        def paced(data: bytes) -> bytes | None:
-            reply = handle(data)
-            steps = physics.counters.steps
-            if not self.on or reply is None or steps == self._steps:
-                self._steps = steps
-                return reply
-            self._steps = steps
-            now = time.monotonic()
-            t = physics.time_s
-            if self._anchor is None:
-                self._anchor = now - t
-            wait = self._anchor + t - now
-            if wait > 0:
-                time.sleep(wait)
-                self.held += 1
-            elif wait < -self.behind_s:
-                self._anchor = now - t
-                self.reanchored += 1
-            else:
-                self.late += 1
-            return reply
-
-        physics.handle = paced  # type: ignore[method-assign]
-
-    def summary(self) -> str:
-        return f"replies held {self.held}, late {self.late}, re-anchored {self.reanchored}"
 
 
 def process_cpu_s(pid: int | None) -> float | None:
@@ -844,8 +798,8 @@ def main() -> None:
         type=float,
         metavar="SPEEDUP",
         help="once armed, ArduCopter at SIM_SPEEDUP SPEEDUP and the physics holding each reply "
-        "until its step's wall time (real time paced by the physics, frame by frame, instead "
-        "of by ArduCopter's own clock, which runs in bursts at speedup 1)",
+        "until its step's wall time (JsonServerConfig.real_time: real time paced by the "
+        "physics, frame by frame, instead of by ArduCopter's own clock, in bursts at speedup 1)",
     )
     p.add_argument(
         "--companion-arg",

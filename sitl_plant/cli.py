@@ -83,8 +83,10 @@ ArduPilot's JSON physics: --ardupilot-json serves ArduPilot SITL started with
   frame_count back: plant reset); PWM through the vehicle file's output map
   (PWM 0: motor stopped, servo neutral); reply timestamp, imu.gyro,
   imu.accel_body (FRD), position, velocity (NED from home), quaternion.
-  ArduPilot paces it (its --speedup); --mavlink, --lockstep and the rates do not
-  apply. Give ArduPilot the same home (--home LAT,LON,ALT,YAW) as the plant's
+  ArduPilot paces it (its --speedup), or with --json-real-time the physics does
+  (each reply at its step's wall time; ArduPilot then at --speedup above 1, which
+  keeps its clock on the wall's frame by frame instead of in bursts); --mavlink,
+  --lockstep and the rates do not apply. Give ArduPilot the same home (--home LAT,LON,ALT,YAW) as the plant's
   --home, which places the sensor model's GPS and barometer."""
 
 
@@ -283,6 +285,13 @@ def _add_ardupilot_json_options(p: argparse.ArgumentParser) -> None:
         help="ArduPilot's -I N: listen on --json-port + 10 N (default 0)",
     )
     g.add_argument(
+        "--json-real-time",
+        action="store_true",
+        help="pace ArduPilot to the wall clock from the physics: each reply waits for its "
+        "step's wall time; start ArduPilot with --speedup above 1 (default: ArduPilot paces, "
+        "in bursts at --speedup 1)",
+    )
+    g.add_argument(
         "--home",
         metavar="LAT,LON,ALT",
         type=lambda t: _triple(t, "--home"),
@@ -313,7 +322,11 @@ def _run_ardupilot_json(
         parser.error(str(exc))
     stop = threading.Event()
     try:
-        server = JsonPhysicsServer(physics, JsonServerConfig(port, args.duration), stop)
+        server = JsonPhysicsServer(
+            physics,
+            JsonServerConfig(port, args.duration, real_time=args.json_real_time),
+            stop,
+        )
     except OSError as exc:
         print(f"ffb-sitl: cannot bind udp 127.0.0.1:{port}: {exc}", file=sys.stderr)
         return 1

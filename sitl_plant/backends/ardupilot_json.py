@@ -37,6 +37,16 @@ outside a 16-channel packet) is the safe output: a motor (rotor) at zero speed
 (zero voltage), a servo at its neutral (the middle of its range, the PWM midpoint).
 
 :class:`JsonPhysicsServer` puts it on a UDP socket bound to 127.0.0.1.
+
+Pacing: by default ArduPilot paces the lockstep (``--speedup``). At speedup 1 it runs in
+bursts (it steps several frames at once, then sleeps: 1000-1400 gaps over 5 ms between
+frames in an 8 s flight, the longest 9-16 ms), so its clock, and with it the age of a
+command that arrives from outside the lockstep, jumps by several ms. With
+``JsonServerConfig.real_time`` (``ffb-sitl --ardupilot-json --json-real-time``) the
+server holds each reply to a new step until that step's wall time
+(:class:`RealTimePacer`), and ArduPilot is run faster than real time (``--speedup`` or
+``SIM_SPEEDUP`` above 1, so that it never sleeps by itself): its clock then follows the
+wall clock frame by frame.
 """
 
 from __future__ import annotations
@@ -371,6 +381,39 @@ def _shifted(r: InertialReadings, dt: float) -> InertialReadings:
     return replace(r, time_s=r.time_s + dt)
 
 
+class RealTimePacer:
+    """When the reply to a physics step at physics time ``t`` (s) may leave: at the wall
+    time ``anchor + t`` (monotonic s), the anchor set by the first paced step. A step more
+    than ``behind_s`` late moves the anchor (the pace goes on from there: no burst to catch
+    up). Pure: :meth:`wait_s` says how long to wait, the caller sleeps."""
+
+    def __init__(self, behind_s: float = 0.05) -> None:
+        self.behind_s = behind_s
+        self._anchor: float | None = None
+        self.held = 0  # replies held back
+        self.late = 0  # replies due already, within behind_s
+        self.reanchored = 0  # replies more than behind_s late: the anchor moved
+
+    def reset(self) -> None:
+        """Start again at the next step (a restarted ArduPilot: its time starts at 0)."""
+        self._anchor = None
+
+    def wait_s(self, physics_time_s: float, now: float) -> float:
+        """How long (s, >= 0) the reply of the step at ``physics_time_s`` waits at ``now``."""
+        if self._anchor is None:
+            self._anchor = now - physics_time_s
+        wait = self._anchor + physics_time_s - now
+        if wait > 0:
+            self.held += 1
+            return wait
+        if wait < -self.behind_s:
+            self._anchor = now - physics_time_s
+            self.reanchored += 1
+        else:
+            self.late += 1
+        return 0.0
+
+
 @dataclass(frozen=True)
 class JsonServerConfig:
     """Where the JSON physics listens and how long it runs.
@@ -379,11 +422,14 @@ class JsonServerConfig:
         port: UDP port on 127.0.0.1 (``json_port(9002, instance)`` for ArduPilot's ``-I``).
         duration_s: stop after this much physics time (s); None = until stopped.
         report_per_s: at most this many log lines about dropped datagrams per wall second.
+        real_time: hold each reply to a new step until the step's wall time
+            (:class:`RealTimePacer`); ArduPilot then runs at a speedup above 1.
     """
 
     port: int = DEFAULT_PORT
     duration_s: float | None = None
     report_per_s: float = 1.0
+    real_time: bool = False
 
 
 class JsonPhysicsServer:
@@ -407,6 +453,8 @@ class JsonPhysicsServer:
         self._timeout: float | None = None
         self._next_report = 0.0
         self._unreported = 0
+        #: paces the replies to the wall clock while set (``config.real_time``; may be set later)
+        self.pacer: RealTimePacer | None = RealTimePacer() if config.real_time else None
 
     @property
     def address(self) -> tuple[str, int]:
@@ -436,7 +484,16 @@ class JsonPhysicsServer:
         except OSError as exc:  # e.g. ICMP port unreachable from a vanished sender
             _log.debug("recvfrom: %s", exc)
             return False
-        reply = self.physics.handle(data)
+        physics = self.physics
+        steps, restarts = physics.counters.steps, physics.counters.restarts
+        reply = physics.handle(data)
+        pacer = self.pacer
+        if pacer is not None and reply is not None and physics.counters.steps != steps:
+            if physics.counters.restarts != restarts:
+                pacer.reset()
+            wait = pacer.wait_s(physics.time_s, time.monotonic())
+            if wait > 0:
+                time.sleep(wait)
         if reply is None:
             self._report(
                 f"dropped datagram from {addr[0]}:{addr[1]}: {self.physics.last_drop_reason}"
@@ -494,6 +551,12 @@ class JsonPhysicsServer:
             c.malformed,
             c.nonfinite,
         )
+        if self.pacer is not None:
+            p = self.pacer
+            _log.info(
+                "paced to real time: %d replies held, %d late, %d re-anchored",
+                p.held, p.late, p.reanchored,
+            )  # fmt: skip
         self.sock.close()
 
 
@@ -506,6 +569,7 @@ __all__ = [
     "JsonPhysicsServer",
     "JsonServerConfig",
     "MalformedPacket",
+    "RealTimePacer",
     "ServoPacket",
     "decode_servo_packet",
     "encode_reply",

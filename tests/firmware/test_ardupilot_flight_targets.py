@@ -90,6 +90,12 @@ INSTANCE, COMPANION_PORT, GCS_PORT = 7, 14772, 14773
 MIN_PACE = 0.5
 #: Feedback-only overshoot, at least, % (roll and pitch).
 FB_MIN_PCT = 5.0
+#: Ff/Fb overshoot, at most, % (roll and pitch), and the loop delay its nominal output is
+#: matched to (``--loop-delay-ms``), ms.
+FFB_MAX_PCT, LOOP_DELAY_MS = 2.0, 6.0
+#: ArduCopter's SIM_SPEEDUP while the physics paces it to real time (``physics_pace`` of
+#: :func:`tests.utils.arducopter.json_physics_rig`): above 1, so that it never sleeps itself.
+PHYSICS_PACE = 4.0
 #: Plant seconds of the trainer flight (roll steps at 1 and 7 s, pitch at 1 and 5 s).
 TRAINER_S = 8.0
 #: Wall time between two of ArduCopter's physics frames above which the gap is kept, s
@@ -144,7 +150,9 @@ def trainer(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[PacedPhy
     (stopped after them)."""
     physics = PacedPhysics(PlantConfig(vehicle="quadrotor"), SensorConfig(home=JSON_HOME))
     tmp = tmp_path_factory.mktemp("trainer_rig")
-    with json_physics_rig(tmp, physics, "quadrotor", COMPANION_PORT, GCS_PORT, INSTANCE) as gcs:
+    with json_physics_rig(
+        tmp, physics, "quadrotor", COMPANION_PORT, GCS_PORT, INSTANCE, physics_pace=PHYSICS_PACE
+    ) as gcs:
         # ArduCopter's estimate on the ground link too, kept beside the truth (record.npz)
         gcs.set_interval(M.MAVLINK_MSG_ID_ATTITUDE, 50.0)
         yield physics, gcs
@@ -200,8 +208,21 @@ def fly(
 
 
 class TestTrainer:
-    """The trainer's square waves on one ArduCopter start (feedback only; the Ff/Fb flight is
-    the bench's, see the module docstring)."""
+    """The trainer's square waves on one ArduCopter start paced by the physics: Ff/Fb first
+    (on the fresh start), then feedback only."""
+
+    def test_trainer_ffb_through_arducopter_does_not_overshoot(
+        self, tmp_path: Path, trainer: tuple[PacedPhysics, Any]
+    ) -> None:
+        physics, gcs = trainer
+        s, figures = fly(
+            tmp_path, physics, gcs, "quadrotor", TRAINER_S, "--loop-delay-ms", f"{LOOP_DELAY_MS:g}"
+        )
+        over = {k: s["channels"][k]["overshoot_pct"] for k in ("roll", "pitch")}
+        print(f"\ntrainer Ff/Fb through ArduCopter: {figures}")
+        assert s["duration_s"] >= TRAINER_S - 0.1, figures
+        assert all(v is not None and v <= FFB_MAX_PCT for v in over.values()), (over, figures)
+        assert s["failsafe_events"] == 0, figures
 
     def test_trainer_feedback_only_through_arducopter_overshoots(
         self, tmp_path: Path, trainer: tuple[PacedPhysics, Any]

@@ -7,6 +7,7 @@ import math
 import socket
 import struct
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +22,7 @@ from sitl_plant.backends.ardupilot_json import (
     JsonPhysicsServer,
     JsonServerConfig,
     MalformedPacket,
+    RealTimePacer,
     ServoPacket,
     decode_servo_packet,
     encode_servo_packet,
@@ -449,3 +451,51 @@ def test_the_server_stops_at_its_duration_of_physics_time() -> None:
         server.stop.set()
         thread.join(2.0)
         ap.close()
+
+
+def test_the_real_time_pacer_holds_each_step_to_its_wall_time_and_never_bursts_to_catch_up():
+    pacer = RealTimePacer(behind_s=0.05)
+    assert pacer.wait_s(0.0, now=100.0) == 0.0  # the first step anchors: wall = 100 + t
+    assert pacer.wait_s(0.0025, now=100.001) == pytest.approx(0.0015)  # early: held
+    assert pacer.wait_s(0.005, now=100.0051) == 0.0  # 0.1 ms late: sent at once
+    assert (pacer.held, pacer.late, pacer.reanchored) == (1, 2, 0)
+    # 0.2 s late (a stalled machine): the anchor moves, the next step is due 2.5 ms later
+    assert pacer.wait_s(0.0075, now=100.2075) == 0.0 and pacer.reanchored == 1
+    assert pacer.wait_s(0.01, now=100.2075) == pytest.approx(0.0025)
+    pacer.reset()  # a restarted ArduPilot: its time at 0 again
+    assert pacer.wait_s(0.0, now=200.0) == 0.0
+    assert pacer.wait_s(0.0025, now=200.0) == pytest.approx(0.0025)
+
+
+@pytest.mark.wall_clock
+def test_the_real_time_server_answers_each_step_at_its_wall_time() -> None:
+    """An ArduPilot sending as fast as it is answered (a speedup above 1) is held to real
+    time: 120 steps of 1/1200 s take 0.1 s of wall time, each reply at or after its step's
+    wall time; without real_time they take far less."""
+    walls = {}
+    for real_time in (False, True):
+        ph = physics()
+        server = JsonPhysicsServer(ph, JsonServerConfig(port=0, real_time=real_time))
+        port = server.address[1]
+        thread = threading.Thread(target=server.run, daemon=True)
+        thread.start()
+        ap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            ap.bind(("127.0.0.1", 0))
+            ap.settimeout(2.0)
+            arrivals = []
+            for k in range(121):
+                ap.sendto(packet(k), ("127.0.0.1", port))
+                reply(ap.recv(4096))
+                arrivals.append(time.monotonic())
+        finally:
+            server.stop.set()
+            thread.join(5.0)
+            ap.close()
+        walls[real_time] = arrivals[-1] - arrivals[0]
+        if real_time:
+            late = [a - (arrivals[0] + k / RATE) for k, a in enumerate(arrivals)]
+            assert min(late) >= -1e-4, "a reply before its step's wall time"
+            assert server.pacer is not None and server.pacer.reanchored == 0
+    assert walls[True] == pytest.approx(0.1, abs=0.03)
+    assert walls[False] < 0.5 * walls[True]

@@ -226,6 +226,7 @@ class GroundLink:
         self.target_component = 1
         #: the ArduCopter a rig started behind this link (to restart it), or None
         self.sitl: ArduCopterSitl | None = None
+        self.physics_server: Any = None  # the JSON physics server of :func:`json_physics_rig`
 
     def close(self) -> None:
         self.conn.close()
@@ -422,6 +423,7 @@ def json_physics_rig(
     need_position: bool = False,
     defaults: Sequence[Path] = (),
     fast_boot: bool = False,
+    physics_pace: float | None = None,
 ) -> Iterator[GroundLink]:
     """ArduCopter (``--model JSON``, ``-I instance``) on ``physics`` (a
     :class:`sitl_plant.backends.ardupilot_json.JsonPhysics`, served in a thread on
@@ -430,10 +432,18 @@ def json_physics_rig(
     ``need_position``, seen LOCAL_POSITION_NED); ``defaults``: more parameter files after the
     exported ``.parm``; ``fast_boot``: the wait for the pre-arm checks (and the position) at
     SIM_SPEEDUP :data:`BOOT_SPEEDUP`, back at real time on ArduCopter's clock before the
-    arming (:meth:`GroundLink.fast_forward_to_prearm`; off by default: speedup 1 throughout).
-    ArduCopter is stopped before the physics."""
+    arming (:meth:`GroundLink.fast_forward_to_prearm`; off by default: speedup 1 throughout);
+    ``physics_pace``: once armed (and positioned), ArduCopter at that SIM_SPEEDUP and the
+    physics pacing it to real time (``JsonServerConfig.real_time``: each reply at its step's
+    wall time, instead of ArduCopter's own pace, in bursts at speedup 1). The physics server
+    is the ground link's ``physics_server``. ArduCopter is stopped before the physics."""
     from companion.cli import main as ffb
-    from sitl_plant.backends.ardupilot_json import JsonPhysicsServer, JsonServerConfig, json_port
+    from sitl_plant.backends.ardupilot_json import (
+        JsonPhysicsServer,
+        JsonServerConfig,
+        RealTimePacer,
+        json_port,
+    )
 
     out = workdir / "export"
     # the companion is on serial0 here: its MAVLink 2 and 921600 baud go there (at serial0's
@@ -457,6 +467,7 @@ def json_physics_rig(
         home=(*JSON_HOME, 0.0),
     )
     gcs.sitl = sitl
+    gcs.physics_server = server
     sitl.start()
     try:
         t0 = time.monotonic()
@@ -476,6 +487,10 @@ def json_physics_rig(
             raise RuntimeError(f"not armed: {[t for _, t in gcs.texts[-5:]]}")
         if need_position and not gcs.pump(90.0, positioned):
             raise RuntimeError("no LOCAL_POSITION_NED from ArduCopter")
+        if physics_pace is not None:
+            server.pacer = RealTimePacer()  # from the next step on (the server's thread reads it)
+            if not gcs.param_set("SIM_SPEEDUP", physics_pace):
+                raise RuntimeError(f"ArduCopter did not take SIM_SPEEDUP {physics_pace:g}")
         yield gcs
     finally:
         sitl.kill()  # ArduCopter before its physics
