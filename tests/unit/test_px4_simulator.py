@@ -17,6 +17,7 @@ import threading
 import time
 from collections.abc import Sequence
 
+import numpy as np
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -271,17 +272,20 @@ def test_hil_gps_at_its_rate_and_state_quaternion_at_the_interval_px4_asked() ->
         while px4._read(0.2):  # what the last steps sent after their HIL_SENSOR
             pass
         px4.close()
-    # counted by their plant-time stamps, not by when a loaded machine delivered them
-    window = [
-        x
-        for x in px4.seen + px4.pending
-        if t_first <= getattr(x, "time_usec", -1) < t_first + 1_000_000
-    ]
-    kinds = [x.get_type() for x in window]
-    # 1 s of plant time: 250 steps, 10 GPS fixes, 50 ground-truth states (every 20 ms)
+    # counted by their plant-time stamps, not by when a loaded machine delivered them (a
+    # step re-sent after its answer timed out sends its messages again: counted once), over
+    # the window's last 0.9 s (the schedule starts at the step that read the request)
+    start, end = t_first + 100_000, t_first + 1_000_000
+    stamps: dict[str, set[int]] = {"HIL_GPS": set(), "HIL_STATE_QUATERNION": set()}
+    for x in px4.seen + px4.pending:
+        if x.get_type() in stamps and start <= x.time_usec < end:
+            stamps[x.get_type()].add(x.time_usec)
+    # 1 s of plant time: 250 steps; in 0.9 s 9 GPS fixes (10 Hz) and 45 ground-truth states,
+    # every 20 ms as asked
     assert n == 250
-    assert kinds.count("HIL_GPS") == 10
-    assert kinds.count("HIL_STATE_QUATERNION") == 50
+    assert len(stamps["HIL_GPS"]) == 9
+    hsq = sorted(stamps["HIL_STATE_QUATERNION"])
+    assert len(hsq) == 45 and set(np.diff(hsq)) == {20_000}, hsq
     assert run.server.counters.interval_requests == 1
 
 

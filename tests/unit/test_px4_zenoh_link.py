@@ -198,6 +198,7 @@ def test_state_samples_become_frames_in_the_paper_frames(link_and_px4):
     link, px4 = link_and_px4
     px4.publish(
         "vehicle_local_position",
+        timestamp_sample=996_000,  # the estimator's sample before the attitude's
         xy_valid=True,
         z_valid=True,
         x=1.0,
