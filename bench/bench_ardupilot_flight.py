@@ -113,6 +113,7 @@ def fly(
     period_ms: int | None = None,
     companion_args: tuple[str, ...] = (),
     physics_pace: float | None = None,
+    record: Path | None = None,
 ) -> None:
     vehicle, options = FLIGHTS[flight]
     options = [*options, *companion_args]
@@ -176,7 +177,8 @@ def fly(
         cmd = [
             sys.executable, "-m", "companion.cli", "companion",
             "--profile", "autopilot", "--output", "ardupilot_lua", "--vehicle", vehicle,
-            "--mavlink", f"udpin:127.0.0.1:{companion_port}", "--duration", f"{seconds:g}", "--no-telemetry",
+            "--mavlink", f"udpin:127.0.0.1:{companion_port}", "--duration", f"{seconds:g}",
+            *(("--record", str(record)) if record else ("--no-telemetry",)),
             "--json", str(tmp / "summary.json"), *options,
         ]  # fmt: skip
         flew_from = time.monotonic()
@@ -794,6 +796,13 @@ def main() -> None:
     )
     p.add_argument("--period-ms", type=int, help="the script's update period, ms (default 2)")
     p.add_argument(
+        "--record",
+        type=Path,
+        metavar="RUN.mcap",
+        help="the companion with telemetry on, recorded to this MCAP file (its model match per "
+        "step on the 'error' topic); default: --no-telemetry",
+    )
+    p.add_argument(
         "--physics-pace",
         type=float,
         metavar="SPEEDUP",
@@ -825,6 +834,7 @@ def main() -> None:
         args.period_ms,
         tuple(args.companion_arg),
         args.physics_pace,
+        args.record,
     )
 
 
