@@ -1,55 +1,27 @@
 """Flights through the real ArduCopter 4.6.3 and the Lua route held to their targets, the
 plant as ArduCopter's JSON physics (the flights of ``bench/bench_ardupilot_flight.py``).
 
-The trainer's flight runs on one ArduCopter start (``--model JSON``, ``-I 7``, speedup 1, the
-exported script and ``.parm`` of the trainer; :func:`tests.utils.arducopter.json_physics_rig`
-arms it from a ground station on serial1, which also asks ATTITUDE at 50 Hz). The companion
-(``--profile autopilot --output ardupilot_lua``, state from ArduCopter's EKF) runs on serial0
-and writes its summary (``--json``); the flight leaves ``record.npz`` in its ``tmp_path``
-(the plant's true attitude, rates and PWM per physics step, ArduCopter's ATTITUDE of the
-ground link) beside the companion's output.
+The trainer's flights run on one ArduCopter start (``--model JSON``, ``-I 7``, the exported
+script and ``.parm`` of the trainer; :func:`tests.utils.arducopter.json_physics_rig` arms
+it from a ground station on serial1, which also asks ATTITUDE at 50 Hz). Once armed, the
+physics paces ArduCopter to real time (``physics_pace``: ArduCopter at SIM_SPEEDUP
+:data:`PHYSICS_PACE`, each reply at its step's wall time), instead of ArduCopter's own pace,
+which at speedup 1 runs in bursts (1000-1400 gaps over 5 ms between frames in an 8 s
+flight, the longest 9-16 ms) and made the command age at the physics differ from run to
+run. The companion (``--profile autopilot --output ardupilot_lua``, state from
+ArduCopter's EKF) runs on serial0 and writes its summary (``--json``); each flight leaves
+``record.npz`` in its ``tmp_path`` (the plant's true attitude, rates and PWM per physics
+step, ArduCopter's ATTITUDE of the ground link) beside the companion's output. In order:
 
-* the trainer's square waves, feedback only: overshoot at least 5 % on roll and pitch
-  (the feedforward is what removes it), no failsafe.
-
-The Ff/Fb flight (``--loop-delay-ms 6``; target at most 2 % on roll and pitch) is not in
-the suite: no set-up was found in which every run met it. Flown first on the fresh start
-(the feedback-only flight second), 41 runs, load 0.7-5.2, pace 0.99-1.00x:
-
-* on the normal scheduler, 1 of 7 past 2 % (6.04 / 16.94 %, 126 of 2003 states dropped at
-  load 5.2). The companion stepped its controller once per state it processed, so a
-  dropped state (a deadline miss) left the controller a step behind the plant's clock and
-  stretched the feedforward's transient; the bundled trainer in lockstep with states lost
-  (``ffb demo --lockstep --link-delay-ms 6 --link-loss 0,P``, five seeds) went up to
-  3.56 / 4.78 % at 3 % lost and 11.31 % at 6 % (0.26 / 0.25 % with none). The companion
-  now catches the skipped periods up (``Loop._catch_up``): on the normal scheduler 1 of 10
-  runs went past 2 % (2.19 % roll; the others 0.27-1.98 % roll, 0.26-1.92 % pitch, load
-  0.5-1.2), the route's pick of commands below being what is left;
-* with the companion under ``--realtime-priority 20`` (SCHED_FIFO: 0-4 deadline misses per
-  flight), 2 of 30 past 2 %: roll 6.54 % and 2.05 %, the other 28 at 0.28-2.00 % roll and
-  0.10-1.81 % pitch. The 9 flights with a figure above 1.6 % each peaked 0.23-0.26 s after
-  a step (the 7 s roll step, 25 to -25 mrad, in 7 of them, both failures among them), the
-  truth too (1.5-3.8 mrad further than in the runs near 0 %). The script applies the
-  newest command at each of its updates (about 190 a second against the companion's 250):
-  in the 120 ms after the 7 s step 21-26 of the 30 commands reached the outputs, each held
-  2.5-10 ms, a different choice each run, so the feedforward's torque pulse differs from
-  run to run (``--rate-hz 200``: 3.65 % roll in one of four runs);
-* the feedback-only flight, second, stayed at 7.94-28.84 % roll and 6.35-16.43 % pitch
-  (all 41);
-* a script writing every command in order (all reached the outputs, 0.998-1.000 per
-  accepted, at about 0.7 ms more median lag) did not change that: under SCHED_FIFO 2 of
-  18 flights past 2 % (0.15-2.73 % roll, 0.05-1.75 % pitch) against 1 of 14 for the
-  newest-per-update script flown interleaved (0.12-2.20 / 0.06-2.11 %), and with
-  ``--rate-hz 200`` 1 of 15 (0.27-1.31 % roll, 0.08-2.25 % pitch), load 2.3-6.8.
-
-Flown second (after this flight on the same start) the Ff/Fb flight had gone past 2 % in
-4 of 17 runs: it then started where the feedback-only flight left the trainer (about
--28 / -48 mrad roll / pitch, the waves' last levels: the trainer has no restoring torque
-and the outputs stop at 0 V), later in ArduCopter's time, where the EKF's attitude is
-further off the truth (0.4-3.8 mrad in the first flight, 2.1-5.4 mrad in the second,
-growing with ArduCopter's time since boot), and across the EKF's switch to GPS (40.9 s of
-ArduCopter's clock). ``bench/bench_ardupilot_flight.py --flight trainer-ffb
---loop-delay-ms 6`` flies it (docs/autopilot.md gives the measured runs).
+* the trainer's square waves, Ff/Fb with the feedback's nominal output matched to the
+  route's delay (``--loop-delay-ms 6``), on the fresh start: overshoot at most 2 % on roll
+  and pitch, no failsafe. Paced by the physics: 0.12-1.26 % in 14 flights (docs/autopilot.md,
+  "Paced by the physics"); paced by ArduCopter it went past 2 % in about one in ten.
+  Flown second, after a feedback-only flight, it started where that flight left the
+  trainer (the waves' last levels: no restoring torque) with ArduCopter's estimate further
+  off the truth (2.1-5.4 mrad against 0.4-3.8 mrad): 4 of 17 past 2 % then, so it is first;
+* the same square waves, feedback only: overshoot at least 5 % on roll and pitch (the
+  feedforward is what removes it), no failsafe.
 
 ArduCopter and the physics run in lockstep: on an overloaded machine ArduCopter's clock
 falls behind the wall clock and the companion's wall-time loop then sees a slowed
