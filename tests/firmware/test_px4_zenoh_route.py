@@ -52,6 +52,10 @@ pytestmark = [needs_px4, pytest.mark.timeout(240)]
 
 #: The router port of these tests (PX4's default is 7447, which telemetry tests may hold).
 PORT = 17447
+#: Wall seconds, at most, from the companion's start to its OffboardControlMode stream (PX4's
+#: bridge reconnecting to the companion's router and its first samples: about 2 s at rest;
+#: once more than 5 s in CI beside the other real-time groups, with nothing from PX4 yet).
+STREAM_WAIT_S = 20.0
 ENDPOINT = f"tcp/127.0.0.1:{PORT}"
 #: PX4's offboard loss timeout (default COM_OF_LOSS_T), s.
 COM_OF_LOSS_T = 1.0
@@ -269,7 +273,9 @@ def test_state_over_mavlink_with_commands_over_zenoh(px4, gcs, tmp_path):
         wait_log(log, "SET_MESSAGE_INTERVAL ATTITUDE 250 Hz: accepted", 20)
         if not gcs.armed:
             gcs.arm()
-        gcs.wait(lambda: len(spy.of("offboard_control_mode")) > 50, 5, "OffboardControlMode")
+        gcs.wait(
+            lambda: len(spy.of("offboard_control_mode")) > 50, STREAM_WAIT_S, "OffboardControlMode"
+        )
         assert gcs.offboard() == 0
         gcs.wait(gcs.in_offboard, 3.0, "OFFBOARD")
         wait_log(log, "armed and OFFBOARD: commands follow the trajectory", 5)
@@ -287,7 +293,9 @@ def test_sigkill_leaves_px4_to_its_offboard_loss_failsafe(px4, gcs, tmp_path):
     with companion(px4, log) as (proc, spy):
         if not gcs.armed:
             gcs.arm()
-        gcs.wait(lambda: len(spy.of("offboard_control_mode")) > 50, 5, "OffboardControlMode")
+        gcs.wait(
+            lambda: len(spy.of("offboard_control_mode")) > 50, STREAM_WAIT_S, "OffboardControlMode"
+        )
         assert gcs.offboard() == 0
         gcs.wait(gcs.in_offboard, 3.0, "OFFBOARD")
         time.sleep(1.0)
