@@ -45,6 +45,7 @@ from sitl_plant.plant import PlantConfig
 from sitl_plant.sensors import SensorConfig
 from tests.utils.arducopter import (
     JSON_HOME,
+    PHYSICS_PACE,
     M,
     fly_companion,
     json_physics_rig,
@@ -65,9 +66,6 @@ FB_MIN_PCT = 5.0
 #: Ff/Fb overshoot, at most, % (roll and pitch), and the loop delay its nominal output is
 #: matched to (``--loop-delay-ms``), ms.
 FFB_MAX_PCT, LOOP_DELAY_MS = 2.0, 6.0
-#: ArduCopter's SIM_SPEEDUP while the physics paces it to real time (``physics_pace`` of
-#: :func:`tests.utils.arducopter.json_physics_rig`): above 1, so that it never sleeps itself.
-PHYSICS_PACE = 4.0
 #: Plant seconds of the trainer flight (roll steps at 1 and 7 s, pitch at 1 and 5 s).
 TRAINER_S = 8.0
 #: Wall time between two of ArduCopter's physics frames above which the gap is kept, s

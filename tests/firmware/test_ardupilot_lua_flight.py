@@ -10,9 +10,12 @@ GPS) in a fast boot (SIM_SPEEDUP 8, then 1 and its clock measured back at real t
 arms it. Then ``ffb companion --profile autopilot --output ardupilot_lua
 --vehicle trirotor --trajectory helix`` runs with ArduCopter's EKF as its state, and is
 SIGKILLed once its commands have reached the physics for 2 s of ArduPilot's clock; the
-release is measured in that clock too (the physics time: the wall's at real time, slower
-on a loaded machine, faster while ArduCopter catches its clock up after falling behind:
-1.14-1.50x the wall's seen around the kill).
+release is measured in that clock too (the physics time). Once armed, the physics paces
+ArduCopter to real time (``physics_pace``: SIM_SPEEDUP :data:`PHYSICS_PACE`, each reply at
+its step's wall time), so that clock is the wall's, frame by frame: paced by ArduCopter
+itself it ran at 1.14-2.11x the wall's around the kill while it caught up after falling
+behind, and a command queued before the kill was then applied up to 15 ms of its clock
+after it.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from sitl_plant.backends.ardupilot_json import (
 )
 from sitl_plant.plant import PlantConfig
 from sitl_plant.sensors import SensorConfig
-from tests.utils.arducopter import JSON_HOME, companion_process, json_physics_rig
+from tests.utils.arducopter import JSON_HOME, PHYSICS_PACE, companion_process, json_physics_rig
 from tests.utils.firmware import needs_arducopter
 
 pytestmark = needs_arducopter
@@ -67,10 +70,11 @@ def flight(tmp_path_factory):
     physics = RecordingPhysics(PlantConfig(vehicle="trirotor"), SensorConfig(home=JSON_HOME))
     log = tmp / "companion.out"
     companion = None
-    # the fast boot: 25-30 s for this fixture against 47 s at speedup 1 (load 6); ArduCopter's
-    # clock may then run faster than the wall's around the kill, which the release, counted
-    # in that clock, does not see
-    with json_physics_rig(tmp, physics, "trirotor", need_position=True, fast_boot=True) as gcs:
+    # the fast boot: 25-30 s for this fixture against 47 s at speedup 1 (load 6); then paced
+    # by the physics, ArduCopter's clock stays the wall's around the kill
+    with json_physics_rig(
+        tmp, physics, "trirotor", need_position=True, fast_boot=True, physics_pace=PHYSICS_PACE
+    ) as gcs:
         try:
             companion = companion_process(
                 log, COMPANION_PORT, "--vehicle", "trirotor", "--trajectory", "helix",

@@ -412,6 +412,12 @@ SETTLE_S = 10.0
 JSON_HOME = (47.397742, 8.545594, 488.0)
 
 
+#: ArduCopter's SIM_SPEEDUP while the physics paces it to real time (``physics_pace`` of
+#: :func:`json_physics_rig`): above 1, so that it never sleeps by itself and its clock follows
+#: the physics' replies, frame by frame.
+PHYSICS_PACE = 4.0
+
+
 @contextmanager
 def json_physics_rig(
     workdir: Path,
