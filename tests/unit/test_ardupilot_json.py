@@ -8,6 +8,8 @@ import socket
 import struct
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -292,19 +294,35 @@ def test_random_servo_packets_never_answer_non_finite(
     _survives(ph, data)
 
 
-def test_the_udp_server_answers_at_the_source_and_survives_junk() -> None:
-    ph = physics()
-    server = JsonPhysicsServer(ph, JsonServerConfig(port=0))
-    port = server.address[1]
-    assert server.address[0] == "127.0.0.1"
+@contextmanager
+def serving(
+    ph: JsonPhysics, config: JsonServerConfig, timeout_s: float = 2.0
+) -> Iterator[tuple[JsonPhysicsServer, threading.Thread, socket.socket]]:
+    """``ph`` served by a :class:`JsonPhysicsServer` of ``config`` in a thread, and the
+    ArduPilot side's socket on 127.0.0.1 (receive timeout ``timeout_s``); both stopped."""
+    server = JsonPhysicsServer(ph, config)
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
     ap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         ap.bind(("127.0.0.1", 0))
+        ap.settimeout(timeout_s)
+        yield server, thread, ap
+    finally:
+        server.stop.set()
+        thread.join(5.0)
+        ap.close()
+
+
+def test_the_udp_server_answers_at_the_source_and_survives_junk() -> None:
+    ph = physics()
+    with (
+        serving(ph, JsonServerConfig(port=0), timeout_s=5.0) as (server, thread, ap),
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as other,
+    ):
+        port = server.address[1]
+        assert server.address[0] == "127.0.0.1"
         other.bind(("127.0.0.1", 0))
-        ap.settimeout(5.0)
         other.settimeout(0.3)
         factory = FrameFactory(seed=5)
         for k in range(50):
@@ -318,11 +336,6 @@ def test_the_udp_server_answers_at_the_source_and_survives_junk() -> None:
         assert (
             ph.counters.steps == 50 and ph.counters.malformed >= 45
         )  # a junk datagram may be empty
-    finally:
-        server.stop.set()
-        thread.join(5.0)
-        ap.close()
-        other.close()
     assert not thread.is_alive()
 
 
@@ -433,24 +446,15 @@ def test_a_map_leaving_an_actuator_unassigned_is_refused_with_its_name(tmp_path:
 
 def test_the_server_stops_at_its_duration_of_physics_time() -> None:
     ph = physics()
-    server = JsonPhysicsServer(ph, JsonServerConfig(port=0, duration_s=0.01))  # 12 steps
-    port = server.address[1]
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    ap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        ap.bind(("127.0.0.1", 0))
-        ap.settimeout(2.0)
+    config = JsonServerConfig(port=0, duration_s=0.01)  # 12 steps
+    with serving(ph, config) as (server, thread, ap):
+        port = server.address[1]
         for k in range(12):
             ap.sendto(packet(k), ("127.0.0.1", port))
             reply(ap.recv(4096))
         thread.join(2.0)
         assert not thread.is_alive()  # returned at 12 / 1200 s of physics time
         assert ph.counters.steps == 12 and ph.time_s == pytest.approx(0.01)
-    finally:
-        server.stop.set()
-        thread.join(2.0)
-        ap.close()
 
 
 def test_the_real_time_pacer_holds_each_step_to_its_wall_time_and_never_bursts_to_catch_up():
@@ -474,24 +478,13 @@ def test_the_real_time_server_answers_each_step_at_its_wall_time() -> None:
     wall time; without real_time they take far less."""
     walls = {}
     for real_time in (False, True):
-        ph = physics()
-        server = JsonPhysicsServer(ph, JsonServerConfig(port=0, real_time=real_time))
-        port = server.address[1]
-        thread = threading.Thread(target=server.run, daemon=True)
-        thread.start()
-        ap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            ap.bind(("127.0.0.1", 0))
-            ap.settimeout(2.0)
+        with serving(physics(), JsonServerConfig(port=0, real_time=real_time)) as (server, _, ap):
+            port = server.address[1]
             arrivals = []
             for k in range(121):
                 ap.sendto(packet(k), ("127.0.0.1", port))
                 reply(ap.recv(4096))
                 arrivals.append(time.monotonic())
-        finally:
-            server.stop.set()
-            thread.join(5.0)
-            ap.close()
         walls[real_time] = arrivals[-1] - arrivals[0]
         if real_time:
             late = [a - (arrivals[0] + k / RATE) for k, a in enumerate(arrivals)]
