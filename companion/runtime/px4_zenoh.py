@@ -209,7 +209,7 @@ class Px4ZenohLink:
             bench=cfg.bench,
             accept_hash_mismatch=options.accept_hash_mismatch,
         )
-        self.state = Px4StateSource(require_position=cfg.require_position)
+        self.state = Px4StateSource(cfg.require_position, cfg.position_max_age_s)
         #: the MAVLink state source (ATTITUDE, LOCAL_POSITION_NED), if chosen
         self.mavlink: MavlinkLink | None = None
         if options.state_source == "mavlink":

@@ -14,8 +14,8 @@ the attitude at about 200 Hz). The first sample, a sample with ``dt`` outside
 ``(0, MAX_RATE_DT_S]`` or after a quaternion reset gives zero rates.
 
 Every VehicleAttitude sample closes a frame with the newest local position, when that
-belongs with it: its ``timestamp_sample`` within :data:`POSITION_MAX_AGE_S` of the
-attitude's either way (a position further ahead is from before PX4 restarted, one
+belongs with it: its ``timestamp_sample`` within ``position_max_age_s`` of the
+attitude's either way (``LinkConfig.position_max_age_s``, the limit of the MAVLink link too) (a position further ahead is from before PX4 restarted, one
 further behind is from a position stream that stopped); any other is forgotten, and the
 frame waits for a new position (``require_position``) or carries none. The frame's
 ``time_usec`` is the attitude's ``timestamp_sample`` (PX4's clock, us).
@@ -29,14 +29,12 @@ from typing import Any
 
 import numpy as np
 
+from companion.runtime.config import LinkConfig
 from companion.runtime.link import StateFrame
 from mavlink_defs.frames import flip_xyz
 
 #: Longest gap (s) between two attitude samples over which rates are still differentiated.
 MAX_RATE_DT_S = 0.05
-#: Largest difference (s) between an attitude's and a local position's ``timestamp_sample``
-#: for the two to make one frame (the MAVLink link's ``LinkConfig.position_max_age_s``).
-POSITION_MAX_AGE_S = 0.2
 
 
 def euler_zyx(q: Sequence[float]) -> tuple[float, float, float]:
@@ -77,10 +75,17 @@ class Px4StateSource:
     Args:
         require_position: no frame until a VehicleLocalPosition with valid x, y and z
             has arrived (the tri-rotor needs position; the trainer does not).
+        position_max_age_s: largest difference (s) between an attitude's and a local
+            position's ``timestamp_sample`` for the two to make one frame.
     """
 
-    def __init__(self, require_position: bool = False) -> None:
+    def __init__(
+        self,
+        require_position: bool = False,
+        position_max_age_s: float = LinkConfig.position_max_age_s,
+    ) -> None:
         self.require_position = require_position
+        self.position_max_age_s = position_max_age_s
         self._pos: Mapping[str, Any] | None = None
         self._q_prev: Sequence[float] | None = None
         self._t_prev: int | None = None
@@ -110,7 +115,7 @@ class Px4StateSource:
         if pos is None:
             return None
         sampled = pos.get("timestamp_sample")
-        if sampled is None or abs(attitude_us - int(sampled)) <= POSITION_MAX_AGE_S * 1e6:
+        if sampled is None or abs(attitude_us - int(sampled)) <= self.position_max_age_s * 1e6:
             return pos
         self._pos = None
         self.positions_unpaired += 1

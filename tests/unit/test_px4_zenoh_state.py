@@ -11,12 +11,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from companion.runtime.px4_zenoh import px4_controls
-from companion.runtime.px4_zenoh_state import (
-    POSITION_MAX_AGE_S,
-    Px4StateSource,
-    body_rates,
-    euler_zyx,
-)
+from companion.runtime.px4_zenoh_state import Px4StateSource, body_rates, euler_zyx
 from vehicle_defs import default_outputs
 from vehicle_defs.outputs import parse_outputs
 
@@ -149,7 +144,7 @@ def _attitude_at(t_us: int) -> dict:
 def test_a_position_from_before_a_px4_restart_or_a_stopped_stream_is_not_paired():
     """A restarted PX4 may send its attitude before its position: the old position (sampled
     seconds later on the old clock) must not make a frame with it; nor may a position
-    sampled longer than POSITION_MAX_AGE_S before the attitude."""
+    sampled longer than its position_max_age_s (LinkConfig's, 0.2 s) before the attitude."""
     src = Px4StateSource(require_position=True)
     src.on_local_position(_position(x=2.5, timestamp_sample=8_000_000))
     assert src.on_attitude(_attitude_at(8_004_000), 0.0).position.tolist() == [2.5, -2.0, 3.0]
@@ -160,7 +155,8 @@ def test_a_position_from_before_a_px4_restart_or_a_stopped_stream_is_not_paired(
     f = src.on_attitude(_attitude_at(3_004_000), 0.2)
     assert f is not None and f.position.tolist() == [0.0, -2.0, 3.0]
     # the position stream stops: paired up to the limit, not after it
-    limit_us = int(POSITION_MAX_AGE_S * 1e6)
+    assert src.position_max_age_s == 0.2
+    limit_us = int(src.position_max_age_s * 1e6)
     assert src.on_attitude(_attitude_at(3_002_000 + limit_us), 0.3) is not None
     assert src.on_attitude(_attitude_at(3_002_001 + limit_us), 0.4) is None
     assert src.positions_unpaired == 2
