@@ -40,7 +40,9 @@ and the companion (its children) under SCHED_FIFO priority 20.
 
 ArduCopter 4.6.3 ``--model JSON -I instance`` (default 2; serial0 / serial1 on
 127.0.0.1:14752 / 14753 + 4 (instance - 2), physics on 9002 + 10 instance; speedup 1) on ``ffb-sitl``'s JSON physics in
-this process, with ``ffb export ardupilot-lua``'s script and ``.parm``, armed by a
+this process, with ``ffb export ardupilot-lua``'s script and ``.parm`` and the physics' SITL
+parameters (``ffb-sitl --write-sitl-parm``: ArduPilot's simulated gyro drift off;
+``--param SIM_DRIFT_SPEED=0.05`` puts ArduPilot's default back), armed by a
 ground station on serial1; the companion (``--profile autopilot --output
 ardupilot_lua``) on serial0 takes its state from ArduCopter's EKF. The ground station
 speaks MAVLink 2, as the suite's does (``MAVLINK20=1`` set here before pymavlink is

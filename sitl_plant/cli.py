@@ -13,6 +13,7 @@ import signal
 import sys
 import threading
 from collections.abc import Sequence
+from pathlib import Path
 
 from mavlink_defs.plant_options import add_plant_options
 from mavlink_defs.plant_options import nonneg_float as _nonneg_float
@@ -87,7 +88,9 @@ ArduPilot's JSON physics: --ardupilot-json serves ArduPilot SITL started with
   (each reply at its step's wall time; ArduPilot then at --speedup above 1, which
   keeps its clock on the wall's frame by frame instead of in bursts); --mavlink,
   --lockstep and the rates do not apply. Give ArduPilot the same home (--home LAT,LON,ALT,YAW) as the plant's
-  --home, which places the sensor model's GPS and barometer."""
+  --home, which places the sensor model's GPS and barometer, and the parameters of
+  --write-sitl-parm FILE (its simulated gyro drift off: the IMU's errors are the
+  sensor model's)."""
 
 
 def _triple(text: str, what: str) -> tuple[float, float, float]:
@@ -292,6 +295,14 @@ def _add_ardupilot_json_options(p: argparse.ArgumentParser) -> None:
         "in bursts at --speedup 1)",
     )
     g.add_argument(
+        "--write-sitl-parm",
+        type=Path,
+        metavar="FILE",
+        help="write the ArduPilot SITL parameters of a run on this physics to FILE (for "
+        "ArduPilot's --defaults, after its own and the exported .parm: SIM_DRIFT_SPEED 0, "
+        "the IMU's errors being the sensor model's) and exit",
+    )
+    g.add_argument(
         "--home",
         metavar="LAT,LON,ALT",
         type=lambda t: _triple(t, "--home"),
@@ -300,6 +311,19 @@ def _add_ardupilot_json_options(p: argparse.ArgumentParser) -> None:
         "latitude, longitude (deg), altitude AMSL (m) "
         "(default 47.397742,8.545594,488; a southern latitude as --home=-35.36,149.17,584)",
     )
+
+
+def _write_sitl_parm(path: Path) -> int:
+    """Write :func:`sitl_plant.backends.ardupilot_json.sitl_parameter_file` to ``path``."""
+    from sitl_plant.backends.ardupilot_json import sitl_parameter_file
+
+    try:
+        path.write_text(sitl_parameter_file())
+    except OSError as exc:
+        print(f"ffb-sitl: cannot write {path}: {exc}", file=sys.stderr)
+        return 1
+    print(f"wrote {path}")
+    return 0
 
 
 def _run_ardupilot_json(
@@ -500,6 +524,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         plant_cfg, server_cfg = configs_from_args(args)
     except ValueError as exc:
         parser.error(str(exc))
+    if args.write_sitl_parm is not None:
+        return _write_sitl_parm(args.write_sitl_parm)
     if args.ardupilot_json:
         return _run_ardupilot_json(args, parser, plant_cfg)
     if args.px4_simulator:

@@ -93,8 +93,8 @@ def xdist_group_of(path: Path, workers: int = 2) -> str | None:
 
     * ``firmware-px4`` / ``firmware-ardupilot``: each stack one test after another, the two
       beside each other (they share no port: PX4 instances 0-2 on 14540-14542, 14550,
-      18570-18572, 4560-4562, its Zenoh routers on 17447-17462; ArduCopter instances 1-3
-      and 7 on 14651, 14752-14773, 9012-9072).
+      18570-18572, 4560-4562, its Zenoh routers on 17447-17462; ArduCopter instances 1-4,
+      6 and 7 on 14651, 14752-14773, 9012-9072).
     * ``wall-clock``: the integration modules of ``_WALL_CLOCK_FILES``.
     * ``lockstep:<module>``: each other integration module a group of its own (its module
       fixtures set up once); these and the unit tests fill in on any free worker.

@@ -80,6 +80,23 @@ ON_THE_GROUND = (0.0, 0.0, 0.0)
 #: ArduPilot's default physics rate (``SIM_RATE_HZ``), Hz.
 DEFAULT_RATE_HZ = 1200
 INSTANCE_PORT_STEP = 10
+#: ArduPilot SITL parameters for a run on this physics. ArduPilot adds its own simulated
+#: errors to the gyro the physics sends: ``SIM_DRIFT_SPEED`` (deg/s per minute, default
+#: 0.05) ramps a bias on every gyro, reset every ``SIM_DRIFT_TIME`` minutes (default 5).
+#: Here the IMU's errors are the plant's sensor model's (``--sensor-noise``), so that drift
+#: is off. Left on, it cost ArduCopter 4.6.3's EKF3 1-3 mrad of attitude and 1.5-2 cm/s
+#: of horizontal velocity at rest (docs/autopilot.md).
+SITL_PARAMETERS: dict[str, float] = {"SIM_DRIFT_SPEED": 0.0}
+
+
+def sitl_parameter_file() -> str:
+    """:data:`SITL_PARAMETERS` as an ArduPilot parameter file (``--defaults``), with why."""
+    lines = [
+        "# ArduPilot SITL on ffb-sitl --ardupilot-json: the IMU's errors are the plant's",
+        "# sensor model's, not ArduPilot's simulated gyro drift. SITL only: not for a vehicle.",
+    ]
+    lines += [f"{name} {value:g}" for name, value in SITL_PARAMETERS.items()]
+    return "\n".join(lines) + "\n"
 
 
 def json_port(base_port: int, instance: int) -> int:
@@ -570,10 +587,12 @@ __all__ = [
     "JsonServerConfig",
     "MalformedPacket",
     "RealTimePacer",
+    "SITL_PARAMETERS",
     "ServoPacket",
     "decode_servo_packet",
     "encode_reply",
     "encode_servo_packet",
     "json_port",
     "pwm_to_normalised",
+    "sitl_parameter_file",
 ]

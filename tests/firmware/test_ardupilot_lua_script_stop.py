@@ -115,6 +115,9 @@ def test_a_stopped_script_is_reported_and_arducopter_centres_the_rotors_by_itsel
             assert physics.clock[centred] - t_sent <= CENTRED_WITHIN_S
             # the script drove them up to the stop (its commands change every step)
             assert sent - 0.5 <= physics.seen[last_write][0] <= stopped + 0.1
+            # ArduCopter steps its physics in bursts: the first frame after ``restart`` may
+            # still be on its way
+            assert gcs.pump(2.0, lambda: physics.seen[-1][0] >= restart), "no physics frame"
             held = range(centred, physics.at(restart))
             assert armed_until - physics.seen[centred][0] >= 0.5  # armed at 1500 us for a while
             beats = [

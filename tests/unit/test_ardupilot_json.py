@@ -31,6 +31,7 @@ from sitl_plant.backends.ardupilot_json import (
     json_port,
 )
 from sitl_plant.cli import build_parser, configs_from_args
+from sitl_plant.cli import main as ffb_sitl
 from sitl_plant.plant import PlantConfig
 from sitl_plant.uncertainty import SensorNoiseSpec, UncertaintySpec
 from tests.utils.mavlink_fuzz import (
@@ -361,6 +362,25 @@ def test_cli_builds_the_json_physics_options() -> None:
         rate_rad_s=0.01, accel_m_s2=0.1, baro_pa=2.0, mag_gauss=0.001
     )
     assert plant.uncertainty == UncertaintySpec.paper("trirotor")
+
+
+def test_write_sitl_parm_turns_ardupilots_gyro_drift_off(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "ffb_sitl.parm"
+    assert ffb_sitl(["--write-sitl-parm", str(out)]) == 0
+    assert f"wrote {out}" in capsys.readouterr().out
+    # ArduPilot's parameter file: NAME VALUE per line, "#" comments
+    rows = [ln.split() for ln in out.read_text().splitlines() if ln and not ln.startswith("#")]
+    assert rows == [["SIM_DRIFT_SPEED", "0"]]
+
+
+def test_write_sitl_parm_names_an_unwritable_path(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    missing = tmp_path / "no such folder" / "ffb_sitl.parm"
+    assert ffb_sitl(["--write-sitl-parm", str(missing)]) == 1
+    assert f"cannot write {missing}" in capsys.readouterr().err
 
 
 def _trirotor_pwm(motor_pwm: int) -> list[int]:

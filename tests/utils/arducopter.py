@@ -435,8 +435,9 @@ def json_physics_rig(
     :class:`sitl_plant.backends.ardupilot_json.JsonPhysics`, served in a thread on
     127.0.0.1:9002 + 10 instance) with ``vehicle``'s exported script and ``.parm``; serial0
     to ``companion_port``, serial1 to the yielded ground link, which has armed it (and, with
-    ``need_position``, seen LOCAL_POSITION_NED); ``defaults``: more parameter files after the
-    exported ``.parm``; ``fast_boot``: the wait for the pre-arm checks (and the position) at
+    ``need_position``, seen LOCAL_POSITION_NED); after the exported ``.parm``, the physics'
+    SITL parameters (:func:`sitl_plant.backends.ardupilot_json.sitl_parameter_file`), then
+    ``defaults``: more parameter files; ``fast_boot``: the wait for the pre-arm checks (and the position) at
     SIM_SPEEDUP :data:`BOOT_SPEEDUP`, back at real time on ArduCopter's clock before the
     arming (:meth:`GroundLink.fast_forward_to_prearm`; off by default: speedup 1 throughout);
     ``physics_pace``: once armed (and positioned), ArduCopter at that SIM_SPEEDUP and the
@@ -449,6 +450,7 @@ def json_physics_rig(
         JsonServerConfig,
         RealTimePacer,
         json_port,
+        sitl_parameter_file,
     )
 
     out = workdir / "export"
@@ -458,6 +460,8 @@ def json_physics_rig(
     argv = ["export", "ardupilot-lua", "--vehicle", vehicle, "--serial-port", "0"]
     if ffb([*argv, "--out", f"{out}/"]) != 0:
         raise RuntimeError("ffb export ardupilot-lua failed")
+    sitl_parm = workdir / "ffb_sitl.parm"  # ArduPilot's own gyro drift off (the plant's IMU)
+    sitl_parm.write_text(sitl_parameter_file())
     server = JsonPhysicsServer(physics, JsonServerConfig(port=json_port(9002, instance)))
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
@@ -467,7 +471,7 @@ def json_physics_rig(
         companion_port,
         instance=instance,
         model="JSON:127.0.0.1",
-        defaults=[out / "ffb_actuators.parm", *defaults],
+        defaults=[out / "ffb_actuators.parm", sitl_parm, *defaults],
         scripts=[out / "ffb_actuators.lua"],
         serial1_port=gcs_port,
         home=(*JSON_HOME, 0.0),
