@@ -55,6 +55,10 @@ COM_OF_LOSS_T = 1.0
 HELIX_S = 10.0
 #: Height (m) above which the SIGKILL counts as mid-flight.
 AIRBORNE_M = 0.3
+#: Wall time after the SIGKILL is sent in which the companion's last OffboardControlMode may
+#: still arrive, s: the signal lands on a process that may be sending on the other core, and
+#: a message already on its way crosses the router (seen 0.26 ms after it in CI).
+KILL_IN_FLIGHT_S = 0.05
 #: The least plant time a flight must have flown to count (2 s start-up + 4 s matched).
 MIN_FLOWN_S = 6.0
 
@@ -174,7 +178,7 @@ def test_companion_sigkill_mid_flight_px4_leaves_offboard(flight: Px4Flight) -> 
         f"{len(statuses)} VehicleStatus since OFFBOARD; PX4's clock advanced {px4_after:.3f} s; "
         f"plant answers missed {flight.rig.server.counters.answers_missed}"
     )
-    assert t_ocm is not None and t_ocm <= t_kill, (t_ocm, t_kill)
+    assert t_ocm is not None and t_ocm <= t_kill + KILL_IN_FLIGHT_S, (t_ocm, t_kill)
     t_left_status, status = left
     px4_ocm = flight.px4_time_at(t_ocm)
     px4_left = status["nav_state_timestamp"] / 1e6
