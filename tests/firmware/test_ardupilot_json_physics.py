@@ -32,6 +32,7 @@ from sitl_plant.backends.ardupilot_json import (
     JsonPhysicsServer,
     JsonServerConfig,
     json_port,
+    sitl_parameter_file,
 )
 from sitl_plant.plant import PlantConfig
 from sitl_plant.sensors import SensorConfig
@@ -49,11 +50,13 @@ ORIGIN_TIMEOUT_S = 60.0
 
 
 def _start_arducopter(workdir: Path, extra_parm: str = "") -> subprocess.Popen[bytes]:
-    """ArduCopter on the JSON physics of instance 1, with ``extra_parm`` (lines of a
-    ``.parm`` file) after the SITL defaults."""
+    """ArduCopter on the JSON physics of instance 1, with the physics' SITL parameters
+    (:func:`sitl_parameter_file`) and ``extra_parm`` (lines of a ``.parm`` file) after the
+    SITL defaults."""
     ap = arducopter_dir()
     assert ap is not None
-    defaults = str(ap / "copter.parm")
+    (workdir / "ffb_sitl.parm").write_text(sitl_parameter_file())
+    defaults = f"{ap / 'copter.parm'},{workdir / 'ffb_sitl.parm'}"
     if extra_parm:
         (workdir / "extra.parm").write_text(extra_parm)
         defaults += f",{workdir / 'extra.parm'}"
