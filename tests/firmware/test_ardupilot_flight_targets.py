@@ -46,6 +46,7 @@ from sitl_plant.sensors import SensorConfig
 from tests.utils.arducopter import (
     JSON_HOME,
     PHYSICS_PACE,
+    CompanionFlight,
     M,
     fly_companion,
     json_physics_rig,
@@ -128,6 +129,30 @@ def trainer(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[PacedPhy
         yield physics, gcs
 
 
+def flight_figures(physics: PacedPhysics, flight: CompanionFlight) -> tuple[str, float]:
+    """What every flight here reports of itself, as one line: plant time in wall time,
+    ArduCopter's pace, load, failsafe, saturated steps, deadline misses, plant restarts, how
+    it ended, ArduCopter's stalls; and the pace (physics s per wall s)."""
+    s, t0, t1 = flight.summary, flight.t0, flight.t1
+    pace = physics.pace(t0, t1)
+    stalls = physics.stalls_between(t0, t1)
+    line = (
+        f"plant {s['duration_s']:.1f} s in {t1 - t0:.1f} s wall, ArduCopter's pace {pace:.2f}x, "
+        f"load {os.getloadavg()[0]:.1f}; failsafe {s['failsafe_events']}; saturated steps "
+        f"{s['actuators']['saturated_steps']}; deadline misses {s['loop']['deadline_misses']} "
+        f"of {s['loop']['steps']}; plant restarts {s['plant_restarts']}; ended {s['ended']}; "
+        f"ArduCopter's frames more than {STALL_NOTE_S * 1e3:g} ms apart {len(stalls)} times, "
+        f"longest {max(stalls, default=0.0) * 1e3:.1f} ms"
+    )
+    return line, pace
+
+
+def skip_when_overloaded(pace: float, figures: str) -> None:
+    """Skip (never pass) a flight whose ArduCopter ran below :data:`MIN_PACE` of real time."""
+    if not pace >= MIN_PACE:
+        pytest.skip(f"machine overloaded, ArduCopter below {MIN_PACE}x of real time: {figures}")
+
+
 def fly(
     tmp: Path,
     physics: PacedPhysics,
@@ -141,13 +166,10 @@ def fly(
     :data:`MIN_PACE`."""
     flight = fly_companion(tmp, gcs, COMPANION_PORT, vehicle, seconds, *options)
     s, t0, t1 = flight.summary, flight.t0, flight.t1
-    pace = physics.pace(t0, t1)
-    load = os.getloadavg()[0]
-    missed, steps = s["loop"]["deadline_misses"], s["loop"]["steps"]
+    common, pace = flight_figures(physics, flight)
     over = {
         k: v["overshoot_pct"] for k, v in s["channels"].items() if v["overshoot_pct"] is not None
     }
-    stalls = physics.stalls_between(t0, t1)
     record = np.array([r for r in physics.truth if t0 <= r[0] <= t1])
     attitude = np.array(
         [(t, m.time_boot_ms * 1e-3, m.roll, -m.pitch, m.rollspeed, -m.pitchspeed)
@@ -161,19 +183,13 @@ def fly(
     age_mean, age_max = named.get("ffb_lagm", [float("nan")]), named.get("ffb_lagx", [float("nan")])
     start = record[0] if len(record) else np.full(10, np.nan)
     figures = (
-        "overshoot " + ", ".join(f"{k} {v:.2f} %" for k, v in over.items()) + "; "
-        f"plant {s['duration_s']:.1f} s in {t1 - t0:.1f} s wall, ArduCopter's pace {pace:.2f}x, "
-        f"load {load:.1f}; failsafe {s['failsafe_events']}; saturated steps "
-        f"{s['actuators']['saturated_steps']}; deadline misses {missed} of "
-        f"{steps}; plant restarts {s['plant_restarts']}; ended {s['ended']}; ArduCopter's "
-        f"frames more than {STALL_NOTE_S * 1e3:g} ms apart {len(stalls)} times, longest "
-        f"{max(stalls, default=0.0) * 1e3:.1f} ms; at the companion's start true roll / "
+        "overshoot " + ", ".join(f"{k} {v:.2f} %" for k, v in over.items()) + f"; {common}; "
+        f"at the companion's start true roll / "
         f"pitch {start[2] * 1e3:.2f} / {start[3] * 1e3:.2f} mrad, rates {start[4] * 1e3:.2f} / "
         f"{start[5] * 1e3:.2f} mrad/s, PWM {start[6:10].tolist()}; command age per second mean "
         f"{min(age_mean):.1f}-{max(age_mean):.1f} ms, largest {max(age_max):.0f} ms"
     )
-    if not pace >= MIN_PACE:
-        pytest.skip(f"machine overloaded, ArduCopter below {MIN_PACE}x of real time: {figures}")
+    skip_when_overloaded(pace, figures)
     return s, figures
 
 

@@ -26,7 +26,6 @@ figures, never passed.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -38,9 +37,9 @@ from sitl_plant.plant import PlantConfig
 from sitl_plant.sensors import SensorConfig
 from tests.firmware.test_ardupilot_flight_targets import (
     LOOP_DELAY_MS,
-    MIN_PACE,
-    STALL_NOTE_S,
     PacedPhysics,
+    flight_figures,
+    skip_when_overloaded,
 )
 from tests.utils.arducopter import JSON_HOME, PHYSICS_PACE, fly_companion, json_physics_rig
 from tests.utils.firmware import needs_arducopter
@@ -102,24 +101,16 @@ def test_helix_through_arducopter_matches_the_model(
         tmp_path, gcs, COMPANION_PORT, "trirotor", HELIX_S,
         "--trajectory", "helix", "--takeoff", "4", "--loop-delay-ms", f"{LOOP_DELAY_MS:g}",
     )  # fmt: skip
-    s, text, t0, t1 = flight.summary, flight.output, flight.t0, flight.t1
+    s, text = flight.summary, flight.output
     match = {k: s["channels"][k]["model_match_max"] for k in ("x", "y", "z")}
-    pace = physics.pace(t0, t1)
-    stalls = physics.stalls_between(t0, t1)
+    common, pace = flight_figures(physics, flight)
     figures = (
-        "model match " + ", ".join(f"{k} {v:.4f} m" for k, v in match.items()) + "; "
-        f"plant {s['duration_s']:.1f} s in {t1 - t0:.1f} s wall, ArduCopter's pace {pace:.2f}x, "
-        f"load {os.getloadavg()[0]:.1f}; failsafe {s['failsafe_events']}; saturated steps "
-        f"{s['actuators']['saturated_steps']}; deadline misses {s['loop']['deadline_misses']} of "
-        f"{s['loop']['steps']}; ended {s['ended']}; ArduCopter's frames more than "
-        f"{STALL_NOTE_S * 1e3:g} ms apart "
-        f"{len(stalls)} times, longest {max(stalls, default=0.0) * 1e3:.1f} ms; the companion's "
-        "warnings: "
+        "model match " + ", ".join(f"{k} {v:.4f} m" for k, v in match.items()) + f"; {common}; "
+        "the companion's warnings: "
         + str([ln.split(" ", 3)[-1] for ln in text.splitlines() if "WARNING" in ln][:8])
     )
     print(f"\ntri-rotor helix through ArduCopter: {figures}")
-    if not pace >= MIN_PACE:
-        pytest.skip(f"machine overloaded, ArduCopter below {MIN_PACE}x of real time: {figures}")
+    skip_when_overloaded(pace, figures)
     assert s["duration_s"] >= HELIX_S - 0.1, figures
     assert all(v is not None and v <= MATCH_MAX_M for v in match.values()), figures
     assert s["failsafe_events"] == 0, figures
