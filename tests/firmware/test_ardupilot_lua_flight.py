@@ -40,6 +40,8 @@ COMPANION_PORT = 14752
 TIMEOUT_MS = 100.0
 #: ms of ArduPilot's clock the companion's last command may have been written before the kill
 KILL_GAP_MS = 10.0
+#: ms of ArduPilot's clock after the kill by which the last command was written
+STALE_MS = 30.0
 CENTRED = (1500, 1500, 1500)  # the servos' release PWM (centre of 1000..2000)
 
 
@@ -130,28 +132,40 @@ def test_the_companion_s_commands_reached_the_physics_through_the_script(flight)
 
 def test_sigkill_releases_the_outputs_at_the_physics_within_the_timeout(flight):
     """Counted in ArduPilot's clock, the one the script's timeout counts in (the physics time
-    of the packets: the wall's at real time, slower on a loaded machine, faster while
-    ArduCopter catches its lockstep clock up after falling behind), from the frame the
-    physics was serving when the SIGKILL was sent (the companion's last command left before
-    it): the motors go back to ArduPilot when the timed write runs out, the servos are
-    centred by the script's first update past the timeout.
+    of the packets), from the kill: the motors go back to ArduPilot when the timed write runs
+    out, the servos are centred by the script's first update past the timeout.
+
+    The kill is a wall time; in ArduPilot's clock it is where the physics' pace puts it (each
+    reply leaves at its step's wall time: an on-time frame's wall time minus its clock is
+    constant), not the clock of the frame then served: ArduCopter may have been stalled at
+    the kill, and then catches its clock up on that pace (seen in CI: frames 7 ms apart at the
+    kill; counted from the frame then served, a command sent during the stall was written 15
+    ms of ArduPilot's clock after the kill and the motors came back after 115 ms, 108 ms of
+    the wall). From there the last command is written within a script period.
 
     The last write itself is not visible at the physics when the companion's last commands
     gave the same PWM (seen: 35 ms of unchanged outputs before the kill, the motors then
-    back 102.5 ms after it): so the release is bounded above from the kill's frame (the last
+    back 102.5 ms after it): so the release is bounded above from the kill (the last
     command was applied at the latest one script period after it), and below from the
-    physics' last change of the outputs (the last write was at or after it)."""
+    physics' last change of the outputs (the last write was at or after it); and below from
+    the frame served at the kill (the companion commanded until then)."""
     physics = flight["physics"]
     seen, clock = physics.seen, physics.clock
     killed = flight["killed_at"]
     k = physics.at(killed)
     at_kill = seen[k - 1][1]
-    kill_clock = clock[k - 1]  # the frame being served at the kill (ArduPilot's clock, s)
+    # the pace (wall minus ArduPilot's clock) of the frames on time in the 0.2 s before the
+    # kill, and the kill in ArduPilot's clock on it (s)
+    before = physics.at(killed - 0.2)
+    pace = min(seen[i][0] - clock[i] for i in range(before, k))
+    kill_clock = killed - pace
+    stalled_ms = 1e3 * (kill_clock - clock[k - 1])  # ArduPilot behind its pace at the kill
     servos = next(i for i in range(k, len(seen)) if seen[i][1][3:6] == CENTRED)
-    # after the kill no new command comes (one may still be applied within a script period)
-    k10 = next(i for i in range(k, len(seen)) if clock[i] >= kill_clock + 0.010)
-    steady = seen[k10][1]
-    motors = next(i for i in range(k10, len(seen)) if seen[i][1][0:3] != steady[0:3])
+    # after the kill no new command comes (one still queued is applied within a script
+    # period or a stall; later than STALE_MS would fail the test below)
+    settled = next(i for i in range(k, len(seen)) if clock[i] >= kill_clock + STALE_MS / 1e3)
+    steady = seen[settled][1]
+    motors = next(i for i in range(settled, len(seen)) if seen[i][1][0:3] != steady[0:3])
     # the physics' last change of the outputs before the release (of the motors or the
     # servos, whichever came first): the last write is at or after it (a command still
     # queued in the script at the kill is applied after the kill)
@@ -169,11 +183,12 @@ def test_sigkill_releases_the_outputs_at_the_physics_within_the_timeout(flight):
         f"{at_kill[0:3]} -> {seen[motors][1][0:3]}), servos centred in {servos_ms:.1f} ms "
         f"({1e3 * (seen[servos][0] - killed):.1f} ms wall); the outputs last changed "
         f"{last_ms:.1f} ms after the kill (unchanged for {unchanged_ms:.1f} ms at the kill); "
-        f"ArduPilot's clock at {window:.2f}x the wall's from the kill to the release"
+        f"ArduPilot's clock at {window:.2f}x the wall's from the kill to the release, "
+        f"{stalled_ms:.1f} ms behind its pace at the kill"
     )
     script_period_ms, loop_ms, frame_ms = 5.3, 2.5, 1.0  # ~190 updates/s, 400 Hz, 1200 Hz
     slack_ms = 5.0  # a loaded 2-core machine
-    assert last_ms <= 30.0  # nothing stale applied long after the companion died
+    assert last_ms <= STALE_MS  # nothing stale applied long after the companion died
     # released no later than the timeout after the last write, which was at the latest one
     # script period after the kill
     assert motors_ms <= TIMEOUT_MS + script_period_ms + loop_ms + frame_ms + slack_ms
@@ -184,7 +199,8 @@ def test_sigkill_releases_the_outputs_at_the_physics_within_the_timeout(flight):
     assert servos_ms - last_ms >= TIMEOUT_MS - loop_ms - frame_ms
     # the release came from the kill: the companion was still commanding within one
     # script period and a stall of the machine before it (else the motors would come back
-    # sooner after the kill)
-    assert motors_ms >= TIMEOUT_MS - KILL_GAP_MS
+    # sooner after the kill); counted from the frame served at the kill, since a command sent
+    # while ArduCopter was stalled is written after that frame
+    assert motors_ms + stalled_ms >= TIMEOUT_MS - KILL_GAP_MS
     texts = [t for at, t in flight["gcs"].texts if at >= killed]
     assert "ffb: companion silent, outputs released" in texts, texts
