@@ -6,13 +6,13 @@ ground station (system 255) on PX4's offboard link (PX4 sends to ``14540 + insta
 with a reader thread recording what arrives and when each kind of message first came.
 From :meth:`Px4Rig.start` to :meth:`Px4Rig.stop` the process's garbage collector sees
 only the objects made since the start (``gc.freeze``), so that a full collection cannot
-stand the lockstep simulation still; :class:`GcPauses` records the collections.
+stand the lockstep simulation still (:mod:`tests.utils.collector`); :class:`GcPauses`
+records the collections.
 """
 
 from __future__ import annotations
 
 import collections
-import gc
 import os
 import queue
 import threading
@@ -24,39 +24,11 @@ from pymavlink import mavutil
 
 from sitl_plant.backends.px4_simulator import Px4SimulatorConfig, Px4SimulatorServer
 from sitl_plant.plant import PlantConfig
+from tests.utils.collector import GcPauses, freeze_collector, unfreeze_collector
 from tests.utils.px4_sih import Px4Process
 
 #: The rigs' PX4 instance: 1, or ``FFB_PX4_INSTANCE`` (a run beside a suite's PX4s).
 INSTANCE = int(os.environ.get("FFB_PX4_INSTANCE", "1"))
-
-
-class GcPauses:
-    """Python's garbage collections in this process while installed (``gc.callbacks``):
-    ``(start, stop)`` monotonic times (s), the generation and the objects collected, so a
-    stall of the rig's thread can be set against them."""
-
-    def __init__(self) -> None:
-        self.pauses: list[tuple[float, float, int, int]] = []
-        self._start = 0.0
-
-    def _callback(self, phase: str, info: dict[str, int]) -> None:
-        now = time.monotonic()
-        if phase == "start":
-            self._start = now
-        else:
-            self.pauses.append((self._start, now, info["generation"], info["collected"]))
-
-    def install(self) -> None:
-        if self._callback not in gc.callbacks:
-            gc.callbacks.append(self._callback)
-
-    def remove(self) -> None:
-        if self._callback in gc.callbacks:
-            gc.callbacks.remove(self._callback)
-
-    def overlapping(self, t0: float, t1: float) -> list[tuple[float, float, int, int]]:
-        """The collections that overlap ``[t0, t1]``."""
-        return [p for p in self.pauses if p[1] >= t0 and p[0] <= t1]
 
 
 class Px4Rig:
@@ -181,26 +153,9 @@ class Px4Rig:
                 return bool(hb.base_mode & 128)
         return None
 
-    @staticmethod
-    def _freeze_collector() -> None:
-        """Collect once, then move every object of this process out of the collector's
-        reach (``gc.freeze``) until :meth:`stop`.
-
-        The plant steps in a thread of this process, and PX4's clock is the plant's: a
-        full (generation 2) collection stops every thread, so the whole lockstep simulation
-        stands still for as long as it traverses the process's objects (measured in the
-        helix test's process, about 220 000 objects: 90-125 ms of CPU, 100-520 ms wall
-        at load 2-7; a test worker that ran many tests may hold more), longer than the
-        companion's 100 ms state timeout. After the freeze a collection sees only what was
-        made since: the plant's steps and the messages received. The one collection here
-        runs before PX4 starts, so it stalls nothing.
-        """
-        gc.collect()
-        gc.freeze()
-
     def start(self) -> Px4Rig:
         self.gc.install()
-        self._freeze_collector()
+        freeze_collector()  # before PX4 starts: the one collection stalls nothing
         self.thread.start()
         self.reader.start()
         self.px4.start()
@@ -214,4 +169,4 @@ class Px4Rig:
         self.reader.join(5)
         self.gcs.close()
         self.gc.remove()
-        gc.unfreeze()  # the frozen objects back to the oldest generation: collectable again
+        unfreeze_collector()

@@ -51,6 +51,7 @@ from tests.utils.arducopter import (
     fly_companion,
     json_physics_rig,
 )
+from tests.utils.collector import GcPauses
 from tests.utils.firmware import needs_arducopter
 
 pytestmark = [needs_arducopter, pytest.mark.timeout(300)]
@@ -129,20 +130,27 @@ def trainer(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[PacedPhy
         yield physics, gcs
 
 
-def flight_figures(physics: PacedPhysics, flight: CompanionFlight) -> tuple[str, float]:
+def flight_figures(
+    physics: PacedPhysics, flight: CompanionFlight, collections: GcPauses | None
+) -> tuple[str, float]:
     """What every flight here reports of itself, as one line: plant time in wall time,
     ArduCopter's pace, load, failsafe, saturated steps, deadline misses, plant restarts, how
-    it ended, ArduCopter's stalls; and the pace (physics s per wall s)."""
+    it ended, ArduCopter's stalls, this process's garbage collections in the flight (the
+    rig's ``collections``: they stop the physics' thread); and the pace (physics s per wall
+    s)."""
     s, t0, t1 = flight.summary, flight.t0, flight.t1
     pace = physics.pace(t0, t1)
     stalls = physics.stalls_between(t0, t1)
+    collected = collections.overlapping(t0, t1) if collections is not None else []
+    gc_longest_ms = 1e3 * collections.longest_s(t0, t1) if collections is not None else 0.0
     line = (
         f"plant {s['duration_s']:.1f} s in {t1 - t0:.1f} s wall, ArduCopter's pace {pace:.2f}x, "
         f"load {os.getloadavg()[0]:.1f}; failsafe {s['failsafe_events']}; saturated steps "
         f"{s['actuators']['saturated_steps']}; deadline misses {s['loop']['deadline_misses']} "
         f"of {s['loop']['steps']}; plant restarts {s['plant_restarts']}; ended {s['ended']}; "
         f"ArduCopter's frames more than {STALL_NOTE_S * 1e3:g} ms apart {len(stalls)} times, "
-        f"longest {max(stalls, default=0.0) * 1e3:.1f} ms"
+        f"longest {max(stalls, default=0.0) * 1e3:.1f} ms; garbage collections {len(collected)}, "
+        f"longest {gc_longest_ms:.1f} ms"
     )
     return line, pace
 
@@ -166,7 +174,7 @@ def fly(
     :data:`MIN_PACE`."""
     flight = fly_companion(tmp, gcs, COMPANION_PORT, vehicle, seconds, *options)
     s, t0, t1 = flight.summary, flight.t0, flight.t1
-    common, pace = flight_figures(physics, flight)
+    common, pace = flight_figures(physics, flight, gcs.collections)
     over = {
         k: v["overshoot_pct"] for k, v in s["channels"].items() if v["overshoot_pct"] is not None
     }

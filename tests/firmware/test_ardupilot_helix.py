@@ -103,7 +103,7 @@ def test_helix_through_arducopter_matches_the_model(
     )  # fmt: skip
     s, text = flight.summary, flight.output
     match = {k: s["channels"][k]["model_match_max"] for k in ("x", "y", "z")}
-    common, pace = flight_figures(physics, flight)
+    common, pace = flight_figures(physics, flight, gcs.collections)
     figures = (
         "model match " + ", ".join(f"{k} {v:.4f} m" for k, v in match.items()) + f"; {common}; "
         "the companion's warnings: "

@@ -33,6 +33,7 @@ from typing import Any
 
 from pymavlink import mavutil
 
+from tests.utils.collector import GcPauses, frozen_collector
 from tests.utils.firmware import arducopter_dir
 
 M = mavutil.mavlink
@@ -227,6 +228,8 @@ class GroundLink:
         #: the ArduCopter a rig started behind this link (to restart it), or None
         self.sitl: ArduCopterSitl | None = None
         self.physics_server: Any = None  # the JSON physics server of :func:`json_physics_rig`
+        #: the garbage collections of this process while :func:`json_physics_rig` ran
+        self.collections: GcPauses | None = None
 
     def close(self) -> None:
         self.conn.close()
@@ -443,7 +446,12 @@ def json_physics_rig(
     ``physics_pace``: once armed (and positioned), ArduCopter at that SIM_SPEEDUP and the
     physics pacing it to real time (``JsonServerConfig.real_time``: each reply at its step's
     wall time, instead of ArduCopter's own pace, in bursts at speedup 1). The physics server
-    is the ground link's ``physics_server``. ArduCopter is stopped before the physics."""
+    is the ground link's ``physics_server``. ArduCopter is stopped before the physics.
+
+    The physics steps in a thread of this process, so from before ArduCopter starts until it
+    is stopped the collector sees only the objects made since (:func:`frozen_collector`: a
+    full collection of a test worker's objects would stand the lockstep still for longer
+    than the companion's state timeout); the ground link's ``collections`` records them."""
     from companion.cli import main as ffb
     from sitl_plant.backends.ardupilot_json import (
         JsonPhysicsServer,
@@ -478,32 +486,35 @@ def json_physics_rig(
     )
     gcs.sitl = sitl
     gcs.physics_server = server
-    sitl.start()
-    try:
-        t0 = time.monotonic()
-        if not gcs.wait_text("ffb: actuator script running", 40.0):
-            raise RuntimeError(f"the script did not start: {gcs.texts}")
-        gcs.set_interval(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10.0)
+    with frozen_collector() as collections:
+        gcs.collections = collections
+        sitl.start()
+        try:
+            t0 = time.monotonic()
+            if not gcs.wait_text("ffb: actuator script running", 40.0):
+                raise RuntimeError(f"the script did not start: {gcs.texts}")
+            gcs.set_interval(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10.0)
 
-        def positioned() -> bool:
-            return len(gcs.seen.get("LOCAL_POSITION_NED", [])) >= 5
+            def positioned() -> bool:
+                return len(gcs.seen.get("LOCAL_POSITION_NED", [])) >= 5
 
-        # ArduCopter passes its pre-arm checks about 20 s of its own time after boot; on a
-        # loaded machine its clock runs at a fraction of real time (0.25x seen at load 24)
-        if fast_boot:
-            wait_s = ARM_WAIT_S - (time.monotonic() - t0)
-            gcs.fast_forward_to_prearm(wait_s, positioned if need_position else None)
-        if not gcs.arm_when_ready(ARM_WAIT_S - (time.monotonic() - t0)):
-            raise RuntimeError(f"not armed: {[t for _, t in gcs.texts[-5:]]}")
-        if need_position and not gcs.pump(90.0, positioned):
-            raise RuntimeError("no LOCAL_POSITION_NED from ArduCopter")
-        if physics_pace is not None:
-            server.pacer = RealTimePacer()  # from the next step on (the server's thread reads it)
-            if not gcs.param_set("SIM_SPEEDUP", physics_pace):
-                raise RuntimeError(f"ArduCopter did not take SIM_SPEEDUP {physics_pace:g}")
-        yield gcs
-    finally:
-        sitl.kill()  # ArduCopter before its physics
-        server.stop.set()
-        thread.join(10)
-        gcs.close()
+            # ArduCopter passes its pre-arm checks about 20 s of its own time after boot; on a
+            # loaded machine its clock runs at a fraction of real time (0.25x seen at load 24)
+            if fast_boot:
+                wait_s = ARM_WAIT_S - (time.monotonic() - t0)
+                gcs.fast_forward_to_prearm(wait_s, positioned if need_position else None)
+            if not gcs.arm_when_ready(ARM_WAIT_S - (time.monotonic() - t0)):
+                raise RuntimeError(f"not armed: {[t for _, t in gcs.texts[-5:]]}")
+            if need_position and not gcs.pump(90.0, positioned):
+                raise RuntimeError("no LOCAL_POSITION_NED from ArduCopter")
+            if physics_pace is not None:
+                # from the next step on (the server's thread reads it)
+                server.pacer = RealTimePacer()
+                if not gcs.param_set("SIM_SPEEDUP", physics_pace):
+                    raise RuntimeError(f"ArduCopter did not take SIM_SPEEDUP {physics_pace:g}")
+            yield gcs
+        finally:
+            sitl.kill()  # ArduCopter before its physics
+            server.stop.set()
+            thread.join(10)
+            gcs.close()
