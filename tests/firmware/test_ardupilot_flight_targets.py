@@ -142,7 +142,7 @@ def flight_figures(
     pace = physics.pace(t0, t1)
     stalls = physics.stalls_between(t0, t1)
     collected = collections.overlapping(t0, t1) if collections is not None else []
-    gc_longest_ms = 1e3 * collections.longest_s(t0, t1) if collections is not None else 0.0
+    gc_longest_ms = 1e3 * max((b - a for a, b, _, _ in collected), default=0.0)
     line = (
         f"plant {s['duration_s']:.1f} s in {t1 - t0:.1f} s wall, ArduCopter's pace {pace:.2f}x, "
         f"load {os.getloadavg()[0]:.1f}; failsafe {s['failsafe_events']}; saturated steps "

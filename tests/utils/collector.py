@@ -49,10 +49,6 @@ class GcPauses:
         """The collections that overlap ``[t0, t1]`` (monotonic s)."""
         return [p for p in self.pauses if p[1] >= t0 and p[0] <= t1]
 
-    def longest_s(self, t0: float, t1: float) -> float:
-        """The longest collection overlapping ``[t0, t1]``, s (0 without one)."""
-        return max((b - a for a, b, _, _ in self.overlapping(t0, t1)), default=0.0)
-
 
 def freeze_collector() -> None:
     """Collect once (it stalls nothing before the firmware starts), then move every object
