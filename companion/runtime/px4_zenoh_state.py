@@ -15,8 +15,9 @@ the attitude at about 200 Hz). The first sample, a sample with ``dt`` outside
 
 Every VehicleAttitude sample closes a frame with the newest local position, when that
 belongs with it: its ``timestamp_sample`` within ``position_max_age_s`` of the
-attitude's either way (``LinkConfig.position_max_age_s``, the limit of the MAVLink link too) (a position further ahead is from before PX4 restarted, one
-further behind is from a position stream that stopped); any other is forgotten, and the
+attitude's either way (by default ``LinkConfig.position_max_age_s``, the MAVLink link's
+limit too). A position outside that window is forgotten (one further ahead is from
+before PX4 restarted, one further behind from a position stream that stopped), and the
 frame waits for a new position (``require_position``) or carries none. The frame's
 ``time_usec`` is the attitude's ``timestamp_sample`` (PX4's clock, us).
 """
